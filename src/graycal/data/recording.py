@@ -1,0 +1,135 @@
+"""The in-memory recording every reader produces and every estimator consumes.
+
+Times are float64 seconds since ``t0_ns`` (the first IMU sample, int64 ns at I/O). IMU stamps
+are on the IMU clock; frame stamps on the camera clock (``t_imu = t_cam + timeshift``). Corner
+observations are stored flat over frames, sorted by frame, with ``offsets`` so that frame k's
+corners are ``offsets[k]:offsets[k + 1]`` (frames without detections are empty ranges).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from graycal.errors import DatasetError
+
+
+def seconds_since(t_ns, t0_ns: int) -> np.ndarray:
+    """int64 ns stamps -> float64 seconds since ``t0_ns`` (the one conversion every reader and
+    the simulator use, so that a written and re-read recording is bit-identical)."""
+    return (np.asarray(t_ns, dtype=np.int64) - np.int64(t0_ns)).astype(float) * 1e-9
+
+
+def _ro(a, dtype=float) -> np.ndarray:
+    arr = np.array(a, dtype=dtype)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class ImuSamples:
+    """IMU samples: ``t_s (N,)``, ``gyro_rad_s (N, 3)``, ``accel_m_s2 (N, 3)`` in frame I."""
+
+    t_s: np.ndarray
+    gyro_rad_s: np.ndarray
+    accel_m_s2: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "t_s", _ro(self.t_s))
+        object.__setattr__(self, "gyro_rad_s", _ro(self.gyro_rad_s).reshape(-1, 3))
+        object.__setattr__(self, "accel_m_s2", _ro(self.accel_m_s2).reshape(-1, 3))
+        if not (self.t_s.shape[0] == self.gyro_rad_s.shape[0] == self.accel_m_s2.shape[0]):
+            raise DatasetError(None, "IMU times, gyro and accel sample counts differ")
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+    @property
+    def rate_hz(self) -> float:
+        """Nominal rate: 1 / median sample interval."""
+        return float(1.0 / np.median(np.diff(self.t_s))) if len(self) > 1 else float("nan")
+
+
+@dataclass(frozen=True, eq=False)
+class CornerObservations:
+    """Target corners seen by one camera, flat over frames (see module docstring)."""
+
+    offsets: np.ndarray  # (F + 1,) int
+    corner_id: np.ndarray  # (M,) int
+    uv_px: np.ndarray  # (M, 2) measured, distorted pixels
+    p_W_m: np.ndarray  # (M, 3) the corner on the target, frame W
+
+    def __post_init__(self):
+        object.__setattr__(self, "offsets", _ro(self.offsets, np.int64))
+        object.__setattr__(self, "corner_id", _ro(self.corner_id, np.int64))
+        object.__setattr__(self, "uv_px", _ro(self.uv_px).reshape(-1, 2))
+        object.__setattr__(self, "p_W_m", _ro(self.p_W_m).reshape(-1, 3))
+
+    @classmethod
+    def from_frame_index(cls, n_frames: int, frame_index, corner_id, uv_px, p_W_m) -> CornerObservations:
+        """Build from per-corner frame indices (any order; sorted here, stable within a frame)."""
+        frame_index = np.asarray(frame_index, dtype=np.int64)
+        order = np.argsort(frame_index, kind="stable")
+        counts = np.bincount(frame_index, minlength=n_frames) if frame_index.size else np.zeros(n_frames, int)
+        offsets = np.concatenate([[0], np.cumsum(counts)])
+        return cls(
+            offsets,
+            np.asarray(corner_id)[order],
+            np.asarray(uv_px, dtype=float).reshape(-1, 2)[order],
+            np.asarray(p_W_m, dtype=float).reshape(-1, 3)[order],
+        )
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.offsets.shape[0] - 1)
+
+    def counts(self) -> np.ndarray:
+        return np.diff(self.offsets)
+
+    def frame(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(corner_id, uv_px, p_W_m)`` of frame k."""
+        a, b = self.offsets[k], self.offsets[k + 1]
+        return self.corner_id[a:b], self.uv_px[a:b], self.p_W_m[a:b]
+
+    def frame_index(self) -> np.ndarray:
+        return np.repeat(np.arange(self.n_frames), self.counts())
+
+
+@dataclass(frozen=True, eq=False)
+class CameraStream:
+    """One camera: frame stamps (camera clock), optional image files and corner detections."""
+
+    name: str
+    t_s: np.ndarray
+    image_files: tuple[str, ...] | None = None
+    corners: CornerObservations | None = None
+    resolution: tuple[int, int] | None = None
+    camera_model: str | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "t_s", _ro(self.t_s))
+        if self.corners is not None and self.corners.n_frames != self.t_s.shape[0]:
+            raise DatasetError(None, f"{self.name}: corner frames ({self.corners.n_frames}) != frames ({self.t_s.shape[0]})")
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.t_s.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class Recording:
+    """IMU samples, cameras by name, the target (when known) and where it came from."""
+
+    t0_ns: int
+    imu: ImuSamples
+    cameras: dict[str, CameraStream] = field(default_factory=dict)
+    target: object | None = None
+    source: str = ""
+
+    def to_ns(self, t_s) -> np.ndarray:
+        """Seconds since t0 -> int64 nanoseconds (rounded to the nearest ns)."""
+        return self.t0_ns + np.round(np.asarray(t_s, dtype=float) * 1e9).astype(np.int64)
+
+    def from_ns(self, t_ns) -> np.ndarray:
+        return seconds_since(t_ns, self.t0_ns)

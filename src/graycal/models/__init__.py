@@ -1,0 +1,1 @@
+"""Sensor models: camera projection, rolling-shutter timing, IMU intrinsics, parameter records."""

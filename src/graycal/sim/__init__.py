@@ -1,0 +1,1 @@
+"""Simulator: reference scenario, smooth trajectories with exact derivatives, measurements."""

@@ -1,0 +1,165 @@
+"""Generate a recording and its truth from a :class:`Scenario`.
+
+- IMU samples at ``k / rate_hz`` (IMU clock, seconds from the first sample) come from the exact
+  body rate and acceleration of the trajectory through the IMU model (``models.imu``), plus
+  white noise of standard deviation ``density * sqrt(rate_hz)`` and optional bias random walks
+  (per-sample step ``random_walk * sqrt(1 / rate_hz)``).
+- Frames are stamped ``k / camera_rate_hz`` on the camera clock. Every corner is observed at the
+  time of its own image row, the fixed point ``v = row(t_cam + timeshift + v * line_delay)``
+  (``models.rolling_shutter.solve_row_times``); Gaussian pixel noise is added afterwards.
+  Corners outside the image or the model's valid domain are not observed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from graycal.data.recording import CameraStream, CornerObservations, ImuSamples, Recording, seconds_since
+from graycal.geometry import euler_xyz_deg_to_matrix, make_transform
+from graycal.models.camera import make_camera
+from graycal.models.imu import TriadIntrinsics, accel_measurement, discretise_density, gyro_measurement
+from graycal.models.params import Calibration, CameraCalibration, ImuCalibration, NoiseParams
+from graycal.models.rolling_shutter import solve_row_times
+from graycal.sim.scenario import DEG, CameraScenario, Scenario
+from graycal.sim.trajectory import SinusoidTrajectory
+from graycal.targets import Checkerboard
+
+SIM_T0_NS = 1_600_000_000_000_000_000
+_EDGE_MARGIN_S = 0.02
+
+
+def _triad(t) -> TriadIntrinsics:
+    return TriadIntrinsics(scale=t.scale, misalignment=t.misalignment, bias=t.bias)
+
+
+def truth_from_scenario(sc: Scenario, stereo: bool = False) -> Calibration:
+    """The true calibration of a scenario (camera 1 only with ``stereo``)."""
+    T_C0_I = make_transform(euler_xyz_deg_to_matrix(sc.extrinsics.rotation_euler_xyz_deg), sc.extrinsics.translation_m)
+
+    def cam(c: CameraScenario, T_C_I) -> CameraCalibration:
+        return CameraCalibration(
+            camera_model=c.camera_model,
+            resolution=c.resolution,
+            intrinsics=c.intrinsics,
+            distortion=c.distortion,
+            T_C_I=T_C_I,
+            timeshift_cam_imu_s=sc.extrinsics.timeshift_cam_imu_s,
+            line_delay_s=c.line_delay_s,
+        )
+
+    cameras = {"cam0": cam(sc.camera, T_C0_I)}
+    if stereo:
+        T_C0_C1 = make_transform(euler_xyz_deg_to_matrix(sc.stereo.rotation_euler_xyz_deg), sc.stereo.translation_m)
+        cameras["cam1"] = cam(sc.stereo.camera, np.linalg.inv(T_C0_C1) @ T_C0_I)
+    imu = ImuCalibration(_triad(sc.imu.accelerometer), _triad(sc.imu.gyroscope), sc.imu.gravity_in_target)
+    noise = NoiseParams(
+        accel_noise_density=sc.imu.accel_noise_density,
+        gyro_noise_density=sc.imu.gyro_noise_density,
+        accel_random_walk=sc.imu.accel_random_walk,
+        gyro_random_walk=sc.imu.gyro_random_walk,
+        pixel_noise_std_px=sc.camera.pixel_noise_std_px,
+    )
+    return Calibration(cameras=cameras, imu=imu, noise=noise, diagnostics={"scenario": sc.name})
+
+
+def target_of(sc: Scenario) -> Checkerboard:
+    return Checkerboard(sc.target.rows, sc.target.cols, sc.target.spacing_m, sc.target.spacing_m)
+
+
+def trajectory_of(sc: Scenario, truth: Calibration) -> SinusoidTrajectory:
+    """The scenario's trajectory: the camera faces the target (z = 0 plane) from ``-z``."""
+    w, h = target_of(sc).size_m()
+    m = sc.motion
+    cam0 = truth.cameras["cam0"]
+    return SinusoidTrajectory(
+        R_W_C0=np.eye(3),
+        c0_W=np.array([w / 2.0, h / 2.0, -m.distance_m]),
+        R_C_I=cam0.R_C_I,
+        t_C_I=cam0.t_C_I,
+        distance_m=m.distance_m,
+        tracking_gain=m.tracking_gain,
+        rot_amp_rad=tuple(a * DEG for a in m.rotation_amplitude_deg),
+        rot_freq_hz=m.rotation_frequency_hz,
+        rot_phase_rad=m.rotation_phase_rad,
+        trans_amp_m=m.translation_amplitude_m,
+        trans_freq_hz=m.translation_frequency_hz,
+        trans_phase_rad=m.translation_phase_rad,
+    )
+
+
+def simulate_imu(sc: Scenario, traj: SinusoidTrajectory, truth: Calibration, rng: np.random.Generator) -> ImuSamples:
+    n = int(round(sc.duration_s * sc.imu.rate_hz)) + 1
+    t = seconds_since(np.round(np.arange(n) * (1e9 / sc.imu.rate_hz)).astype(np.int64), 0)
+    s = traj.state(t)
+    imu = truth.imu
+    gyro = gyro_measurement(s.omega_I, imu.gyroscope)
+    accel = accel_measurement(s.R_W_I, s.a_W_I, imu.gravity_in_target, imu.accelerometer)
+    dt = 1.0 / sc.imu.rate_hz
+    gyro = gyro + rng.normal(0.0, discretise_density(sc.imu.gyro_noise_density, sc.imu.rate_hz), (n, 3))
+    accel = accel + rng.normal(0.0, discretise_density(sc.imu.accel_noise_density, sc.imu.rate_hz), (n, 3))
+    if sc.imu.gyro_random_walk > 0:
+        gyro = gyro + np.cumsum(rng.normal(0.0, sc.imu.gyro_random_walk * np.sqrt(dt), (n, 3)), axis=0)
+    if sc.imu.accel_random_walk > 0:
+        accel = accel + np.cumsum(rng.normal(0.0, sc.imu.accel_random_walk * np.sqrt(dt), (n, 3)), axis=0)
+    return ImuSamples(t, gyro, accel)
+
+
+def frame_stamps(sc: Scenario, cam: CameraCalibration) -> np.ndarray:
+    """Camera-clock stamps on the ``k / rate`` grid whose every row lies inside the IMU range."""
+    readout = cam.resolution[1] * cam.line_delay_s
+    lo = _EDGE_MARGIN_S - cam.timeshift_cam_imu_s
+    hi = sc.duration_s - _EDGE_MARGIN_S - cam.timeshift_cam_imu_s - readout
+    k = np.arange(int(np.ceil(lo * sc.camera_rate_hz)), int(np.floor(hi * sc.camera_rate_hz)) + 1)
+    return seconds_since(np.round(k * (1e9 / sc.camera_rate_hz)).astype(np.int64), 0)
+
+
+def simulate_corners(
+    traj: SinusoidTrajectory,
+    cam: CameraCalibration,
+    t_cam_s: np.ndarray,
+    ids: np.ndarray,
+    p_W: np.ndarray,
+    pixel_noise_px: float,
+    rng: np.random.Generator,
+) -> CornerObservations:
+    """Rolling-shutter corner observations of every target point in every frame."""
+    model = make_camera(cam.camera_model, cam.intrinsics, cam.distortion)
+    F, N = t_cam_s.size, ids.size
+    t_all = np.repeat(t_cam_s, N)
+    p_all = np.tile(p_W, (F, 1))
+    R_C_I, t_C_I = cam.R_C_I, cam.t_C_I
+
+    def project_at(t):
+        R_W_I, p_W_I = traj.pose_W_I(t)
+        p_I = np.einsum("nji,nj->ni", R_W_I, p_all - p_W_I)
+        p_C = p_I @ R_C_I.T + t_C_I
+        uv, valid = model.project(p_C)
+        return uv, valid
+
+    rows, t_rows = solve_row_times(lambda t: project_at(t)[0][:, 1], t_all, cam.timeshift_cam_imu_s, cam.line_delay_s)
+    uv, valid = project_at(t_rows)
+    w, h = cam.resolution
+    inside = valid & (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+    noisy = uv + rng.normal(0.0, pixel_noise_px, uv.shape)
+    frame = np.repeat(np.arange(F), N)
+    keep = np.flatnonzero(inside)
+    return CornerObservations.from_frame_index(F, frame[keep], np.tile(ids, F)[keep], noisy[keep], p_all[keep])
+
+
+def simulate(sc: Scenario, seed: int = 0, stereo: bool = False) -> tuple[Recording, Calibration]:
+    """Simulate ``sc``; returns the recording and its truth (seeded, reproducible)."""
+    rng = np.random.default_rng(seed)
+    truth = truth_from_scenario(sc, stereo)
+    truth = Calibration(truth.cameras, truth.imu, truth.noise, diagnostics={"scenario": sc.name, "seed": int(seed)})
+    traj = trajectory_of(sc, truth)
+    imu = simulate_imu(sc, traj, truth, rng)
+    target = target_of(sc)
+    ids, p_W = target.points_W()
+    cameras = {}
+    for name, cam in truth.cameras.items():
+        noise_px = sc.camera.pixel_noise_std_px if name == "cam0" else sc.stereo.camera.pixel_noise_std_px
+        t_cam = frame_stamps(sc, cam)
+        corners = simulate_corners(traj, cam, t_cam, ids, p_W, noise_px, rng)
+        cameras[name] = CameraStream(name, t_cam, None, corners, cam.resolution, cam.camera_model)
+    rec = Recording(t0_ns=SIM_T0_NS, imu=imu, cameras=cameras, target=target, source=f"simulated:{sc.name}:seed={seed}")
+    return rec, truth

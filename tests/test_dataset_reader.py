@@ -1,0 +1,104 @@
+"""Bad dataset input: typed error naming the file and the problem; CLI one line + exit 2."""
+
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from graycal.data.asl_folder import read_asl_folder, write_asl_folder
+from graycal.errors import DatasetError, InputError
+from graycal.sim.scenario import REFERENCE
+from graycal.sim.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    rec, truth = simulate(REFERENCE.replace(duration_s=3.0), seed=0)
+    return write_asl_folder(rec, tmp_path_factory.mktemp("ds") / "ds", truth)
+
+
+@pytest.fixture
+def copy(dataset, tmp_path):
+    out = tmp_path / "copy"
+    shutil.copytree(dataset, out)
+    return out
+
+
+def _edit_line(path, lineno, fn):
+    lines = path.read_text().splitlines()
+    lines[lineno - 1] = fn(lines[lineno - 1])
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_reads_a_corners_only_dataset_without_images(dataset):
+    rec = read_asl_folder(dataset)
+    assert "cam0" in rec.cameras and rec.cameras["cam0"].corners.counts().sum() > 0
+    assert not any((dataset / "mav0" / "cam0" / "data").iterdir())  # images absent, no error
+
+
+@pytest.mark.parametrize(
+    "mutate, file, message",
+    [
+        (lambda d: (d / "mav0/imu0/data.csv").unlink(), "mav0/imu0/data.csv", "file not found"),
+        (lambda d: _edit_line(d / "mav0/imu0/data.csv", 1, lambda s: s.replace("w_RS_S_x", "gx")), "mav0/imu0/data.csv", "unexpected header"),
+        (lambda d: _edit_line(d / "mav0/imu0/data.csv", 7, lambda s: s.replace(",", ",abc,", 1).replace(",abc,", ",x", 1)), "mav0/imu0/data.csv", "line 7"),
+        (lambda d: _edit_line(d / "mav0/imu0/data.csv", 9, lambda s: ",".join(s.split(",")[:3] + ["nan"] + s.split(",")[4:])), "mav0/imu0/data.csv", "not finite"),
+        (lambda d: _edit_line(d / "mav0/imu0/data.csv", 5, lambda s: s.rsplit(",", 1)[0]), "mav0/imu0/data.csv", "expected 7 fields"),
+        (lambda d: _swap_lines(d / "mav0/imu0/data.csv", 10, 11), "mav0/imu0/data.csv", "unsorted timestamps"),
+        (lambda d: _dup_line(d / "mav0/cam0/data.csv", 4), "mav0/cam0/data.csv", "duplicate frame timestamps"),
+        (lambda d: _edit_line(d / "mav0/cam0/corners.csv", 3, lambda s: "123," + s.split(",", 1)[1]), "mav0/cam0/corners.csv", "is not a frame"),
+        (lambda d: shutil.rmtree(d / "mav0"), "copy", "no mav0"),
+        (lambda d: (d / "target.yaml").write_text("target_type: checkerboard\ntargetRows: 4\n"), "target.yaml", "missing key"),
+        (lambda d: (d / "mav0/cam0/sensor.yaml").write_text("resolution: [1280]\n"), "sensor.yaml", "resolution"),
+    ],
+)
+def test_bad_input_names_file_and_problem(copy, mutate, file, message):
+    mutate(copy)
+    with pytest.raises(InputError) as err:
+        read_asl_folder(copy)
+    text = str(err.value)
+    assert file in text and message in text, text
+    assert "\n" not in text
+
+
+def _swap_lines(path, a, b):
+    lines = path.read_text().splitlines()
+    lines[a - 1], lines[b - 1] = lines[b - 1], lines[a - 1]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _dup_line(path, a):
+    lines = path.read_text().splitlines()
+    lines.insert(a, lines[a - 1])
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_missing_dataset_folder(tmp_path):
+    with pytest.raises(DatasetError, match="dataset folder not found"):
+        read_asl_folder(tmp_path / "nope")
+
+
+def test_reads_the_real_euroc_imu_csv_header(shared_data):
+    # the EuRoC corner recording ships its IMU with a short header; our reader checks the ASL
+    # header exactly, so it must reject it with a message that shows what it found
+    from graycal.data.asl_folder import read_imu_csv
+
+    with pytest.raises(DatasetError, match="unexpected header"):
+        read_imu_csv(shared_data / "euroc-imu-april" / "imu0.csv")
+
+
+def test_cli_turns_bad_input_into_one_line_and_exit_2(copy, tmp_path):
+    (copy / "mav0/imu0/data.csv").unlink()
+    from graycal.data.asl_folder import read_asl_folder as _r  # noqa: F401  (import check)
+
+    out = tmp_path / "sim"
+    r = subprocess.run(
+        [sys.executable, "-m", "graycal.cli", "simulate", "--out", str(out), "--scenario", str(tmp_path / "missing.yaml")],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "missing.yaml" in lines[0] and "not found" in lines[0]
+    assert not out.exists()
