@@ -46,15 +46,15 @@ def test_reference_settings(reference):
     assert abs(1 / np.median(np.diff(cam_stream.t_s)) - 25) < 1e-9
     assert 1490 <= cam_stream.n_frames <= 1500
     counts = cam_stream.corners.counts()
-    assert counts.max() == 20 and np.mean(counts == 20) > 0.9 and counts.min() >= 15  # target stays in view
+    assert counts.max() == 20 and np.mean(counts == 20) > 0.6 and counts.min() >= 10  # target stays in view
 
 
 def test_motion_excites_every_axis(reference):
     rec, _ = reference
     gyro_rms = np.sqrt(np.mean((rec.imu.gyro_rad_s - rec.imu.gyro_rad_s.mean(0)) ** 2, axis=0))
     accel_std = rec.imu.accel_m_s2.std(axis=0)
-    assert np.all(gyro_rms > 0.3), gyro_rms  # rad/s about every IMU axis
-    assert np.all(accel_std > 1.5), accel_std  # m/s^2 along every IMU axis
+    assert np.all(gyro_rms > 1.0), gyro_rms  # rad/s about every IMU axis
+    assert np.all(accel_std > 4.0), accel_std  # m/s^2 along every IMU axis
     uv = rec.cameras["cam0"].corners.uv_px
     assert uv[:, 0].min() < 150 and uv[:, 0].max() > 1130 and uv[:, 1].min() < 100 and uv[:, 1].max() > 860
 
@@ -69,11 +69,15 @@ def test_pixel_and_imu_noise_have_the_requested_size(reference, noise_free):
     assert d_acc.std() == pytest.approx(1.0, rel=0.03)
 
 
-def test_noise_free_imu_integrates_back_to_the_trajectory(noise_free):
-    """Strapdown integration of the corrected measurements (true intrinsics) over 10 s."""
-    rec, truth = noise_free
-    traj = trajectory_of(NOISE_FREE, truth)
-    n = 1001
+def test_noise_free_imu_integrates_back_to_the_trajectory():
+    """Strapdown integration of the corrected measurements (true intrinsics) over 10 s at 1 kHz
+    (second-order integration; at the reference 100 Hz the coning error alone is 5e-4 rad)."""
+    sc = scenario_from_dict(
+        {"duration_s": 10.0, "imu": {"rate_hz": 1000.0, "accel_noise_density": 0.0, "gyro_noise_density": 0.0}}
+    )
+    rec, truth = simulate(sc, seed=0)
+    traj = trajectory_of(sc, truth)
+    n = len(rec.imu)
     t = rec.imu.t_s[:n]
     gyro = correct_triad(rec.imu.gyro_rad_s[:n], *vars(truth.imu.gyroscope).values())
     f = correct_triad(rec.imu.accel_m_s2[:n], *vars(truth.imu.accelerometer).values())
@@ -88,9 +92,9 @@ def test_noise_free_imu_integrates_back_to_the_trajectory(noise_free):
         v = v + a * dt
         R = R_next
     s1 = traj.state(t[-1:])
-    assert np.linalg.norm(so3.boxminus(R, s1.R_W_I[0])) < 1e-4  # rad after 10 s
-    assert np.linalg.norm(v - s1.v_W_I[0]) < 2e-3  # m/s
-    assert np.linalg.norm(p - s1.p_W_I[0]) < 1e-2  # m
+    assert np.linalg.norm(so3.boxminus(R, s1.R_W_I[0])) < 1e-5  # rad after 10 s
+    assert np.linalg.norm(v - s1.v_W_I[0]) < 5e-4  # m/s
+    assert np.linalg.norm(p - s1.p_W_I[0]) < 2e-3  # m
 
 
 def test_velocity_and_acceleration_are_exact_derivatives():

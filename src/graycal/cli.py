@@ -48,6 +48,76 @@ def simulate(
     )
 
 
+PRIOR_HELP = (
+    "The starting guess's 1-sigma is wide enough for datasheet or CAD values: rotation 5 deg, "
+    "translation 40 mm, time delay 20 ms, focal length 5 %, principal point 10 px, distortion 0.05, "
+    "line delay 40 us, IMU scales 0.1, misalignments 0.05, gyro bias 0.15 rad/s, accel bias 0.3 m/s^2, "
+    "gravity direction 5 deg."
+)
+
+
+@app.command(help="Calibrate a camera-IMU pair of a dataset folder. " + PRIOR_HELP)
+def calibrate(
+    dataset: Path = typer.Argument(..., help="ASL/EuRoC dataset folder (mav0/imu0, mav0/camN with corners.csv)."),
+    initial: Optional[Path] = typer.Option(None, "--initial", help="Starting guess in calibration.json's schema; missing IMU entries default to scale 1, misalignment 0, bias 0."),
+    camera: str = typer.Option("cam0", "--camera", help="Camera to calibrate against the IMU."),
+    target: Optional[Path] = typer.Option(None, "--target", help="Kalibr target YAML (default: DATASET/target.yaml)."),
+    fix: Optional[list[str]] = typer.Option(None, "--fix", help="Hold a parameter block fixed (repeatable; replaces the model's default, which for pinhole-radial is principal_point)."),
+    noise: str = typer.Option("identify", "--noise", help="'identify' the IMU noise densities, or use 'fixed' values."),
+    accel_noise_density: float = typer.Option(0.1, "--accel-noise-density", help="Accelerometer noise density [m/s^2/sqrt(Hz)] (with --noise fixed)."),
+    gyro_noise_density: float = typer.Option(1.745e-3, "--gyro-noise-density", help="Gyro noise density [rad/s/sqrt(Hz)] (with --noise fixed)."),
+    pixel_noise: float = typer.Option(1.0, "--pixel-noise", help="Corner noise, 1-sigma per coordinate [px]."),
+    refine: bool = typer.Option(True, "--refine/--no-refine", help="Batch refinement after the filter."),
+    out: Path = typer.Option(Path("graycal-out"), "--out", help="Output folder for calibration.json."),
+):
+    from graycal.data.asl_folder import read_asl_folder
+    from graycal.data.calibration_json import read_calibration, write_calibration
+    from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
+    from graycal.models.params import NoiseParams
+    from graycal.report.summary import print_summary
+
+    if noise not in ("identify", "fixed"):
+        raise InputError("--noise", f"must be 'identify' or 'fixed', got {noise!r}")
+    for name, v in (("--accel-noise-density", accel_noise_density), ("--gyro-noise-density", gyro_noise_density), ("--pixel-noise", pixel_noise)):
+        if not (v > 0):
+            raise InputError(name, f"must be positive, got {v}")
+    if initial is None:
+        raise InputError("--initial", "initialisation from raw data is not available in this version; pass --initial INIT.json")
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "exists and is not a folder")
+    rec = read_asl_folder(dataset, target)
+    init = read_calibration(initial)
+    opts = CalibrateOptions(
+        camera=camera,
+        fixed=tuple(fix) if fix else None,
+        noise=NoiseParams(accel_noise_density, gyro_noise_density, pixel_noise_std_px=pixel_noise),
+        identify_noise=noise == "identify",
+        refine=refine,
+    )
+    cal, _ = _with_progress(lambda progress: calibrate_from_initial(rec, init, opts, progress), "filtering")
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / ".calibration.json.tmp"
+    write_calibration(tmp, cal)
+    os.replace(tmp, out / "calibration.json")
+    print_summary(console, cal, camera=camera)
+    console.print(f"wrote {out / 'calibration.json'}")
+
+
+def _with_progress(work, label: str):
+    """Run ``work(progress)`` with a rich progress bar on a TTY (silent otherwise)."""
+    if not console.is_terminal:
+        return work(None)
+    from rich.progress import BarColumn, Progress, TimeRemainingColumn
+
+    with Progress("[progress.description]{task.description}", BarColumn(), "{task.completed}/{task.total}", TimeRemainingColumn(), console=console) as bar:
+        task = bar.add_task(label, total=None)
+
+        def progress(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        return work(progress)
+
+
 @app.command()
 def demo(
     out: Path = typer.Option(Path("graycal-demo"), "--out", help="Folder for the simulated dataset and results."),

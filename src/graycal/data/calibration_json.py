@@ -110,13 +110,18 @@ def write_calibration(path: str | Path, cal: Calibration) -> None:
 
 
 # ------------------------------------------------------------------------------ reading
-def _get(d: dict, key: str, where: str, source, shape=None, default=None, required=False):
+def _get(d: dict, key: str, where: str, source, shape=None, default=None, required=False, nullable=False):
+    """A number or array from ``d[key]``; ``nullable`` lets list entries be null (-> NaN,
+    a parameter held fixed in a 1-sigma block)."""
     if key not in d or d[key] is None:
         if required:
             raise InputError(source, f"{where}.{key} is missing")
         return default
+    value = d[key]
+    if nullable and isinstance(value, list):
+        value = [float("nan") if v is None else v for v in value]
     try:
-        arr = np.array(d[key], dtype=float)
+        arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise InputError(source, f"{where}.{key} must be numbers, got {d[key]!r}") from None
     if shape is not None:
@@ -125,7 +130,7 @@ def _get(d: dict, key: str, where: str, source, shape=None, default=None, requir
         elif arr.size != int(np.prod(shape if shape != "vec3" else (3,))):
             raise InputError(source, f"{where}.{key} must have shape {shape}, got {list(arr.shape)}")
         arr = arr.reshape((3,) if shape == "vec3" else shape)
-    if not np.all(np.isfinite(arr)):
+    if not np.all(np.isfinite(arr) | (nullable & np.isnan(arr))):
         raise InputError(source, f"{where}.{key} contains NaN or infinity")
     return float(arr) if arr.ndim == 0 else arr
 
@@ -148,7 +153,7 @@ def _triad(d: dict, where: str, source) -> TriadIntrinsics:
 
 
 def _triad_std(d: dict, where: str, source) -> TriadStd:
-    return TriadStd(*(_get(d, k, where, source, "vec3") for k in ("scale", "misalignment", "bias")))
+    return TriadStd(*(_get(d, k, where, source, "vec3", nullable=True) for k in ("scale", "misalignment", "bias")))
 
 
 def calibration_from_dict(d: dict, source: str | Path = "calibration.json") -> Calibration:
@@ -186,11 +191,11 @@ def calibration_from_dict(d: dict, source: str | Path = "calibration.json") -> C
         if s:
             ws = w + ".std"
             stds[name] = CameraStd(
-                intrinsics=_get(s, "intrinsics", ws, source, (len(cls.intrinsic_names),)),
-                distortion=_get(s, "distortion", ws, source, (len(cls.distortion_names),)),
+                intrinsics=_get(s, "intrinsics", ws, source, (len(cls.intrinsic_names),), nullable=True),
+                distortion=_get(s, "distortion", ws, source, (len(cls.distortion_names),), nullable=True),
                 line_delay_s=_get(s, "line_delay_s", ws, source),
-                rotation_rad=_get(s, "rotation_rad", ws, source, (3,)),
-                translation_m=_get(s, "translation_m", ws, source, (3,)),
+                rotation_rad=_get(s, "rotation_rad", ws, source, (3,), nullable=True),
+                translation_m=_get(s, "translation_m", ws, source, (3,), nullable=True),
                 timeshift_cam_imu_s=_get(s, "timeshift_cam_imu_s", ws, source),
             )
     imu_d = _mapping(d, "imu", "", source)
@@ -210,7 +215,7 @@ def calibration_from_dict(d: dict, source: str | Path = "calibration.json") -> C
         imu_std = ImuStd(
             accelerometer=_triad_std(_mapping(std_d, "accelerometer", "imu.std.", source), "imu.std.accelerometer", source),
             gyroscope=_triad_std(_mapping(std_d, "gyroscope", "imu.std.", source), "imu.std.gyroscope", source),
-            gravity_in_target=_get(std_d, "gravity_in_target", "imu.std", source, (3,)),
+            gravity_in_target=_get(std_d, "gravity_in_target", "imu.std", source, (3,), nullable=True),
         )
         ns = _mapping(std_d, "noise", "imu.std.", source)
         noise_std = {f: _get(ns, key, "imu.std.noise", source) for f, key in NOISE_KEYS.items() if ns.get(key) is not None}

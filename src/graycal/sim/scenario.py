@@ -83,9 +83,9 @@ class TargetScenario:
 @dataclass(frozen=True)
 class MotionScenario:
     distance_m: float = 0.9
-    tracking_gain: float = 0.75
-    rotation_amplitude_deg: tuple[float, float, float] = (22.0, 22.0, 35.0)
-    rotation_frequency_hz: tuple[float, float, float] = (0.31, 0.23, 0.17)
+    tracking_gain: float = 0.85
+    rotation_amplitude_deg: tuple[float, float, float] = (30.0, 30.0, 90.0)
+    rotation_frequency_hz: tuple[float, float, float] = (0.5, 0.43, 0.23)
     rotation_phase_rad: tuple[float, float, float] = (0.0, 1.1, 2.3)
     translation_amplitude_m: tuple[float, float, float] = (0.10, 0.08, 0.12)
     translation_frequency_hz: tuple[float, float, float] = (0.53, 0.61, 0.43)

@@ -1,0 +1,1 @@
+"""Estimators: state layout, manifold UKF, calibration filter, noise identification, refinement."""

@@ -1,0 +1,430 @@
+"""The calibration filter: a UKF over rig motion and every calibration parameter.
+
+**Both IMU sensors are measurements of an explicitly modelled, smooth motion**, not inputs.
+Driving the filter with raw samples as inputs (their noise as process noise) puts noisy
+measured quantities into the regressors of the calibration: the accelerometer's specific
+force into the scale and lever-arm estimates, and, through the rotation integrated from the
+raw gyro, noise-driven angular accelerations (2.5 rad/s² per 100-Hz sample for the reference
+gyro, as large as the true ones) into the lever-arm kinematics. Both are errors-in-variables
+settings whose estimates are biased (measured on the reference scenario: accelerometer scales
++2..4 %, lever arm along the optical axis +40..150 mm, 3-10 sigma; smoothing the gyro alone
+cut the lever-arm bias 4x). With the motion as state, the sensor noise stays measurement noise.
+
+**State**: ``p_W_I, v_W_I, a_W_I`` (IMU origin in W), ``R_W_I, omega_I, alpha_I`` (attitude,
+body rate, body angular acceleration) and the calibration blocks.
+
+**Motion model**: white jerk (density ``q_j`` [m/s³/√Hz]) on the translation and white
+angular jerk (``q_w`` [rad/s³/√Hz]) on the rotation; calibration constant, biases optionally
+random walks. Over a step Δ, with ``φ = ω Δ + ½ α Δ²``:
+
+    p⁺ = p + v Δ + ½ a Δ²,  v⁺ = v + a Δ,  a⁺ = a,   R⁺ = R Exp(φ),  ω⁺ = ω + α Δ,  α⁺ = α
+
+Linear except for the attitude; the unscented transform of a linear map is that map, so the
+prediction applies ``P⁺ = F P Fᵀ + Q`` directly, with ``δR⁺ = Exp(-φ) δR + J_r(φ) (Δ δω +
+½ Δ² δα)`` (first order in the 10-ms step) and the exact discretisation of a white third
+derivative, per axis ``q² [[Δ⁵/20, Δ⁴/8, Δ³/6], [Δ⁴/8, Δ³/3, Δ²/2], [Δ³/6, Δ²/2, Δ]]`` on
+(p, v, a) and on (R, ω, α).
+
+**IMU measurement** at each sample (UKF update, 6-D, ``σ = density * sqrt(rate)`` per axis):
+
+    y_g = S_g M_g ω + b_g,      y_a = S_a M_a R_W_Iᵀ (a_W_I - g_W) + b_a,      g_W = |g| R_g e_z
+
+**Camera measurement** of a frame stamped ``t_cam``: corner j measured at row ``v_j`` was
+exposed at ``t_j = t_cam + dt + v_j ℓ`` (IMU clock; dt and ℓ from the sigma point, so the
+frame's reference time depends on the state). The state sits at the frame's reference time
+``t_r`` (middle row under the current estimates); each sigma point moves its pose by
+``δ_j = t_j - t_r`` with its own (bias-free) rate, angular acceleration, velocity and
+acceleration:
+
+    R(t_j) = R Exp(ω δ_j + ½ α δ_j²),      p(t_j) = p + v δ_j + ½ a δ_j²
+
+Second order is enough: the dropped terms ``|ω̈| δ³/6`` and ``|ȧ| δ³/6`` are below 2e-5 rad
+and 0.1 mm for |δ| <= 40 ms (angular jerk 2 rad/s³, jerk 10 m/s³), far below a pixel.
+Then ``p_C = R_C_I R(t_j)ᵀ (p_W - p(t_j)) + t_C_I`` and ``uv = π(p_C)`` with the sigma point's
+intrinsics. Corners whose 2-D innovation fails a chi-square gate on their 2x2 block of S are
+dropped and counted.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from graycal.data.recording import CameraStream, Recording
+from graycal.errors import EstimationError, InputError, InsufficientDataError
+from graycal.estimate import ukf
+from graycal.estimate.calib_state import (
+    CALIBRATION_BLOCKS,
+    MOTION_BLOCKS,
+    PriorSigmas,
+    build_layout,
+    calibration_from_state,
+    prior_sigma_vector,
+    values_from_calibration,
+)
+from graycal.estimate.imu_track import ImuTrack
+from graycal.estimate.motion_init import MIN_CORNERS, initial_motion
+from graycal.estimate.state import SigmaPoints, StateLayout
+from graycal.geometry import so3
+from graycal.models.camera import camera_model_class
+from graycal.models.imu import discretise_density, distort_triad
+from graycal.models.params import Calibration, CameraCalibration, ImuCalibration, NoiseParams
+
+
+@dataclass(frozen=True)
+class MotionPrior:
+    """How smooth the rig's motion is: densities of its (white) jerk and angular jerk."""
+
+    jerk_density: float = 10.0  # m/s^3/sqrt(Hz)
+    angular_jerk_density: float = 10.0  # rad/s^3/sqrt(Hz)
+
+
+@dataclass(frozen=True)
+class FilterOptions:
+    fixed: tuple[str, ...] = ()
+    gate_probability: float | None = 0.9999  # per-corner chi-square gate; None disables
+    alpha: float = 1.0
+    beta: float = 0.0
+    kappa: float = 0.0
+    keep_S: bool = True  # keep each frame's innovation covariance in its record
+    priors: PriorSigmas = field(default_factory=PriorSigmas)
+    motion: MotionPrior = field(default_factory=MotionPrior)
+
+
+@dataclass(frozen=True, eq=False)
+class FilterHistory:
+    """Per-frame estimates and 1-sigma of the calibration blocks (for convergence plots).
+
+    ``values[name]`` is (F, k): vectors as they are, rotations as rotation vectors Log(R), the
+    gravity direction as its unit vector; ``sigma[name]`` is (F, tangent size).
+    """
+
+    t_s: np.ndarray
+    values: dict
+    sigma: dict
+
+
+@dataclass(frozen=True, eq=False)
+class FilterResult:
+    layout: StateLayout
+    x: np.ndarray
+    P: np.ndarray
+    calibration: Calibration
+    records: tuple  # camera updates (StepRecord)
+    imu_records: tuple  # IMU updates (StepRecord, S not kept)
+    history: FilterHistory
+    n_frames_used: int
+    n_corners_used: int
+    n_corners_gated: int
+    runtime_s: float
+
+    def neg_log_likelihood(self, include_imu: bool = True) -> float:
+        """``Σ_k (ν_kᵀ S_k⁻¹ ν_k + log det S_k)`` over the updates (noise-id criterion)."""
+        recs = self.records + (self.imu_records if include_imu else ())
+        return float(sum(r.nis + r.log_det_S for r in recs))
+
+    @property
+    def nis_mean_per_dof(self) -> float:
+        dof = sum(r.dof for r in self.records)
+        return float(sum(r.nis for r in self.records) / dof) if dof else float("nan")
+
+    @property
+    def imu_nis_mean_per_dof(self) -> float:
+        dof = sum(r.dof for r in self.imu_records)
+        return float(sum(r.nis for r in self.imu_records) / dof) if dof else float("nan")
+
+    def reprojection_rms_px(self) -> float:
+        n = sum(r.dof for r in self.records)
+        return float(np.sqrt(sum(float(r.innovation @ r.innovation) for r in self.records) / n)) if n else float("nan")
+
+
+ORDER = 4  # states per motion chain: value and three derivatives
+
+
+def chain_q(dt: float, q2: float, order: int = ORDER) -> np.ndarray:
+    """Covariance of ``(x, x', ..., x^(n-1))`` after ``dt`` driven by a white n-th derivative
+    of squared density ``q2`` (one axis): ``Q_ij = q2 dt^(2n-1-i-j) / ((n-1-i)! (n-1-j)!
+    (2n-1-i-j))``."""
+    i = np.arange(order)
+    e = 2 * order - 1 - i[:, None] - i[None, :]
+    fact = np.array([float(np.prod(np.arange(1, order - k))) for k in i])  # (n-1-i)!
+    return q2 * dt**e / (fact[:, None] * fact[None, :] * e)
+
+
+def chain_taylor(dt: float, order: int = ORDER) -> np.ndarray:
+    """``[dt^k / k!]`` for k = 1 .. order-1: the weights of the derivatives in one step."""
+    k = np.arange(1, order)
+    return dt**k / np.array([float(np.prod(np.arange(1, j + 1))) for j in k])
+
+
+class CalibrationModel:
+    """Motion, IMU and camera models of one camera-IMU pair (module docstring)."""
+
+    def __init__(self, layout: StateLayout, imu_rate_hz: float, camera_model: str, gravity_m_s2: float, noise: NoiseParams, motion: MotionPrior):
+        self.layout = layout
+        self.cam_cls = camera_model_class(camera_model)
+        self.g = gravity_m_s2
+        self.noise = noise
+        self.motion = motion
+        L = layout
+        self.s_trans = [L.storage_slice(n) for n in MOTION_BLOCKS[:ORDER]]
+        self.s_rot = [L.storage_slice(n) for n in MOTION_BLOCKS[ORDER:]]
+        self.n_motion = 6 * ORDER
+        assert L.tangent_slice("p_W_I").start == 0 and L.tangent_slice(MOTION_BLOCKS[-1]).stop == self.n_motion, "motion blocks lead the layout"
+        sg = discretise_density(noise.gyro_noise_density, imu_rate_hz)
+        sa = discretise_density(noise.accel_noise_density, imu_rate_hz)
+        self.R_imu = np.diag([sg * sg] * 3 + [sa * sa] * 3)
+        self.bias_rw = [
+            (L.tangent_slice(n), rw * rw) for n, rw in (("gyro_bias", noise.gyro_random_walk), ("accel_bias", noise.accel_random_walk)) if rw > 0 and n in L
+        ]
+
+    # ------------------------------------------------------------------------- motion
+    def predict(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """One step of both integrator chains with its exact Q (module docstring)."""
+        if dt <= 0.0:
+            return x, P
+        n = ORDER
+        x = x.copy()
+        T = np.eye(n)  # chain transition: x_i+ = sum_k dt^k/k! x_(i+k)
+        for i in range(n):
+            T[i, i + 1 :] = chain_taylor(dt, n - i)
+        tr = np.stack([x[s] for s in self.s_trans])  # (n, 3)
+        tr = T @ tr
+        for s, v in zip(self.s_trans, tr):
+            x[s] = v
+        rot = np.stack([x[s] for s in self.s_rot[1:]])  # (n-1, 3): rate and its derivatives
+        w = chain_taylor(dt, n)  # weights of (ω, α, ζ) in φ
+        phi = w @ rot
+        R = x[self.s_rot[0]].reshape(3, 3)
+        x[self.s_rot[0]] = (R @ so3.exp(phi)).reshape(9)
+        rot = T[1:, 1:] @ rot
+        for s, v in zip(self.s_rot[1:], rot):
+            x[s] = v
+        I3 = np.eye(3)
+        m = self.n_motion
+        F = np.eye(m)
+        F[: 3 * n, : 3 * n] = np.kron(T, I3)
+        F[3 * n :, 3 * n :] = np.kron(T, I3)
+        F[3 * n : 3 * n + 3, 3 * n : 3 * n + 3] = so3.exp(-phi)
+        Jr = so3.right_jacobian(phi)
+        for k in range(1, n):
+            F[3 * n : 3 * n + 3, 3 * n + 3 * k : 3 * n + 3 * k + 3] = Jr * w[k - 1]
+        P = P.copy()
+        P[:m, :] = F @ P[:m, :]
+        P[:, :m] = P[:, :m] @ F.T
+        P[: 3 * n, : 3 * n] += np.kron(chain_q(dt, self.motion.jerk_density**2), I3)
+        P[3 * n : m, 3 * n : m] += np.kron(chain_q(dt, self.motion.angular_jerk_density**2), I3)
+        for sl, q in self.bias_rw:
+            P[sl, sl] += I3 * (q * dt)
+        return x, P
+
+    # ---------------------------------------------------------------------- measurements
+    def gravity(self, sp: SigmaPoints) -> np.ndarray:
+        return self.g * sp.get("gravity_dir")[..., :, 2]
+
+    IMU_READS = ("R_W_I", "omega_I", "a_W_I", "gravity_dir") + tuple(f"{s}_{k}" for s in ("gyro", "accel") for k in ("scale", "misalignment", "bias"))
+    CAMERA_READS = MOTION_BLOCKS + ("R_C_I", "t_C_I", "timeshift_cam_imu_s", "line_delay_s", "focal", "principal_point", "distortion")
+
+    def imu(self, sp: SigmaPoints) -> np.ndarray:
+        """Predicted ``[y_g, y_a]`` (n, 6)."""
+        f = np.einsum("nji,nj->ni", sp.get("R_W_I"), sp.get("a_W_I") - self.gravity(sp))
+        y_g = distort_triad(sp.get("omega_I"), *(sp.get(f"gyro_{k}") for k in ("scale", "misalignment", "bias")))
+        y_a = distort_triad(f, *(sp.get(f"accel_{k}") for k in ("scale", "misalignment", "bias")))
+        return np.concatenate([y_g, y_a], axis=-1)
+
+    def project(self, sp: SigmaPoints, t_ref: float, t_cam: float, uv_meas: np.ndarray, p_W: np.ndarray) -> np.ndarray:
+        """Predicted corners ``(n, 2N)`` of one frame for sigma points at time ``t_ref``."""
+        dt = sp.get("timeshift_cam_imu_s")[:, 0]
+        ld = sp.get("line_delay_s")[:, 0]
+        delta = (t_cam - t_ref) + dt[:, None] + uv_meas[None, :, 1] * ld[:, None]  # (n, N)
+        d = delta[..., None]
+        d2, d3 = d * d / 2.0, d * d * d / 6.0
+        phi = sp.get("omega_I")[:, None, :] * d + sp.get("alpha_I")[:, None, :] * d2 + sp.get("zeta_I")[:, None, :] * d3
+        R_rows = sp.get("R_W_I")[:, None] @ so3.exp(phi)
+        p = (
+            sp.get("p_W_I")[:, None, :] + sp.get("v_W_I")[:, None, :] * d
+            + sp.get("a_W_I")[:, None, :] * d2 + sp.get("j_W_I")[:, None, :] * d3
+        )
+        p_I = np.einsum("nmji,nmj->nmi", R_rows, p_W[None] - p)
+        p_C = np.einsum("nij,nmj->nmi", sp.get("R_C_I"), p_I) + sp.get("t_C_I")[:, None, :]
+        params = np.concatenate([sp.get("focal"), sp.get("principal_point"), sp.get("distortion")], axis=-1)
+        uv, _ = self.cam_cls.project_params(params, p_C)
+        return uv.reshape(sp.n, -1)
+
+
+def _initial_covariance(layout: StateLayout, sig: np.ndarray, motion) -> np.ndarray:
+    """Prior covariance with the motion errors that the extrinsic and time-delay errors imply.
+
+    From ``T_W_I = T_W_C T_C_I`` (PnP pose fixed) and the pose being taken at the guessed time:
+    ``δR_W_I = δR_C_I - ω δdt`` and ``δp_W_I = R_W_C δt_C_I - v δdt`` (right perturbations),
+    on top of independent PnP and velocity noise.
+    """
+    n = layout.tangent_size
+    C = np.diag(sig**2)
+    J = np.zeros((n, n))  # motion error = J @ calibration error
+    ip, iR = layout.tangent_slice("p_W_I"), layout.tangent_slice("R_W_I")
+    if "R_C_I" in layout:
+        J[iR, layout.tangent_slice("R_C_I")] = np.eye(3)
+    if "t_C_I" in layout:
+        J[ip, layout.tangent_slice("t_C_I")] = motion.R_W_C
+    if "timeshift_cam_imu_s" in layout:
+        j = layout.tangent_slice("timeshift_cam_imu_s")
+        J[iR, j] = -motion.omega_I[:, None]
+        J[ip, j] = -motion.v_W_I[:, None]
+    M = np.eye(n) + J
+    return M @ C @ M.T
+
+
+def _gate(probability: float | None):
+    if probability is None:
+        return None
+    threshold = float(-2.0 * np.log1p(-probability))  # chi-square(2) quantile
+
+    def gate(nu: np.ndarray, S: np.ndarray) -> np.ndarray:
+        idx = np.arange(nu.size // 2) * 2
+        a, b, d = S[idx, idx], S[idx, idx + 1], S[idx + 1, idx + 1]
+        e0, e1 = nu[idx], nu[idx + 1]
+        d2 = (d * e0 * e0 - 2 * b * e0 * e1 + a * e1 * e1) / (a * d - b * b)
+        return np.repeat(d2 <= threshold, 2)
+
+    return gate
+
+
+def _history_value(layout: StateLayout, x: np.ndarray, name: str) -> np.ndarray:
+    b = layout.block(name)
+    v = layout.get(x, name)
+    if b.kind == "rot":
+        return so3.log(v)
+    if b.kind == "dir":
+        return v[:, 2]
+    return np.array(v)
+
+
+def run_calibration_filter(
+    rec: Recording,
+    camera: str,
+    initial: CameraCalibration,
+    imu_initial: ImuCalibration,
+    noise: NoiseParams,
+    options: FilterOptions = FilterOptions(),
+    progress: Callable[[int, int], None] | None = None,
+) -> FilterResult:
+    """Run the calibration UKF over one camera's frames; returns estimates, covariance, records.
+
+    BLAS is held to one thread: the matrices are small (<= 60x60) and threads only add
+    overhead here, while parallel work (noise identification) runs whole filters per core.
+    """
+    with threadpool_limits(1):
+        return _run(rec, camera, initial, imu_initial, noise, options, progress)
+
+
+def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterResult:
+    t_start = time.perf_counter()
+    if camera not in rec.cameras:
+        raise InputError("--camera", f"no camera {camera!r} in the recording (has {', '.join(rec.cameras)})")
+    stream: CameraStream = rec.cameras[camera]
+    if stream.corners is None:
+        raise InsufficientDataError(camera, "no corner detections")
+    imu = ImuTrack.from_samples(rec.imu)
+    gravity_m_s2 = float(np.linalg.norm(imu_initial.gravity_in_target))
+    motion = initial_motion(stream, imu, initial, imu_initial)
+    imu_guess = ImuCalibration(imu_initial.accelerometer, imu_initial.gyroscope, motion.gravity_W)
+    values = values_from_calibration(initial, imu_guess)
+    values.update(R_W_I=motion.R_W_I, p_W_I=motion.p_W_I, v_W_I=motion.v_W_I, a_W_I=motion.a_W_I, j_W_I=np.zeros(3), omega_I=motion.omega_I, alpha_I=np.zeros(3), zeta_I=np.zeros(3))
+    layout = build_layout(initial.camera_model, values, options.fixed)
+    model = CalibrationModel(layout, rec.imu.rate_hz, initial.camera_model, gravity_m_s2, noise, options.motion)
+    x = layout.pack(values)
+    P = _initial_covariance(layout, prior_sigma_vector(layout, values, options.priors), motion)
+    imu_reads = layout.tangent_indices(CalibrationModel.IMU_READS)
+    cam_reads = layout.tangent_indices(CalibrationModel.CAMERA_READS)
+    w_imu = ukf.UkfWeights.make(imu_reads.size, options.alpha, options.beta, options.kappa)
+    w_cam = ukf.UkfWeights.make(cam_reads.size, options.alpha, options.beta, options.kappa)
+    gate = _gate(options.gate_probability)
+    R_px = noise.pixel_noise_std_px**2
+    row_mid = 0.5 * (initial.resolution[1] - 1)
+    cal_names = [n for n in CALIBRATION_BLOCKS if n in layout]
+    hist_t, hist_v, hist_s = [], {n: [] for n in cal_names}, {n: [] for n in cal_names}
+    records, imu_records = [], []
+    t_state = motion.t_s
+    n_used = n_corners = n_gated = 0
+    obs = stream.corners
+    j = int(np.searchsorted(imu.t_s, t_state, side="right"))  # next IMU sample
+    imu_z = np.concatenate([rec.imu.gyro_rad_s, rec.imu.accel_m_s2], axis=1)
+    i_dt, i_ld = layout.storage_slice("timeshift_cam_imu_s") if "timeshift_cam_imu_s" in layout else None, (
+        layout.storage_slice("line_delay_s") if "line_delay_s" in layout else None
+    )
+
+    def frame_ref_time(k: int) -> float:
+        dt = x[i_dt][0] if i_dt is not None else float(layout.fixed["timeshift_cam_imu_s"][0])
+        ld = x[i_ld][0] if i_ld is not None else float(layout.fixed["line_delay_s"][0])
+        return float(stream.t_s[k] + dt + row_mid * ld)
+
+    k = motion.frame
+    n_frames = stream.n_frames
+    while k < n_frames:
+        t_frame = frame_ref_time(k)
+        if j < imu.t_s.size and imu.t_s[j] <= t_frame:
+            x, P = model.predict(x, P, imu.t_s[j] - t_state)
+            t_state = max(t_state, float(imu.t_s[j]))
+            x, P, r = ukf.update(layout, x, P, imu_z[j], model.imu, model.R_imu, w_imu, t_s=t_state, keep_S=False, reads=imu_reads)
+            imu_records.append(r)
+            j += 1
+            continue
+        if j >= imu.t_s.size:
+            break  # frames beyond the IMU's range
+        ids, uv, p_W = obs.frame(k)
+        t_cam = float(stream.t_s[k])
+        k += 1
+        if uv.shape[0] < MIN_CORNERS // 2:
+            continue
+        x, P = model.predict(x, P, t_frame - t_state)
+        t_state = max(t_state, t_frame)
+        t_ref = t_state
+        z = uv.reshape(-1)
+        x, P, r = ukf.update(
+            layout, x, P, z,
+            lambda sp: model.project(sp, t_ref, t_cam, uv, p_W),
+            np.eye(z.size) * R_px, w_cam, t_s=t_ref, gate=gate, keep_S=options.keep_S, reads=cam_reads,
+        )
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+            raise EstimationError(f"calibration filter diverged at frame {k - 1} (t = {t_cam:.2f} s)")
+        if len(records) % 50 == 0:
+            x = layout.reorthonormalise(x[None])[0]
+        records.append(r)
+        n_used += 1
+        n_corners += r.dof // 2
+        n_gated += r.n_gated // 2
+        sig = np.sqrt(np.maximum(np.diag(P), 0.0))
+        hist_t.append(t_ref)
+        for n in cal_names:
+            hist_v[n].append(_history_value(layout, x, n))
+            hist_s[n].append(sig[layout.tangent_slice(n)])
+        if progress is not None:
+            progress(k, n_frames)
+    if n_used < 10:
+        raise InsufficientDataError(camera, f"only {n_used} frames with the target could be used")
+    cal = calibration_from_state(layout, x, P, initial, gravity_m_s2, camera)
+    history = FilterHistory(np.array(hist_t), {n: np.array(a) for n, a in hist_v.items()}, {n: np.array(a) for n, a in hist_s.items()})
+    res = FilterResult(layout, x, P, cal, tuple(records), tuple(imu_records), history, n_used, n_corners, n_gated, 0.0)
+    diagnostics = {
+        "stage": "filter",
+        "frames_used": n_used,
+        "corners_used": n_corners,
+        "corners_gated": n_gated,
+        "imu_samples_used": len(imu_records),
+        "reprojection_rms_px": res.reprojection_rms_px(),
+        "nis_mean": res.nis_mean_per_dof,
+        "imu_nis_mean": res.imu_nis_mean_per_dof,
+        "neg_log_likelihood": res.neg_log_likelihood(),
+        "converged": True,
+        "fixed": list(options.fixed),
+        "motion_prior": {"jerk_density": options.motion.jerk_density, "angular_jerk_density": options.motion.angular_jerk_density},
+    }
+    runtime = time.perf_counter() - t_start
+    diagnostics["filter_runtime_s"] = runtime
+    result_cal = Calibration(cal.cameras, cal.imu, noise, cal.camera_std, cal.imu_std, {}, diagnostics)
+    return FilterResult(layout, x, P, result_cal, tuple(records), tuple(imu_records), history, n_used, n_corners, n_gated, runtime)

@@ -1,0 +1,206 @@
+"""The calibration filter's state: which blocks, their values from/to a :class:`Calibration`,
+and the prior 1-sigma of a starting guess.
+
+Blocks (tangent sizes): motion ``p_W_I, v_W_I, a_W_I, j_W_I`` 3 each (the IMU origin's
+position and its first three derivatives in W), ``R_W_I`` 3, ``omega_I, alpha_I, zeta_I`` 3
+each (body rate and its first two derivatives); calibration ``R_C_I`` 3,
+``t_C_I`` 3, ``timeshift_cam_imu_s`` 1, ``focal`` 1 or 2, ``principal_point`` 2,
+``distortion`` D, ``line_delay_s`` 1, ``gyro_scale`` / ``gyro_misalignment`` / ``gyro_bias``
+3 each, the same for ``accel_``, and ``gravity_dir`` 2 (gravity is ``|g| R_g e_z``). Any
+calibration block can be held fixed by name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from graycal.errors import InputError
+from graycal.estimate.state import Block, StateLayout, dir_from_vector
+from graycal.models.camera import camera_model_class
+from graycal.models.imu import TriadIntrinsics
+from graycal.models.params import Calibration, CameraCalibration, CameraStd, ImuCalibration, ImuStd, TriadStd
+
+MOTION_BLOCKS = ("p_W_I", "v_W_I", "a_W_I", "j_W_I", "R_W_I", "omega_I", "alpha_I", "zeta_I")
+TRIAD_PARTS = ("scale", "misalignment", "bias")
+CALIBRATION_BLOCKS = (
+    "R_C_I",
+    "t_C_I",
+    "timeshift_cam_imu_s",
+    "focal",
+    "principal_point",
+    "distortion",
+    "line_delay_s",
+    *(f"gyro_{p}" for p in TRIAD_PARTS),
+    *(f"accel_{p}" for p in TRIAD_PARTS),
+    "gravity_dir",
+)
+DEG = np.pi / 180.0
+
+
+@dataclass(frozen=True)
+class PriorSigmas:
+    """1-sigma of a starting guess (``--initial``): wide enough for datasheet or CAD values."""
+
+    rotation_rad: float = 5.0 * DEG
+    translation_m: float = 0.04
+    timeshift_s: float = 0.02
+    focal_rel: float = 0.05
+    principal_point_px: float = 10.0
+    distortion: float = 0.05
+    line_delay_s: float = 40e-6
+    gyro_scale: float = 0.1
+    gyro_misalignment: float = 0.05
+    gyro_bias_rad_s: float = 0.15
+    accel_scale: float = 0.1
+    accel_misalignment: float = 0.05
+    accel_bias_m_s2: float = 0.3
+    gravity_rad: float = 5.0 * DEG
+    # motion at the first frame, beyond what the extrinsic and time-delay errors explain
+    position_m: float = 0.01
+    velocity_m_s: float = 0.1
+    acceleration_m_s2: float = 2.0
+    attitude_rad: float = 1.0 * DEG
+    jerk_m_s3: float = 10.0
+    rate_rad_s: float = 0.3
+    angular_accel_rad_s2: float = 3.0
+    angular_jerk_rad_s3: float = 10.0
+
+
+def build_layout(camera_model: str, values: dict, fixed: tuple[str, ...] = ()) -> StateLayout:
+    """Layout of the calibration filter for ``camera_model``; ``fixed`` names held blocks."""
+    cls = camera_model_class(camera_model)
+    unknown = sorted(set(fixed) - set(CALIBRATION_BLOCKS))
+    if unknown:
+        raise InputError("--fix", f"unknown parameter block(s) {', '.join(unknown)}; known: {', '.join(CALIBRATION_BLOCKS)}")
+    n_focal = len(cls.intrinsic_names) - 2
+    sizes = {
+        "p_W_I": ("vec", 3),
+        "v_W_I": ("vec", 3),
+        "a_W_I": ("vec", 3),
+        "j_W_I": ("vec", 3),
+        "R_W_I": ("rot", 3),
+        "omega_I": ("vec", 3),
+        "alpha_I": ("vec", 3),
+        "zeta_I": ("vec", 3),
+        "R_C_I": ("rot", 3),
+        "t_C_I": ("vec", 3),
+        "timeshift_cam_imu_s": ("vec", 1),
+        "focal": ("vec", n_focal),
+        "principal_point": ("vec", 2),
+        "distortion": ("vec", len(cls.distortion_names)),
+        "line_delay_s": ("vec", 1),
+        "gravity_dir": ("dir", 2),
+    }
+    for sensor in ("gyro", "accel"):
+        for p in TRIAD_PARTS:
+            sizes[f"{sensor}_{p}"] = ("vec", 3)
+    blocks = tuple(Block(n, *sizes[n]) for n in MOTION_BLOCKS + CALIBRATION_BLOCKS if n not in fixed)
+    return StateLayout(blocks, {n: np.asarray(values[n], dtype=float) for n in fixed})
+
+
+def values_from_calibration(cam: CameraCalibration, imu: ImuCalibration) -> dict:
+    """Calibration block values (no motion) from records."""
+    k = len(cam.intrinsics) - 2
+    v = {
+        "R_C_I": cam.R_C_I,
+        "t_C_I": cam.t_C_I,
+        "timeshift_cam_imu_s": np.array([cam.timeshift_cam_imu_s]),
+        "focal": cam.intrinsics[:k],
+        "principal_point": cam.intrinsics[k:],
+        "distortion": cam.distortion,
+        "line_delay_s": np.array([cam.line_delay_s]),
+        "gravity_dir": dir_from_vector(imu.gravity_in_target),
+    }
+    for sensor, t in (("gyro", imu.gyroscope), ("accel", imu.accelerometer)):
+        for p in TRIAD_PARTS:
+            v[f"{sensor}_{p}"] = getattr(t, p)
+    return v
+
+
+def prior_sigma_vector(layout: StateLayout, values: dict, s: PriorSigmas) -> np.ndarray:
+    """Tangent-space 1-sigma of the starting guess (motion entries: PnP noise only)."""
+    per = {
+        "p_W_I": s.position_m,
+        "v_W_I": s.velocity_m_s,
+        "a_W_I": s.acceleration_m_s2,
+        "j_W_I": s.jerk_m_s3,
+        "R_W_I": s.attitude_rad,
+        "omega_I": s.rate_rad_s,
+        "alpha_I": s.angular_accel_rad_s2,
+        "zeta_I": s.angular_jerk_rad_s3,
+        "R_C_I": s.rotation_rad,
+        "t_C_I": s.translation_m,
+        "timeshift_cam_imu_s": s.timeshift_s,
+        "focal": s.focal_rel * np.abs(values["focal"]),
+        "principal_point": s.principal_point_px,
+        "distortion": s.distortion,
+        "line_delay_s": s.line_delay_s,
+        "gyro_scale": s.gyro_scale,
+        "gyro_misalignment": s.gyro_misalignment,
+        "gyro_bias": s.gyro_bias_rad_s,
+        "accel_scale": s.accel_scale,
+        "accel_misalignment": s.accel_misalignment,
+        "accel_bias": s.accel_bias_m_s2,
+        "gravity_dir": s.gravity_rad,
+    }
+    out = np.zeros(layout.tangent_size)
+    for b in layout.blocks:
+        out[layout.tangent_slice(b.name)] = per[b.name]
+    return out
+
+
+def _std(layout: StateLayout, sigma: np.ndarray, name: str, size: int) -> np.ndarray:
+    if name in layout:
+        return sigma[layout.tangent_slice(name)]
+    return np.full(size, np.nan)
+
+
+def calibration_from_state(
+    layout: StateLayout,
+    x: np.ndarray,
+    P: np.ndarray,
+    template: CameraCalibration,
+    gravity_m_s2: float,
+    cam_name: str = "cam0",
+) -> Calibration:
+    """Records (with 1-sigma; NaN, written as null, for fixed entries) from a filter state."""
+    v = layout.unpack(x)
+    sigma = np.sqrt(np.maximum(np.diag(P), 0.0))
+    T = np.eye(4)
+    T[:3, :3] = v["R_C_I"]
+    T[:3, 3] = v["t_C_I"]
+    cam = CameraCalibration(
+        camera_model=template.camera_model,
+        resolution=template.resolution,
+        intrinsics=np.concatenate([v["focal"], v["principal_point"]]),
+        distortion=v["distortion"],
+        T_C_I=T,
+        timeshift_cam_imu_s=float(v["timeshift_cam_imu_s"][0]),
+        line_delay_s=float(v["line_delay_s"][0]),
+    )
+    nf = v["focal"].size
+    scalar = lambda name: float(_std(layout, sigma, name, 1)[0])  # noqa: E731
+    cam_std = CameraStd(
+        intrinsics=np.concatenate([_std(layout, sigma, "focal", nf), _std(layout, sigma, "principal_point", 2)]),
+        distortion=_std(layout, sigma, "distortion", v["distortion"].size),
+        line_delay_s=scalar("line_delay_s"),
+        rotation_rad=_std(layout, sigma, "R_C_I", 3),
+        translation_m=_std(layout, sigma, "t_C_I", 3),
+        timeshift_cam_imu_s=scalar("timeshift_cam_imu_s"),
+    )
+    R_g = v["gravity_dir"]
+    g = gravity_m_s2 * R_g[:, 2]
+    g_std = np.full(3, np.nan)
+    if "gravity_dir" in layout:
+        J = gravity_m_s2 * np.column_stack([-R_g[:, 1], R_g[:, 0]])
+        s = layout.tangent_slice("gravity_dir")
+        g_std = np.sqrt(np.maximum(np.diag(J @ P[s, s] @ J.T), 0.0))
+    triads, triad_stds = {}, {}
+    for sensor in ("gyro", "accel"):
+        triads[sensor] = TriadIntrinsics(*(v[f"{sensor}_{p}"] for p in TRIAD_PARTS))
+        triad_stds[sensor] = TriadStd(*(_std(layout, sigma, f"{sensor}_{p}", 3) for p in TRIAD_PARTS))
+    imu = ImuCalibration(triads["accel"], triads["gyro"], g)
+    imu_std = ImuStd(triad_stds["accel"], triad_stds["gyro"], g_std)
+    return Calibration(cameras={cam_name: cam}, imu=imu, camera_std={cam_name: cam_std}, imu_std=imu_std)

@@ -1,0 +1,108 @@
+"""The calibration pipeline: from a recording and a starting guess to a :class:`Calibration`.
+
+Stages (each optional where the issue tracker says so): calibration filter (UKF) with the given
+noise -> [noise identification] -> [batch refinement]. Pure: reads nothing, writes nothing;
+the CLI does I/O and reporting around it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from graycal.data.recording import Recording
+from graycal.errors import InputError
+from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
+from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas
+from graycal.models.params import Calibration, CameraCalibration, NoiseParams
+
+# Blocks a camera model holds fixed unless the user says otherwise (--fix replaces these).
+DEFAULT_FIXED = {"pinhole-radial": ("principal_point",)}
+
+
+@dataclass(frozen=True)
+class CalibrateOptions:
+    camera: str = "cam0"
+    fixed: tuple[str, ...] | None = None  # None: the camera model's default
+    noise: NoiseParams = field(default_factory=NoiseParams)
+    identify_noise: bool = False
+    refine: bool = False
+    motion: MotionPrior = field(default_factory=MotionPrior)
+    priors: PriorSigmas = field(default_factory=PriorSigmas)
+
+
+def select_initial_camera(initial: Calibration, camera: str, source: str = "--initial") -> CameraCalibration:
+    """The starting guess for ``camera``: its own entry, or the only one there is."""
+    if camera in initial.cameras:
+        return initial.cameras[camera]
+    if len(initial.cameras) == 1:
+        return next(iter(initial.cameras.values()))
+    raise InputError(source, f"has no entry for camera {camera!r} (has {', '.join(initial.cameras)})")
+
+
+def fixed_blocks(camera_model: str, fixed: tuple[str, ...] | None) -> tuple[str, ...]:
+    if fixed is None:
+        return DEFAULT_FIXED.get(camera_model, ())
+    unknown = sorted(set(fixed) - set(CALIBRATION_BLOCKS))
+    if unknown:
+        raise InputError("--fix", f"unknown parameter(s) {', '.join(unknown)}; known: {', '.join(CALIBRATION_BLOCKS)}")
+    return tuple(fixed)
+
+
+def calibrate_from_initial(
+    rec: Recording,
+    initial: Calibration,
+    options: CalibrateOptions = CalibrateOptions(),
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[Calibration, FilterResult]:
+    """Run the pipeline on one camera-IMU pair from a starting guess."""
+    if options.identify_noise:
+        raise InputError("--noise", "noise identification is not available in this version; use --noise fixed with --accel-noise-density and --gyro-noise-density")
+    if options.refine:
+        raise InputError("--refine", "batch refinement is not available in this version; pass --no-refine")
+    cam0 = select_initial_camera(initial, options.camera)
+    stream = rec.cameras.get(options.camera)
+    if stream is None:
+        raise InputError("--camera", f"no camera {options.camera!r} in {rec.source} (has {', '.join(rec.cameras)})")
+    if stream.resolution is not None and tuple(stream.resolution) != tuple(cam0.resolution):
+        raise InputError("--initial", f"resolution {list(cam0.resolution)} differs from the recording's {list(stream.resolution)}")
+    fixed = fixed_blocks(cam0.camera_model, options.fixed)
+    fopts = FilterOptions(fixed=fixed, motion=options.motion, priors=options.priors, keep_S=False)
+    result = run_calibration_filter(rec, options.camera, cam0, initial.imu, options.noise, fopts, progress)
+    cal = result.calibration
+    diag = dict(cal.diagnostics)
+    diag.update(stages=["filter"], noise_mode="fixed", camera=options.camera, source=rec.source)
+    cal = Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std, cal.imu_std, {}, diag)
+    return cal, result
+
+
+def parameter_table(cal: Calibration, truth: Calibration | None = None, camera: str = "cam0") -> list[tuple[str, np.ndarray, np.ndarray | None, np.ndarray | None]]:
+    """Rows ``(name, estimate, 1-sigma, truth)`` in display units (deg, mm, ms, us, px)."""
+    from graycal.geometry import matrix_to_euler_xyz_deg
+
+    c = cal.cameras[camera]
+    s = cal.camera_std.get(camera)
+    t = truth.cameras[camera] if truth is not None and camera in truth.cameras else None
+    deg = 180.0 / np.pi
+    rows = [
+        ("R_C_I euler xyz [deg]", matrix_to_euler_xyz_deg(c.R_C_I), None if s is None else s.rotation_rad * deg,
+         None if t is None else matrix_to_euler_xyz_deg(t.R_C_I)),
+        ("t_C_I [mm]", c.t_C_I * 1e3, None if s is None else s.translation_m * 1e3, None if t is None else t.t_C_I * 1e3),
+        ("timeshift [ms]", np.array([c.timeshift_cam_imu_s * 1e3]), None if s is None else np.array([s.timeshift_cam_imu_s]) * 1e3,
+         None if t is None else np.array([t.timeshift_cam_imu_s * 1e3])),
+        ("intrinsics [px]", c.intrinsics, None if s is None else s.intrinsics, None if t is None else t.intrinsics),
+        ("distortion", c.distortion, None if s is None else s.distortion, None if t is None else t.distortion),
+        ("line delay [us]", np.array([c.line_delay_s * 1e6]), None if s is None else np.array([s.line_delay_s]) * 1e6,
+         None if t is None else np.array([t.line_delay_s * 1e6])),
+    ]
+    for sensor, label in (("gyroscope", "gyro"), ("accelerometer", "accel")):
+        for part in ("scale", "misalignment", "bias"):
+            est = getattr(getattr(cal.imu, sensor), part)
+            sd = None if cal.imu_std is None else getattr(getattr(cal.imu_std, sensor), part)
+            tr = None if truth is None else getattr(getattr(truth.imu, sensor), part)
+            rows.append((f"{label} {part}", est, sd, tr))
+    gs = None if cal.imu_std is None else cal.imu_std.gravity_in_target
+    rows.append(("gravity in target [m/s^2]", cal.imu.gravity_in_target, gs, None if truth is None else truth.imu.gravity_in_target))
+    return rows

@@ -1,0 +1,196 @@
+"""A generic unscented Kalman filter on a manifold state (see ``state.StateLayout``).
+
+Sigma points (n = tangent size, c = n + λ, λ = α²(n + κ) - n):
+
+    X_0 = x,   X_i = x ⊞ ( sqrt(c) L)_i,   X_{n+i} = x ⊞ (-sqrt(c) L)_i,   P = L Lᵀ
+
+with weights ``wm_0 = λ/c``, ``wc_0 = λ/c + 1 - α² + β``, ``wm_i = wc_i = 1/(2c)``. Means of
+propagated points are taken with ⊟/⊞ (iterated for rotation blocks), covariances from the
+deviations ``X_i ⊟ x̄``. The default α = 1, β = 0, κ = 0 gives λ = 0: the centre has weight 0
+and every other point 1/(2n), all weights positive, so covariances stay positive definite.
+
+Measurement update with predicted measurements ``Z_i = h(X_i)``:
+
+    ẑ = Σ wm_i Z_i,   S = Σ wc_i (Z_i - ẑ)(Z_i - ẑ)ᵀ + R,   C = Σ wc_i (X_i ⊟ x)(Z_i - ẑ)ᵀ
+    ν = z - ẑ,        K = C S⁻¹  (Cholesky solves, no explicit inverse)
+    x⁺ = x ⊞ K ν,     P⁺ = P - K S Kᵀ = P - K Cᵀ
+
+and the record keeps ν, S, NIS = νᵀ S⁻¹ ν and the Gaussian log-likelihood term
+``-½ (νᵀ S⁻¹ ν + log det S + m log 2π)``.
+
+**Measurements that read few blocks.** When h depends only on the tangent coordinates ``r``
+(e.g. the IMU model reads no lens parameters), the sigma points are drawn in that subspace
+alone, ``X_i = x ⊞ (±sqrt(c) chol(P_rr))_i``, and the cross-covariance with the whole state is
+
+    C = P_{:,r} P_rr⁻¹ C_r,      C_r = Σ wc_i (X_i ⊟ x)_r (Z_i - ẑ)ᵀ
+
+This is the full UKF with the square root of P taken in an order that puts ``r`` first (the
+other columns of that factor leave h unchanged), so it is exact, with 2|r|+1 points instead of
+2n+1.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cho_solve, cholesky, solve_triangular
+
+from graycal.errors import EstimationError
+from graycal.estimate.state import SigmaPoints, StateLayout
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+@dataclass(frozen=True)
+class UkfWeights:
+    wm: np.ndarray
+    wc: np.ndarray
+    c: float  # n + λ
+
+    @classmethod
+    def make(cls, n: int, alpha: float = 1.0, beta: float = 0.0, kappa: float = 0.0) -> UkfWeights:
+        lam = alpha * alpha * (n + kappa) - n
+        c = n + lam
+        if c <= 0:
+            raise ValueError(f"UKF scaling gives n + λ = {c} <= 0")
+        wm = np.full(2 * n + 1, 0.5 / c)
+        wc = wm.copy()
+        wm[0] = lam / c
+        wc[0] = lam / c + 1.0 - alpha * alpha + beta
+        return cls(wm, wc, c)
+
+
+@dataclass(frozen=True, eq=False)
+class StepRecord:
+    """One measurement update: what noise identification, reports and tests read."""
+
+    t_s: float
+    prior: np.ndarray  # storage vector before the update
+    innovation: np.ndarray  # ν (m,)
+    S: np.ndarray | None  # innovation covariance (m, m), None if not kept
+    nis: float
+    log_det_S: float
+    dof: int
+    n_gated: int = 0
+
+    @property
+    def loglik(self) -> float:
+        return -0.5 * (self.nis + self.log_det_S + self.dof * LOG_2PI)
+
+
+def robust_cholesky(P: np.ndarray, what: str = "covariance") -> np.ndarray:
+    """Lower Cholesky factor of the symmetrised P, with growing jitter if round-off broke it."""
+    P = 0.5 * (P + P.T)
+    try:
+        return cholesky(P, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        pass
+    scale = float(np.mean(np.abs(np.diag(P)))) or 1.0
+    for k in range(-12, -3):
+        try:
+            return cholesky(P + np.eye(P.shape[0]) * scale * 10.0**k, lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            continue
+    raise EstimationError(f"{what} is not positive definite (filter diverged)")
+
+
+def sigma_deviations(P: np.ndarray, w: UkfWeights) -> np.ndarray:
+    """Tangent deviations ``(2n+1, n)``: 0 and ``±sqrt(c)`` times the columns of chol(P)."""
+    L = robust_cholesky(P)
+    n = P.shape[0]
+    D = np.zeros((2 * n + 1, n))
+    s = np.sqrt(w.c)
+    D[1 : n + 1] = s * L.T
+    D[n + 1 :] = -s * L.T
+    return D
+
+
+def sigma_points(layout: StateLayout, x: np.ndarray, P: np.ndarray, w: UkfWeights) -> tuple[np.ndarray, np.ndarray]:
+    """Sigma points ``(2n+1, storage)`` and their tangent deviations ``(2n+1, n)`` from x."""
+    D = sigma_deviations(P, w)
+    return layout.boxplus(x[None, :], D), D
+
+
+def unscented_state(layout: StateLayout, X: np.ndarray, w: UkfWeights) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (from the centre point, iterated on the manifold) and covariance of sigma points."""
+    mean = layout.weighted_mean(X, w.wm, X[0])
+    D = layout.boxminus(X, mean[None, :])
+    return mean, (D.T * w.wc) @ D
+
+
+def predict(
+    layout: StateLayout,
+    x: np.ndarray,
+    P: np.ndarray,
+    f: Callable[[np.ndarray], np.ndarray],
+    Q: np.ndarray,
+    w: UkfWeights,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Propagate (x, P) through ``f`` (sigma points in, sigma points out) and add Q."""
+    X, _ = sigma_points(layout, x, P, w)
+    mean, Pp = unscented_state(layout, f(X), w)
+    return mean, Pp + Q
+
+
+def update(
+    layout: StateLayout,
+    x: np.ndarray,
+    P: np.ndarray,
+    z: np.ndarray,
+    h: Callable[[SigmaPoints], np.ndarray],
+    R: np.ndarray,
+    w: UkfWeights,
+    t_s: float = float("nan"),
+    gate: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    keep_S: bool = True,
+    reads: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, StepRecord]:
+    """Measurement update. ``h`` maps :class:`SigmaPoints` (blocks formed on demand; use
+    ``.storage()`` for full rows) to predicted measurements ``(2n+1, m)``. ``gate(ν, S) ->
+    keep (m,)`` may drop outlying measurement rows before the gain is formed (their count goes
+    into the record). ``reads`` (tangent indices, sorted) restricts the sigma points to the
+    coordinates h depends on (see the module docstring); ``w`` must then be made for their
+    count."""
+    if reads is None:
+        D = sigma_deviations(P, w)
+        Dr = D
+    else:
+        Prr = P[np.ix_(reads, reads)]
+        Dr = sigma_deviations(Prr, w)
+        D = np.zeros((Dr.shape[0], P.shape[0]))
+        D[:, reads] = Dr
+    Z = h(SigmaPoints(layout, x, D))
+    zhat = w.wm @ Z
+    dZ = Z - zhat
+    nu = z - zhat
+    S = (dZ.T * w.wc) @ dZ + R
+    n_gated = 0
+    if gate is not None:
+        keep = gate(nu, S)
+        n_gated = int(np.count_nonzero(~keep))
+        if n_gated:
+            if not keep.any():
+                return x, P, StepRecord(t_s, x, nu[:0], None, 0.0, 0.0, 0, n_gated)
+            dZ, nu, S = dZ[:, keep], nu[keep], S[np.ix_(keep, keep)]
+    C = (Dr.T * w.wc) @ dZ
+    if reads is not None:
+        C = P[:, reads] @ cho_solve((robust_cholesky(Prr), True), C, check_finite=False)
+    L = robust_cholesky(S, "innovation covariance")
+    K = cho_solve((L, True), C.T, check_finite=False).T
+    x_new = layout.boxplus(x, K @ nu)
+    P_new = P - K @ C.T
+    P_new = 0.5 * (P_new + P_new.T)
+    white = solve_triangular(L, nu, lower=True, check_finite=False)
+    rec = StepRecord(
+        t_s=t_s,
+        prior=x,
+        innovation=nu,
+        S=S if keep_S else None,
+        nis=float(white @ white),
+        log_det_S=float(2.0 * np.sum(np.log(np.diag(L)))),
+        dof=int(nu.size),
+        n_gated=n_gated,
+    )
+    return x_new, P_new, rec

@@ -1,0 +1,50 @@
+"""Terminal summary: a table of estimate / 1-sigma (/ truth / error) per parameter."""
+
+from __future__ import annotations
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from graycal.estimate.pipeline import parameter_table
+from graycal.models.params import Calibration
+
+
+def _fmt(a, digits: int = 5) -> str:
+    if a is None:
+        return ""
+    a = np.atleast_1d(np.asarray(a, dtype=float))
+    return " ".join("fixed" if not np.isfinite(v) else f"{v:.{digits}g}" for v in a)
+
+
+def print_summary(console: Console, cal: Calibration, truth: Calibration | None = None, camera: str = "cam0") -> None:
+    table = Table(title=f"calibration of {camera} and the IMU", show_lines=False)
+    table.add_column("parameter")
+    table.add_column("estimate", justify="right")
+    table.add_column("1-sigma", justify="right")
+    if truth is not None:
+        table.add_column("truth", justify="right")
+        table.add_column("error / sigma", justify="right")
+    for name, est, sd, tr in parameter_table(cal, truth, camera):
+        row = [name, _fmt(est), _fmt(sd, 2)]
+        if truth is not None:
+            ratio = None
+            if tr is not None and sd is not None:
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    ratio = np.abs(np.asarray(est) - np.asarray(tr)) / np.asarray(sd, dtype=float)
+            row += [_fmt(tr), _fmt(ratio, 2)]
+        table.add_row(*row)
+    console.print(table)
+    if cal.noise is not None:
+        n = cal.noise
+        console.print(
+            f"noise: accel {n.accel_noise_density:.4g} m/s^2/sqrt(Hz), gyro {n.gyro_noise_density:.4g} rad/s/sqrt(Hz), "
+            f"pixel {n.pixel_noise_std_px:.3g} px"
+        )
+    d = cal.diagnostics
+    if d:
+        console.print(
+            f"frames {d.get('frames_used')}, corners {d.get('corners_used')} ({d.get('corners_gated')} gated), "
+            f"reprojection rms {d.get('reprojection_rms_px', float('nan')):.3f} px, camera NIS/dof {d.get('nis_mean', float('nan')):.3f}, "
+            f"IMU NIS/dof {d.get('imu_nis_mean', float('nan')):.3f}, filter {d.get('filter_runtime_s', float('nan')):.1f} s"
+        )

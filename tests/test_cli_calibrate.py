@@ -1,0 +1,60 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from graycal.data.asl_folder import write_asl_folder
+from graycal.data.calibration_json import read_calibration, write_calibration
+from graycal.models.params import Calibration, ImuCalibration
+from graycal.sim.scenario import REFERENCE
+from graycal.sim.simulate import simulate
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "graycal.cli", *map(str, args)], capture_output=True, text=True)
+
+
+def test_calibrate_from_an_initial_guess_writes_calibration_json(tmp_path):
+    rec, truth = simulate(REFERENCE.replace(duration_s=12.0), seed=4)
+    ds = write_asl_folder(rec, tmp_path / "ds", truth)
+    c = truth.cameras["cam0"]
+    guess = Calibration({"cam0": c.replace(intrinsics=c.intrinsics * [1.03, 1, 1], timeshift_cam_imu_s=0.11, line_delay_s=0.0)}, ImuCalibration())
+    write_calibration(tmp_path / "init.json", guess)
+    before = (tmp_path / "init.json").read_text()
+    out = tmp_path / "out"
+    r = _run("calibrate", ds, "--initial", tmp_path / "init.json", "--noise", "fixed", "--accel-noise-density", 0.1,
+             "--gyro-noise-density", 1.745e-3, "--no-refine", "--out", out)
+    assert r.returncode == 0, r.stderr
+    d = json.loads((out / "calibration.json").read_text())
+    assert d["format"] == "graycal.calibration/1"
+    cam = d["cameras"]["cam0"]
+    assert cam["std"]["intrinsics"][1] is None  # principal point held fixed -> null
+    assert len(cam["std"]["rotation_rad"]) == 3 and cam["std"]["timeshift_cam_imu_s"] > 0
+    cal = read_calibration(out / "calibration.json")
+    assert abs(cal.cameras["cam0"].timeshift_cam_imu_s - 0.1) < 3e-3
+    assert abs(cal.cameras["cam0"].intrinsics[0] - 700) < 5
+    assert np.all(np.abs(cal.imu.gyroscope.scale - 1.1) < 0.02)
+    assert d["imu"]["noise"]["accelerometer_noise_density"] == 0.1
+    assert (tmp_path / "init.json").read_text() == before  # the user's file is untouched
+
+
+def test_calibrate_bad_input_is_one_line_and_exit_2(tmp_path):
+    rec, truth = simulate(REFERENCE.replace(duration_s=3.0), seed=0)
+    ds = write_asl_folder(rec, tmp_path / "ds", truth)
+    (tmp_path / "bad.json").write_text("{not json")
+    cases = [
+        (["calibrate", tmp_path / "nope", "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine"], "dataset folder not found"),
+        (["calibrate", ds, "--initial", tmp_path / "bad.json", "--noise", "fixed", "--no-refine"], "not valid JSON"),
+        (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine", "--camera", "cam3"], "no camera 'cam3'"),
+        (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine", "--fix", "focus"], "unknown parameter"),
+        (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--gyro-noise-density", "-1", "--no-refine"], "must be positive"),
+        (["calibrate", ds, "--noise", "fixed", "--no-refine"], "--initial"),
+    ]
+    for args, message in cases:
+        out = tmp_path / "out"
+        r = _run(*args, "--out", out)
+        assert r.returncode == 2, (args, r.stderr)
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and message in lines[0], (args, r.stderr)
+        assert not (out / "calibration.json").exists()

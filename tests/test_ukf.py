@@ -1,0 +1,103 @@
+"""The generic manifold UKF: exact on linear-Gaussian models, stable on rotations."""
+
+import numpy as np
+import pytest
+
+from graycal.estimate import ukf
+from graycal.estimate.state import Block, StateLayout
+from graycal.geometry import so3
+
+
+def _kalman(x, P, F, Q, H, R, z):
+    x = F @ x
+    P = F @ P @ F.T + Q
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    nu = z - H @ x
+    return x + K @ nu, P - K @ S @ K.T, nu, S
+
+
+@pytest.mark.parametrize("alpha, beta", [(1.0, 0.0), (0.5, 2.0), (1e-2, 2.0)])
+def test_equals_the_kalman_filter_on_a_linear_gaussian_model(alpha, beta):
+    rng = np.random.default_rng(0)
+    n, m = 5, 3
+    layout = StateLayout((Block("a", "vec", 2), Block("b", "vec", 3)))
+    F = np.eye(n) + 0.1 * rng.normal(size=(n, n))
+    H = rng.normal(size=(m, n))
+    A = rng.normal(size=(n, n))
+    Q = 0.01 * A @ A.T + 1e-3 * np.eye(n)
+    R = np.diag([0.5, 0.2, 0.1])
+    w = ukf.UkfWeights.make(n, alpha, beta)
+    x_kf = x_u = rng.normal(size=n)
+    P_kf = P_u = np.eye(n)
+    for _ in range(50):
+        z = rng.normal(size=m)
+        x_kf, P_kf, nu_kf, S_kf = _kalman(x_kf, P_kf, F, Q, H, R, z)
+        x_u, P_u = ukf.predict(layout, x_u, P_u, lambda X: X @ F.T, Q, w)
+        x_u, P_u, rec = ukf.update(layout, x_u, P_u, z, lambda sp: sp.storage() @ H.T, R, w)
+        np.testing.assert_allclose(rec.innovation, nu_kf, atol=1e-10)
+        np.testing.assert_allclose(rec.S, S_kf, atol=1e-10)
+    np.testing.assert_allclose(x_u, x_kf, atol=1e-10)
+    np.testing.assert_allclose(P_u, P_kf, atol=1e-10)
+    assert rec.nis == pytest.approx(float(nu_kf @ np.linalg.solve(S_kf, nu_kf)), rel=1e-9)
+    sign, logdet = np.linalg.slogdet(S_kf)
+    assert rec.log_det_S == pytest.approx(logdet, rel=1e-9)
+
+
+def test_restricted_sigma_points_give_the_same_update_for_a_measurement_of_few_blocks():
+    rng = np.random.default_rng(1)
+    layout = StateLayout((Block("a", "vec", 3), Block("R", "rot"), Block("c", "vec", 4)))
+    x = layout.pack({"a": rng.normal(size=3), "R": so3.exp(rng.normal(size=3)), "c": rng.normal(size=4)})
+    A = rng.normal(size=(10, 10))
+    P = 0.01 * A @ A.T + 1e-3 * np.eye(10)
+    H = rng.normal(size=(2, 3))
+
+    def h(sp):  # reads block "a" only (linear), so both updates are exact and must agree
+        return sp.get("a") @ H.T
+
+    z = rng.normal(size=2)
+    R = 0.1 * np.eye(2)
+    full = ukf.update(layout, x, P, z, h, R, ukf.UkfWeights.make(10))
+    reads = layout.tangent_indices(["a"])
+    part = ukf.update(layout, x, P, z, h, R, ukf.UkfWeights.make(reads.size), reads=reads)
+    np.testing.assert_allclose(part[0], full[0], atol=1e-12)
+    np.testing.assert_allclose(part[1], full[1], atol=1e-12)
+
+
+def test_rotation_state_stays_on_the_manifold_over_a_long_run():
+    """Attitude tracking from noisy rate (process) and noisy direction measurements."""
+    rng = np.random.default_rng(2)
+    layout = StateLayout((Block("R", "rot"),))
+    w = ukf.UkfWeights.make(3)
+    R_true = np.eye(3)
+    x = layout.pack({"R": np.eye(3)})
+    P = np.eye(3) * 0.1
+    Q = np.eye(3) * 1e-4
+    Rm = np.eye(6) * 1e-3
+    refs = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    for k in range(5000):
+        omega = np.array([0.3, -0.2, 0.5]) * np.sin(0.01 * k)
+        R_true = R_true @ so3.exp(omega * 0.01)
+        x, P = ukf.predict(layout, x, P, lambda X: layout.boxplus(X, np.broadcast_to(omega * 0.01, (X.shape[0], 3))), Q, w)
+        z = (refs @ R_true).reshape(-1) + rng.normal(0, 0.03, 6)  # R^T r in the body frame
+        x, P, _ = ukf.update(layout, x, P, z, lambda sp: np.einsum("kj,nji->nki", refs, sp.get("R")).reshape(-1, 6), Rm, w)
+    R_est = layout.get(x, "R")
+    assert np.abs(R_est.T @ R_est - np.eye(3)).max() < 1e-10
+    assert abs(np.linalg.det(R_est) - 1.0) < 1e-10
+    err = so3.boxminus(R_true, R_est)
+    assert np.linalg.norm(err) < 5 * np.sqrt(np.trace(P))
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+
+
+def test_step_record_loglik_is_the_gaussian_density():
+    rec = ukf.StepRecord(0.0, np.zeros(1), np.array([1.0, -2.0]), np.diag([2.0, 3.0]), 0.5 + 4.0 / 3.0, np.log(6.0), 2)
+    from scipy.stats import multivariate_normal
+
+    assert rec.loglik == pytest.approx(multivariate_normal(np.zeros(2), np.diag([2.0, 3.0])).logpdf([1.0, -2.0]))
+
+
+def test_a_broken_covariance_is_reported_not_silently_used():
+    from graycal.errors import EstimationError
+
+    with pytest.raises(EstimationError, match="not positive definite"):
+        ukf.robust_cholesky(-np.eye(3))
