@@ -10,20 +10,23 @@ settings whose estimates are biased (measured on the reference scenario: acceler
 +2..4 %, lever arm along the optical axis +40..150 mm, 3-10 sigma; smoothing the gyro alone
 cut the lever-arm bias 4x). With the motion as state, the sensor noise stays measurement noise.
 
-**State**: ``p_W_I, v_W_I, a_W_I`` (IMU origin in W), ``R_W_I, omega_I, alpha_I`` (attitude,
-body rate, body angular acceleration) and the calibration blocks.
+**State**: ``p_W_I, v_W_I, a_W_I, j_W_I`` (IMU origin and its derivatives in W),
+``R_W_I, omega_I, alpha_I, zeta_I`` (attitude, body rate and its two derivatives) and the
+calibration blocks.
 
-**Motion model**: white jerk (density ``q_j`` [m/s³/√Hz]) on the translation and white
-angular jerk (``q_w`` [rad/s³/√Hz]) on the rotation; calibration constant, biases optionally
-random walks. Over a step Δ, with ``φ = ω Δ + ½ α Δ²``:
+**Motion model**: two integrator chains of order n = 4 (``ORDER``) driven by white noise on
+their last derivative: snap on the translation (density ``q_s`` [m/s⁴/√Hz]) and the angular
+jerk's rate on the rotation (``q_r`` [rad/s⁴/√Hz]); calibration constant, biases optionally
+random walks. Over a step Δ, with ``φ = ω Δ + α Δ²/2 + ζ Δ³/6``:
 
-    p⁺ = p + v Δ + ½ a Δ²,  v⁺ = v + a Δ,  a⁺ = a,   R⁺ = R Exp(φ),  ω⁺ = ω + α Δ,  α⁺ = α
+    p⁺ = p + v Δ + a Δ²/2 + j Δ³/6,  v⁺ = v + a Δ + j Δ²/2,  a⁺ = a + j Δ,  j⁺ = j
+    R⁺ = R Exp(φ),                    ω⁺ = ω + α Δ + ζ Δ²/2,  α⁺ = α + ζ Δ,  ζ⁺ = ζ
 
 Linear except for the attitude; the unscented transform of a linear map is that map, so the
 prediction applies ``P⁺ = F P Fᵀ + Q`` directly, with ``δR⁺ = Exp(-φ) δR + J_r(φ) (Δ δω +
-½ Δ² δα)`` (first order in the 10-ms step) and the exact discretisation of a white third
-derivative, per axis ``q² [[Δ⁵/20, Δ⁴/8, Δ³/6], [Δ⁴/8, Δ³/3, Δ²/2], [Δ³/6, Δ²/2, Δ]]`` on
-(p, v, a) and on (R, ω, α).
+Δ²/2 δα + Δ³/6 δζ)`` (first order in the 10-ms step) and the exact discretisation of a white
+n-th derivative (``chain_q``). A third-order chain lags a smooth motion far less than a
+second-order one, which matters: a lag looks like a time delay (-1..-2 ms with order 3).
 
 **IMU measurement** at each sample (UKF update, 6-D, ``σ = density * sqrt(rate)`` per axis):
 
@@ -33,13 +36,12 @@ derivative, per axis ``q² [[Δ⁵/20, Δ⁴/8, Δ³/6], [Δ⁴/8, Δ³/3, Δ²/
 exposed at ``t_j = t_cam + dt + v_j ℓ`` (IMU clock; dt and ℓ from the sigma point, so the
 frame's reference time depends on the state). The state sits at the frame's reference time
 ``t_r`` (middle row under the current estimates); each sigma point moves its pose by
-``δ_j = t_j - t_r`` with its own (bias-free) rate, angular acceleration, velocity and
-acceleration:
+``δ_j = t_j - t_r`` with its own (bias-free) rate and derivatives:
 
-    R(t_j) = R Exp(ω δ_j + ½ α δ_j²),      p(t_j) = p + v δ_j + ½ a δ_j²
+    R(t_j) = R Exp(ω δ + α δ²/2 + ζ δ³/6),      p(t_j) = p + v δ + a δ²/2 + j δ³/6
 
-Second order is enough: the dropped terms ``|ω̈| δ³/6`` and ``|ȧ| δ³/6`` are below 2e-5 rad
-and 0.1 mm for |δ| <= 40 ms (angular jerk 2 rad/s³, jerk 10 m/s³), far below a pixel.
+Third order, the chains' own: the dropped fourth-order terms are below 1e-6 rad and 1 um for
+|δ| <= 40 ms on the reference motion, far below a pixel.
 Then ``p_C = R_C_I R(t_j)ᵀ (p_W - p(t_j)) + t_C_I`` and ``uv = π(p_C)`` with the sigma point's
 intrinsics. Corners whose 2-D innovation fails a chi-square gate on their 2x2 block of S are
 dropped and counted.
@@ -77,10 +79,11 @@ from graycal.models.params import Calibration, CameraCalibration, ImuCalibration
 
 @dataclass(frozen=True)
 class MotionPrior:
-    """How smooth the rig's motion is: densities of its (white) jerk and angular jerk."""
+    """How smooth the rig's motion is: densities of the white noise that drives the last
+    derivative of each motion chain (snap of the position, rate of the angular jerk)."""
 
-    jerk_density: float = 10.0  # m/s^3/sqrt(Hz)
-    angular_jerk_density: float = 10.0  # rad/s^3/sqrt(Hz)
+    snap_density: float = 10.0  # m/s^4/sqrt(Hz)
+    angular_snap_density: float = 10.0  # rad/s^4/sqrt(Hz)
 
 
 @dataclass(frozen=True)
@@ -216,8 +219,8 @@ class CalibrationModel:
         P = P.copy()
         P[:m, :] = F @ P[:m, :]
         P[:, :m] = P[:, :m] @ F.T
-        P[: 3 * n, : 3 * n] += np.kron(chain_q(dt, self.motion.jerk_density**2), I3)
-        P[3 * n : m, 3 * n : m] += np.kron(chain_q(dt, self.motion.angular_jerk_density**2), I3)
+        P[: 3 * n, : 3 * n] += np.kron(chain_q(dt, self.motion.snap_density**2), I3)
+        P[3 * n : m, 3 * n : m] += np.kron(chain_q(dt, self.motion.angular_snap_density**2), I3)
         for sl, q in self.bias_rw:
             P[sl, sl] += I3 * (q * dt)
         return x, P
@@ -422,7 +425,7 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
         "neg_log_likelihood": res.neg_log_likelihood(),
         "converged": True,
         "fixed": list(options.fixed),
-        "motion_prior": {"jerk_density": options.motion.jerk_density, "angular_jerk_density": options.motion.angular_jerk_density},
+        "motion_prior": {"snap_density": options.motion.snap_density, "angular_snap_density": options.motion.angular_snap_density},
     }
     runtime = time.perf_counter() - t_start
     diagnostics["filter_runtime_s"] = runtime
