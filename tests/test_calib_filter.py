@@ -112,3 +112,21 @@ def test_no_target_in_view_is_reported():
     blind = Recording(rec.t0_ns, rec.imu, {"cam0": CameraStream("cam0", cam.t_s, None, empty, cam.resolution)}, rec.target)
     with pytest.raises(InsufficientDataError, match="target visible"):
         run_calibration_filter(blind, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(fixed=("principal_point",)))
+
+
+def test_compiled_kernels_match_the_plain_numpy_twin():
+    from graycal.estimate import kernels
+
+    if not kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed: only the numpy path exists")
+    rec, truth = simulate(REFERENCE.replace(duration_s=4.0), seed=2)
+    start = perturbed_start(truth, np.random.default_rng(1))
+    runs = [
+        run_calibration_filter(rec, "cam0", start.cameras["cam0"], start.imu, truth.noise, FilterOptions(fixed=("principal_point",), use_kernels=k))
+        for k in (True, False)
+    ]
+    a, b = runs
+    np.testing.assert_allclose(a.x, b.x, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(a.P, b.P, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose([r.nis for r in a.imu_records], [r.nis for r in b.imu_records], rtol=1e-6, atol=1e-9)
+    assert a.neg_log_likelihood() == pytest.approx(b.neg_log_likelihood(), rel=1e-9)

@@ -58,3 +58,12 @@ def test_calibrate_bad_input_is_one_line_and_exit_2(tmp_path):
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and message in lines[0], (args, r.stderr)
         assert not (out / "calibration.json").exists()
+
+
+def test_demo_runs_end_to_end(tmp_path):
+    r = _run("demo", "--out", tmp_path / "demo", "--seed", "3")
+    assert r.returncode == 0, r.stderr
+    cal = read_calibration(tmp_path / "demo" / "calibration.json")
+    truth = read_calibration(tmp_path / "demo" / "dataset" / "truth.json")
+    assert abs(cal.cameras["cam0"].timeshift_cam_imu_s - truth.cameras["cam0"].timeshift_cam_imu_s) < 1e-3
+    assert "error / sigma" in r.stderr + r.stdout

@@ -58,7 +58,7 @@ from threadpoolctl import threadpool_limits
 
 from graycal.data.recording import CameraStream, Recording
 from graycal.errors import EstimationError, InputError, InsufficientDataError
-from graycal.estimate import ukf
+from graycal.estimate import kernels, ukf
 from graycal.estimate.calib_state import (
     CALIBRATION_BLOCKS,
     MOTION_BLOCKS,
@@ -94,6 +94,7 @@ class FilterOptions:
     beta: float = 0.0
     kappa: float = 0.0
     keep_S: bool = True  # keep each frame's innovation covariance in its record
+    use_kernels: bool = True  # compiled IMU-rate kernels when numba is there (same results)
     priors: PriorSigmas = field(default_factory=PriorSigmas)
     motion: MotionPrior = field(default_factory=MotionPrior)
 
@@ -255,8 +256,99 @@ class CalibrationModel:
         p_I = np.einsum("nmji,nmj->nmi", R_rows, p_W[None] - p)
         p_C = np.einsum("nij,nmj->nmi", sp.get("R_C_I"), p_I) + sp.get("t_C_I")[:, None, :]
         params = np.concatenate([sp.get("focal"), sp.get("principal_point"), sp.get("distortion")], axis=-1)
-        uv, _ = self.cam_cls.project_params(params, p_C)
+        uv, _ = self.cam_cls.project_params(params, p_C, validity=False)
         return uv.reshape(sp.n, -1)
+
+
+class _ImuKernel:
+    """Arguments of ``kernels.imu_step`` for one layout, and the per-step constants by Δ."""
+
+    def __init__(self, layout: StateLayout, model: "CalibrationModel", w: ukf.UkfWeights, reads: np.ndarray):
+        L = layout
+        assert ORDER == 4 and L.storage_slice("zeta_I").stop == 30, "kernels assume order-4 chains first"
+        fixed = [(n, np.asarray(v, dtype=float).reshape(-1)) for n, v in L.fixed.items()]
+        self.S = L.storage_size
+        self.xa = np.zeros(self.S + sum(v.size for _, v in fixed))
+        off = {}
+        o = self.S
+        for n, v in fixed:
+            self.xa[o : o + v.size] = v
+            off[n] = o
+            o += v.size
+        self._fixed_off = off
+        pos_of = {int(t): i for i, t in enumerate(reads)}
+        q_s, q_pos = [], []
+        for n in CalibrationModel.IMU_READS:
+            if n in L:
+                q_s.append(L.storage_slice(n).start)
+                q_pos.append(pos_of[L.tangent_slice(n).start])
+            else:
+                q_s.append(off[n])
+                q_pos.append(-1)
+        self.q_s, self.q_pos = np.array(q_s, dtype=np.int64), np.array(q_pos, dtype=np.int64)
+        kinds = {"vec": 0, "rot": 1, "dir": 2}
+        self.blk = (
+            np.array([kinds[b.kind] for b in L.blocks], dtype=np.int64),
+            np.array([L.storage_slice(b.name).start for b in L.blocks], dtype=np.int64),
+            np.array([L.tangent_slice(b.name).start for b in L.blocks], dtype=np.int64),
+            np.array([b.tangent for b in L.blocks], dtype=np.int64),
+        )
+        self.rw_t = np.array([sl.start for sl, _ in model.bias_rw], dtype=np.int64)
+        self.rw_q = np.array([q for _, q in model.bias_rw], dtype=float)
+        self.model, self.w, self.reads = model, w, reads
+        self._cache: dict = {}
+
+    def constants(self, dt: float):
+        key = round(dt * 1e12)
+        if key not in self._cache:
+            n = ORDER
+            T = np.eye(n)
+            for i in range(n):
+                T[i, i + 1 :] = chain_taylor(dt, n - i)
+            m = self.model.motion
+            self._cache[key] = (chain_q(dt, m.snap_density**2), chain_q(dt, m.angular_snap_density**2), T, chain_taylor(dt, n))
+        return self._cache[key]
+
+    def predict(self, P: np.ndarray, dt: float) -> None:
+        """Motion step of ``xa`` and ``P`` in place."""
+        if dt > 0.0:
+            Q_tr, Q_rot, T, wts = self.constants(dt)
+            kernels.predict(self.xa, P, dt, Q_tr, Q_rot, T, wts, self.rw_t, self.rw_q)
+
+    def camera_h(self, model_name: str, layout: StateLayout):
+        """A measurement function for ``ukf.update`` that projects with the compiled kernel
+        (radial/radtan family), or None for models the kernel does not cover."""
+        cls = self.model.cam_cls
+        if cls.name not in ("pinhole-radial", "pinhole-radtan"):
+            return None
+        L = layout
+        off = self._fixed_off
+        q_s, q_pos = [], []
+        for n in CalibrationModel.CAMERA_READS:
+            if n in L:
+                q_s.append(L.storage_slice(n).start)
+                q_pos.append(L.tangent_slice(n).start)  # full-tangent position (D is full width)
+            else:
+                q_s.append(off[n])
+                q_pos.append(-1)
+        q_s, q_pos = np.array(q_s, dtype=np.int64), np.array(q_pos, dtype=np.int64)
+        n_focal, n_dist = len(cls.intrinsic_names) - 2, len(cls.distortion_names)
+
+        def make(t_ref, t_cam, uv, p_W):
+            def h(sp):
+                return kernels.camera_predict(self.xa, sp.D, q_s, q_pos, n_focal, n_dist, t_ref, t_cam, uv, p_W)
+
+            return h
+
+        return make
+
+    def step(self, P: np.ndarray, dt: float, z: np.ndarray) -> tuple[float, float]:
+        Q_tr, Q_rot, T, wts = self.constants(max(dt, 0.0))
+        w = self.w
+        return kernels.imu_step(
+            self.xa, P, dt, Q_tr, Q_rot, T, wts, self.rw_t, self.rw_q, z, self.model.R_imu, w.wm, w.wc, w.c,
+            self.reads, self.q_s, self.q_pos, self.model.g, *self.blk,
+        )
 
 
 def _initial_covariance(layout: StateLayout, sig: np.ndarray, motion) -> np.ndarray:
@@ -280,6 +372,9 @@ def _initial_covariance(layout: StateLayout, sig: np.ndarray, motion) -> np.ndar
         J[ip, j] = -motion.v_W_I[:, None]
     M = np.eye(n) + J
     return M @ C @ M.T
+
+
+_NO_INNOVATION = np.zeros(0)
 
 
 def _gate(probability: float | None):
@@ -366,14 +461,24 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
         ld = x[i_ld][0] if i_ld is not None else float(layout.fixed["line_delay_s"][0])
         return float(stream.t_s[k] + dt + row_mid * ld)
 
+    kern = _ImuKernel(layout, model, w_imu, imu_reads) if (options.use_kernels and kernels.HAVE_NUMBA) else None
+    if kern is not None:
+        kern.xa[: kern.S] = x
+        x = kern.xa[: kern.S]  # a view: the kernel updates it in place
+    camera_h = kern.camera_h(initial.camera_model, layout) if kern is not None else None
     k = motion.frame
     n_frames = stream.n_frames
     while k < n_frames:
         t_frame = frame_ref_time(k)
         if j < imu.t_s.size and imu.t_s[j] <= t_frame:
-            x, P = model.predict(x, P, imu.t_s[j] - t_state)
+            dt_step = float(imu.t_s[j]) - t_state
             t_state = max(t_state, float(imu.t_s[j]))
-            x, P, r = ukf.update(layout, x, P, imu_z[j], model.imu, model.R_imu, w_imu, t_s=t_state, keep_S=False, reads=imu_reads)
+            if kern is not None:
+                nis, logdet = kern.step(P, dt_step, imu_z[j])
+                r = ukf.StepRecord(t_state, None, _NO_INNOVATION, None, float(nis), float(logdet), 6)
+            else:
+                x, P = model.predict(x, P, dt_step)
+                x, P, r = ukf.update(layout, x, P, imu_z[j], model.imu, model.R_imu, w_imu, t_s=t_state, keep_S=False, reads=imu_reads)
             imu_records.append(r)
             j += 1
             continue
@@ -384,19 +489,25 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
         k += 1
         if uv.shape[0] < MIN_CORNERS // 2:
             continue
-        x, P = model.predict(x, P, t_frame - t_state)
+        if kern is not None:
+            kern.predict(P, t_frame - t_state)
+        else:
+            x, P = model.predict(x, P, t_frame - t_state)
         t_state = max(t_state, t_frame)
         t_ref = t_state
         z = uv.reshape(-1)
+        h = camera_h(t_ref, t_cam, uv, p_W) if camera_h is not None else (lambda sp: model.project(sp, t_ref, t_cam, uv, p_W))
         x, P, r = ukf.update(
-            layout, x, P, z,
-            lambda sp: model.project(sp, t_ref, t_cam, uv, p_W),
+            layout, x, P, z, h,
             np.eye(z.size) * R_px, w_cam, t_s=t_ref, gate=gate, keep_S=options.keep_S, reads=cam_reads,
         )
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
             raise EstimationError(f"calibration filter diverged at frame {k - 1} (t = {t_cam:.2f} s)")
         if len(records) % 50 == 0:
             x = layout.reorthonormalise(x[None])[0]
+        if kern is not None:
+            kern.xa[: kern.S] = x
+            x = kern.xa[: kern.S]
         records.append(r)
         n_used += 1
         n_corners += r.dof // 2
@@ -410,6 +521,7 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
             progress(k, n_frames)
     if n_used < 10:
         raise InsufficientDataError(camera, f"only {n_used} frames with the target could be used")
+    x = np.array(x)
     cal = calibration_from_state(layout, x, P, initial, gravity_m_s2, camera)
     history = FilterHistory(np.array(hist_t), {n: np.array(a) for n, a in hist_v.items()}, {n: np.array(a) for n, a in hist_s.items()})
     res = FilterResult(layout, x, P, cal, tuple(records), tuple(imu_records), history, n_used, n_corners, n_gated, 0.0)

@@ -25,15 +25,27 @@ def print_summary(console: Console, cal: Calibration, truth: Calibration | None 
     if truth is not None:
         table.add_column("truth", justify="right")
         table.add_column("error / sigma", justify="right")
+    model = cal.cameras[camera].camera()
     for name, est, sd, tr in parameter_table(cal, truth, camera):
-        row = [name, _fmt(est), _fmt(sd, 2)]
-        if truth is not None:
-            ratio = None
-            if tr is not None and sd is not None:
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    ratio = np.abs(np.asarray(est) - np.asarray(tr)) / np.asarray(sd, dtype=float)
-            row += [_fmt(tr), _fmt(ratio, 2)]
-        table.add_row(*row)
+        est = np.atleast_1d(est)
+        if name.startswith("intrinsics"):
+            labels = list(model.intrinsic_names)
+        elif name.startswith("distortion"):
+            labels = list(model.distortion_names)
+        elif "misalignment" in name:
+            labels = ["m1", "m2", "m3"]
+        else:
+            labels = [""] if est.size == 1 else ["x", "y", "z"]
+        for i, lab in enumerate(labels):
+            pick = (lambda a: None if a is None else np.atleast_1d(a)[i])  # noqa: E731
+            row = [f"{name} {lab}".strip() if i == 0 or not lab else f"  {lab}", _fmt(pick(est), 6), _fmt(pick(sd), 2)]
+            if truth is not None:
+                ratio = None
+                if tr is not None and sd is not None:
+                    with np.errstate(invalid="ignore", divide="ignore"):
+                        ratio = abs(float(pick(est)) - float(pick(tr))) / float(pick(sd))
+                row += [_fmt(pick(tr), 6), _fmt(ratio, 2)]
+            table.add_row(*row)
     console.print(table)
     if cal.noise is not None:
         n = cal.noise

@@ -92,8 +92,9 @@ class CameraModel(ABC):
 
     @classmethod
     @abstractmethod
-    def _distort(cls, dist: np.ndarray, p_C: np.ndarray, jacobians: bool):
-        """``m, valid[, J_m_p (..., 2, 3), J_m_dist (..., 2, D)]`` for points ``p_C``."""
+    def _distort(cls, dist: np.ndarray, p_C: np.ndarray, jacobians: bool, validity: bool = True):
+        """``m, valid[, J_m_p (..., 2, 3), J_m_dist (..., 2, D)]`` for points ``p_C``
+        (``valid`` is None when ``validity`` is False)."""
 
     @classmethod
     @abstractmethod
@@ -102,13 +103,14 @@ class CameraModel(ABC):
 
     # ------------------------------------------------------------------------ public API
     @classmethod
-    def project_params(cls, params: np.ndarray, p_C: np.ndarray, jacobians: bool = False):
+    def project_params(cls, params: np.ndarray, p_C: np.ndarray, jacobians: bool = False, validity: bool = True):
         """Project ``p_C (..., N, 3)`` with ``params (..., P)``.
 
         Returns ``uv (..., N, 2)`` and ``valid (..., N)``; with ``jacobians=True`` also
         ``J_point (..., N, 2, 3)`` and ``J_params (..., N, 2, P)``. Invalid points (behind the
         camera, or beyond the radius where the distortion stops being invertible) still get
-        finite numbers, flagged by ``valid``.
+        finite numbers, flagged by ``valid``; ``validity=False`` skips that check (``valid``
+        is then None) for callers that evaluate many parameter sets at known-good points.
         """
         params = np.asarray(params, dtype=float)
         p_C = np.asarray(p_C, dtype=float)
@@ -116,7 +118,7 @@ class CameraModel(ABC):
         fx, fy = cls._focal(params)
         cx, cy = _col(params, k - 2), _col(params, k - 1)
         dist = params[..., k:]
-        out = cls._distort(dist, p_C, jacobians)
+        out = cls._distort(dist, p_C, jacobians, validity)
         m, valid = out[0], out[1]
         uv = np.stack([fx * m[..., 0] + cx, fy * m[..., 1] + cy], axis=-1)
         if not jacobians:

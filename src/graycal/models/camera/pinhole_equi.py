@@ -49,7 +49,7 @@ class PinholeEqui(CameraModel):
         )
 
     @classmethod
-    def _distort(cls, dist, p_C, jacobians):
+    def _distort(cls, dist, p_C, jacobians, validity=True):
         """With ``s_ = θd / r``: ``m = s_ (X, Y)``, and for j in (X, Y, Z)
 
             dm/dp_j = s_ e_j[:2] + (X, Y) (θd' dθ/dp_j / r - θd dr/dp_j / r²),
@@ -67,7 +67,7 @@ class PinholeEqui(CameraModel):
         Zs = np.where(on_axis & (np.abs(Z) > 0), Z, 1.0)
         scale = np.where(on_axis, 1.0 / Zs, td / rs)
         m = np.stack([scale * X, scale * Y], axis=-1)
-        valid = (~on_axis | (Z > 0)) & (theta < np.pi) & monotone_up_to(theta_slope, dist, theta * theta)
+        valid = (~on_axis | (Z > 0)) & (theta < np.pi) & monotone_up_to(theta_slope, dist, theta * theta) if validity else None
         if not jacobians:
             return m, valid
         rho2 = r * r + Z * Z

@@ -93,10 +93,10 @@ class BrownDistortionModel(CameraModel):
     """Shared distortion stage of ``pinhole-radtan`` and ``pinhole-radial`` (not registered)."""
 
     @classmethod
-    def _distort(cls, dist, p_C, jacobians):
+    def _distort(cls, dist, p_C, jacobians, validity=True):
         x, y, front, J_xy_p = normalise(p_C)
         m, J_m_xy, J_m_d = radtan_distort(dist, x, y, jacobians)
-        valid = front & monotone_up_to(radial_slope, dist, x * x + y * y)
+        valid = front & monotone_up_to(radial_slope, dist, x * x + y * y) if validity else None
         if not jacobians:
             return m, valid
         return m, valid, J_m_xy @ J_xy_p, J_m_d

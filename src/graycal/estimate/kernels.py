@@ -1,0 +1,304 @@
+"""Hot kernels of the calibration filter, compiled with numba, with plain-numpy twins.
+
+The filter spends ~80 % of its time at the IMU rate: one motion prediction and one 6-D UKF
+update per sample. ``imu_step`` does both in one compiled call; the plain-numpy twin is the
+generic path (``CalibrationModel.predict`` + ``ukf.update`` with ``CalibrationModel.imu``),
+which the tests compare against. Set ``GRAYCAL_NO_NUMBA=1`` to force the twin (or when numba
+is missing). The math is the one of ``calib_filter`` (module docstring) and ``ukf``.
+
+Layout conventions fixed here (asserted by the caller): the motion blocks lead the state in
+``MOTION_BLOCKS`` order with order-4 chains (storage: p 0, v 3, a 6, j 9, R 12..20, ω 21,
+α 24, ζ 27; tangent: p 0, v 3, a 6, j 9, R 12, ω 15, α 18, ζ 21). Values are read from an
+augmented storage ``xa = [x | fixed blocks]`` so fixed and estimated blocks read alike.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+try:  # pragma: no cover - exercised when numba is installed
+    if os.environ.get("GRAYCAL_NO_NUMBA"):
+        raise ImportError
+    from numba import njit
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover
+    HAVE_NUMBA = False
+
+    def njit(*args, **kwargs):
+        def wrap(f):
+            return f
+
+        return wrap if not (args and callable(args[0])) else args[0]
+
+
+@njit(cache=True)
+def _hat(w):
+    K = np.zeros((3, 3))
+    K[0, 1] = -w[2]
+    K[0, 2] = w[1]
+    K[1, 0] = w[2]
+    K[1, 2] = -w[0]
+    K[2, 0] = -w[1]
+    K[2, 1] = w[0]
+    return K
+
+
+@njit(cache=True)
+def _exp(w):
+    t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    t = np.sqrt(t2)
+    if t < 1e-4:
+        a = 1.0 - t2 / 6.0
+        b = 0.5 - t2 / 24.0
+    else:
+        a = np.sin(t) / t
+        b = (1.0 - np.cos(t)) / t2
+    K = _hat(w)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+@njit(cache=True)
+def _right_jacobian(w):
+    t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    t = np.sqrt(t2)
+    if t < 1e-3:
+        b = 0.5 - t2 / 24.0
+        c = 1.0 / 6.0 - t2 / 120.0
+    else:
+        b = (1.0 - np.cos(t)) / t2
+        c = (t - np.sin(t)) / (t2 * t)
+    K = _hat(w)
+    return np.eye(3) - b * K + c * (K @ K)
+
+
+@njit(cache=True)
+def _distort(x, s, m, b):
+    y = np.empty(3)
+    y[0] = s[0] * (x[0] + m[0] * x[1] + m[1] * x[2]) + b[0]
+    y[1] = s[1] * (x[1] + m[2] * x[2]) + b[1]
+    y[2] = s[2] * x[2] + b[2]
+    return y
+
+
+@njit(cache=True)
+def _value3(xa, d, s_off, pos):
+    """A vector block of one sigma point: storage value plus its deviation (if estimated)."""
+    v = xa[s_off : s_off + 3].copy()
+    if pos >= 0:
+        v += d[pos : pos + 3]
+    return v
+
+
+@njit(cache=True)
+def _rot(xa, d, s_off, pos, ndim):
+    R = xa[s_off : s_off + 9].copy().reshape(3, 3)
+    if pos >= 0:
+        w = np.zeros(3)
+        w[:ndim] = d[pos : pos + ndim]
+        R = R @ _exp(w)
+    return R
+
+
+@njit(cache=True)
+def predict(xa, P, dt, Q_tr, Q_rot, T, wts, rw_t, rw_q):
+    """Motion-chain step in place (see calib_filter.CalibrationModel.predict)."""
+    tr = np.empty((4, 3))
+    for i in range(4):
+        tr[i] = xa[3 * i : 3 * i + 3]
+    tr = T @ tr
+    for i in range(4):
+        xa[3 * i : 3 * i + 3] = tr[i]
+    rot = np.empty((3, 3))
+    for i in range(3):
+        rot[i] = xa[21 + 3 * i : 24 + 3 * i]
+    phi = wts[0] * rot[0] + wts[1] * rot[1] + wts[2] * rot[2]
+    R = xa[12:21].copy().reshape(3, 3)
+    xa[12:21] = (R @ _exp(phi)).reshape(9)
+    rot = T[1:, 1:] @ rot
+    for i in range(3):
+        xa[21 + 3 * i : 24 + 3 * i] = rot[i]
+    F = np.eye(24)
+    for i in range(4):
+        for j in range(4):
+            if T[i, j] != 0.0 and i != j:
+                for a in range(3):
+                    F[3 * i + a, 3 * j + a] = T[i, j]
+                    F[12 + 3 * i + a, 12 + 3 * j + a] = T[i, j]
+    F[12:15, 12:15] = _exp(-phi)
+    Jr = _right_jacobian(phi)
+    for k in range(3):
+        F[12:15, 15 + 3 * k : 18 + 3 * k] = Jr * wts[k]
+    top = np.ascontiguousarray(P[:24, :])
+    P[:24, :] = F @ top
+    left = np.ascontiguousarray(P[:, :24])
+    P[:, :24] = left @ F.T.copy()
+    for i in range(4):
+        for j in range(4):
+            for a in range(3):
+                P[3 * i + a, 3 * j + a] += Q_tr[i, j]
+                P[12 + 3 * i + a, 12 + 3 * j + a] += Q_rot[i, j]
+    for k in range(rw_t.size):
+        for a in range(3):
+            P[rw_t[k] + a, rw_t[k] + a] += rw_q[k] * dt
+
+
+@njit(cache=True)
+def _boxplus_all(xa, dx, blk_kind, blk_s, blk_t, blk_n):
+    for b in range(blk_kind.size):
+        s, t, n = blk_s[b], blk_t[b], blk_n[b]
+        if blk_kind[b] == 0:
+            xa[s : s + n] += dx[t : t + n]
+        else:
+            w = np.zeros(3)
+            w[:n] = dx[t : t + n]
+            R = xa[s : s + 9].copy().reshape(3, 3) @ _exp(w)
+            xa[s : s + 9] = R.reshape(9)
+
+
+@njit(cache=True)
+def imu_step(xa, P, dt, Q_tr, Q_rot, T, wts, rw_t, rw_q, z, R_meas, wm, wc, c, reads, q_s, q_pos, g_mag, blk_kind, blk_s, blk_t, blk_n):
+    """Predict by ``dt`` then update with the IMU sample ``z = [y_g, y_a]``; returns
+    ``(nis, log det S)``. ``q_s``/``q_pos``: storage offset in ``xa`` and position within
+    ``reads`` (-1 if fixed) of R_W_I, omega_I, a_W_I, gravity_dir, gyro s/m/b, accel s/m/b."""
+    if dt > 0.0:
+        predict(xa, P, dt, Q_tr, Q_rot, T, wts, rw_t, rw_q)
+    k = reads.size
+    Prr = np.empty((k, k))
+    for i in range(k):
+        for j in range(k):
+            Prr[i, j] = P[reads[i], reads[j]]
+    Prr = 0.5 * (Prr + Prr.T)
+    L = np.linalg.cholesky(Prr)
+    ns = 2 * k + 1
+    D = np.zeros((ns, k))
+    sc = np.sqrt(c)
+    for i in range(k):
+        D[1 + i] = sc * L[:, i]
+        D[1 + k + i] = -sc * L[:, i]
+    Z = np.empty((ns, 6))
+    for i in range(ns):
+        d = D[i]
+        R = _rot(xa, d, q_s[0], q_pos[0], 3)
+        w = _value3(xa, d, q_s[1], q_pos[1])
+        a = _value3(xa, d, q_s[2], q_pos[2])
+        Rg = _rot(xa, d, q_s[3], q_pos[3], 2)
+        f = R.T @ (a - g_mag * Rg[:, 2])
+        yg = _distort(w, _value3(xa, d, q_s[4], q_pos[4]), _value3(xa, d, q_s[5], q_pos[5]), _value3(xa, d, q_s[6], q_pos[6]))
+        ya = _distort(f, _value3(xa, d, q_s[7], q_pos[7]), _value3(xa, d, q_s[8], q_pos[8]), _value3(xa, d, q_s[9], q_pos[9]))
+        Z[i, :3] = yg
+        Z[i, 3:] = ya
+    zhat = wm @ Z
+    dZ = Z - zhat
+    nu = z - zhat
+    S = (dZ.T * wc) @ dZ + R_meas
+    Cr = (D.T * wc) @ dZ
+    Pr = np.empty((P.shape[0], k))
+    for j in range(k):
+        Pr[:, j] = P[:, reads[j]]
+    C = Pr @ np.linalg.solve(Prr, Cr)
+    Ls = np.linalg.cholesky(0.5 * (S + S.T))
+    K = np.linalg.solve(S, C.T).T
+    dx = K @ nu
+    _boxplus_all(xa, dx, blk_kind, blk_s, blk_t, blk_n)
+    P -= K @ C.T
+    P[:, :] = 0.5 * (P + P.T)
+    wn = np.linalg.solve(Ls, nu)
+    logdet = 0.0
+    for i in range(6):
+        logdet += 2.0 * np.log(Ls[i, i])
+    return wn @ wn, logdet
+
+
+@njit(cache=True)
+def _value(xa, d, s_off, pos, n):
+    v = xa[s_off : s_off + n].copy()
+    if pos >= 0:
+        v += d[pos : pos + n]
+    return v
+
+
+@njit(cache=True)
+def camera_predict(xa, D, q_s, q_pos, n_focal, n_dist, t_ref, t_cam, uv, p_W):
+    """Predicted corners ``(n_sigma, 2N)`` for the pinhole radial / radtan family.
+
+    ``q_s``/``q_pos`` (see ``imu_step``) for: p, v, a, j, R_W_I, omega, alpha, zeta, R_C_I,
+    t_C_I, timeshift, line delay, focal, principal point, distortion. Same math as
+    ``CalibrationModel.project`` with ``pinhole-radial`` / ``pinhole-radtan``; the inner loop
+    is written in scalars (no allocation per corner).
+    """
+    ns = D.shape[0]
+    N = uv.shape[0]
+    Z = np.empty((ns, 2 * N))
+    for i in range(ns):
+        d = D[i]
+        p = _value(xa, d, q_s[0], q_pos[0], 3)
+        v = _value(xa, d, q_s[1], q_pos[1], 3)
+        a = _value(xa, d, q_s[2], q_pos[2], 3)
+        j = _value(xa, d, q_s[3], q_pos[3], 3)
+        R = _rot(xa, d, q_s[4], q_pos[4], 3)
+        w = _value(xa, d, q_s[5], q_pos[5], 3)
+        al = _value(xa, d, q_s[6], q_pos[6], 3)
+        ze = _value(xa, d, q_s[7], q_pos[7], 3)
+        Rci = _rot(xa, d, q_s[8], q_pos[8], 3)
+        tci = _value(xa, d, q_s[9], q_pos[9], 3)
+        dt = _value(xa, d, q_s[10], q_pos[10], 1)[0]
+        ld = _value(xa, d, q_s[11], q_pos[11], 1)[0]
+        f = _value(xa, d, q_s[12], q_pos[12], n_focal)
+        c = _value(xa, d, q_s[13], q_pos[13], 2)
+        k = _value(xa, d, q_s[14], q_pos[14], n_dist)
+        fx = f[0]
+        fy = f[n_focal - 1]
+        k1, k2 = k[0], k[1]
+        p1 = k[2] if n_dist == 4 else 0.0
+        p2 = k[3] if n_dist == 4 else 0.0
+        for m in range(N):
+            de = (t_cam - t_ref) + dt + uv[m, 1] * ld
+            d2 = de * de / 2.0
+            d3 = de * d2 / 3.0
+            # E = Exp(phi) by Rodrigues, in scalars
+            f0 = w[0] * de + al[0] * d2 + ze[0] * d3
+            f1 = w[1] * de + al[1] * d2 + ze[1] * d3
+            f2 = w[2] * de + al[2] * d2 + ze[2] * d3
+            t2 = f0 * f0 + f1 * f1 + f2 * f2
+            if t2 < 1e-8:
+                ca = 1.0 - t2 / 6.0
+                cb = 0.5 - t2 / 24.0
+            else:
+                th = np.sqrt(t2)
+                ca = np.sin(th) / th
+                cb = (1.0 - np.cos(th)) / t2
+            e00 = 1.0 - cb * (f1 * f1 + f2 * f2)
+            e11 = 1.0 - cb * (f0 * f0 + f2 * f2)
+            e22 = 1.0 - cb * (f0 * f0 + f1 * f1)
+            e01 = -ca * f2 + cb * f0 * f1
+            e10 = ca * f2 + cb * f0 * f1
+            e02 = ca * f1 + cb * f0 * f2
+            e20 = -ca * f1 + cb * f0 * f2
+            e12 = -ca * f0 + cb * f1 * f2
+            e21 = ca * f0 + cb * f1 * f2
+            # q = p_W - p(t), then p_I = Eᵀ Rᵀ q
+            q0 = p_W[m, 0] - (p[0] + v[0] * de + a[0] * d2 + j[0] * d3)
+            q1 = p_W[m, 1] - (p[1] + v[1] * de + a[1] * d2 + j[1] * d3)
+            q2 = p_W[m, 2] - (p[2] + v[2] * de + a[2] * d2 + j[2] * d3)
+            u0 = R[0, 0] * q0 + R[1, 0] * q1 + R[2, 0] * q2
+            u1 = R[0, 1] * q0 + R[1, 1] * q1 + R[2, 1] * q2
+            u2 = R[0, 2] * q0 + R[1, 2] * q1 + R[2, 2] * q2
+            i0 = e00 * u0 + e10 * u1 + e20 * u2
+            i1 = e01 * u0 + e11 * u1 + e21 * u2
+            i2 = e02 * u0 + e12 * u1 + e22 * u2
+            c0 = Rci[0, 0] * i0 + Rci[0, 1] * i1 + Rci[0, 2] * i2 + tci[0]
+            c1 = Rci[1, 0] * i0 + Rci[1, 1] * i1 + Rci[1, 2] * i2 + tci[1]
+            c2 = Rci[2, 0] * i0 + Rci[2, 1] * i1 + Rci[2, 2] * i2 + tci[2]
+            z = c2 if c2 > 1e-9 else 1e-9
+            x = c0 / z
+            y = c1 / z
+            r2 = x * x + y * y
+            rad = 1.0 + k1 * r2 + k2 * r2 * r2
+            mx = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            my = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            Z[i, 2 * m] = fx * mx + c[0]
+            Z[i, 2 * m + 1] = fy * my + c[1]
+    return Z
