@@ -296,18 +296,16 @@ class _ImuKernel:
         self.rw_t = np.array([sl.start for sl, _ in model.bias_rw], dtype=np.int64)
         self.rw_q = np.array([q for _, q in model.bias_rw], dtype=float)
         self.model, self.w, self.reads = model, w, reads
-        self._cache: dict = {}
 
     def constants(self, dt: float):
-        key = round(dt * 1e12)
-        if key not in self._cache:
-            n = ORDER
-            T = np.eye(n)
-            for i in range(n):
-                T[i, i + 1 :] = chain_taylor(dt, n - i)
-            m = self.model.motion
-            self._cache[key] = (chain_q(dt, m.snap_density**2), chain_q(dt, m.angular_snap_density**2), T, chain_taylor(dt, n))
-        return self._cache[key]
+        m = self.model.motion
+        return kernels.chain_constants(dt, m.snap_density**2, m.angular_snap_density**2)
+
+    def boxplus(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+        """``x ⊞ dx`` for the whole state (compiled; same as ``layout.boxplus``)."""
+        xa = np.concatenate([x, self.xa[self.S :]])
+        kernels.boxplus_all(xa, dx, *self.blk)
+        return xa[: self.S]
 
     def predict(self, P: np.ndarray, dt: float) -> None:
         """Motion step of ``xa`` and ``P`` in place."""
@@ -500,6 +498,7 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
         x, P, r = ukf.update(
             layout, x, P, z, h,
             np.eye(z.size) * R_px, w_cam, t_s=t_ref, gate=gate, keep_S=options.keep_S, reads=cam_reads,
+            boxplus=kern.boxplus if kern is not None else None,
         )
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
             raise EstimationError(f"calibration filter diverged at frame {k - 1} (t = {t_cam:.2f} s)")

@@ -103,6 +103,65 @@ def _rot(xa, d, s_off, pos, ndim):
 
 
 @njit(cache=True)
+def chain_constants(dt, qs2, qr2):
+    """Order-4 chain transition T, Taylor weights (dt, dt²/2, dt³/6) and the two Q blocks."""
+    n = 4
+    fact = np.array([1.0, 1.0, 2.0, 6.0])
+    T = np.eye(n)
+    for i in range(n):
+        for j in range(i + 1, n):
+            T[i, j] = dt ** (j - i) / fact[j - i]
+    wts = np.array([dt, dt * dt / 2.0, dt * dt * dt / 6.0])
+    Qs = np.empty((n, n))
+    Qr = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            e = 2 * n - 1 - i - j
+            v = dt**e / (fact[n - 1 - i] * fact[n - 1 - j] * e)
+            Qs[i, j] = qs2 * v
+            Qr[i, j] = qr2 * v
+    return Qs, Qr, T, wts
+
+
+@njit(cache=True)
+def _rodrigues_into(f0, f1, f2, E):
+    """E = Exp((f0, f1, f2)) without allocating."""
+    t2 = f0 * f0 + f1 * f1 + f2 * f2
+    if t2 < 1e-8:
+        ca = 1.0 - t2 / 6.0
+        cb = 0.5 - t2 / 24.0
+    else:
+        th = np.sqrt(t2)
+        ca = np.sin(th) / th
+        cb = (1.0 - np.cos(th)) / t2
+    E[0, 0] = 1.0 - cb * (f1 * f1 + f2 * f2)
+    E[1, 1] = 1.0 - cb * (f0 * f0 + f2 * f2)
+    E[2, 2] = 1.0 - cb * (f0 * f0 + f1 * f1)
+    E[0, 1] = -ca * f2 + cb * f0 * f1
+    E[1, 0] = ca * f2 + cb * f0 * f1
+    E[0, 2] = ca * f1 + cb * f0 * f2
+    E[2, 0] = -ca * f1 + cb * f0 * f2
+    E[1, 2] = -ca * f0 + cb * f1 * f2
+    E[2, 1] = ca * f0 + cb * f1 * f2
+
+
+@njit(cache=True)
+def _rot_into(xa, d, s_off, pos, ndim, E, out):
+    """out = stored rotation ⊞ deviation (3 or 2 tangent dims), without allocating."""
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = xa[s_off + 3 * r + c]
+    if pos < 0:
+        return
+    f2 = d[pos + 2] if ndim == 3 else 0.0
+    _rodrigues_into(d[pos], d[pos + 1], f2, E)
+    for r in range(3):
+        a0, a1, a2 = out[r, 0], out[r, 1], out[r, 2]
+        for c in range(3):
+            out[r, c] = a0 * E[0, c] + a1 * E[1, c] + a2 * E[2, c]
+
+
+@njit(cache=True)
 def predict(xa, P, dt, Q_tr, Q_rot, T, wts, rw_t, rw_q):
     """Motion-chain step in place (see calib_filter.CalibrationModel.predict)."""
     tr = np.empty((4, 3))
@@ -146,6 +205,12 @@ def predict(xa, P, dt, Q_tr, Q_rot, T, wts, rw_t, rw_q):
 
 
 @njit(cache=True)
+def boxplus_all(xa, dx, blk_kind, blk_s, blk_t, blk_n):
+    """``xa[:S] ⊞ dx`` in place over every estimated block (kinds 0 vec, 1 rot, 2 dir)."""
+    _boxplus_all(xa, dx, blk_kind, blk_s, blk_t, blk_n)
+
+
+@njit(cache=True)
 def _boxplus_all(xa, dx, blk_kind, blk_s, blk_t, blk_n):
     for b in range(blk_kind.size):
         s, t, n = blk_s[b], blk_t[b], blk_n[b]
@@ -179,17 +244,31 @@ def imu_step(xa, P, dt, Q_tr, Q_rot, T, wts, rw_t, rw_q, z, R_meas, wm, wc, c, r
         D[1 + i] = sc * L[:, i]
         D[1 + k + i] = -sc * L[:, i]
     Z = np.empty((ns, 6))
+    R = np.empty((3, 3))
+    Rg = np.empty((3, 3))
+    E = np.empty((3, 3))
+    vals = np.empty((8, 3))  # omega, a, gyro s m b, accel s m b
     for i in range(ns):
         d = D[i]
-        R = _rot(xa, d, q_s[0], q_pos[0], 3)
-        w = _value3(xa, d, q_s[1], q_pos[1])
-        a = _value3(xa, d, q_s[2], q_pos[2])
-        Rg = _rot(xa, d, q_s[3], q_pos[3], 2)
-        f = R.T @ (a - g_mag * Rg[:, 2])
-        yg = _distort(w, _value3(xa, d, q_s[4], q_pos[4]), _value3(xa, d, q_s[5], q_pos[5]), _value3(xa, d, q_s[6], q_pos[6]))
-        ya = _distort(f, _value3(xa, d, q_s[7], q_pos[7]), _value3(xa, d, q_s[8], q_pos[8]), _value3(xa, d, q_s[9], q_pos[9]))
-        Z[i, :3] = yg
-        Z[i, 3:] = ya
+        _rot_into(xa, d, q_s[0], q_pos[0], 3, E, R)
+        _rot_into(xa, d, q_s[3], q_pos[3], 2, E, Rg)
+        for n, qi in enumerate((1, 2, 4, 5, 6, 7, 8, 9)):
+            so, po = q_s[qi], q_pos[qi]
+            for a in range(3):
+                vals[n, a] = xa[so + a] + (d[po + a] if po >= 0 else 0.0)
+        g0 = vals[1, 0] - g_mag * Rg[0, 2]
+        g1 = vals[1, 1] - g_mag * Rg[1, 2]
+        g2 = vals[1, 2] - g_mag * Rg[2, 2]
+        f0 = R[0, 0] * g0 + R[1, 0] * g1 + R[2, 0] * g2
+        f1 = R[0, 1] * g0 + R[1, 1] * g1 + R[2, 1] * g2
+        f2 = R[0, 2] * g0 + R[1, 2] * g1 + R[2, 2] * g2
+        w0, w1, w2 = vals[0, 0], vals[0, 1], vals[0, 2]
+        Z[i, 0] = vals[2, 0] * (w0 + vals[3, 0] * w1 + vals[3, 1] * w2) + vals[4, 0]
+        Z[i, 1] = vals[2, 1] * (w1 + vals[3, 2] * w2) + vals[4, 1]
+        Z[i, 2] = vals[2, 2] * w2 + vals[4, 2]
+        Z[i, 3] = vals[5, 0] * (f0 + vals[6, 0] * f1 + vals[6, 1] * f2) + vals[7, 0]
+        Z[i, 4] = vals[5, 1] * (f1 + vals[6, 2] * f2) + vals[7, 1]
+        Z[i, 5] = vals[5, 2] * f2 + vals[7, 2]
     zhat = wm @ Z
     dZ = Z - zhat
     nu = z - zhat

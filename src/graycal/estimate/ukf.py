@@ -146,13 +146,15 @@ def update(
     gate: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     keep_S: bool = True,
     reads: np.ndarray | None = None,
+    boxplus: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, StepRecord]:
     """Measurement update. ``h`` maps :class:`SigmaPoints` (blocks formed on demand; use
     ``.storage()`` for full rows) to predicted measurements ``(2n+1, m)``. ``gate(ν, S) ->
     keep (m,)`` may drop outlying measurement rows before the gain is formed (their count goes
     into the record). ``reads`` (tangent indices, sorted) restricts the sigma points to the
     coordinates h depends on (see the module docstring); ``w`` must then be made for their
-    count."""
+    count. ``boxplus(x, δ)`` may replace ``layout.boxplus`` for the final step (a compiled
+    equivalent)."""
     if reads is None:
         D = sigma_deviations(P, w)
         Dr = D
@@ -179,7 +181,7 @@ def update(
         C = P[:, reads] @ cho_solve((robust_cholesky(Prr), True), C, check_finite=False)
     L = robust_cholesky(S, "innovation covariance")
     K = cho_solve((L, True), C.T, check_finite=False).T
-    x_new = layout.boxplus(x, K @ nu)
+    x_new = (boxplus or layout.boxplus)(x, K @ nu)
     P_new = P - K @ C.T
     P_new = 0.5 * (P_new + P_new.T)
     white = solve_triangular(L, nu, lower=True, check_finite=False)
