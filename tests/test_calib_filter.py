@@ -99,8 +99,6 @@ def test_bad_requests_are_input_errors():
         calibrate_from_initial(rec, truth, CalibrateOptions(camera="cam7"))
     with pytest.raises(InputError, match="unknown parameter"):
         calibrate_from_initial(rec, truth, CalibrateOptions(fixed=("focus",)))
-    with pytest.raises(InputError, match="noise identification is not available"):
-        calibrate_from_initial(rec, truth, CalibrateOptions(identify_noise=True))
 
 
 def test_no_target_in_view_is_reported():

@@ -63,9 +63,10 @@ def calibrate(
     camera: str = typer.Option("cam0", "--camera", help="Camera to calibrate against the IMU."),
     target: Optional[Path] = typer.Option(None, "--target", help="Kalibr target YAML (default: DATASET/target.yaml)."),
     fix: Optional[list[str]] = typer.Option(None, "--fix", help="Hold a parameter block fixed (repeatable; replaces the model's default, which for pinhole-radial is principal_point)."),
-    noise: str = typer.Option("identify", "--noise", help="'identify' the IMU noise densities, or use 'fixed' values."),
-    accel_noise_density: float = typer.Option(0.1, "--accel-noise-density", help="Accelerometer noise density [m/s^2/sqrt(Hz)] (with --noise fixed)."),
-    gyro_noise_density: float = typer.Option(1.745e-3, "--gyro-noise-density", help="Gyro noise density [rad/s/sqrt(Hz)] (with --noise fixed)."),
+    noise: str = typer.Option("identify", "--noise", help="'identify' the IMU noise densities from the recording (maximum likelihood), or use 'fixed' values."),
+    accel_noise_density: float = typer.Option(0.1, "--accel-noise-density", help="Accelerometer noise density [m/s^2/sqrt(Hz)]: the value with --noise fixed, the starting point with identify."),
+    gyro_noise_density: float = typer.Option(1.745e-3, "--gyro-noise-density", help="Gyro noise density [rad/s/sqrt(Hz)]: the value with --noise fixed, the starting point with identify."),
+    jobs: int = typer.Option(0, "--jobs", help="Processes for noise identification (0: all cores)."),
     pixel_noise: float = typer.Option(1.0, "--pixel-noise", help="Corner noise, 1-sigma per coordinate [px]."),
     refine: bool = typer.Option(True, "--refine/--no-refine", help="Batch refinement after the filter."),
     out: Path = typer.Option(Path("graycal-out"), "--out", help="Output folder for calibration.json."),
@@ -93,8 +94,12 @@ def calibrate(
         noise=NoiseParams(accel_noise_density, gyro_noise_density, pixel_noise_std_px=pixel_noise),
         identify_noise=noise == "identify",
         refine=refine,
+        jobs=jobs,
     )
-    cal, _ = _with_progress(lambda progress: calibrate_from_initial(rec, init, opts, progress), "filtering")
+    if jobs < 0:
+        raise InputError("--jobs", f"must be >= 0, got {jobs}")
+    label = "identifying noise" if opts.identify_noise else "filtering"
+    cal, _ = _with_progress(lambda progress: calibrate_from_initial(rec, init, opts, progress), label)
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / ".calibration.json.tmp"
     write_calibration(tmp, cal)

@@ -1,8 +1,8 @@
 """``graycal demo``: simulate the reference scenario and calibrate it, no input needed.
 
 The start is perturbed the way a datasheet / CAD guess would be (3 deg, 25 mm, 15 ms, 4 %
-focal, 0.03 distortion, no rolling shutter, neutral IMU intrinsics). Until noise
-identification lands, the filter runs with the true noise densities and says so.
+focal, 0.03 distortion, no rolling shutter, neutral IMU intrinsics), and the noise densities
+are identified starting from values 3x off the truth.
 """
 
 from __future__ import annotations
@@ -48,10 +48,14 @@ def run_demo(out: Path, seed: int, console: Console) -> None:
     guess = perturbed_guess(truth, seed)
     write_calibration(out / "initial.json", guess)
     console.print(f"simulated the reference scenario (60 s, seed {seed}) into {dataset} in {time.perf_counter() - t0:.1f} s")
-    console.print("calibrating from a perturbed start with the true noise densities (noise identification: not in this version)")
+    console.print("calibrating from a perturbed start; identifying the IMU noise densities from a start 3x off")
+    from dataclasses import replace
+
     from graycal.cli import _with_progress
 
-    cal, _ = _with_progress(lambda progress: calibrate_from_initial(rec, guess, CalibrateOptions(noise=truth.noise), progress), "filtering")
+    start = replace(truth.noise, accel_noise_density=truth.noise.accel_noise_density / 3, gyro_noise_density=truth.noise.gyro_noise_density * 3)
+    opts = CalibrateOptions(noise=start, identify_noise=True)
+    cal, _ = _with_progress(lambda progress: calibrate_from_initial(rec, guess, opts, progress), "identifying noise")
     write_calibration(out / "calibration.json", cal)
     print_summary(console, cal, truth)
     console.print(f"wrote {out / 'calibration.json'} (truth in {dataset / 'truth.json'}); total {time.perf_counter() - t0:.1f} s")

@@ -384,7 +384,8 @@ def _gate(probability: float | None):
         idx = np.arange(nu.size // 2) * 2
         a, b, d = S[idx, idx], S[idx, idx + 1], S[idx + 1, idx + 1]
         e0, e1 = nu[idx], nu[idx + 1]
-        d2 = (d * e0 * e0 - 2 * b * e0 * e1 + a * e1 * e1) / (a * d - b * b)
+        det = np.maximum(a * d - b * b, 1e-300)
+        d2 = (d * e0 * e0 - 2 * b * e0 * e1 + a * e1 * e1) / det
         return np.repeat(d2 <= threshold, 2)
 
     return gate
@@ -472,8 +473,12 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
             dt_step = float(imu.t_s[j]) - t_state
             t_state = max(t_state, float(imu.t_s[j]))
             if kern is not None:
-                nis, logdet = kern.step(P, dt_step, imu_z[j])
-                r = ukf.StepRecord(t_state, None, _NO_INNOVATION, None, float(nis), float(logdet), 6)
+                try:
+                    nis, logdet = kern.step(P, dt_step, imu_z[j])
+                    r = ukf.StepRecord(t_state, None, _NO_INNOVATION, None, float(nis), float(logdet), 6)
+                except np.linalg.LinAlgError:  # lost definiteness: redo the update the robust way
+                    xn, P, r = ukf.update(layout, np.array(x), P, imu_z[j], model.imu, model.R_imu, w_imu, t_s=t_state, keep_S=False, reads=imu_reads)
+                    kern.xa[: kern.S] = xn
             else:
                 x, P = model.predict(x, P, dt_step)
                 x, P, r = ukf.update(layout, x, P, imu_z[j], model.imu, model.R_imu, w_imu, t_s=t_state, keep_S=False, reads=imu_reads)

@@ -1,12 +1,13 @@
 """The calibration pipeline: from a recording and a starting guess to a :class:`Calibration`.
 
-Stages (each optional where the issue tracker says so): calibration filter (UKF) with the given
-noise -> [noise identification] -> [batch refinement]. Pure: reads nothing, writes nothing;
-the CLI does I/O and reporting around it.
+Stages: noise identification (each evaluation a whole filter run, in parallel) or fixed noise
+-> calibration filter (UKF) at that noise -> [batch refinement]. Pure: reads nothing, writes
+nothing; the CLI does I/O and reporting around it.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -16,6 +17,7 @@ from graycal.data.recording import Recording
 from graycal.errors import InputError
 from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas
+from graycal.estimate.noise_id import NoiseIdOptions, identify_noise
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
 
 # Blocks a camera model holds fixed unless the user says otherwise (--fix replaces these).
@@ -26,9 +28,10 @@ DEFAULT_FIXED = {"pinhole-radial": ("principal_point",)}
 class CalibrateOptions:
     camera: str = "cam0"
     fixed: tuple[str, ...] | None = None  # None: the camera model's default
-    noise: NoiseParams = field(default_factory=NoiseParams)
+    noise: NoiseParams = field(default_factory=NoiseParams)  # fixed values, or the start of identification
     identify_noise: bool = False
     refine: bool = False
+    jobs: int = 0  # processes for noise identification (0: all cores)
     motion: MotionPrior = field(default_factory=MotionPrior)
     priors: PriorSigmas = field(default_factory=PriorSigmas)
 
@@ -58,8 +61,6 @@ def calibrate_from_initial(
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[Calibration, FilterResult]:
     """Run the pipeline on one camera-IMU pair from a starting guess."""
-    if options.identify_noise:
-        raise InputError("--noise", "noise identification is not available in this version; use --noise fixed with --accel-noise-density and --gyro-noise-density")
     if options.refine:
         raise InputError("--refine", "batch refinement is not available in this version; pass --no-refine")
     cam0 = select_initial_camera(initial, options.camera)
@@ -70,11 +71,32 @@ def calibrate_from_initial(
         raise InputError("--initial", f"resolution {list(cam0.resolution)} differs from the recording's {list(stream.resolution)}")
     fixed = fixed_blocks(cam0.camera_model, options.fixed)
     fopts = FilterOptions(fixed=fixed, motion=options.motion, priors=options.priors, keep_S=False)
-    result = run_calibration_filter(rec, options.camera, cam0, initial.imu, options.noise, fopts, progress)
+    timings = {}
+    noise_std: dict = {}
+    extra: dict = {"noise_mode": "fixed"}
+    t0 = time.perf_counter()
+    if options.identify_noise:
+        nid = identify_noise(rec, options.camera, cam0, initial.imu, options.noise, fopts, NoiseIdOptions(jobs=options.jobs), progress)
+        result = nid.filter_result
+        noise_std = nid.std
+        timings["noise_identification_s"] = nid.runtime_s
+        extra = {
+            "noise_mode": "identified",
+            "noise_criterion": nid.criterion,
+            "noise_iterations": nid.iterations,
+            "noise_converged": nid.converged,
+            "noise_at_bound": list(nid.at_bound),
+            "noise_evaluations": [dict(theta, criterion=J) for theta, J in nid.evaluations],
+        }
+    else:
+        result = run_calibration_filter(rec, options.camera, cam0, initial.imu, options.noise, fopts, progress)
+    timings["filter_s"] = result.runtime_s
     cal = result.calibration
     diag = dict(cal.diagnostics)
-    diag.update(stages=["filter"], noise_mode="fixed", camera=options.camera, source=rec.source)
-    cal = Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std, cal.imu_std, {}, diag)
+    diag.update(extra)
+    diag.update(stages=["noise_identification", "filter"] if options.identify_noise else ["filter"], camera=options.camera,
+                source=rec.source, timings_s=timings, total_runtime_s=time.perf_counter() - t0)
+    cal = Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std, cal.imu_std, noise_std, diag)
     return cal, result
 
 

@@ -49,10 +49,16 @@ def print_summary(console: Console, cal: Calibration, truth: Calibration | None 
     console.print(table)
     if cal.noise is not None:
         n = cal.noise
-        console.print(
-            f"noise: accel {n.accel_noise_density:.4g} m/s^2/sqrt(Hz), gyro {n.gyro_noise_density:.4g} rad/s/sqrt(Hz), "
-            f"pixel {n.pixel_noise_std_px:.3g} px"
-        )
+        mode = cal.diagnostics.get("noise_mode", "fixed")
+        parts = []
+        for field, label, unit in (("accel_noise_density", "accel", "m/s^2/sqrt(Hz)"), ("gyro_noise_density", "gyro", "rad/s/sqrt(Hz)")):
+            text = f"{label} {getattr(n, field):.4g}"
+            if field in cal.noise_std:
+                text += f" +- {cal.noise_std[field]:.2g}"
+            if truth is not None and truth.noise is not None:
+                text += f" (truth {getattr(truth.noise, field):.4g})"
+            parts.append(text + f" {unit}")
+        console.print(f"noise ({mode}): " + ", ".join(parts) + f"; pixel {n.pixel_noise_std_px:.3g} px")
     d = cal.diagnostics
     if d:
         console.print(
