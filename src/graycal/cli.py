@@ -68,12 +68,14 @@ def calibrate(
     gyro_noise_density: float = typer.Option(1.745e-3, "--gyro-noise-density", help="Gyro noise density [rad/s/sqrt(Hz)]: the value with --noise fixed, the starting point with identify."),
     jobs: int = typer.Option(0, "--jobs", help="Processes for noise identification (0: all cores)."),
     pixel_noise: float = typer.Option(1.0, "--pixel-noise", help="Corner noise, 1-sigma per coordinate [px]."),
-    refine: bool = typer.Option(True, "--refine/--no-refine", help="Batch refinement after the filter."),
+    refine: bool = typer.Option(True, "--refine/--no-refine", help="Batch refinement (sparse least squares over the whole recording) after the filter."),
+    robust_loss: str = typer.Option("linear", "--robust-loss", help="Loss of the refinement: linear, huber, soft_l1 or cauchy (the robust ones down-weight outlier corners beyond 3 sigma)."),
     out: Path = typer.Option(Path("graycal-out"), "--out", help="Output folder for calibration.json."),
 ):
     from graycal.data.asl_folder import read_asl_folder
     from graycal.data.calibration_json import read_calibration, write_calibration
     from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
+    from graycal.estimate.refine import RefineOptions
     from graycal.models.params import NoiseParams
     from graycal.report.summary import print_summary
 
@@ -95,7 +97,10 @@ def calibrate(
         identify_noise=noise == "identify",
         refine=refine,
         jobs=jobs,
+        refine_options=RefineOptions(loss=robust_loss),
     )
+    if robust_loss not in ("linear", "huber", "soft_l1", "cauchy"):
+        raise InputError("--robust-loss", f"must be linear, huber, soft_l1 or cauchy, got {robust_loss!r}")
     if jobs < 0:
         raise InputError("--jobs", f"must be >= 0, got {jobs}")
     label = "identifying noise" if opts.identify_noise else "filtering"

@@ -110,6 +110,10 @@ class FilterHistory:
     t_s: np.ndarray
     values: dict
     sigma: dict
+    frame_index: np.ndarray | None = None  # (F,) camera frame of each update
+    R_W_I: np.ndarray | None = None  # (F, 3, 3) posterior motion at each update
+    p_W_I: np.ndarray | None = None  # (F, 3)
+    v_W_I: np.ndarray | None = None  # (F, 3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -445,6 +449,7 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
     row_mid = 0.5 * (initial.resolution[1] - 1)
     cal_names = [n for n in CALIBRATION_BLOCKS if n in layout]
     hist_t, hist_v, hist_s = [], {n: [] for n in cal_names}, {n: [] for n in cal_names}
+    hist_motion: list = []
     records, imu_records = [], []
     t_state = motion.t_s
     n_used = n_corners = n_gated = 0
@@ -518,6 +523,7 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
         n_gated += r.n_gated // 2
         sig = np.sqrt(np.maximum(np.diag(P), 0.0))
         hist_t.append(t_ref)
+        hist_motion.append((k - 1, layout.get(x, "R_W_I").copy(), np.array(layout.get(x, "p_W_I")), np.array(layout.get(x, "v_W_I"))))
         for n in cal_names:
             hist_v[n].append(_history_value(layout, x, n))
             hist_s[n].append(sig[layout.tangent_slice(n)])
@@ -527,7 +533,11 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
         raise InsufficientDataError(camera, f"only {n_used} frames with the target could be used")
     x = np.array(x)
     cal = calibration_from_state(layout, x, P, initial, gravity_m_s2, camera)
-    history = FilterHistory(np.array(hist_t), {n: np.array(a) for n, a in hist_v.items()}, {n: np.array(a) for n, a in hist_s.items()})
+    history = FilterHistory(
+        np.array(hist_t), {n: np.array(a) for n, a in hist_v.items()}, {n: np.array(a) for n, a in hist_s.items()},
+        np.array([m[0] for m in hist_motion]), np.array([m[1] for m in hist_motion]),
+        np.array([m[2] for m in hist_motion]), np.array([m[3] for m in hist_motion]),
+    )
     res = FilterResult(layout, x, P, cal, tuple(records), tuple(imu_records), history, n_used, n_corners, n_gated, 0.0)
     diagnostics = {
         "stage": "filter",

@@ -23,6 +23,20 @@ class ImuTrack:
     def from_samples(cls, imu: ImuSamples) -> ImuTrack:
         return cls(imu.t_s, imu.gyro_rad_s, imu.accel_m_s2)
 
+    def gyro_integral(self, t) -> np.ndarray:
+        """``G(t) = ∫ y_g`` from the first sample, exact for the piecewise-linear signal:
+        ``G_k + y_k τ + ½ (y_k+1 - y_k) τ² / Δ`` with ``G_k`` the trapezoid sums."""
+        if not hasattr(self, "_G"):
+            dt = np.diff(self.t_s)[:, None]
+            G = np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (self.gyro[1:] + self.gyro[:-1]) * dt, axis=0)])
+            object.__setattr__(self, "_G", G)
+        t = np.asarray(t, dtype=float)
+        k = np.clip(np.searchsorted(self.t_s, t, side="right") - 1, 0, self.t_s.size - 2)
+        tau = (t - self.t_s[k])[..., None]
+        delta = (self.t_s[k + 1] - self.t_s[k])[..., None]
+        y0, y1 = self.gyro[k], self.gyro[k + 1]
+        return self._G[k] + y0 * tau + 0.5 * (y1 - y0) * tau * tau / delta
+
     @property
     def rate_hz(self) -> float:
         return float(1.0 / np.median(np.diff(self.t_s)))

@@ -18,6 +18,7 @@ from graycal.errors import InputError
 from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas
 from graycal.estimate.noise_id import NoiseIdOptions, identify_noise
+from graycal.estimate.refine import RefineOptions, refine
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
 
 # Blocks a camera model holds fixed unless the user says otherwise (--fix replaces these).
@@ -32,6 +33,7 @@ class CalibrateOptions:
     identify_noise: bool = False
     refine: bool = False
     jobs: int = 0  # processes for noise identification (0: all cores)
+    refine_options: RefineOptions = field(default_factory=RefineOptions)
     motion: MotionPrior = field(default_factory=MotionPrior)
     priors: PriorSigmas = field(default_factory=PriorSigmas)
 
@@ -61,8 +63,6 @@ def calibrate_from_initial(
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[Calibration, FilterResult]:
     """Run the pipeline on one camera-IMU pair from a starting guess."""
-    if options.refine:
-        raise InputError("--refine", "batch refinement is not available in this version; pass --no-refine")
     cam0 = select_initial_camera(initial, options.camera)
     stream = rec.cameras.get(options.camera)
     if stream is None:
@@ -94,9 +94,22 @@ def calibrate_from_initial(
     cal = result.calibration
     diag = dict(cal.diagnostics)
     diag.update(extra)
-    diag.update(stages=["noise_identification", "filter"] if options.identify_noise else ["filter"], camera=options.camera,
-                source=rec.source, timings_s=timings, total_runtime_s=time.perf_counter() - t0)
-    cal = Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std, cal.imu_std, noise_std, diag)
+    stages = (["noise_identification"] if options.identify_noise else []) + ["filter"]
+    if options.refine:
+        rr = refine(rec, options.camera, result, cal.noise, cam0, options.refine_options)
+        timings["refinement_s"] = rr.runtime_s
+        stages.append("refinement")
+        diag.update(
+            filter_estimate={"cameras": {k: {"intrinsics": v.intrinsics.tolist(), "T_cam_imu": v.T_C_I.tolist(),
+                                             "timeshift_cam_imu_s": v.timeshift_cam_imu_s, "line_delay_s": v.line_delay_s}
+                                         for k, v in cal.cameras.items()}},
+            refine_cost=rr.cost, refine_chi2_per_dof=2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
+            refine_evaluations=rr.nfev, refine_status=rr.message, refine_loss=options.refine_options.loss,
+            reprojection_rms_px=rr.reprojection_rms_px, refine_variables=rr.n_variables, refine_residuals=rr.n_residuals,
+        )
+        cal = rr.calibration
+    diag.update(stages=stages, camera=options.camera, source=rec.source, timings_s=timings, total_runtime_s=time.perf_counter() - t0)
+    cal = Calibration(cal.cameras, cal.imu, result.calibration.noise, cal.camera_std, cal.imu_std, noise_std, diag)
     return cal, result
 
 

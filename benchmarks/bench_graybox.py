@@ -1,0 +1,38 @@
+"""Time the full graybox on the 60-s reference scenario: noise identification (parallel over
+``--jobs`` processes) + the filter at the identified noise + batch refinement.
+
+    python benchmarks/bench_graybox.py [--jobs N] [--duration S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+from graycal.demo import perturbed_guess
+from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
+from graycal.sim.scenario import REFERENCE
+from graycal.sim.simulate import simulate
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--jobs", type=int, default=0)
+    ap.add_argument("--duration", type=float, default=60.0)
+    args = ap.parse_args()
+    rec, truth = simulate(REFERENCE.replace(duration_s=args.duration), seed=0)
+    guess = perturbed_guess(truth, 0)
+    start = replace(truth.noise, accel_noise_density=truth.noise.accel_noise_density / 3, gyro_noise_density=truth.noise.gyro_noise_density * 3)
+    t0 = time.perf_counter()
+    cal, _ = calibrate_from_initial(rec, guess, CalibrateOptions(noise=start, identify_noise=True, refine=True, jobs=args.jobs))
+    wall = time.perf_counter() - t0
+    d = cal.diagnostics
+    stages = ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in d["timings_s"].items())
+    print(f"graybox on {args.duration:.0f} s: {wall:.1f} s wall ({stages}); {d['noise_iterations']} identification iterations, "
+          f"{len(d['noise_evaluations'])} filter runs; identified accel {cal.noise.accel_noise_density:.4g} (truth "
+          f"{truth.noise.accel_noise_density:.4g}), gyro {cal.noise.gyro_noise_density:.4g} (truth {truth.noise.gyro_noise_density:.4g})")
+
+
+if __name__ == "__main__":
+    main()
