@@ -311,6 +311,7 @@ def camera_predict(xa, D, q_s, q_pos, n_focal, n_dist, t_ref, t_cam, uv, p_W):
     ns = D.shape[0]
     N = uv.shape[0]
     Z = np.empty((ns, 2 * N))
+    E = np.empty((3, 3))
     for i in range(ns):
         d = D[i]
         p = _value(xa, d, q_s[0], q_pos[0], 3)
@@ -337,27 +338,7 @@ def camera_predict(xa, D, q_s, q_pos, n_focal, n_dist, t_ref, t_cam, uv, p_W):
             de = (t_cam - t_ref) + dt + uv[m, 1] * ld
             d2 = de * de / 2.0
             d3 = de * d2 / 3.0
-            # E = Exp(phi) by Rodrigues, in scalars
-            f0 = w[0] * de + al[0] * d2 + ze[0] * d3
-            f1 = w[1] * de + al[1] * d2 + ze[1] * d3
-            f2 = w[2] * de + al[2] * d2 + ze[2] * d3
-            t2 = f0 * f0 + f1 * f1 + f2 * f2
-            if t2 < 1e-8:
-                ca = 1.0 - t2 / 6.0
-                cb = 0.5 - t2 / 24.0
-            else:
-                th = np.sqrt(t2)
-                ca = np.sin(th) / th
-                cb = (1.0 - np.cos(th)) / t2
-            e00 = 1.0 - cb * (f1 * f1 + f2 * f2)
-            e11 = 1.0 - cb * (f0 * f0 + f2 * f2)
-            e22 = 1.0 - cb * (f0 * f0 + f1 * f1)
-            e01 = -ca * f2 + cb * f0 * f1
-            e10 = ca * f2 + cb * f0 * f1
-            e02 = ca * f1 + cb * f0 * f2
-            e20 = -ca * f1 + cb * f0 * f2
-            e12 = -ca * f0 + cb * f1 * f2
-            e21 = ca * f0 + cb * f1 * f2
+            _rodrigues_into(w[0] * de + al[0] * d2 + ze[0] * d3, w[1] * de + al[1] * d2 + ze[1] * d3, w[2] * de + al[2] * d2 + ze[2] * d3, E)
             # q = p_W - p(t), then p_I = Eᵀ Rᵀ q
             q0 = p_W[m, 0] - (p[0] + v[0] * de + a[0] * d2 + j[0] * d3)
             q1 = p_W[m, 1] - (p[1] + v[1] * de + a[1] * d2 + j[1] * d3)
@@ -365,9 +346,9 @@ def camera_predict(xa, D, q_s, q_pos, n_focal, n_dist, t_ref, t_cam, uv, p_W):
             u0 = R[0, 0] * q0 + R[1, 0] * q1 + R[2, 0] * q2
             u1 = R[0, 1] * q0 + R[1, 1] * q1 + R[2, 1] * q2
             u2 = R[0, 2] * q0 + R[1, 2] * q1 + R[2, 2] * q2
-            i0 = e00 * u0 + e10 * u1 + e20 * u2
-            i1 = e01 * u0 + e11 * u1 + e21 * u2
-            i2 = e02 * u0 + e12 * u1 + e22 * u2
+            i0 = E[0, 0] * u0 + E[1, 0] * u1 + E[2, 0] * u2
+            i1 = E[0, 1] * u0 + E[1, 1] * u1 + E[2, 1] * u2
+            i2 = E[0, 2] * u0 + E[1, 2] * u1 + E[2, 2] * u2
             c0 = Rci[0, 0] * i0 + Rci[0, 1] * i1 + Rci[0, 2] * i2 + tci[0]
             c1 = Rci[1, 0] * i0 + Rci[1, 1] * i1 + Rci[1, 2] * i2 + tci[1]
             c2 = Rci[2, 0] * i0 + Rci[2, 1] * i1 + Rci[2, 2] * i2 + tci[2]
