@@ -42,6 +42,8 @@ def test_calibrate_from_an_initial_guess_writes_calibration_json(tmp_path):
 def test_calibrate_bad_input_is_one_line_and_exit_2(tmp_path):
     rec, truth = simulate(REFERENCE.replace(duration_s=3.0), seed=0)
     ds = write_asl_folder(rec, tmp_path / "ds", truth)
+    rec_s, truth_s = simulate(REFERENCE.replace(duration_s=2.0, camera_rate_hz=10.0), seed=0)
+    short = write_asl_folder(rec_s, tmp_path / "short", truth_s)  # 1 s: too few target frames
     (tmp_path / "bad.json").write_text("{not json")
     cases = [
         (["calibrate", tmp_path / "nope", "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine"], "dataset folder not found"),
@@ -49,7 +51,8 @@ def test_calibrate_bad_input_is_one_line_and_exit_2(tmp_path):
         (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine", "--camera", "cam3"], "no camera 'cam3'"),
         (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine", "--fix", "focus"], "unknown parameter"),
         (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--gyro-noise-density", "-1", "--no-refine"], "must be positive"),
-        (["calibrate", ds, "--noise", "fixed", "--no-refine"], "--initial"),
+        (["calibrate", ds, "--noise", "fixed", "--no-refine", "--camera-model", "pinhole-fancy"], "unknown camera model"),
+        (["calibrate", short, "--noise", "fixed", "--no-refine"], "target corners"),
     ]
     for args, message in cases:
         out = tmp_path / "out"

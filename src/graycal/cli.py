@@ -58,23 +58,27 @@ PRIOR_HELP = (
 
 @app.command(help="Calibrate a camera-IMU pair of a dataset folder. " + PRIOR_HELP)
 def calibrate(
-    dataset: Path = typer.Argument(..., help="ASL/EuRoC dataset folder (mav0/imu0, mav0/camN with corners.csv)."),
-    initial: Optional[Path] = typer.Option(None, "--initial", help="Starting guess in calibration.json's schema; missing IMU entries default to scale 1, misalignment 0, bias 0."),
+    dataset: Path = typer.Argument(..., help="ASL/EuRoC dataset folder (mav0/imu0, mav0/camN with corners.csv), or per-frame corner files (imu0.csv, camN/<ts>.csv)."),
+    initial: Optional[Path] = typer.Option(None, "--initial", help="Starting guess in calibration.json's schema (missing IMU entries: scale 1, misalignment 0, bias 0); checked against the data. Without it graycal initialises from the data alone."),
     camera: str = typer.Option("cam0", "--camera", help="Camera to calibrate against the IMU."),
+    camera_model: Optional[str] = typer.Option(None, "--camera-model", help="pinhole-radial, pinhole-radtan or pinhole-equi (default: sensor.yaml's, else pinhole-radtan)."),
     target: Optional[Path] = typer.Option(None, "--target", help="Kalibr target YAML (default: DATASET/target.yaml)."),
     fix: Optional[list[str]] = typer.Option(None, "--fix", help="Hold a parameter block fixed (repeatable; replaces the model's default, which for pinhole-radial is principal_point)."),
     noise: str = typer.Option("identify", "--noise", help="'identify' the IMU noise densities from the recording (maximum likelihood), or use 'fixed' values."),
     accel_noise_density: float = typer.Option(0.1, "--accel-noise-density", help="Accelerometer noise density [m/s^2/sqrt(Hz)]: the value with --noise fixed, the starting point with identify."),
     gyro_noise_density: float = typer.Option(1.745e-3, "--gyro-noise-density", help="Gyro noise density [rad/s/sqrt(Hz)]: the value with --noise fixed, the starting point with identify."),
     jobs: int = typer.Option(0, "--jobs", help="Processes for noise identification (0: all cores)."),
+    identify_motion: bool = typer.Option(False, "--identify-motion/--fixed-motion", help="Also identify how smooth the motion is (the motion prior's densities) with the noise (experimental)."),
+    motion_density: float = typer.Option(10.0, "--motion-density", help="Motion prior: density of the snap [m/s^4/sqrt(Hz)] and of the angular jerk's rate [rad/s^4/sqrt(Hz)]. 10 suits the simulator's smooth motion; hand-held real recordings (EuRoC) need ~1000."),
     pixel_noise: float = typer.Option(1.0, "--pixel-noise", help="Corner noise, 1-sigma per coordinate [px]."),
-    refine: bool = typer.Option(True, "--refine/--no-refine", help="Batch refinement (sparse least squares over the whole recording) after the filter."),
+    refine: bool = typer.Option(False, "--refine/--no-refine", help="Batch refinement (sparse least squares over the whole recording) after the filter. Off by default: on the reference scenario it did not improve on the filter (docs/method.md)."),
     robust_loss: str = typer.Option("linear", "--robust-loss", help="Loss of the refinement: linear, huber, soft_l1 or cauchy (the robust ones down-weight outlier corners beyond 3 sigma)."),
     out: Path = typer.Option(Path("graycal-out"), "--out", help="Output folder for calibration.json."),
 ):
-    from graycal.data.asl_folder import read_asl_folder
     from graycal.data.calibration_json import read_calibration, write_calibration
-    from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
+    from graycal.data.readers import read_dataset
+    from graycal.estimate.pipeline import CalibrateOptions, calibrate
+    from graycal.estimate.calib_filter import MotionPrior
     from graycal.estimate.refine import RefineOptions
     from graycal.models.params import NoiseParams
     from graycal.report.summary import print_summary
@@ -84,12 +88,14 @@ def calibrate(
     for name, v in (("--accel-noise-density", accel_noise_density), ("--gyro-noise-density", gyro_noise_density), ("--pixel-noise", pixel_noise)):
         if not (v > 0):
             raise InputError(name, f"must be positive, got {v}")
-    if initial is None:
-        raise InputError("--initial", "initialisation from raw data is not available in this version; pass --initial INIT.json")
     if out.exists() and not out.is_dir():
         raise InputError(out, "exists and is not a folder")
-    rec = read_asl_folder(dataset, target)
-    init = read_calibration(initial)
+    if camera_model is not None:
+        from graycal.models.camera import camera_model_class
+
+        camera_model_class(camera_model)
+    rec = read_dataset(dataset, target)
+    init = read_calibration(initial) if initial is not None else None
     opts = CalibrateOptions(
         camera=camera,
         fixed=tuple(fix) if fix else None,
@@ -97,19 +103,25 @@ def calibrate(
         identify_noise=noise == "identify",
         refine=refine,
         jobs=jobs,
+        identify_motion=identify_motion,
         refine_options=RefineOptions(loss=robust_loss),
+        motion=MotionPrior(motion_density, motion_density),
     )
+    if not (motion_density > 0):
+        raise InputError("--motion-density", f"must be positive, got {motion_density}")
     if robust_loss not in ("linear", "huber", "soft_l1", "cauchy"):
         raise InputError("--robust-loss", f"must be linear, huber, soft_l1 or cauchy, got {robust_loss!r}")
     if jobs < 0:
         raise InputError("--jobs", f"must be >= 0, got {jobs}")
     label = "identifying noise" if opts.identify_noise else "filtering"
-    cal, _ = _with_progress(lambda progress: calibrate_from_initial(rec, init, opts, progress), label)
+    cal, _ = _with_progress(lambda progress: calibrate(rec, opts, init, camera_model, progress), label)
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / ".calibration.json.tmp"
     write_calibration(tmp, cal)
     os.replace(tmp, out / "calibration.json")
     print_summary(console, cal, camera=camera)
+    for w in cal.diagnostics.get("warnings", []):
+        console.print(f"[yellow]warning:[/yellow] {w}")
     console.print(f"wrote {out / 'calibration.json'}")
 
 

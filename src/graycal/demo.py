@@ -54,7 +54,7 @@ def run_demo(out: Path, seed: int, console: Console) -> None:
     from graycal.cli import _with_progress
 
     start = replace(truth.noise, accel_noise_density=truth.noise.accel_noise_density / 3, gyro_noise_density=truth.noise.gyro_noise_density * 3)
-    opts = CalibrateOptions(noise=start, identify_noise=True, refine=True)
+    opts = CalibrateOptions(noise=start, identify_noise=True)
     cal, _ = _with_progress(lambda progress: calibrate_from_initial(rec, guess, opts, progress), "identifying noise")
     write_calibration(out / "calibration.json", cal)
     print_summary(console, cal, truth)

@@ -127,6 +127,24 @@ class Recording:
     target: object | None = None
     source: str = ""
 
+    def window(self, t_start_s: float, t_end_s: float) -> Recording:
+        """The part of the recording between two times (IMU clock for the IMU, camera clock
+        for the frames; corners kept with their frames)."""
+        m = (self.imu.t_s >= t_start_s) & (self.imu.t_s <= t_end_s)
+        imu = ImuSamples(self.imu.t_s[m], self.imu.gyro_rad_s[m], self.imu.accel_m_s2[m])
+        cams = {}
+        for name, c in self.cameras.items():
+            keep = np.flatnonzero((c.t_s >= t_start_s) & (c.t_s <= t_end_s))
+            corners = None
+            if c.corners is not None:
+                o = c.corners
+                rows = np.concatenate([np.arange(o.offsets[k], o.offsets[k + 1]) for k in keep]) if keep.size else np.zeros(0, int)
+                fi = np.repeat(np.arange(keep.size), o.counts()[keep])
+                corners = CornerObservations.from_frame_index(keep.size, fi, o.corner_id[rows], o.uv_px[rows], o.p_W_m[rows])
+            files = tuple(c.image_files[k] for k in keep) if c.image_files else c.image_files
+            cams[name] = CameraStream(name, c.t_s[keep], files, corners, c.resolution, c.camera_model)
+        return Recording(self.t0_ns, imu, cams, self.target, self.source)
+
     def to_ns(self, t_s) -> np.ndarray:
         """Seconds since t0 -> int64 nanoseconds (rounded to the nearest ns)."""
         return self.t0_ns + np.round(np.asarray(t_s, dtype=float) * 1e9).astype(np.int64)

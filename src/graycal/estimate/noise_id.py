@@ -39,7 +39,10 @@ from graycal.models.params import CameraCalibration, ImuCalibration, NoiseParams
 
 PARAMETERS = ("accel_noise_density", "gyro_noise_density")
 OPTIONAL = ("pixel_noise_std_px", "accel_random_walk", "gyro_random_walk")
+MOTION = ("snap_density", "angular_snap_density")  # nuisance densities of the motion prior
 BOUNDS = {
+    "snap_density": (0.1, 1e5),  # m/s^4/sqrt(Hz)
+    "angular_snap_density": (0.1, 1e5),  # rad/s^4/sqrt(Hz)
     "accel_noise_density": (1e-4, 1.0),  # m/s^2/sqrt(Hz)
     "gyro_noise_density": (1e-6, 1.0),  # rad/s/sqrt(Hz) (down to 0.00006 deg/s/sqrt(Hz))
     "pixel_noise_std_px": (0.01, 20.0),
@@ -50,7 +53,7 @@ BOUNDS = {
 
 @dataclass(frozen=True)
 class NoiseIdOptions:
-    parameters: tuple[str, ...] = PARAMETERS
+    parameters: tuple[str, ...] = PARAMETERS  # NoiseParams fields and/or MOTION names
     step_log: float = 0.15  # stencil half-width in log units (16 %)
     trust_log: float = 1.0  # largest Newton step in log units
     tol_log: float = 0.01
@@ -61,7 +64,8 @@ class NoiseIdOptions:
 @dataclass(frozen=True, eq=False)
 class NoiseIdResult:
     noise: NoiseParams
-    std: dict  # NoiseParams field -> 1-sigma
+    motion: object  # the MotionPrior at the optimum (identified when asked)
+    std: dict  # parameter name -> 1-sigma
     evaluations: tuple  # ((θ dict, J), ...) in evaluation order, for the criterion plot
     criterion: float
     iterations: int
@@ -79,17 +83,27 @@ def _init_worker(rec, camera, initial, imu_initial, options):
     _WORK.update(rec=rec, camera=camera, initial=initial, imu_initial=imu_initial, options=options)
 
 
-def _criterion(noise: NoiseParams) -> float:
+def _criterion(job) -> float:
+    noise, options = job
     w = _WORK
     try:
-        res = run_calibration_filter(w["rec"], w["camera"], w["initial"], w["imu_initial"], noise, w["options"])
-    except EstimationError:
+        res = run_calibration_filter(w["rec"], w["camera"], w["initial"], w["imu_initial"], noise, options)
+    except (EstimationError, np.linalg.LinAlgError):
         return float("inf")
     return res.neg_log_likelihood()
 
 
 def _with(base: NoiseParams, names, u: np.ndarray) -> NoiseParams:
-    return replace(base, **{n: float(np.exp(v)) for n, v in zip(names, u)})
+    return replace(base, **{n: float(np.exp(v)) for n, v in zip(names, u) if n not in MOTION})
+
+
+def _with_motion(base: FilterOptions, names, u: np.ndarray) -> FilterOptions:
+    m = {n: float(np.exp(v)) for n, v in zip(names, u) if n in MOTION}
+    return replace(base, motion=replace(base.motion, **m)) if m else base
+
+
+def _start_value(name: str, noise: NoiseParams, options: FilterOptions) -> float:
+    return getattr(options.motion, name) if name in MOTION else getattr(noise, name)
 
 
 def _stencil(k: int, h: float) -> np.ndarray:
@@ -159,7 +173,7 @@ def identify_noise(
         raise ValueError(f"cannot identify {sorted(unknown)}; choose from {sorted(BOUNDS)}")
     lo = np.log([BOUNDS[n][0] for n in names])
     hi = np.log([BOUNDS[n][1] for n in names])
-    u = np.clip(np.log([max(getattr(start, n), BOUNDS[n][0]) for n in names]), lo, hi)
+    u = np.clip(np.log([max(_start_value(n, start, filter_options), BOUNDS[n][0]) for n in names]), lo, hi)
     k = len(names)
     h = options.step_log
     fopts = replace(filter_options, keep_S=False)
@@ -179,8 +193,8 @@ def identify_noise(
                              initargs=(rec, camera, initial, imu_initial, fopts)) as pool:
         for it in range(1, options.max_iterations + 1):
             pts = np.clip(u + stencil, lo, hi)
-            noises = [_with(start, names, p) for p in pts]
-            values = np.array(list(pool.map(_criterion, noises)))
+            jobs_ = [(_with(start, names, p), _with_motion(fopts, names, p)) for p in pts]
+            values = np.array(list(pool.map(_criterion, jobs_)))
             evaluations += [({n: float(np.exp(v)) for n, v in zip(names, p)}, float(J)) for p, J in zip(pts, values)]
             if progress is not None:
                 progress(it, options.max_iterations)
@@ -205,17 +219,18 @@ def identify_noise(
                 converged = True
                 break
     noise = _with(start, names, u)
-    final = run_calibration_filter(rec, camera, initial, imu_initial, noise, filter_options)
+    final_options = _with_motion(filter_options, names, u)
+    final = run_calibration_filter(rec, camera, initial, imu_initial, noise, final_options)
     J_final = final.neg_log_likelihood()
-    evaluations.append(({n: float(getattr(noise, n)) for n in names}, J_final))
+    evaluations.append(({n: float(np.exp(v)) for n, v in zip(names, u)}, J_final))
     std = {}
     try:
         if not np.isfinite(values[0]) or np.any(side):
             raise np.linalg.LinAlgError
         cov_u = 2.0 * np.linalg.inv(H)
         for i, n in enumerate(names):
-            std[n] = float(getattr(noise, n) * np.sqrt(max(cov_u[i, i], 0.0)))
+            std[n] = float(np.exp(u[i]) * np.sqrt(max(cov_u[i, i], 0.0)))
     except (np.linalg.LinAlgError, NameError):
         std = {n: float("nan") for n in names}
     at_bound = tuple(n for n, v, a, b in zip(names, u, lo, hi) if v <= a + 1e-9 or v >= b - 1e-9)
-    return NoiseIdResult(noise, std, tuple(evaluations), J_final, it, converged, at_bound, final, time.perf_counter() - t0)
+    return NoiseIdResult(noise, final_options.motion, std, tuple(evaluations), J_final, it, converged, at_bound, final, time.perf_counter() - t0)

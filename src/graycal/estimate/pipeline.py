@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -17,7 +17,7 @@ from graycal.data.recording import Recording
 from graycal.errors import InputError
 from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas
-from graycal.estimate.noise_id import NoiseIdOptions, identify_noise
+from graycal.estimate.noise_id import MOTION, PARAMETERS, NoiseIdOptions, identify_noise
 from graycal.estimate.refine import RefineOptions, refine
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
 
@@ -33,6 +33,7 @@ class CalibrateOptions:
     identify_noise: bool = False
     refine: bool = False
     jobs: int = 0  # processes for noise identification (0: all cores)
+    identify_motion: bool = False  # also identify the motion prior's densities (nuisance)
     refine_options: RefineOptions = field(default_factory=RefineOptions)
     motion: MotionPrior = field(default_factory=MotionPrior)
     priors: PriorSigmas = field(default_factory=PriorSigmas)
@@ -56,6 +57,60 @@ def fixed_blocks(camera_model: str, fixed: tuple[str, ...] | None) -> tuple[str,
     return tuple(fixed)
 
 
+def calibrate(
+    rec: Recording,
+    options: CalibrateOptions = CalibrateOptions(),
+    initial: Calibration | None = None,
+    camera_model: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[Calibration, FilterResult]:
+    """The whole pipeline: initialise from the data (or check ``initial`` against it), then
+    noise identification / filter / refinement as in :func:`calibrate_from_initial`."""
+    from dataclasses import replace
+
+    from graycal.estimate.initialize import initialize
+
+    stream = rec.cameras.get(options.camera)
+    if stream is None:
+        raise InputError("--camera", f"no camera {options.camera!r} in {rec.source} (has {', '.join(rec.cameras)})")
+    model = camera_model or (initial.cameras[options.camera].camera_model if initial is not None and options.camera in initial.cameras else None)
+    model = model or stream.camera_model or "pinhole-radtan"
+    t0 = time.perf_counter()
+    from graycal.estimate.initialize import InitOptions
+
+    extra_fixed = tuple(b for b in (options.fixed or ()) if b == "line_delay_s")
+    init = initialize(rec, options.camera, model, stream.resolution, InitOptions(fixed=extra_fixed))
+    warnings = list(init.warnings)
+    if initial is None:
+        start, opts = init.calibration, replace(options, priors=init.priors)
+    else:
+        start, opts = initial, options
+        given = select_initial_camera(initial, options.camera)
+        data = init.calibration.cameras[options.camera]
+        from graycal.geometry import so3
+
+        ang = float(np.rad2deg(np.linalg.norm(so3.boxminus(given.R_C_I, data.R_C_I))))
+        ddt = abs(given.timeshift_cam_imu_s - data.timeshift_cam_imu_s)
+        if ang > 10.0:
+            warnings.append(f"--initial rotation differs from the data's by {ang:.0f} deg; the data suggest euler xyz "
+                            f"{np.round(np.rad2deg(so3.log(data.R_C_I)), 1).tolist()} (rotation vector, deg)")
+        if ddt > 0.05:
+            warnings.append(f"--initial time delay differs from the data's by {ddt * 1e3:.0f} ms (data: {data.timeshift_cam_imu_s * 1e3:.1f} ms)")
+    t_init = time.perf_counter() - t0
+    cal, result = calibrate_from_initial(rec, start, opts, progress)
+    diag = dict(cal.diagnostics)
+    diag["warnings"] = warnings + list(diag.get("warnings", []))
+    diag.setdefault("timings_s", {})["initialisation_s"] = t_init
+    diag["initialisation"] = {
+        "from": "data" if initial is None else "--initial",
+        "timeshift_cam_imu_s": init.calibration.cameras[options.camera].timeshift_cam_imu_s,
+        "intrinsics_rms_px": init.intrinsics_rms_px,
+        "rotation_rms_deg": np.asarray(init.rotation_rms_deg).tolist(),
+        "frames_with_target": init.frames_with_target,
+    }
+    return Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std, cal.imu_std, cal.noise_std, diag), result
+
+
 def calibrate_from_initial(
     rec: Recording,
     initial: Calibration,
@@ -76,9 +131,11 @@ def calibrate_from_initial(
     extra: dict = {"noise_mode": "fixed"}
     t0 = time.perf_counter()
     if options.identify_noise:
-        nid = identify_noise(rec, options.camera, cam0, initial.imu, options.noise, fopts, NoiseIdOptions(jobs=options.jobs), progress)
+        params = PARAMETERS + (MOTION if options.identify_motion else ())
+        nid = identify_noise(rec, options.camera, cam0, initial.imu, options.noise, fopts, NoiseIdOptions(parameters=params, jobs=options.jobs), progress)
         result = nid.filter_result
-        noise_std = nid.std
+        noise_std = {k: v for k, v in nid.std.items() if k not in MOTION}
+        options = replace(options, motion=nid.motion)
         timings["noise_identification_s"] = nid.runtime_s
         extra = {
             "noise_mode": "identified",
@@ -87,6 +144,7 @@ def calibrate_from_initial(
             "noise_converged": nid.converged,
             "noise_at_bound": list(nid.at_bound),
             "noise_evaluations": [dict(theta, criterion=J) for theta, J in nid.evaluations],
+            "motion_prior_identified": {"snap_density": nid.motion.snap_density, "angular_snap_density": nid.motion.angular_snap_density} if options.identify_motion else None,
         }
     else:
         result = run_calibration_filter(rec, options.camera, cam0, initial.imu, options.noise, fopts, progress)
@@ -96,7 +154,7 @@ def calibrate_from_initial(
     diag.update(extra)
     stages = (["noise_identification"] if options.identify_noise else []) + ["filter"]
     if options.refine:
-        rr = refine(rec, options.camera, result, cal.noise, cam0, options.refine_options)
+        rr = refine(rec, options.camera, result, cal.noise, cam0, options.refine_options, options.motion)
         timings["refinement_s"] = rr.runtime_s
         stages.append("refinement")
         diag.update(

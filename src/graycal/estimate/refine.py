@@ -40,7 +40,7 @@ from scipy.sparse.linalg import splu
 
 from graycal.data.recording import Recording
 from graycal.errors import EstimationError
-from graycal.estimate.calib_filter import FilterOptions, FilterResult, run_calibration_filter
+from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas, calibration_from_state
 from graycal.estimate.imu_track import ImuTrack
 from graycal.estimate.state import StateLayout
@@ -230,7 +230,7 @@ def tight_priors(cal: Calibration, camera: str, factor: float = 3.0) -> PriorSig
     )
 
 
-def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, template: CameraCalibration, options: RefineOptions = RefineOptions()) -> RefineResult:
+def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, template: CameraCalibration, options: RefineOptions = RefineOptions(), motion: MotionPrior | None = None) -> RefineResult:
     """Batch refinement started from the filter run ``filt`` (module docstring).
 
     The filter is first re-run from its own result with :func:`tight_priors`, so that the
@@ -238,7 +238,7 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
     """
     t0 = time.perf_counter()
     cal0 = filt.calibration
-    fopts = FilterOptions(fixed=tuple(filt.layout.fixed), keep_S=False, priors=tight_priors(cal0, camera))
+    fopts = FilterOptions(fixed=tuple(filt.layout.fixed), keep_S=False, priors=tight_priors(cal0, camera), motion=motion or MotionPrior())
     filt = run_calibration_filter(rec, camera, cal0.cameras[camera], cal0.imu, noise, fopts)
     prob = _Problem(rec, camera, filt, noise)
     z0 = np.zeros(9 * prob.F + prob.nc)

@@ -1,0 +1,74 @@
+"""Initialisation from raw data (no truth, no priors)."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from graycal.errors import InsufficientDataError
+from graycal.estimate.initialize import InitOptions, initialize
+from graycal.geometry import so3
+from graycal.sim.scenario import scenario_from_dict
+from graycal.sim.simulate import simulate
+
+
+@pytest.mark.parametrize("seed", [11, 12, 13])
+def test_random_rotation_and_time_delay_are_found(seed):
+    rng = np.random.default_rng(seed)
+    euler = Rotation.random(random_state=seed).as_euler("xyz", degrees=True)
+    dt = float(rng.uniform(-0.3, 0.3))
+    sc = scenario_from_dict({"duration_s": 30.0, "extrinsics": {"rotation_euler_xyz_deg": euler.tolist(), "timeshift_cam_imu_s": dt}})
+    rec, truth = simulate(sc, seed=seed)
+    res = initialize(rec, "cam0", "pinhole-radial")
+    c, t = res.calibration.cameras["cam0"], truth.cameras["cam0"]
+    assert np.rad2deg(np.linalg.norm(so3.boxminus(c.R_C_I, t.R_C_I))) < 2.0
+    assert abs(c.timeshift_cam_imu_s - dt) < 5e-3
+    assert abs(c.intrinsics[0] / 700 - 1) < 0.02
+    assert np.all(np.abs(res.calibration.imu.gyroscope.scale - 1.1) < 0.02)
+    g = res.calibration.imu.gravity_in_target
+    assert np.degrees(np.arccos(g @ truth.imu.gravity_in_target / np.linalg.norm(g) / 9.80665)) < 3.0
+    assert not res.warnings
+    # the priors it hands the filter cover its own errors
+    assert res.priors.timeshift_s >= 0.02 and res.priors.focal_rel >= 0.05
+
+
+def test_linear_stage_alone_finds_mid_exposure_time_and_rotation():
+    """Without the short filter run, the correlation aligns mid-exposure: dt + rows/2 * line delay."""
+    rec, truth = simulate(scenario_from_dict({"duration_s": 20.0}), seed=3)
+    res = initialize(rec, "cam0", "pinhole-radial", options=InitOptions(refine_window_s=0.0))
+    c, t = res.calibration.cameras["cam0"], truth.cameras["cam0"]
+    assert abs(c.timeshift_cam_imu_s - (t.timeshift_cam_imu_s + 480 * t.line_delay_s)) < 5e-3
+    assert np.rad2deg(np.linalg.norm(so3.boxminus(c.R_C_I, t.R_C_I))) < 2.0
+    lag = res.correlation_lag_s[np.argmax(res.correlation)]
+    assert abs(lag - c.timeshift_cam_imu_s) < 0.01
+
+
+def test_too_little_rotation_about_an_axis_is_named():
+    sc = scenario_from_dict({"duration_s": 20.0, "motion": {"rotation_amplitude_deg": [0.3, 30.0, 10.0]}})
+    rec, _ = simulate(sc, seed=0)
+    res = initialize(rec, "cam0", "pinhole-radial", options=InitOptions(refine_window_s=0.0))
+    assert any("camera's x axis" in w and "rotate more" in w for w in res.warnings), res.warnings
+
+
+def test_too_few_target_frames_is_an_error():
+    rec, _ = simulate(scenario_from_dict({"duration_s": 2.0, "camera_rate_hz": 10.0}), seed=0)
+    with pytest.raises(InsufficientDataError, match="target corners"):
+        initialize(rec, "cam0", "pinhole-radial")
+
+
+def test_real_euroc_recording_loads_and_its_time_delay_is_found(shared_data):
+    """The EuRoC VI-sensor is hardware-synchronised and global shutter: delay within 2 ms of 0."""
+    from graycal.data.corner_files import read_corner_folder
+
+    rec = read_corner_folder(shared_data / "euroc-imu-april")
+    assert set(rec.cameras) == {"cam0", "cam1"}
+    assert all(c.n_frames == 1439 and c.resolution == (752, 480) for c in rec.cameras.values())
+    assert abs(rec.imu.rate_hz - 200.0) < 0.1 and len(rec.imu) == 14374
+    empty = rec.cameras["cam0"].corners.counts() == 0
+    assert 15 <= empty.sum() <= 30  # frames without detection are kept, empty
+    for cam in ("cam0", "cam1"):
+        res = initialize(rec, cam, "pinhole-radtan", options=InitOptions(fixed=("line_delay_s",)))
+        c = res.calibration.cameras[cam]
+        assert abs(c.timeshift_cam_imu_s) < 2e-3
+        assert abs(c.intrinsics[0] / 458.0 - 1) < 0.02  # published fx: 458.65 / 457.59
+        # the VI-sensor's cameras look along the IMU's z axis, x and y swapped
+        assert abs(c.R_C_I[0, 1]) > 0.99 and abs(c.R_C_I[1, 0]) > 0.99 and c.R_C_I[2, 2] > 0.99
