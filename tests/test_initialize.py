@@ -72,3 +72,17 @@ def test_real_euroc_recording_loads_and_its_time_delay_is_found(shared_data):
         assert abs(c.intrinsics[0] / 458.0 - 1) < 0.02  # published fx: 458.65 / 457.59
         # the VI-sensor's cameras look along the IMU's z axis, x and y swapped
         assert abs(c.R_C_I[0, 1]) > 0.99 and abs(c.R_C_I[1, 0]) > 0.99 and c.R_C_I[2, 2] > 0.99
+
+
+def test_a_given_initial_guess_is_checked_against_the_data():
+    from graycal.estimate.pipeline import CalibrateOptions, calibrate
+    from graycal.geometry import make_transform
+    from graycal.models.params import Calibration, ImuCalibration
+
+    rec, truth = simulate(scenario_from_dict({"duration_s": 15.0}), seed=4)
+    c = truth.cameras["cam0"]
+    wrong = c.replace(T_C_I=make_transform(c.R_C_I @ so3.exp(np.array([0.0, 0.0, 0.6])), c.t_C_I), timeshift_cam_imu_s=0.0)
+    cal, _ = calibrate(rec, CalibrateOptions(noise=truth.noise), initial=Calibration({"cam0": wrong}, ImuCalibration()))
+    w = " ".join(cal.diagnostics["warnings"])
+    assert "rotation differs from the data's by 34 deg" in w and "time delay differs from the data's by 100 ms" in w
+    assert cal.diagnostics["initialisation"]["from"] == "--initial"
