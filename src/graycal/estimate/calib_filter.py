@@ -388,8 +388,9 @@ def _gate(probability: float | None):
         idx = np.arange(nu.size // 2) * 2
         a, b, d = S[idx, idx], S[idx, idx + 1], S[idx + 1, idx + 1]
         e0, e1 = nu[idx], nu[idx + 1]
-        det = np.maximum(a * d - b * b, 1e-300)
-        d2 = (d * e0 * e0 - 2 * b * e0 * e1 + a * e1 * e1) / det
+        with np.errstate(all="ignore"):  # a diverging filter is caught by the caller
+            det = np.maximum(a * d - b * b, 1e-300)
+            d2 = (d * e0 * e0 - 2 * b * e0 * e1 + a * e1 * e1) / det
         return np.repeat(d2 <= threshold, 2)
 
     return gate
@@ -510,7 +511,7 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
             np.eye(z.size) * R_px, w_cam, t_s=t_ref, gate=gate, keep_S=options.keep_S, reads=cam_reads,
             boxplus=kern.boxplus if kern is not None else None,
         )
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))) or (r.dof and r.nis > 1e6 * r.dof):
             raise EstimationError(f"calibration filter diverged at frame {k - 1} (t = {t_cam:.2f} s)")
         if len(records) % 50 == 0:
             x = layout.reorthonormalise(x[None])[0]

@@ -176,7 +176,7 @@ def predict(xa, P, dt, Q_tr, Q_rot, T, wts, rw_t, rw_q):
     phi = wts[0] * rot[0] + wts[1] * rot[1] + wts[2] * rot[2]
     R = xa[12:21].copy().reshape(3, 3)
     xa[12:21] = (R @ _exp(phi)).reshape(9)
-    rot = T[1:, 1:] @ rot
+    rot = np.ascontiguousarray(T[1:, 1:]) @ rot
     for i in range(3):
         xa[21 + 3 * i : 24 + 3 * i] = rot[i]
     F = np.eye(24)

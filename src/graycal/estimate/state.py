@@ -220,7 +220,7 @@ class SigmaPoints:
             return self._cache[name]
         L = self.layout
         if name not in L:
-            v = L.get(self.x[None].repeat(1, axis=0), name)[0]
+            v = L.get(self.x, name)
             out = np.broadcast_to(v, (self.n,) + v.shape)
         else:
             b = L.block(name)
