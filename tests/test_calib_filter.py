@@ -77,8 +77,10 @@ def test_reference_scenario_from_a_perturbed_start(reference_run):
     assert np.all(cal.imu_std.gyroscope.bias < 0.002)
     # the principal point is held fixed for the reference model and reported as such
     assert np.all(np.isnan(s.intrinsics[1:])) and np.all(c.intrinsics[1:] == truth.cameras["cam0"].intrinsics[1:])
-    # the filter is consistent with its own innovations
-    assert 0.9 < result.nis_mean_per_dof < 1.1 and 0.9 < result.imu_nis_mean_per_dof < 1.1
+    # consistent with its own innovations: camera NIS ~1; the IMU NIS sits a little below 1
+    # because the default motion prior (100) is deliberately looser than this motion's ML
+    # value (~10): it trades a little efficiency for less lever-arm bias (docs/method.md)
+    assert 0.9 < result.nis_mean_per_dof < 1.1 and 0.8 < result.imu_nis_mean_per_dof < 1.0
 
 
 @pytest.mark.slow

@@ -19,6 +19,7 @@ app = typer.Typer(
     no_args_is_help=True,
     help="Camera-IMU calibration by graybox system identification (UKF + noise identification).",
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
 )
 console = Console(stderr=True)
 
@@ -69,7 +70,7 @@ def calibrate(
     gyro_noise_density: float = typer.Option(1.745e-3, "--gyro-noise-density", help="Gyro noise density [rad/s/sqrt(Hz)]: the value with --noise fixed, the starting point with identify."),
     jobs: int = typer.Option(0, "--jobs", help="Processes for noise identification (0: all cores)."),
     identify_motion: bool = typer.Option(False, "--identify-motion/--fixed-motion", help="Also identify how smooth the motion is (the motion prior's densities) with the noise (experimental)."),
-    motion_density: float = typer.Option(10.0, "--motion-density", help="Motion prior: density of the snap [m/s^4/sqrt(Hz)] and of the angular jerk's rate [rad/s^4/sqrt(Hz)]. 10 suits the simulator's smooth motion; hand-held real recordings (EuRoC) need ~1000."),
+    motion_density: float = typer.Option(100.0, "--motion-density", help="Motion prior: density of the snap [m/s^4/sqrt(Hz)] and of the angular jerk's rate [rad/s^4/sqrt(Hz)]. 100 suits the simulator's motion; hand-held real recordings (EuRoC) need ~1000. Too small lags (biases the time delay), too large lets the state follow the accelerometer noise (biases the lever arm)."),
     pixel_noise: float = typer.Option(1.0, "--pixel-noise", help="Corner noise, 1-sigma per coordinate [px]."),
     refine: bool = typer.Option(False, "--refine/--no-refine", help="Batch refinement (sparse least squares over the whole recording) after the filter. Off by default: on the reference scenario it did not improve on the filter (docs/method.md)."),
     robust_loss: str = typer.Option("linear", "--robust-loss", help="Loss of the refinement: linear, huber, soft_l1 or cauchy (the robust ones down-weight outlier corners beyond 3 sigma)."),

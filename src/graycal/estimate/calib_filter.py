@@ -82,8 +82,8 @@ class MotionPrior:
     """How smooth the rig's motion is: densities of the white noise that drives the last
     derivative of each motion chain (snap of the position, rate of the angular jerk)."""
 
-    snap_density: float = 10.0  # m/s^4/sqrt(Hz)
-    angular_snap_density: float = 10.0  # rad/s^4/sqrt(Hz)
+    snap_density: float = 100.0  # m/s^4/sqrt(Hz)
+    angular_snap_density: float = 100.0  # rad/s^4/sqrt(Hz)
 
 
 @dataclass(frozen=True)
