@@ -272,17 +272,18 @@ def imu_step(xa, P, dt, Q_tr, Q_rot, T, wts, rw_t, rw_q, z, R_meas, wm, wc, c, r
     zhat = wm @ Z
     dZ = Z - zhat
     nu = z - zhat
-    S = (dZ.T * wc) @ dZ + R_meas
-    Cr = (D.T * wc) @ dZ
+    S = np.ascontiguousarray(dZ.T * wc) @ dZ + R_meas
+    Cr = np.ascontiguousarray(D.T * wc) @ dZ
     Pr = np.empty((P.shape[0], k))
     for j in range(k):
         Pr[:, j] = P[:, reads[j]]
     C = Pr @ np.linalg.solve(Prr, Cr)
-    Ls = np.linalg.cholesky(0.5 * (S + S.T))
-    K = np.linalg.solve(S, C.T).T
-    dx = K @ nu
+    S = 0.5 * (S + S.T)
+    Ls = np.linalg.cholesky(S)
+    Kt = np.linalg.solve(S, np.ascontiguousarray(C.T))
+    dx = C @ np.linalg.solve(S, nu)
     _boxplus_all(xa, dx, blk_kind, blk_s, blk_t, blk_n)
-    P -= K @ C.T
+    P -= C @ Kt
     P[:, :] = 0.5 * (P + P.T)
     wn = np.linalg.solve(Ls, nu)
     logdet = 0.0
