@@ -108,7 +108,7 @@ class _Problem:
 
     def _prepare_imu_intervals(self):
         """Nodes of each interval [t_k, t_k+1]: the ends and the samples between, padded."""
-        t, yg, ya = self.imu.t_s, self.imu.gyro, self.imu.accel
+        t = self.imu.t_s
         nodes = []
         for a, b in zip(self.t_k[:-1], self.t_k[1:]):
             inner = t[(t > a) & (t < b)]
