@@ -27,6 +27,10 @@ def test_calibrate_from_an_initial_guess_writes_calibration_json(tmp_path):
              "--gyro-noise-density", 1.745e-3, "--no-refine", "--out", out)
     assert r.returncode == 0, r.stderr
     d = json.loads((out / "calibration.json").read_text())
+    from graycal.data.kalibr_yaml import read_camchain, read_imu_yaml
+
+    assert abs(read_camchain(out / "camchain-imucam.yaml")["cam0"].timeshift_cam_imu_s - d["cameras"]["cam0"]["timeshift_cam_imu_s"]) < 1e-15
+    assert read_imu_yaml(out / "imu.yaml")[0].accel_noise_density == 0.1
     assert d["format"] == "graycal.calibration/1"
     cam = d["cameras"]["cam0"]
     assert cam["std"]["intrinsics"][1] is None  # principal point held fixed -> null

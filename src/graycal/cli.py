@@ -116,14 +116,19 @@ def calibrate(
         raise InputError("--jobs", f"must be >= 0, got {jobs}")
     label = "identifying noise" if opts.identify_noise else "filtering"
     cal, _ = _with_progress(lambda progress: calibrate(rec, opts, init, camera_model, progress), label)
+    from graycal.data.kalibr_yaml import write_camchain, write_imu_yaml
+
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / ".calibration.json.tmp"
-    write_calibration(tmp, cal)
-    os.replace(tmp, out / "calibration.json")
+    for name, writer in (("calibration.json", lambda p: write_calibration(p, cal)),
+                         ("camchain-imucam.yaml", lambda p: write_camchain(p, cal.cameras)),
+                         ("imu.yaml", lambda p: write_imu_yaml(p, cal.noise, rec.imu.rate_hz))):
+        tmp = out / f".{name}.tmp"
+        writer(tmp)
+        os.replace(tmp, out / name)
     print_summary(console, cal, camera=camera)
     for w in cal.diagnostics.get("warnings", []):
         console.print(f"[yellow]warning:[/yellow] {w}")
-    console.print(f"wrote {out / 'calibration.json'}")
+    console.print(f"wrote {out / 'calibration.json'}, camchain-imucam.yaml and imu.yaml (Kalibr format)")
 
 
 def _with_progress(work, label: str):
