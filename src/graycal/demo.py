@@ -56,6 +56,10 @@ def run_demo(out: Path, seed: int, console: Console) -> None:
     start = replace(truth.noise, accel_noise_density=truth.noise.accel_noise_density / 3, gyro_noise_density=truth.noise.gyro_noise_density * 3)
     opts = CalibrateOptions(noise=start, identify_noise=True)
     cal, _ = _with_progress(lambda progress: calibrate_from_initial(rec, guess, opts, progress), "identifying noise")
+    from graycal.data.kalibr_yaml import write_camchain, write_imu_yaml
+
     write_calibration(out / "calibration.json", cal)
+    write_camchain(out / "camchain-imucam.yaml", cal.cameras)
+    write_imu_yaml(out / "imu.yaml", cal.noise, rec.imu.rate_hz)
     print_summary(console, cal, truth)
     console.print(f"wrote {out / 'calibration.json'} (truth in {dataset / 'truth.json'}); total {time.perf_counter() - t0:.1f} s")
