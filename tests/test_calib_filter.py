@@ -130,3 +130,25 @@ def test_compiled_kernels_match_the_plain_numpy_twin():
     np.testing.assert_allclose(a.P, b.P, rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose([r.nis for r in a.imu_records], [r.nis for r in b.imu_records], rtol=1e-6, atol=1e-9)
     assert a.neg_log_likelihood() == pytest.approx(b.neg_log_likelihood(), rel=1e-9)
+
+
+def test_motion_chain_constants_are_the_exact_discretisation():
+    """Q = ∫_0^Δ Φ(s) e eᵀ Φ(s)ᵀ ds for a chain driven on its last state (here by quadrature),
+    T = Φ(Δ), and the rotation weights are (Δ, Δ²/2, Δ³/6)."""
+    from math import factorial
+
+    from graycal.estimate import kernels
+
+    dt, q2 = 0.013, 7.0
+    Qs, Qr, T, w = kernels.chain_constants(dt, q2, 2 * q2)
+
+    def phi(s):
+        return np.array([[s ** (j - i) / factorial(j - i) if j >= i else 0.0 for j in range(4)] for i in range(4)])
+
+    s = (np.arange(20000) + 0.5) * dt / 20000
+    e = np.array([0.0, 0.0, 0.0, 1.0])
+    Q = q2 * sum(np.outer(phi(si) @ e, phi(si) @ e) for si in s) * dt / s.size
+    np.testing.assert_allclose(Qs, Q, rtol=1e-6, atol=1e-30)
+    np.testing.assert_allclose(Qr, 2 * Q, rtol=1e-6, atol=1e-30)
+    np.testing.assert_allclose(T, phi(dt), atol=1e-15)
+    np.testing.assert_allclose(w, [dt, dt**2 / 2, dt**3 / 6], rtol=1e-14)

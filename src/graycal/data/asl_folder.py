@@ -21,6 +21,7 @@ import numpy as np
 import yaml
 
 from graycal.data.calibration_json import write_calibration
+from graycal.data.kalibr_yaml import model_from_kalibr
 from graycal.data.csv_table import atomic_output_dir, check_strictly_increasing, read_csv_columns, write_csv
 from graycal.data.recording import CameraStream, CornerObservations, ImuSamples, Recording, seconds_since
 from graycal.errors import DatasetError
@@ -38,7 +39,6 @@ IMU_HEADER = (
 )
 CAM_HEADER = ("timestamp [ns]", "filename")
 CORNERS_HEADER = ("timestamp_ns", "corner_id", "u_px", "v_px", "x_m", "y_m", "z_m")
-_KALIBR_TO_MODEL = {("pinhole", "radtan"): "pinhole-radtan", ("pinhole", "equidistant"): "pinhole-equi"}
 
 
 def read_imu_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -67,7 +67,7 @@ def _read_sensor_yaml(path: Path) -> tuple[tuple[int, int] | None, str | None]:
         res = (res[0], res[1])
     model = d.get("camera_model")
     if model is not None:
-        model = _KALIBR_TO_MODEL.get((model, d.get("distortion_model")), model)
+        model = model_from_kalibr(model, d.get("distortion_model")) or model
     return res, model
 
 

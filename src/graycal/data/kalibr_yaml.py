@@ -24,6 +24,12 @@ from graycal.errors import InputError
 from graycal.models.params import CameraCalibration, NoiseParams
 
 _TO_KALIBR = {"pinhole-radial": "radtan", "pinhole-radtan": "radtan", "pinhole-equi": "equidistant"}
+_FROM_KALIBR = {("pinhole", "radtan"): "pinhole-radtan", ("pinhole", "equidistant"): "pinhole-equi"}
+
+
+def model_from_kalibr(camera_model: str | None, distortion_model: str | None) -> str | None:
+    """Our registry name for Kalibr's (camera_model, distortion_model), None if unknown."""
+    return _FROM_KALIBR.get((camera_model, distortion_model))
 
 
 def _floats(a) -> list:
@@ -103,11 +109,9 @@ def read_camchain(path: str | Path) -> dict[str, CameraCalibration]:
         missing = [k for k in ("camera_model", "intrinsics", "distortion_model", "distortion_coeffs", "resolution") if k not in b]
         if missing:
             raise InputError(path, f"{name} is missing {', '.join(missing)}")
-        if b["camera_model"] != "pinhole":
-            raise InputError(path, f"{name}: camera_model {b['camera_model']!r} is not supported (pinhole only)")
-        model = {"radtan": "pinhole-radtan", "equidistant": "pinhole-equi"}.get(b["distortion_model"])
+        model = model_from_kalibr(b["camera_model"], b["distortion_model"])
         if model is None:
-            raise InputError(path, f"{name}: distortion_model {b['distortion_model']!r} is not supported (radtan, equidistant)")
+            raise InputError(path, f"{name}: {b['camera_model']}/{b['distortion_model']} is not supported (pinhole with radtan or equidistant)")
         try:
             cams[name] = CameraCalibration(
                 camera_model=model,

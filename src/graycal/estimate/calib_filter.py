@@ -25,7 +25,7 @@ random walks. Over a step Δ, with ``φ = ω Δ + α Δ²/2 + ζ Δ³/6``:
 Linear except for the attitude; the unscented transform of a linear map is that map, so the
 prediction applies ``P⁺ = F P Fᵀ + Q`` directly, with ``δR⁺ = Exp(-φ) δR + J_r(φ) (Δ δω +
 Δ²/2 δα + Δ³/6 δζ)`` (first order in the 10-ms step) and the exact discretisation of a white
-n-th derivative (``chain_q``). A third-order chain lags a smooth motion far less than a
+n-th derivative (``kernels.chain_constants``). A third-order chain lags a smooth motion far less than a
 second-order one, which matters: a lag looks like a time delay (-1..-2 ms with order 3).
 
 **IMU measurement** at each sample (UKF update, 6-D, ``σ = density * sqrt(rate)`` per axis):
@@ -153,22 +153,6 @@ class FilterResult:
 ORDER = 4  # states per motion chain: value and three derivatives
 
 
-def chain_q(dt: float, q2: float, order: int = ORDER) -> np.ndarray:
-    """Covariance of ``(x, x', ..., x^(n-1))`` after ``dt`` driven by a white n-th derivative
-    of squared density ``q2`` (one axis): ``Q_ij = q2 dt^(2n-1-i-j) / ((n-1-i)! (n-1-j)!
-    (2n-1-i-j))``."""
-    i = np.arange(order)
-    e = 2 * order - 1 - i[:, None] - i[None, :]
-    fact = np.array([float(np.prod(np.arange(1, order - k))) for k in i])  # (n-1-i)!
-    return q2 * dt**e / (fact[:, None] * fact[None, :] * e)
-
-
-def chain_taylor(dt: float, order: int = ORDER) -> np.ndarray:
-    """``[dt^k / k!]`` for k = 1 .. order-1: the weights of the derivatives in one step."""
-    k = np.arange(1, order)
-    return dt**k / np.array([float(np.prod(np.arange(1, j + 1))) for j in k])
-
-
 class CalibrationModel:
     """Motion, IMU and camera models of one camera-IMU pair (module docstring)."""
 
@@ -197,15 +181,13 @@ class CalibrationModel:
             return x, P
         n = ORDER
         x = x.copy()
-        T = np.eye(n)  # chain transition: x_i+ = sum_k dt^k/k! x_(i+k)
-        for i in range(n):
-            T[i, i + 1 :] = chain_taylor(dt, n - i)
+        # T: chain transition x_i+ = sum_k dt^k/k! x_(i+k); w: weights of (ω, α, ζ) in φ
+        Q_tr, Q_rot, T, w = kernels.chain_constants(dt, self.motion.snap_density**2, self.motion.angular_snap_density**2)
         tr = np.stack([x[s] for s in self.s_trans])  # (n, 3)
         tr = T @ tr
         for s, v in zip(self.s_trans, tr):
             x[s] = v
         rot = np.stack([x[s] for s in self.s_rot[1:]])  # (n-1, 3): rate and its derivatives
-        w = chain_taylor(dt, n)  # weights of (ω, α, ζ) in φ
         phi = w @ rot
         R = x[self.s_rot[0]].reshape(3, 3)
         x[self.s_rot[0]] = (R @ so3.exp(phi)).reshape(9)
@@ -224,8 +206,8 @@ class CalibrationModel:
         P = P.copy()
         P[:m, :] = F @ P[:m, :]
         P[:, :m] = P[:, :m] @ F.T
-        P[: 3 * n, : 3 * n] += np.kron(chain_q(dt, self.motion.snap_density**2), I3)
-        P[3 * n : m, 3 * n : m] += np.kron(chain_q(dt, self.motion.angular_snap_density**2), I3)
+        P[: 3 * n, : 3 * n] += np.kron(Q_tr, I3)
+        P[3 * n : m, 3 * n : m] += np.kron(Q_rot, I3)
         for sl, q in self.bias_rw:
             P[sl, sl] += I3 * (q * dt)
         return x, P
@@ -317,7 +299,7 @@ class _ImuKernel:
             Q_tr, Q_rot, T, wts = self.constants(dt)
             kernels.predict(self.xa, P, dt, Q_tr, Q_rot, T, wts, self.rw_t, self.rw_q)
 
-    def camera_h(self, model_name: str, layout: StateLayout):
+    def camera_h(self, layout: StateLayout):
         """A measurement function for ``ukf.update`` that projects with the compiled kernel
         (radial/radtan family), or None for models the kernel does not cover."""
         cls = self.model.cam_cls
@@ -457,20 +439,17 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
     obs = stream.corners
     j = int(np.searchsorted(imu.t_s, t_state, side="right"))  # next IMU sample
     imu_z = np.concatenate([rec.imu.gyro_rad_s, rec.imu.accel_m_s2], axis=1)
-    i_dt, i_ld = layout.storage_slice("timeshift_cam_imu_s") if "timeshift_cam_imu_s" in layout else None, (
-        layout.storage_slice("line_delay_s") if "line_delay_s" in layout else None
-    )
-
     def frame_ref_time(k: int) -> float:
-        dt = x[i_dt][0] if i_dt is not None else float(layout.fixed["timeshift_cam_imu_s"][0])
-        ld = x[i_ld][0] if i_ld is not None else float(layout.fixed["line_delay_s"][0])
+        """Reference (middle-row) time of frame k under the current dt and line delay."""
+        dt = float(layout.get(x, "timeshift_cam_imu_s")[0])
+        ld = float(layout.get(x, "line_delay_s")[0])
         return float(stream.t_s[k] + dt + row_mid * ld)
 
     kern = _ImuKernel(layout, model, w_imu, imu_reads) if (options.use_kernels and kernels.HAVE_NUMBA) else None
     if kern is not None:
         kern.xa[: kern.S] = x
         x = kern.xa[: kern.S]  # a view: the kernel updates it in place
-    camera_h = kern.camera_h(initial.camera_model, layout) if kern is not None else None
+    camera_h = kern.camera_h(layout) if kern is not None else None
     k = motion.frame
     n_frames = stream.n_frames
     while k < n_frames:

@@ -39,6 +39,7 @@ from graycal.data.recording import Recording
 from graycal.errors import InputError, InsufficientDataError
 from graycal.estimate.calib_state import PriorSigmas
 from graycal.estimate.imu_track import ImuTrack
+from graycal.estimate.motion_init import pnp_from_rays
 from graycal.geometry import make_transform, so3
 from graycal.models.camera import camera_model_class, make_camera
 from graycal.models.imu import TriadIntrinsics
@@ -127,26 +128,16 @@ def initialize(rec: Recording, camera: str, camera_model: str, resolution: tuple
     intr, dist, intr_std, dist_std, rms = _intrinsics(camera_model, resolution, obj, img, options.max_frames)
     cam_model = make_camera(camera_model, intr, dist)
 
-    # ---- PnP poses (all corners unprojected at once; IPPE per frame)
+    # ---- PnP poses (all corners unprojected in one call)
     R_WC, p_WC, t_k = [], [], []
     rays, ok = cam_model.unproject(np.concatenate(img))
     splits = np.cumsum([len(u) for u in img])[:-1]
-    planar = all(np.ptp(o[:, 2]) < 1e-9 and abs(o[0, 2]) < 1e-9 for o in obj[:1])
     for k, o, ry, good in zip(frames, obj, np.split(rays, splits), np.split(ok, splits)):
-        good = good & (ry[:, 2] > 1e-3)
-        if good.sum() < 6:
-            continue
-        x = np.ascontiguousarray(ry[good, :2] / ry[good, 2:3])
-        flag = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_ITERATIVE
-        og = np.ascontiguousarray(o[good])
-        found, rvec, tvec = cv2.solvePnP(og, x, np.eye(3), None, flags=flag)
-        if not found:
-            continue
-        rvec, tvec = cv2.solvePnPRefineLM(og, x, np.eye(3), None, rvec, tvec)
-        R = cv2.Rodrigues(rvec)[0]
-        R_WC.append(R.T)
-        p_WC.append(-R.T @ tvec.reshape(3))
-        t_k.append(stream.t_s[k])
+        res = pnp_from_rays(o, ry, good)
+        if res is not None:
+            R_WC.append(res[0].T)
+            p_WC.append(-res[0].T @ res[1])
+            t_k.append(stream.t_s[k])
     R_WC, p_WC, t_k = np.array(R_WC), np.array(p_WC), np.array(t_k)
     if t_k.size < MIN_TARGET_FRAMES:
         raise InsufficientDataError(camera, f"target poses could be computed in only {t_k.size} frames")

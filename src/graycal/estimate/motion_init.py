@@ -27,10 +27,13 @@ from graycal.models.params import CameraCalibration, ImuCalibration
 MIN_CORNERS = 6
 
 
-def pnp_pose(camera: CameraModel, p_W: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """``R_C_W, t_C_W`` and the reprojection RMS [px] for one frame, or None if it fails."""
-    rays, ok = camera.unproject(uv)
-    ok &= rays[:, 2] > 1e-3
+def pnp_from_rays(p_W: np.ndarray, rays: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``R_C_W, t_C_W`` from target points and their (unit) camera rays, or None.
+
+    Model-independent: the rays come from the camera model's ``unproject``, so PnP runs on
+    the normalised plane with ``K = I`` and no distortion (IPPE for a planar target, then
+    Levenberg-Marquardt)."""
+    ok = ok & (rays[:, 2] > 1e-3)
     if np.count_nonzero(ok) < MIN_CORNERS:
         return None
     obj = np.ascontiguousarray(p_W[ok], dtype=np.float64)
@@ -41,8 +44,17 @@ def pnp_pose(camera: CameraModel, p_W: np.ndarray, uv: np.ndarray) -> tuple[np.n
     if not good:
         return None
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, np.eye(3), None, rvec, tvec)
-    R = cv2.Rodrigues(rvec)[0]
-    t = tvec.reshape(3)
+    return cv2.Rodrigues(rvec)[0], tvec.reshape(3)
+
+
+def pnp_pose(camera: CameraModel, p_W: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """``R_C_W, t_C_W`` and the reprojection RMS [px] for one frame, or None if it fails."""
+    rays, ok = camera.unproject(uv)
+    res = pnp_from_rays(p_W, rays, ok)
+    if res is None:
+        return None
+    R, t = res
+    ok &= rays[:, 2] > 1e-3
     p_C = p_W @ R.T + t
     if np.any(p_C[ok, 2] <= 0):
         return None

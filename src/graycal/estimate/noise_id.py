@@ -182,13 +182,11 @@ def identify_noise(
     stencil = _stencil(k, h)
     converged = False
     it = 0
-    ctx = None
-    try:
-        import multiprocessing as mp
+    import multiprocessing as mp
 
-        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-    except Exception:  # pragma: no cover
-        ctx = None
+    # fork shares the recording with the workers for free; elsewhere it is pickled once each
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+    H_fit = None  # Hessian of the last two-sided stencil fit, for the 1-sigma
     with ProcessPoolExecutor(max_workers=min(jobs, len(stencil)), mp_context=ctx, initializer=_init_worker,
                              initargs=(rec, camera, initial, imu_initial, fopts)) as pool:
         for it in range(1, options.max_iterations + 1):
@@ -202,6 +200,7 @@ def identify_noise(
                 u = np.clip(u + options.trust_log, lo, hi)
                 continue
             g, H, side = _quadratic(values, k, h)
+            H_fit = None if np.any(side) else H
             try:
                 np.linalg.cholesky(H)
                 step = -np.linalg.solve(H, g)
@@ -223,14 +222,12 @@ def identify_noise(
     final = run_calibration_filter(rec, camera, initial, imu_initial, noise, final_options)
     J_final = final.neg_log_likelihood()
     evaluations.append(({n: float(np.exp(v)) for n, v in zip(names, u)}, J_final))
-    std = {}
-    try:
-        if not np.isfinite(values[0]) or np.any(side):
-            raise np.linalg.LinAlgError
-        cov_u = 2.0 * np.linalg.inv(H)
-        for i, n in enumerate(names):
-            std[n] = float(np.exp(u[i]) * np.sqrt(max(cov_u[i, i], 0.0)))
-    except (np.linalg.LinAlgError, NameError):
-        std = {n: float("nan") for n in names}
+    std = {n: float("nan") for n in names}  # unknown unless the last fit was two-sided
+    if H_fit is not None:
+        try:
+            cov_u = 2.0 * np.linalg.inv(H_fit)
+            std = {n: float(np.exp(u[i]) * np.sqrt(max(cov_u[i, i], 0.0))) for i, n in enumerate(names)}
+        except np.linalg.LinAlgError:
+            pass
     at_bound = tuple(n for n, v, a, b in zip(names, u, lo, hi) if v <= a + 1e-9 or v >= b - 1e-9)
     return NoiseIdResult(noise, final_options.motion, std, tuple(evaluations), J_final, it, converged, at_bound, final, time.perf_counter() - t0)

@@ -66,9 +66,7 @@ def calibrate(
 ) -> tuple[Calibration, FilterResult]:
     """The whole pipeline: initialise from the data (or check ``initial`` against it), then
     noise identification / filter / refinement as in :func:`calibrate_from_initial`."""
-    from dataclasses import replace
-
-    from graycal.estimate.initialize import initialize
+    from graycal.estimate.initialize import InitOptions, initialize
 
     stream = rec.cameras.get(options.camera)
     if stream is None:
@@ -76,8 +74,6 @@ def calibrate(
     model = camera_model or (initial.cameras[options.camera].camera_model if initial is not None and options.camera in initial.cameras else None)
     model = model or stream.camera_model or "pinhole-radtan"
     t0 = time.perf_counter()
-    from graycal.estimate.initialize import InitOptions
-
     extra_fixed = tuple(b for b in (options.fixed or ()) if b == "line_delay_s")
     init = initialize(rec, options.camera, model, stream.resolution, InitOptions(fixed=extra_fixed))
     warnings = list(init.warnings)
@@ -169,33 +165,3 @@ def calibrate_from_initial(
     diag.update(stages=stages, camera=options.camera, source=rec.source, timings_s=timings, total_runtime_s=time.perf_counter() - t0)
     cal = Calibration(cal.cameras, cal.imu, result.calibration.noise, cal.camera_std, cal.imu_std, noise_std, diag)
     return cal, result
-
-
-def parameter_table(cal: Calibration, truth: Calibration | None = None, camera: str = "cam0") -> list[tuple[str, np.ndarray, np.ndarray | None, np.ndarray | None]]:
-    """Rows ``(name, estimate, 1-sigma, truth)`` in display units (deg, mm, ms, us, px)."""
-    from graycal.geometry import matrix_to_euler_xyz_deg
-
-    c = cal.cameras[camera]
-    s = cal.camera_std.get(camera)
-    t = truth.cameras[camera] if truth is not None and camera in truth.cameras else None
-    deg = 180.0 / np.pi
-    rows = [
-        ("R_C_I euler xyz [deg]", matrix_to_euler_xyz_deg(c.R_C_I), None if s is None else s.rotation_rad * deg,
-         None if t is None else matrix_to_euler_xyz_deg(t.R_C_I)),
-        ("t_C_I [mm]", c.t_C_I * 1e3, None if s is None else s.translation_m * 1e3, None if t is None else t.t_C_I * 1e3),
-        ("timeshift [ms]", np.array([c.timeshift_cam_imu_s * 1e3]), None if s is None else np.array([s.timeshift_cam_imu_s]) * 1e3,
-         None if t is None else np.array([t.timeshift_cam_imu_s * 1e3])),
-        ("intrinsics [px]", c.intrinsics, None if s is None else s.intrinsics, None if t is None else t.intrinsics),
-        ("distortion", c.distortion, None if s is None else s.distortion, None if t is None else t.distortion),
-        ("line delay [us]", np.array([c.line_delay_s * 1e6]), None if s is None else np.array([s.line_delay_s]) * 1e6,
-         None if t is None else np.array([t.line_delay_s * 1e6])),
-    ]
-    for sensor, label in (("gyroscope", "gyro"), ("accelerometer", "accel")):
-        for part in ("scale", "misalignment", "bias"):
-            est = getattr(getattr(cal.imu, sensor), part)
-            sd = None if cal.imu_std is None else getattr(getattr(cal.imu_std, sensor), part)
-            tr = None if truth is None else getattr(getattr(truth.imu, sensor), part)
-            rows.append((f"{label} {part}", est, sd, tr))
-    gs = None if cal.imu_std is None else cal.imu_std.gravity_in_target
-    rows.append(("gravity in target [m/s^2]", cal.imu.gravity_in_target, gs, None if truth is None else truth.imu.gravity_in_target))
-    return rows

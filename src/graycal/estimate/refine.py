@@ -247,10 +247,7 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
         loss=options.loss, f_scale=options.f_scale, max_nfev=options.max_nfev, verbose=options.verbose,
         ftol=options.ftol, xtol=1e-8, gtol=1e-8,
     )
-    J = sol.jac.tocsc()
-    if options.loss != "linear":  # information of the robust problem at the solution
-        rho = np.sqrt(np.maximum(sol.fun * 0 + 1.0, 0.0))
-        J = sparse.diags(rho) @ J
+    J = sol.jac.tocsc()  # with a robust loss scipy returns it already loss-weighted
     JtJ = (J.T @ J).tocsc()
     n = JtJ.shape[0]
     nf = 9 * prob.F
