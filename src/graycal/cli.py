@@ -30,9 +30,11 @@ def simulate(
     scenario: str = typer.Option("reference", "--scenario", help="'reference' or a scenario YAML (keys in docs/scenario.md)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the noise realisation."),
     stereo: bool = typer.Option(False, "--stereo", help="Add a second camera (cam1) for loop-closing studies."),
+    render: bool = typer.Option(False, "--render", help="Write rendered rolling-shutter images (mav0/camN/data/*.png) instead of corners.csv; calibrate then detects the target in them. About 0.3-0.5 s per frame."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a non-empty --out folder."),
 ):
-    """Simulate a camera-IMU recording with known truth into an ASL/EuRoC dataset folder."""
+    """Simulate a camera-IMU recording with known truth into an ASL/EuRoC dataset folder
+    (target, lens, motion, IMU and rendering from the scenario: docs/scenario.md)."""
     from graycal.data.asl_folder import write_asl_folder
     from graycal.sim.scenario import load_scenario
     from graycal.sim.simulate import simulate as run_simulation
@@ -40,11 +42,18 @@ def simulate(
     t0 = time.perf_counter()
     sc = load_scenario(scenario)
     rec, truth = run_simulation(sc, seed=seed, stereo=stereo)
-    write_asl_folder(rec, out, truth, overwrite=overwrite)
     n_obs = sum(int(c.corners.counts().sum()) for c in rec.cameras.values())
+    if render:
+        from graycal.sim.simulate import render_recording
+
+        rec = render_recording(sc, rec, truth, seed)
+        n_img = sum(c.n_frames for c in rec.cameras.values())
+        _with_progress(lambda progress: write_asl_folder(rec, out, truth, overwrite=overwrite, progress=progress), f"rendering {n_img} images")
+    else:
+        write_asl_folder(rec, out, truth, overwrite=overwrite)
     console.print(
         f"simulated '{sc.name}' (seed {seed}): {len(rec.imu)} IMU samples, "
-        f"{', '.join(f'{n} {c.n_frames} frames' for n, c in rec.cameras.items())}, {n_obs} corners "
+        f"{', '.join(f'{n} {c.n_frames} frames' for n, c in rec.cameras.items())}, {n_obs} corners{' (rendered as images)' if render else ''} "
         f"-> {out} in {time.perf_counter() - t0:.1f} s"
     )
 

@@ -25,6 +25,9 @@ class InputError(GraycalError):
         self.problem = problem
         super().__init__(problem if self.source is None else f"{self.source}: {problem}")
 
+    def __reduce__(self):  # picklable across worker processes
+        return (type(self), (self.source, self.problem))
+
 
 class DatasetError(InputError):
     """A dataset file is missing, malformed or inconsistent."""

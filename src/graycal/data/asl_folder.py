@@ -17,12 +17,14 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import cv2
 import numpy as np
 import yaml
 
 from graycal.data.calibration_json import write_calibration
 from graycal.data.kalibr_yaml import model_from_kalibr
 from graycal.data.csv_table import atomic_output_dir, check_strictly_increasing, read_csv_columns, write_csv
+from graycal.data.images import ImageFiles
 from graycal.data.recording import CameraStream, CornerObservations, ImuSamples, Recording, seconds_since
 from graycal.errors import DatasetError
 from graycal.models.params import Calibration
@@ -71,6 +73,33 @@ def _read_sensor_yaml(path: Path) -> tuple[tuple[int, int] | None, str | None]:
     return res, model
 
 
+def read_corners_csv(corners_csv: Path, t_ns: np.ndarray, frames_name: str = "data.csv") -> CornerObservations:
+    """Corners of ``corners.csv`` assigned to the frames stamped ``t_ns`` (exact stamps)."""
+    c_ts, cid, u, v, x, y, z = read_csv_columns(corners_csv, CORNERS_HEADER, "iifffff")
+    if c_ts.size and t_ns.size == 0:
+        raise DatasetError(corners_csv, f"has corners but {frames_name} lists no frames")
+    k_clip = np.minimum(np.searchsorted(t_ns, c_ts), max(t_ns.size - 1, 0))
+    unknown = t_ns[k_clip] != c_ts if c_ts.size else np.zeros(0, bool)
+    if np.any(unknown):
+        i = int(np.flatnonzero(unknown)[0])
+        raise DatasetError(corners_csv, f"line {i + 2}: timestamp {c_ts[i]} is not a frame in {frames_name}")
+    corners = CornerObservations.from_frame_index(t_ns.size, k_clip, cid, np.stack([u, v], -1), np.stack([x, y, z], -1))
+    key = corners.frame_index() * (int(cid.max()) + 1 if cid.size else 1) + corners.corner_id
+    if np.unique(key).size != key.size:
+        raise DatasetError(corners_csv, "a corner id appears twice in one frame")
+    return corners
+
+
+def write_corners_csv(path: Path, t_ns: np.ndarray, c: CornerObservations) -> None:
+    """``corners.csv`` for frames stamped ``t_ns`` (int64 ns)."""
+    stamps = t_ns[c.frame_index()]
+    write_csv(
+        path,
+        ",".join(CORNERS_HEADER),
+        ([int(t), int(i), *map(float, uv), *map(float, p)] for t, i, uv, p in zip(stamps, c.corner_id, c.uv_px, c.p_W_m)),
+    )
+
+
 def _read_camera(cam_dir: Path, t0_ns: int) -> CameraStream:
     data_csv = cam_dir / "data.csv"
     t_ns, files = read_csv_columns(data_csv, CAM_HEADER, "is")
@@ -78,18 +107,7 @@ def _read_camera(cam_dir: Path, t0_ns: int) -> CameraStream:
     corners = None
     corners_csv = cam_dir / "corners.csv"
     if corners_csv.exists():
-        c_ts, cid, u, v, x, y, z = read_csv_columns(corners_csv, CORNERS_HEADER, "iifffff")
-        if c_ts.size and t_ns.size == 0:
-            raise DatasetError(corners_csv, f"has corners but {data_csv.name} lists no frames")
-        k_clip = np.minimum(np.searchsorted(t_ns, c_ts), max(t_ns.size - 1, 0))
-        unknown = t_ns[k_clip] != c_ts if c_ts.size else np.zeros(0, bool)
-        if np.any(unknown):
-            i = int(np.flatnonzero(unknown)[0])
-            raise DatasetError(corners_csv, f"line {i + 2}: timestamp {c_ts[i]} is not a frame in {data_csv.name}")
-        corners = CornerObservations.from_frame_index(t_ns.size, k_clip, cid, np.stack([u, v], -1), np.stack([x, y, z], -1))
-        key = corners.frame_index() * (int(cid.max()) + 1 if cid.size else 1) + corners.corner_id
-        if np.unique(key).size != key.size:
-            raise DatasetError(corners_csv, "a corner id appears twice in one frame")
+        corners = read_corners_csv(corners_csv, t_ns, data_csv.name)
     else:
         present = [(cam_dir / "data" / f).exists() for f in files]
         if files and not any(present):
@@ -98,10 +116,11 @@ def _read_camera(cam_dir: Path, t0_ns: int) -> CameraStream:
     return CameraStream(
         name=cam_dir.name,
         t_s=seconds_since(t_ns, t0_ns),
-        image_files=tuple(str(cam_dir / "data" / f) for f in files),
+        images=ImageFiles([str(cam_dir / "data" / f) for f in files]),
         corners=corners,
         resolution=resolution,
         camera_model=model,
+        folder=str(cam_dir),
     )
 
 
@@ -132,7 +151,7 @@ def read_asl_folder(dataset: str | Path, target_file: str | Path | None = None) 
     return Recording(t0_ns=t0, imu=imu, cameras=cameras, target=target, source=str(root))
 
 
-def write_asl_folder(rec: Recording, out_dir: str | Path, truth: Calibration | None = None, overwrite: bool = False) -> Path:
+def write_asl_folder(rec: Recording, out_dir: str | Path, truth: Calibration | None = None, overwrite: bool = False, progress=None) -> Path:
     """Write ``rec`` (and ``truth.json``) atomically as a dataset folder; returns the folder."""
     with atomic_output_dir(out_dir, overwrite) as tmp:
         imu_dir = tmp / "mav0" / "imu0"
@@ -148,16 +167,16 @@ def write_asl_folder(rec: Recording, out_dir: str | Path, truth: Calibration | N
             cdir = tmp / "mav0" / name
             (cdir / "data").mkdir(parents=True)
             t_cam = rec.to_ns(cam.t_s)
-            names = [Path(f).name for f in cam.image_files] if cam.image_files else [f"{t}.png" for t in t_cam]
+            names = [Path(cam.images.name(k)).name for k in range(cam.n_frames)] if isinstance(cam.images, ImageFiles) else [f"{t}.png" for t in t_cam]
             write_csv(cdir / "data.csv", "#" + ",".join(CAM_HEADER), ([int(t), f] for t, f in zip(t_cam, names)))
+            if cam.images is not None and not isinstance(cam.images, ImageFiles):
+                for k, f in enumerate(names):
+                    if progress:
+                        progress(k, cam.n_frames)
+                    if not cv2.imwrite(str(cdir / "data" / f), cam.images.read(k)):
+                        raise DatasetError(cdir / "data" / f, "cannot write the image")
             if cam.corners is not None:
-                c = cam.corners
-                stamps = t_cam[c.frame_index()]
-                write_csv(
-                    cdir / "corners.csv",
-                    ",".join(CORNERS_HEADER),
-                    ([int(t), int(i), *map(float, uv), *map(float, p)] for t, i, uv, p in zip(stamps, c.corner_id, c.uv_px, c.p_W_m)),
-                )
+                write_corners_csv(cdir / "corners.csv", t_cam, cam.corners)
             sensor = {"sensor_type": "camera"}
             if cam.n_frames > 1:
                 sensor["rate_hz"] = round(float(1.0 / np.median(np.diff(cam.t_s))), 6)

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from graycal.data.images import ImageSource
 from graycal.errors import DatasetError
 
 
@@ -98,17 +99,20 @@ class CornerObservations:
 
 @dataclass(frozen=True, eq=False)
 class CameraStream:
-    """One camera: frame stamps (camera clock), optional image files and corner detections."""
+    """One camera: frame stamps (camera clock), optional images and corner detections."""
 
     name: str
     t_s: np.ndarray
-    image_files: tuple[str, ...] | None = None
+    images: ImageSource | None = None
     corners: CornerObservations | None = None
     resolution: tuple[int, int] | None = None
     camera_model: str | None = None
+    folder: str | None = None  # where the stream was read from (the corner cache goes there)
 
     def __post_init__(self):
         object.__setattr__(self, "t_s", _ro(self.t_s))
+        if self.images is not None and len(self.images) != self.t_s.shape[0]:
+            raise DatasetError(None, f"{self.name}: images ({len(self.images)}) != frames ({self.t_s.shape[0]})")
         if self.corners is not None and self.corners.n_frames != self.t_s.shape[0]:
             raise DatasetError(None, f"{self.name}: corner frames ({self.corners.n_frames}) != frames ({self.t_s.shape[0]})")
 
@@ -141,8 +145,8 @@ class Recording:
                 rows = np.concatenate([np.arange(o.offsets[k], o.offsets[k + 1]) for k in keep]) if keep.size else np.zeros(0, int)
                 fi = np.repeat(np.arange(keep.size), o.counts()[keep])
                 corners = CornerObservations.from_frame_index(keep.size, fi, o.corner_id[rows], o.uv_px[rows], o.p_W_m[rows])
-            files = tuple(c.image_files[k] for k in keep) if c.image_files else c.image_files
-            cams[name] = CameraStream(name, c.t_s[keep], files, corners, c.resolution, c.camera_model)
+            images = c.images.subset(keep) if c.images is not None else None
+            cams[name] = CameraStream(name, c.t_s[keep], images, corners, c.resolution, c.camera_model, c.folder)
         return Recording(self.t0_ns, imu, cams, self.target, self.source)
 
     def to_ns(self, t_s) -> np.ndarray:
@@ -151,3 +155,7 @@ class Recording:
 
     def from_ns(self, t_ns) -> np.ndarray:
         return seconds_since(t_ns, self.t0_ns)
+
+    def with_camera(self, stream: CameraStream) -> Recording:
+        """A copy with one camera stream replaced (e.g. by one with detected corners)."""
+        return Recording(self.t0_ns, self.imu, {**self.cameras, stream.name: stream}, self.target, self.source)

@@ -73,11 +73,29 @@ class ImuScenario:
 
 @dataclass(frozen=True)
 class TargetScenario:
-    """Checkerboard of ``rows x cols`` inner corners (20 in the reference), ``spacing_m`` apart."""
+    """The board. ``checkerboard`` (reference): ``rows x cols`` inner corners ``spacing_m`` apart;
+    ``aprilgrid``: ``rows x cols`` Kalibr tags of edge ``spacing_m`` and gap ``tag_spacing``;
+    ``charuco``: ``rows x cols`` inner corners of squares ``spacing_m`` with markers of
+    ``marker_ratio`` times the square from ``dictionary``."""
 
+    kind: str = "checkerboard"
     rows: int = 4
     cols: int = 5
     spacing_m: float = 0.15
+    tag_spacing: float = 0.3
+    marker_ratio: float = 0.75
+    dictionary: str = "DICT_5X5_100"
+
+
+@dataclass(frozen=True)
+class RenderScenario:
+    """Rendered images (``graycal simulate --render``), see ``graycal/sim/render.py``."""
+
+    supersample: int = 3
+    noise_std_dn: float = 2.0
+    blur_sigma_px: float = 0.0
+    exposure_s: float = 0.0
+    texture_m_per_px: float = 0.0004
 
 
 @dataclass(frozen=True)
@@ -103,6 +121,7 @@ class Scenario:
     imu: ImuScenario = field(default_factory=ImuScenario)
     target: TargetScenario = field(default_factory=TargetScenario)
     motion: MotionScenario = field(default_factory=MotionScenario)
+    render: RenderScenario = field(default_factory=RenderScenario)
 
     def replace(self, **changes) -> Scenario:
         return dataclasses.replace(self, **changes)
@@ -179,6 +198,11 @@ def _validate(sc: Scenario, source) -> None:
         (sc.imu.accel_noise_density >= 0 and sc.imu.gyro_noise_density >= 0, "noise densities must be >= 0"),
         (sc.target.rows >= 2 and sc.target.cols >= 2 and sc.target.spacing_m > 0, "target needs rows, cols >= 2 and spacing_m > 0"),
         (sc.motion.distance_m > 0, "motion.distance_m must be positive"),
+        (sc.target.kind in ("checkerboard", "aprilgrid", "charuco"), "target.kind must be checkerboard, aprilgrid or charuco"),
+        (sc.target.tag_spacing >= 0 and 0 < sc.target.marker_ratio < 1, "target.tag_spacing must be >= 0 and target.marker_ratio in (0, 1)"),
+        (1 <= sc.render.supersample <= 8, "render.supersample must be 1..8"),
+        (sc.render.noise_std_dn >= 0 and sc.render.blur_sigma_px >= 0 and sc.render.exposure_s >= 0, "render noise, blur and exposure must be >= 0"),
+        (sc.render.texture_m_per_px > 0, "render.texture_m_per_px must be positive"),
         (min(sc.imu.accelerometer.scale + sc.imu.gyroscope.scale) > 0, "IMU scales must be positive"),
     ]
     for ok, msg in checks:

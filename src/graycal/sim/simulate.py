@@ -22,7 +22,7 @@ from graycal.models.params import Calibration, CameraCalibration, ImuCalibration
 from graycal.models.rolling_shutter import solve_row_times
 from graycal.sim.scenario import DEG, CameraScenario, Scenario
 from graycal.sim.trajectory import SinusoidTrajectory
-from graycal.targets import Checkerboard
+from graycal.targets import AprilGrid, Charuco, Checkerboard, Target
 
 SIM_T0_NS = 1_600_000_000_000_000_000
 _EDGE_MARGIN_S = 0.02
@@ -62,18 +62,27 @@ def truth_from_scenario(sc: Scenario, stereo: bool = False) -> Calibration:
     return Calibration(cameras=cameras, imu=imu, noise=noise, diagnostics={"scenario": sc.name})
 
 
-def target_of(sc: Scenario) -> Checkerboard:
-    return Checkerboard(sc.target.rows, sc.target.cols, sc.target.spacing_m, sc.target.spacing_m)
+def target_of(sc: Scenario) -> Target:
+    t = sc.target
+    if t.kind == "aprilgrid":
+        return AprilGrid(t.rows, t.cols, t.spacing_m, t.tag_spacing)
+    if t.kind == "charuco":
+        return Charuco(t.cols + 1, t.rows + 1, t.spacing_m, t.marker_ratio * t.spacing_m, t.dictionary)
+    return Checkerboard(t.rows, t.cols, t.spacing_m, t.spacing_m)
 
 
 def trajectory_of(sc: Scenario, truth: Calibration) -> SinusoidTrajectory:
-    """The scenario's trajectory: the camera faces the target (z = 0 plane) from ``-z``."""
-    w, h = target_of(sc).size_m()
+    """The scenario's trajectory: the camera faces the target (z = 0 plane) from its printed
+    side (``-z`` for checkerboard and ChArUco, ``+z`` for Kalibr's AprilGrid; the camera's y axis
+    then points along ``+y_W`` or ``-y_W``)."""
+    target = target_of(sc)
+    w, h = target.size_m()
     m = sc.motion
     cam0 = truth.cameras["cam0"]
+    side = target.face_z_sign
     return SinusoidTrajectory(
-        R_W_C0=np.eye(3),
-        c0_W=np.array([w / 2.0, h / 2.0, -m.distance_m]),
+        R_W_C0=np.eye(3) if side < 0 else np.diag([1.0, -1.0, -1.0]),
+        c0_W=np.array([w / 2.0, h / 2.0, side * m.distance_m]),  # facing the board's centre
         R_C_I=cam0.R_C_I,
         t_C_I=cam0.t_C_I,
         distance_m=m.distance_m,
@@ -163,3 +172,22 @@ def simulate(sc: Scenario, seed: int = 0, stereo: bool = False) -> tuple[Recordi
         cameras[name] = CameraStream(name, t_cam, None, corners, cam.resolution, cam.camera_model)
     rec = Recording(t0_ns=SIM_T0_NS, imu=imu, cameras=cameras, target=target, source=f"simulated:{sc.name}:seed={seed}")
     return rec, truth
+
+
+def render_recording(sc: Scenario, rec: Recording, truth: Calibration, seed: int = 0) -> Recording:
+    """``rec`` with rendered rolling-shutter images for every camera and no corners (a
+    detector must find them). Frames are rendered lazily, when read."""
+    from graycal.sim.render import RenderedImages, RenderOptions, RollingShutterRenderer, camera_pose_fn
+    from graycal.targets.texture import target_texture
+
+    r = sc.render
+    options = RenderOptions(supersample=r.supersample, noise_std_dn=r.noise_std_dn, blur_sigma_px=r.blur_sigma_px, exposure_s=r.exposure_s)
+    texture = target_texture(rec.target, r.texture_m_per_px)
+    traj = trajectory_of(sc, truth)
+    cameras = {}
+    for i, (name, stream) in enumerate(rec.cameras.items()):
+        cam = truth.cameras[name]
+        renderer = RollingShutterRenderer(make_camera(cam.camera_model, cam.intrinsics, cam.distortion), cam.resolution, texture, options)
+        images = RenderedImages(renderer, camera_pose_fn(traj, cam.R_C_I, cam.t_C_I), stream.t_s, cam.timeshift_cam_imu_s, cam.line_delay_s, (seed, i))
+        cameras[name] = CameraStream(name, stream.t_s, images, None, stream.resolution, stream.camera_model)
+    return Recording(rec.t0_ns, rec.imu, cameras, rec.target, rec.source + ":rendered")

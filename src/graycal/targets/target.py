@@ -7,10 +7,20 @@
   tagSpacing)``; tag ids row-major from the grid origin, four corners per tag in Kalibr's
   order bottom-left, bottom-right, top-right, top-left; corner id ``4 * tag_id + k`` at
   ``(c pitch + [0, s, s, 0][k], r pitch + [0, 0, s, s][k], 0)``.
+- charuco (our YAML, OpenCV's board): ``squaresX x squaresY`` squares of ``squareSize`` with
+  ArUco markers of ``markerSize`` from ``dictionary`` in the white squares; the corners are the
+  ``(squaresX - 1) x (squaresY - 1)`` inner chessboard corners, id ``r * (squaresX - 1) + c`` at
+  ``((c + 1) squareSize, (r + 1) squareSize, 0)`` (OpenCV's charuco ids and object points).
+
+``face_z_sign`` says from which side of the plane the printed face is seen: a Kalibr AprilGrid
+is drawn with its y axis up the page, so its face looks along ``+z`` (a camera in front has
+``z_C`` roughly along ``-z_W``); OpenCV's boards are drawn with y down the page, so their face
+looks along ``-z``. The simulator places its camera on the face side.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +38,7 @@ class Checkerboard:
     col_spacing_m: float
 
     kind = "checkerboard"
+    face_z_sign = -1
 
     def points_W(self) -> tuple[np.ndarray, np.ndarray]:
         """Corner ids ``(N,)`` and positions ``(N, 3)``."""
@@ -47,6 +58,7 @@ class AprilGrid:
     tag_spacing: float
 
     kind = "aprilgrid"
+    face_z_sign = 1
 
     @property
     def pitch_m(self) -> float:
@@ -66,12 +78,50 @@ class AprilGrid:
         return (self.tag_cols - 1) * self.pitch_m + self.tag_size_m, (self.tag_rows - 1) * self.pitch_m + self.tag_size_m
 
 
-Target = Checkerboard | AprilGrid
+CHARUCO_DICTIONARIES = (
+    "DICT_4X4_50", "DICT_4X4_100", "DICT_4X4_250", "DICT_4X4_1000", "DICT_5X5_50", "DICT_5X5_100",
+    "DICT_5X5_250", "DICT_5X5_1000", "DICT_6X6_50", "DICT_6X6_100", "DICT_6X6_250", "DICT_6X6_1000",
+    "DICT_ARUCO_ORIGINAL", "DICT_APRILTAG_36h11",
+)
+
+
+@dataclass(frozen=True)
+class Charuco:
+    squares_x: int
+    squares_y: int
+    square_size_m: float
+    marker_size_m: float
+    dictionary: str = "DICT_5X5_100"
+
+    kind = "charuco"
+    face_z_sign = -1
+
+    @property
+    def corner_cols(self) -> int:
+        return self.squares_x - 1
+
+    @property
+    def corner_rows(self) -> int:
+        return self.squares_y - 1
+
+    def points_W(self) -> tuple[np.ndarray, np.ndarray]:
+        r, c = np.divmod(np.arange(self.corner_rows * self.corner_cols), self.corner_cols)
+        s = self.square_size_m
+        pts = np.stack([(c + 1) * s, (r + 1) * s, np.zeros(r.size)], axis=-1)
+        return np.arange(r.size), pts
+
+    def size_m(self) -> tuple[float, float]:
+        return self.squares_x * self.square_size_m, self.squares_y * self.square_size_m
+
+
+Target = Checkerboard | AprilGrid | Charuco
 
 _KEYS = {
     "checkerboard": ("targetRows", "targetCols", "rowSpacingMeters", "colSpacingMeters"),
     "aprilgrid": ("tagRows", "tagCols", "tagSize", "tagSpacing"),
+    "charuco": ("squaresX", "squaresY", "squareSize", "markerSize"),
 }
+_OPTIONAL = {"charuco": ("dictionary",)}
 
 
 def target_from_dict(d: dict, source: str | Path = "target") -> Target:
@@ -85,7 +135,7 @@ def target_from_dict(d: dict, source: str | Path = "target") -> Target:
     missing = [k for k in need if k not in d]
     if missing:
         raise InputError(source, f"{kind} target is missing key(s) {', '.join(missing)}")
-    unknown = sorted(set(d) - set(need) - {"target_type"})
+    unknown = sorted(set(d) - set(need) - set(_OPTIONAL.get(kind, ())) - {"target_type"})
     if unknown:
         raise InputError(source, f"unknown key(s) for a {kind} target: {', '.join(unknown)}")
     try:
@@ -99,6 +149,13 @@ def target_from_dict(d: dict, source: str | Path = "target") -> Target:
         if min(floats) <= 0:
             raise InputError(source, "rowSpacingMeters and colSpacingMeters must be positive")
         return Checkerboard(ints[0], ints[1], floats[0], floats[1])
+    if kind == "charuco":
+        dictionary = d.get("dictionary", "DICT_5X5_100")
+        if dictionary not in CHARUCO_DICTIONARIES:
+            raise InputError(source, f"dictionary must be one of {', '.join(CHARUCO_DICTIONARIES)}, got {dictionary!r}")
+        if not (0 < floats[1] < floats[0]):
+            raise InputError(source, "squareSize must be positive and markerSize between 0 and squareSize")
+        return Charuco(ints[0], ints[1], floats[0], floats[1], dictionary)
     if floats[0] <= 0 or floats[1] < 0:
         raise InputError(source, "tagSize must be positive and tagSpacing non-negative")
     return AprilGrid(ints[0], ints[1], floats[0], floats[1])
@@ -112,6 +169,15 @@ def target_to_kalibr_dict(target: Target) -> dict:
             "targetCols": target.cols,
             "rowSpacingMeters": float(target.row_spacing_m),
             "colSpacingMeters": float(target.col_spacing_m),
+        }
+    if isinstance(target, Charuco):
+        return {
+            "target_type": "charuco",
+            "squaresX": target.squares_x,
+            "squaresY": target.squares_y,
+            "squareSize": float(target.square_size_m),
+            "markerSize": float(target.marker_size_m),
+            "dictionary": target.dictionary,
         }
     return {
         "target_type": "aprilgrid",
@@ -131,9 +197,13 @@ def read_target_yaml(path: str | Path) -> Target:
     except OSError as e:
         raise InputError(path, f"cannot read target file ({e.strerror})") from None
     try:
-        d = yaml.safe_load(text)
+        d = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
+    except json.JSONDecodeError as e:
+        raise InputError(path, f"not valid JSON ({e.msg} at line {e.lineno})") from None
     except yaml.YAMLError as e:
         raise InputError(path, f"not valid YAML ({str(e).splitlines()[0]})") from None
+    if path.suffix.lower() == ".json" and isinstance(d, dict) and "target_type" not in d and "tagCols" in d:
+        d = {"target_type": "aprilgrid", **d}  # basalt's aprilgrid JSON
     return target_from_dict(d, path)
 
 

@@ -1,0 +1,149 @@
+"""Target detection on rendered images with known corners, and on OpenCV's real chessboards."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import cv2
+import numpy as np
+import pytest
+
+from graycal.geometry import so3
+from graycal.models.camera import make_camera
+from graycal.sim.render import RenderOptions, RollingShutterRenderer, plane_hits
+from graycal.targets import AprilGrid, Charuco, Checkerboard
+from graycal.targets.detect import detect_corners
+from graycal.targets.texture import target_texture
+
+CAM = make_camera("pinhole-radial", (700.0, 640.0, 480.0), (0.1, -0.1))
+RES = (1280, 960)
+
+
+def _views(target, n, seed, roll_sigma=0.7):
+    """Static renders of ``target`` from random poses in front of its face, with true corners."""
+    rng = np.random.default_rng(seed)
+    renderer = RollingShutterRenderer(CAM, RES, target_texture(target, 0.0004), RenderOptions())
+    ids, p_W = target.points_W()
+    w, h = target.size_m()
+    R0 = np.eye(3) if target.face_z_sign < 0 else np.diag([1.0, -1.0, -1.0])
+    for _ in range(n):
+        R = R0 @ so3.exp(rng.normal(0.0, 1.0, 3) * np.array([0.35, 0.35, roll_sigma]))
+        c = np.array([w / 2, h / 2, 0.0]) + R @ np.array([rng.normal(0, 0.1), rng.normal(0, 0.1), -rng.uniform(0.6, 1.0)])
+        img = renderer.render(lambda t: (np.repeat(R[None], t.size, 0), np.repeat(c[None], t.size, 0)), 0.0, 0.0, 0.0, rng)
+        uv, valid = CAM.project((p_W - c) @ R)
+        inside = valid & (uv[:, 0] > 3) & (uv[:, 0] < RES[0] - 4) & (uv[:, 1] > 3) & (uv[:, 1] < RES[1] - 4)
+        yield img, uv, inside
+
+
+def _errors(target, views):
+    errs, found, visible = [], 0, 0
+    for img, uv, inside in views:
+        ids, pix = detect_corners(target, img)
+        assert np.unique(ids).size == ids.size
+        errs.append(np.linalg.norm(pix - uv[ids], axis=1))
+        found += ids.size
+        visible += int(inside.sum())
+    return np.concatenate(errs), found, visible
+
+
+def test_aprilgrid_rendered_corners_ids_and_subpixel_accuracy():
+    t = AprilGrid(6, 6, 0.088, 0.3)
+    e, found, visible = _errors(t, _views(t, 4, seed=3))
+    assert found >= 0.95 * visible
+    assert np.median(e) < 0.1 and np.percentile(e, 95) < 0.2 and e.max() < 1.0  # a wrong id would be >= 10 px off
+
+
+def test_checkerboard_rendered_orientation_under_any_roll():
+    t = Checkerboard(4, 5, 0.15, 0.15)
+    e, found, visible = _errors(t, _views(t, 6, seed=5, roll_sigma=2.0))  # rolls well past 90 deg
+    assert found >= 60  # SB needs the whole board; most of the 6 views show it
+    assert np.median(e) < 0.1 and e.max() < 0.2
+
+
+def test_charuco_rendered_corners():
+    t = Charuco(7, 5, 0.1, 0.075)
+    e, found, visible = _errors(t, _views(t, 3, seed=7))
+    assert found >= 0.9 * visible
+    assert np.median(e) < 0.1 and e.max() < 0.2
+
+
+def test_numba_and_numpy_plane_hits_agree():
+    from graycal.sim import render
+
+    if not render.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(0)
+    tex = target_texture(Checkerboard(3, 3, 0.1, 0.1), 0.002)
+    rays = rng.normal(size=(7, 9, 3)).astype(np.float32)
+    rays[..., 2] = np.abs(rays[..., 2]) + 0.5
+    R = so3.exp(rng.normal(0, 0.2, (7, 3)))
+    c = np.tile([0.1, 0.1, -0.8], (7, 1)) + rng.normal(0, 0.01, (7, 3))
+    col = np.empty((7, 9), np.float32)
+    row = np.empty_like(col)
+    render._plane_hits_numba(R, c, rays, tex.x0_m, tex.y0_m, tex.m_per_px, col, row)
+    col2, row2 = plane_hits(R, c, rays, tex)
+    np.testing.assert_allclose(col, col2, rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(row, row2, rtol=1e-5, atol=1e-3)
+
+
+def test_opencv_chessboards_calibrate_to_the_reference_intrinsics(shared_data):
+    folder = shared_data / "opencv-chessboard"
+    ref = cv2.FileStorage(str(folder / "left_intrinsics.yml"), cv2.FILE_STORAGE_READ)
+    K_ref = ref.getNode("camera_matrix").mat()
+    t = Checkerboard(6, 9, 0.025, 0.025)
+    ids_all, p_W = t.points_W()
+    obj, img_pts, size = [], [], None
+    for f in sorted(folder.glob("left*.jpg")):
+        gray = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+        size = gray.shape[::-1]
+        ids, uv = detect_corners(t, gray)
+        if ids.size:
+            obj.append(p_W[ids].astype(np.float32))
+            img_pts.append(uv.astype(np.float32))
+    assert len(obj) >= 12
+    rms, K, *_ = cv2.calibrateCamera(obj, img_pts, size, None, None, flags=cv2.CALIB_FIX_ASPECT_RATIO)
+    assert abs(K[0, 0] / K_ref[0, 0] - 1) < 0.01
+    assert rms < 0.5
+
+
+def test_rendered_rolling_shutter_sequence_detected_and_cached(tmp_path):
+    """simulate --render -> images on disk -> detection (2 processes) recovers the simulated
+    corners; a second run reads the cache; touching an image invalidates it."""
+    from graycal.data.asl_folder import write_asl_folder
+    from graycal.data.corner_cache import ensure_corners
+    from graycal.data.readers import read_dataset
+    from graycal.sim.scenario import REFERENCE
+    from graycal.sim.simulate import render_recording, simulate
+
+    sc = REFERENCE.replace(
+        duration_s=1.2,
+        target=dc.replace(REFERENCE.target, kind="aprilgrid", rows=6, cols=6, spacing_m=0.088),
+        camera=dc.replace(REFERENCE.camera, pixel_noise_std_px=0.0),
+        render=dc.replace(REFERENCE.render, supersample=2),
+    )
+    rec, truth = simulate(sc, seed=1)
+    write_asl_folder(render_recording(sc, rec, truth, seed=1), tmp_path / "ds", truth)
+    assert not (tmp_path / "ds" / "mav0" / "cam0" / "corners.csv").exists()
+    on_disk = read_dataset(tmp_path / "ds")
+    got, how, _ = ensure_corners(on_disk, "cam0", on_disk.target, jobs=2)
+    assert how == "detected"
+    a, b = rec.cameras["cam0"].corners, got.cameras["cam0"].corners
+    errs, n_true = [], 0
+    for k in range(a.n_frames):
+        ia, ua, _ = a.frame(k)
+        ib, ub, pb = b.frame(k)
+        truth_uv = dict(zip(ia.tolist(), ua))
+        assert set(ib.tolist()) <= set(truth_uv)
+        errs += [np.linalg.norm(u - truth_uv[int(i)]) for i, u in zip(ib, ub)]
+        n_true += ia.size
+        np.testing.assert_allclose(pb, rec.target.points_W()[1][ib])
+    errs = np.array(errs)
+    assert errs.size >= 0.9 * n_true
+    assert np.median(errs) < 0.1 and np.percentile(errs, 95) < 0.3
+    again, how, _ = ensure_corners(read_dataset(tmp_path / "ds"), "cam0", on_disk.target)
+    assert how == "cached"
+    np.testing.assert_array_equal(again.cameras["cam0"].corners.corner_id, b.corner_id)
+    first = sorted((tmp_path / "ds" / "mav0" / "cam0" / "data").glob("*.png"))[0]
+    cv2.imwrite(str(first), np.full((RES[1], RES[0]), 128, np.uint8))
+    _, how, _ = ensure_corners(read_dataset(tmp_path / "ds"), "cam0", on_disk.target)
+    assert how == "detected"
