@@ -66,48 +66,61 @@ PRIOR_HELP = (
 )
 
 
-@app.command(help="Calibrate a camera-IMU pair of a dataset folder. " + PRIOR_HELP)
+@app.command(help="Calibrate every camera-IMU pair of a recording (detection, initialisation, filter, noise identification) and write calibration.json, camchain-imucam.yaml, imu.yaml and report.html. " + PRIOR_HELP)
 def calibrate(
-    dataset: Path = typer.Argument(..., help="ASL/EuRoC dataset folder (mav0/imu0, mav0/camN with corners.csv), or per-frame corner files (imu0.csv, camN/<ts>.csv)."),
+    dataset: Path = typer.Argument(..., help="ASL/EuRoC folder (mav0/imu0, mav0/camN with images and/or corners.csv), per-frame corner files (imu0.csv, camN/<ts>.csv), a ROS1 .bag or ROS2 bag folder, or a video file (with --imu)."),
     initial: Optional[Path] = typer.Option(None, "--initial", help="Starting guess in calibration.json's schema (missing IMU entries: scale 1, misalignment 0, bias 0); checked against the data. Without it graycal initialises from the data alone."),
-    camera: str = typer.Option("cam0", "--camera", help="Camera to calibrate against the IMU."),
+    camera: str = typer.Option("all", "--camera", help="Camera to calibrate against the IMU (cam0, cam1, ...), or 'all'."),
     camera_model: Optional[str] = typer.Option(None, "--camera-model", help="pinhole-radial, pinhole-radtan or pinhole-equi (default: sensor.yaml's, else pinhole-radtan)."),
-    target: Optional[Path] = typer.Option(None, "--target", help="Kalibr target YAML (default: DATASET/target.yaml)."),
-    fix: Optional[list[str]] = typer.Option(None, "--fix", help="Hold a parameter block fixed (repeatable; replaces the model's default, which for pinhole-radial is principal_point)."),
+    target: Optional[Path] = typer.Option(None, "--target", help="Kalibr target YAML (aprilgrid, checkerboard) or graycal's charuco YAML (default: target.yaml in the dataset)."),
+    fix: Optional[list[str]] = typer.Option(None, "--fix", help="Hold a parameter block fixed (repeatable; replaces the model's default, which for pinhole-radial is principal_point). --fix line_delay_s for a global-shutter camera."),
     noise: str = typer.Option("identify", "--noise", help="'identify' the IMU noise densities from the recording (maximum likelihood), or use 'fixed' values."),
     accel_noise_density: float = typer.Option(0.1, "--accel-noise-density", help="Accelerometer noise density [m/s^2/sqrt(Hz)]: the value with --noise fixed, the starting point with identify."),
     gyro_noise_density: float = typer.Option(1.745e-3, "--gyro-noise-density", help="Gyro noise density [rad/s/sqrt(Hz)]: the value with --noise fixed, the starting point with identify."),
-    jobs: int = typer.Option(0, "--jobs", help="Processes for noise identification (0: all cores)."),
+    jobs: int = typer.Option(0, "--jobs", help="Processes for detection and noise identification (0: all cores)."),
     identify_motion: bool = typer.Option(False, "--identify-motion/--fixed-motion", help="Also identify how smooth the motion is (the motion prior's densities) with the noise (experimental)."),
     motion_density: float = typer.Option(100.0, "--motion-density", help="Motion prior: density of the snap [m/s^4/sqrt(Hz)] and of the angular jerk's rate [rad/s^4/sqrt(Hz)]. 100 suits the simulator's motion; hand-held real recordings (EuRoC) need ~1000. Too small lags (biases the time delay), too large lets the state follow the accelerometer noise (biases the lever arm)."),
     pixel_noise: float = typer.Option(1.0, "--pixel-noise", help="Corner noise, 1-sigma per coordinate [px]."),
     refine: bool = typer.Option(False, "--refine/--no-refine", help="Batch refinement (sparse least squares over the whole recording) after the filter. Off by default: on the reference scenario it did not improve on the filter (docs/method.md)."),
     robust_loss: str = typer.Option("linear", "--robust-loss", help="Loss of the refinement: linear, huber, soft_l1 or cauchy (the robust ones down-weight outlier corners beyond 3 sigma)."),
-    out: Path = typer.Option(Path("graycal-out"), "--out", help="Output folder for calibration.json."),
+    camera_topic: Optional[list[str]] = typer.Option(None, "--camera-topic", help="ROS bag: image topic (repeatable; default: every image topic)."),
+    imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="ROS bag: IMU topic (default: the only sensor_msgs/Imu topic)."),
+    imu_file: Optional[Path] = typer.Option(None, "--imu", help="Video: the IMU log (gyroflow GCSV, or CSV t,gx,gy,gz,ax,ay,az in the units below)."),
+    frame_times: Optional[Path] = typer.Option(None, "--frame-times", help="Video: CSV of frame timestamps [ns], one per frame (default: the container's times)."),
+    imu_time_unit: str = typer.Option("s", "--imu-time-unit", help="Plain IMU CSV: unit of t (s, ms, us, ns)."),
+    gyro_unit: str = typer.Option("rad/s", "--gyro-unit", help="Plain IMU CSV: rad/s or deg/s."),
+    accel_unit: str = typer.Option("m/s2", "--accel-unit", help="Plain IMU CSV: m/s2 or g."),
+    out: Path = typer.Option(Path("graycal-out"), "--out", help="Output folder for calibration.json, the Kalibr files and report.html."),
 ):
-    from graycal.data.calibration_json import read_calibration, write_calibration
-    from graycal.data.readers import read_dataset
-    from graycal.estimate.pipeline import CalibrateOptions, calibrate
+    from graycal.data.calibration_json import read_calibration
+    from graycal.data.readers import ReaderOptions, read_dataset
     from graycal.estimate.calib_filter import MotionPrior
+    from graycal.estimate.pipeline import CalibrateOptions
     from graycal.estimate.refine import RefineOptions
     from graycal.models.params import NoiseParams
     from graycal.report.summary import print_summary
+    from graycal.workflow import run_calibrate, write_outputs
 
     if noise not in ("identify", "fixed"):
         raise InputError("--noise", f"must be 'identify' or 'fixed', got {noise!r}")
-    for name, v in (("--accel-noise-density", accel_noise_density), ("--gyro-noise-density", gyro_noise_density), ("--pixel-noise", pixel_noise)):
+    for name, v in (("--accel-noise-density", accel_noise_density), ("--gyro-noise-density", gyro_noise_density), ("--pixel-noise", pixel_noise), ("--motion-density", motion_density)):
         if not (v > 0):
             raise InputError(name, f"must be positive, got {v}")
+    if robust_loss not in ("linear", "huber", "soft_l1", "cauchy"):
+        raise InputError("--robust-loss", f"must be linear, huber, soft_l1 or cauchy, got {robust_loss!r}")
+    if jobs < 0:
+        raise InputError("--jobs", f"must be >= 0, got {jobs}")
     if out.exists() and not out.is_dir():
         raise InputError(out, "exists and is not a folder")
     if camera_model is not None:
         from graycal.models.camera import camera_model_class
 
         camera_model_class(camera_model)
-    rec = read_dataset(dataset, target)
+    ropts = ReaderOptions(tuple(camera_topic) if camera_topic else None, imu_topic, str(imu_file) if imu_file else None,
+                          str(frame_times) if frame_times else None, imu_time_unit, gyro_unit, accel_unit)
+    rec = read_dataset(dataset, target, ropts)
     init = read_calibration(initial) if initial is not None else None
     opts = CalibrateOptions(
-        camera=camera,
         fixed=tuple(fix) if fix else None,
         noise=NoiseParams(accel_noise_density, gyro_noise_density, pixel_noise_std_px=pixel_noise),
         identify_noise=noise == "identify",
@@ -117,27 +130,41 @@ def calibrate(
         refine_options=RefineOptions(loss=robust_loss),
         motion=MotionPrior(motion_density, motion_density),
     )
-    if not (motion_density > 0):
-        raise InputError("--motion-density", f"must be positive, got {motion_density}")
-    if robust_loss not in ("linear", "huber", "soft_l1", "cauchy"):
-        raise InputError("--robust-loss", f"must be linear, huber, soft_l1 or cauchy, got {robust_loss!r}")
-    if jobs < 0:
-        raise InputError("--jobs", f"must be >= 0, got {jobs}")
-    label = "identifying noise" if opts.identify_noise else "filtering"
-    cal, _ = _with_progress(lambda progress: calibrate(rec, opts, init, camera_model, progress), label)
-    from graycal.data.kalibr_yaml import write_camchain, write_imu_yaml
-
-    out.mkdir(parents=True, exist_ok=True)
-    for name, writer in (("calibration.json", lambda p: write_calibration(p, cal)),
-                         ("camchain-imucam.yaml", lambda p: write_camchain(p, cal.cameras)),
-                         ("imu.yaml", lambda p: write_imu_yaml(p, cal.noise, rec.imu.rate_hz))):
-        tmp = out / f".{name}.tmp"
-        writer(tmp)
-        os.replace(tmp, out / name)
-    print_summary(console, cal, camera=camera)
-    for w in cal.diagnostics.get("warnings", []):
+    cameras = list(rec.cameras) if camera == "all" else [camera]
+    with _progress_factory() as progress:
+        cal, runs, warnings = run_calibrate(rec, cameras, opts, init, camera_model, progress, cache_root=out / "corners")
+    truth_file = dataset / "truth.json" if dataset.is_dir() else None  # simulated datasets carry their truth
+    truth = read_calibration(truth_file) if truth_file is not None and truth_file.exists() else None
+    written = write_outputs(out, cal, runs, rec, truth)
+    for cam in cameras:
+        print_summary(console, cal, camera=cam)
+    for w in warnings + list(cal.diagnostics.get("warnings", [])):
         console.print(f"[yellow]warning:[/yellow] {w}")
-    console.print(f"wrote {out / 'calibration.json'}, camchain-imucam.yaml and imu.yaml (Kalibr format)")
+    console.print(f"wrote {', '.join(written)} to {out}")
+
+
+class _progress_factory:
+    """Context manager giving ``label -> progress callback`` with one rich bar per stage on a
+    TTY (and ``None``, no output, otherwise)."""
+
+    def __enter__(self):
+        if not console.is_terminal:
+            return lambda label: None
+        from rich.progress import BarColumn, Progress, TimeRemainingColumn
+
+        self.bar = Progress("[progress.description]{task.description}", BarColumn(), "{task.completed}/{task.total}", TimeRemainingColumn(), console=console)
+        self.bar.start()
+
+        def factory(label: str):
+            task = self.bar.add_task(label, total=None)
+            return lambda done, total: self.bar.update(task, completed=done, total=total)
+
+        return factory
+
+    def __exit__(self, *exc):
+        if hasattr(self, "bar"):
+            self.bar.stop()
+        return False
 
 
 def _with_progress(work, label: str):

@@ -103,6 +103,8 @@ def calibrate(
         "intrinsics_rms_px": init.intrinsics_rms_px,
         "rotation_rms_deg": np.asarray(init.rotation_rms_deg).tolist(),
         "frames_with_target": init.frames_with_target,
+        "correlation_lag_s": init.correlation_lag_s[:: max(1, init.correlation_lag_s.size // 400)].tolist(),
+        "correlation": init.correlation[:: max(1, init.correlation.size // 400)].tolist(),
     }
     return Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std, cal.imu_std, cal.noise_std, diag), result
 

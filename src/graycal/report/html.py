@@ -1,0 +1,120 @@
+"""``report.html``: one self-contained page (figures embedded as PNG data URIs) rendered from
+the result records: the calibration, each camera's filter result, the recording's IMU."""
+
+from __future__ import annotations
+
+import base64
+import html
+from datetime import datetime, timezone
+
+import numpy as np
+
+from graycal.report import plots
+from graycal.report.summary import parameter_table
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1060px;margin:24px auto;color:#222;padding:0 12px}
+h1{font-size:22px;margin-bottom:2px} h2{font-size:17px;border-bottom:1px solid #ddd;padding-bottom:3px;margin-top:28px}
+.meta{color:#666;font-size:13px} table{border-collapse:collapse;font-size:12.5px;margin:8px 0}
+td,th{border:1px solid #ddd;padding:3px 8px;text-align:right} th{background:#f3f3f3} td:first-child,th:first-child{text-align:left}
+.warn{background:#fff6e0;border-left:4px solid #e0a000;padding:6px 10px;margin:6px 0;font-size:13px}
+img{max-width:100%;display:block;margin:6px 0 14px} figure{margin:0} figcaption{font-size:12px;color:#555}
+"""
+
+
+def _img(png: bytes | None, caption: str) -> str:
+    if png is None:
+        return ""
+    b64 = base64.b64encode(png).decode("ascii")
+    return f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{b64}"><figcaption>{html.escape(caption)}</figcaption></figure>'
+
+
+def _fmt(a) -> str:
+    if a is None:
+        return "fixed"
+    a = np.atleast_1d(np.asarray(a, float))
+    return ", ".join("fixed" if np.isnan(x) else f"{x:.5g}" for x in a)
+
+
+def residuals_of(result, stream) -> tuple[np.ndarray, np.ndarray]:
+    """Reprojection residuals (measured - predicted, px) and their corners' pixels, for frames
+    whose update used every corner (gated frames are left out)."""
+    res, uv = [], []
+    fi = result.history.frame_index
+    if fi is None or stream.corners is None:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    for rec, f in zip(result.records, fi):
+        _, pix, _ = stream.corners.frame(int(f))
+        if rec.innovation.size == pix.size:
+            res.append(rec.innovation.reshape(-1, 2))
+            uv.append(pix)
+    if not res:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    return np.concatenate(res), np.concatenate(uv)
+
+
+def _table(cal, truth, camera) -> str:
+    rows = parameter_table(cal, truth, camera)
+    head = "<tr><th>parameter</th><th>estimate</th><th>1σ</th>" + ("<th>truth</th><th>error/σ</th>" if truth is not None else "") + "</tr>"
+    body = []
+    for name, est, sd, tr in rows:
+        cells = [html.escape(name), _fmt(est), _fmt(sd)]
+        if truth is not None:
+            cells.append(_fmt(tr))
+            if sd is not None and tr is not None:
+                sd_ = np.atleast_1d(np.asarray(sd, float))
+                err = np.atleast_1d(np.asarray(est, float)) - np.atleast_1d(np.asarray(tr, float))
+                cells.append(", ".join(f"{e / s:+.1f}" if s > 0 else "-" for e, s in zip(err, sd_)))
+            else:
+                cells.append("-")
+        body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    return "<table>" + head + "".join(body) + "</table>"
+
+
+def _noise_table(cal) -> str:
+    if cal.noise is None:
+        return ""
+    rows = []
+    for k in ("accel_noise_density", "gyro_noise_density", "pixel_noise_std_px"):
+        v = getattr(cal.noise, k, None)
+        s = cal.noise_std.get(k)
+        rows.append(f"<tr><td>{k}</td><td>{_fmt(v)}</td><td>{'-' if s is None else _fmt(s)}</td></tr>")
+    mode = cal.diagnostics.get("noise_mode", "fixed")
+    return f"<p>noise: <b>{html.escape(str(mode))}</b></p><table><tr><th>density</th><th>value</th><th>1σ</th></tr>{''.join(rows)}</table>"
+
+
+def render_report(cal, runs, rec, truth=None) -> str:
+    """The whole page as a string."""
+    d = cal.diagnostics
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>graycal report</title><style>{_CSS}</style></head><body>",
+             "<h1>graycal calibration report</h1>",
+             f"<p class='meta'>{html.escape(str(rec.source))} · {len(rec.imu)} IMU samples at {rec.imu.rate_hz:.0f} Hz · "
+             f"cameras {', '.join(r.camera for r in runs)} · generated {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}</p>"]
+    warnings = list(d.get("warnings", []))
+    if warnings:
+        parts.append("<h2>Warnings</h2>" + "".join(f"<div class='warn'>{html.escape(w)}</div>" for w in warnings))
+    parts.append("<h2>Noise</h2>" + _noise_table(cal))
+    parts.append(_img(plots.noise_criterion(d.get("noise_evaluations") or [], {k: getattr(cal.noise, k) for k in ("accel_noise_density", "gyro_noise_density")} if cal.noise else {}),
+                      "Maximum-likelihood criterion of the IMU noise densities"))
+    for run in runs:
+        cam = run.camera
+        rd = run.calibration.diagnostics
+        stream = rec.cameras[cam]
+        parts.append(f"<h2>{html.escape(cam)} - IMU</h2>")
+        timings = rd.get("timings_s", {})
+        parts.append("<p class='meta'>" + " · ".join(
+            [f"corners {html.escape(run.corners)}", f"{run.result.n_frames_used} frames, {run.result.n_corners_used} corners used, {run.result.n_corners_gated} gated",
+             f"reprojection rms {run.result.reprojection_rms_px():.3f} px", f"NIS/dof {run.result.nis_mean_per_dof:.2f}"]
+            + [f"{k.replace('_s', '')} {v:.1f} s" for k, v in timings.items()]) + "</p>")
+        parts.append(_table(run.calibration, truth, cam))
+        parts.append(_img(plots.convergence(run.result.history), "Estimates over time with ±3σ (minus the final estimate)"))
+        r, uv = residuals_of(run.result, stream)
+        parts.append(_img(plots.reprojection(r, uv, stream.resolution or run.calibration.cameras[cam].resolution), "Reprojection residuals"))
+        imu = run.result.imu_records
+        parts.append(_img(plots.imu_residuals(np.array([x.t_s for x in imu]), np.array([x.nis for x in imu]), imu[0].dof if imu else 6), "IMU residuals"))
+        init = rd.get("initialisation", {})
+        parts.append(_img(plots.time_delay_correlation(init.get("correlation_lag_s"), init.get("correlation"), init.get("timeshift_cam_imu_s", 0.0)),
+                          "Time delay from the angular-speed correlation"))
+        parts.append(_img(plots.excitation(rec.imu.gyro_rad_s, rec.imu.accel_m_s2, init.get("rotation_rms_deg")), "Excitation per axis"))
+    parts.append("</body></html>")
+    return "\n".join(p for p in parts if p)

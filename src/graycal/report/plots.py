@@ -1,0 +1,152 @@
+"""The report's figures (matplotlib, Agg backend), each from result records only, returned as
+PNG bytes. A figure whose records are missing (no noise identification, fixed blocks) is None."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+# display name, block, scale to display units, unit
+CONVERGENCE_BLOCKS = (
+    ("rotation R_C_I", "R_C_I", 180.0 / np.pi, "deg"),
+    ("translation t_C_I", "t_C_I", 1e3, "mm"),
+    ("time delay", "timeshift_cam_imu_s", 1e3, "ms"),
+    ("focal length", "focal", 1.0, "px"),
+    ("distortion", "distortion", 1.0, ""),
+    ("line delay", "line_delay_s", 1e6, "us"),
+    ("gyro bias", "gyro_bias", 1.0, "rad/s"),
+    ("accel bias", "accel_bias", 1.0, "m/s^2"),
+)
+
+
+def _figure(nrows=1, ncols=1, size=(7.5, 3.2)):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(nrows, ncols, figsize=size, squeeze=False)
+    return plt, fig, ax
+
+
+def _png(plt, fig) -> bytes:
+    buf = io.BytesIO()
+    fig.tight_layout()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def convergence(history, truth_values: dict | None = None) -> bytes | None:
+    """Error of each block (against the truth, or the final estimate) with its ±3-sigma band
+    over time, as the reference text's Figure 6."""
+    names = [b for b in CONVERGENCE_BLOCKS if b[1] in history.values]
+    if not names:
+        return None
+    plt, fig, ax = _figure((len(names) + 1) // 2, 2, (10, 2.1 * ((len(names) + 1) // 2)))
+    t = history.t_s
+    for a, (label, key, scale, unit) in zip(ax.ravel(), names):
+        v = np.asarray(history.values[key], float)
+        ref = truth_values.get(key) if truth_values else None
+        ref = v[-1] if ref is None else np.asarray(ref, float)
+        err = (v - ref) * scale
+        sig = np.asarray(history.sigma[key], float) * scale
+        for i in range(err.shape[1]):
+            line = a.plot(t, err[:, i], lw=0.9)[0]
+            if i < sig.shape[1]:
+                a.fill_between(t, -3 * sig[:, i], 3 * sig[:, i], color=line.get_color(), alpha=0.12)
+        a.set_title(f"{label} [{unit}] {'error vs truth' if truth_values else 'minus final'} ±3σ", fontsize=8)
+        lim = 4 * np.nanmax(sig[len(sig) // 3 :]) if sig.size and np.isfinite(sig).any() else None
+        if lim and lim > 0:
+            a.set_ylim(-lim, lim)
+        a.tick_params(labelsize=7)
+    for a in ax.ravel()[len(names):]:
+        a.axis("off")
+    return _png(plt, fig)
+
+
+def reprojection(residual_px: np.ndarray, uv_px: np.ndarray, resolution) -> bytes | None:
+    """Residuals over the image (arrows scaled x20, coloured by row) and their histogram."""
+    if residual_px.size == 0:
+        return None
+    plt, fig, ax = _figure(1, 2, (10, 3.6))
+    a = ax[0, 0]
+    sc = a.scatter(uv_px[:, 0], uv_px[:, 1], c=uv_px[:, 1], s=2, cmap="viridis")
+    step = max(1, uv_px.shape[0] // 3000)
+    a.quiver(uv_px[::step, 0], uv_px[::step, 1], residual_px[::step, 0], -residual_px[::step, 1], angles="xy", scale_units="xy", scale=1 / 20, width=0.002, color="k", alpha=0.5)
+    if resolution:
+        a.set_xlim(0, resolution[0])
+        a.set_ylim(resolution[1], 0)
+    a.set_title("reprojection residuals over the image (x20), colour = row", fontsize=8)
+    fig.colorbar(sc, ax=a, label="row [px]")
+    norm = np.linalg.norm(residual_px, axis=1)
+    ax[0, 1].hist(residual_px.ravel(), bins=80, color="tab:blue", alpha=0.8)
+    ax[0, 1].set_title(f"residual per coordinate [px]: rms {np.sqrt(np.mean(residual_px ** 2)):.3f}, median |r| {np.median(norm):.3f}", fontsize=8)
+    return _png(plt, fig)
+
+
+def imu_residuals(t_s: np.ndarray, nis: np.ndarray, dof: int = 6) -> bytes | None:
+    """IMU residuals as the filter sees them: the normalised innovation squared of every
+    gyro + accelerometer update (histogram against its chi-square density with ``dof`` degrees
+    of freedom, and its running mean over time; a consistent filter with the right noise
+    densities gives mean ``dof``)."""
+    if nis.size == 0:
+        return None
+    from scipy.stats import chi2
+
+    plt, fig, ax = _figure(1, 2, (10, 3.0))
+    hi = float(np.percentile(nis, 99.5))
+    ax[0, 0].hist(nis, bins=100, range=(0, hi), density=True, alpha=0.7, label=f"mean {nis.mean():.2f}")
+    x = np.linspace(0, hi, 200)
+    ax[0, 0].plot(x, chi2.pdf(x, dof), "k", lw=1, label=f"chi-square({dof})")
+    ax[0, 0].legend(fontsize=7)
+    ax[0, 0].set_title("IMU update NIS (gyro + accel innovations, normalised)", fontsize=8)
+    w = max(1, nis.size // 200)
+    run = np.convolve(nis, np.ones(w * 5) / (w * 5), mode="same")
+    ax[0, 1].plot(t_s, run, lw=0.8)
+    ax[0, 1].axhline(dof, color="k", ls="--", lw=0.8)
+    ax[0, 1].set_xlabel("time [s]", fontsize=8)
+    ax[0, 1].set_title("IMU NIS, running mean", fontsize=8)
+    return _png(plt, fig)
+
+
+def noise_criterion(evaluations: list[dict], optimum: dict) -> bytes | None:
+    """The identification criterion at every evaluated noise setting, and the optimum."""
+    if not evaluations:
+        return None
+    keys = [k for k in ("accel_noise_density", "gyro_noise_density") if k in evaluations[0]]
+    plt, fig, ax = _figure(1, len(keys), (10, 3.2))
+    J = np.array([e["criterion"] for e in evaluations])
+    for a, k in zip(ax.ravel(), keys):
+        x = np.array([e[k] for e in evaluations])
+        a.scatter(x, J - J.min(), c=np.arange(J.size), cmap="plasma", s=14)
+        a.axvline(optimum.get(k, np.nan), color="k", ls="--", lw=0.8)
+        a.set_xscale("log")
+        a.set_yscale("symlog", linthresh=1.0)
+        a.set_xlabel(k, fontsize=8)
+        a.set_ylabel("criterion - min", fontsize=8)
+        a.set_title("noise criterion (colour = evaluation order), optimum dashed", fontsize=8)
+    return _png(plt, fig)
+
+
+def time_delay_correlation(lag_s, corr, chosen_s) -> bytes | None:
+    if lag_s is None or len(lag_s) == 0:
+        return None
+    plt, fig, ax = _figure(1, 1, (7.5, 2.6))
+    ax[0, 0].plot(np.asarray(lag_s) * 1e3, corr, lw=0.9)
+    ax[0, 0].axvline(chosen_s * 1e3, color="k", ls="--", lw=0.8)
+    ax[0, 0].set_xlabel("time delay [ms]", fontsize=8)
+    ax[0, 0].set_title("angular-speed correlation (initialisation)", fontsize=8)
+    return _png(plt, fig)
+
+
+def excitation(gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray, rotation_rms_deg) -> bytes:
+    """Per-axis excitation: gyro rms, accelerometer std, rotation about the camera axes."""
+    plt, fig, ax = _figure(1, 3, (10, 2.6))
+    for a, vals, title in ((ax[0, 0], np.sqrt(np.mean(gyro_rad_s ** 2, axis=0)), "gyro rms [rad/s] (IMU axes)"),
+                           (ax[0, 1], np.std(accel_m_s2, axis=0), "accel std [m/s^2] (IMU axes)"),
+                           (ax[0, 2], np.asarray(rotation_rms_deg, float) if rotation_rms_deg is not None else np.zeros(3), "rotation rms [deg] (camera axes)")):
+        a.bar(["x", "y", "z"], vals, color=["tab:red", "tab:green", "tab:blue"])
+        a.set_title(title, fontsize=8)
+    return _png(plt, fig)

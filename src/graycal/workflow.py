@@ -1,0 +1,101 @@
+"""``graycal calibrate`` end to end: read -> detect (cached) -> initialise -> filter / identify
+noise -> [refine] for every camera-IMU pair -> ``calibration.json``, ``camchain-imucam.yaml``,
+``imu.yaml`` and ``report.html``.
+
+Each camera is calibrated against the IMU on its own (its own time delay, extrinsics and lens;
+the IMU intrinsics and noise reported are those of the first camera's run, the others are kept
+under ``diagnostics.per_camera``). The outputs are written to a temporary name and moved into
+place only when all of them are complete, so a failed run leaves no half-written files.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from graycal.data.recording import Recording
+from graycal.errors import InputError
+from graycal.estimate.calib_filter import FilterResult
+from graycal.estimate.pipeline import CalibrateOptions, calibrate
+from graycal.models.params import Calibration
+
+ProgressFactory = Callable[[str], Callable | None]
+
+
+@dataclass(frozen=True)
+class CameraRun:
+    camera: str
+    calibration: Calibration
+    result: FilterResult
+    corners: str  # given | cached | detected
+
+
+def detect_all(rec: Recording, cameras: list[str], jobs: int, progress: ProgressFactory, cache_root: Path | None) -> tuple[Recording, dict, list[str]]:
+    """Corners for every camera (detected in images when needed, cached)."""
+    from graycal.data.corner_cache import ensure_corners
+
+    how, warnings = {}, []
+    for cam in cameras:
+        stream = rec.cameras[cam]
+        cache_dir = None if stream.folder else (cache_root / cam if cache_root is not None else None)
+        needs = stream.corners is None
+        rec, how[cam], w = ensure_corners(rec, cam, rec.target, jobs, progress(f"detecting the target in {cam}") if needs else None, cache_dir)
+        warnings += w
+    return rec, how, warnings
+
+
+def merge(runs: list[CameraRun]) -> Calibration:
+    """One calibration with every camera; IMU and noise from the first camera's run."""
+    first = runs[0].calibration
+    cameras = {r.camera: r.calibration.cameras[r.camera] for r in runs}
+    camera_std = {r.camera: r.calibration.camera_std[r.camera] for r in runs if r.camera in r.calibration.camera_std}
+    diag = dict(first.diagnostics)
+    if len(runs) > 1:
+        diag["per_camera"] = {r.camera: r.calibration.diagnostics for r in runs}
+        diag["warnings"] = [f"{r.camera}: {w}" for r in runs for w in r.calibration.diagnostics.get("warnings", [])]
+    return Calibration(cameras, first.imu, first.noise, camera_std, first.imu_std, first.noise_std, diag)
+
+
+def run_calibrate(rec: Recording, cameras: list[str], options: CalibrateOptions, initial: Calibration | None, camera_model: str | None,
+                  progress: ProgressFactory, cache_root: Path | None = None) -> tuple[Calibration, list[CameraRun], list[str]]:
+    for cam in cameras:
+        if cam not in rec.cameras:
+            raise InputError("--camera", f"no camera {cam!r} in {rec.source} (has {', '.join(rec.cameras)})")
+    rec, how, warnings = detect_all(rec, cameras, options.jobs, progress, cache_root)
+    runs = []
+    for cam in cameras:
+        label = ("identifying noise" if options.identify_noise else "filtering") + f" ({cam})"
+        cal, result = calibrate(rec, replace(options, camera=cam), initial, camera_model, progress(label))
+        runs.append(CameraRun(cam, cal, result, how[cam]))
+    merged = merge(runs)
+    merged.diagnostics["corners"] = how
+    return merged, runs, warnings
+
+
+def write_outputs(out: Path, cal: Calibration, runs: list[CameraRun], rec: Recording, truth: Calibration | None = None) -> list[str]:
+    """All four files, each written to a temporary name first; returns the file names."""
+    from graycal.data.calibration_json import write_calibration
+    from graycal.data.kalibr_yaml import write_camchain, write_imu_yaml
+    from graycal.report.html import render_report
+
+    out.mkdir(parents=True, exist_ok=True)
+    writers = {
+        "calibration.json": lambda p: write_calibration(p, cal),
+        "camchain-imucam.yaml": lambda p: write_camchain(p, cal.cameras),
+        "imu.yaml": lambda p: write_imu_yaml(p, cal.noise, rec.imu.rate_hz),
+        "report.html": lambda p: Path(p).write_text(render_report(cal, runs, rec, truth), encoding="utf-8"),
+    }
+    tmps = {}
+    try:
+        for name, writer in writers.items():
+            tmps[name] = out / f".{name}.tmp"
+            writer(tmps[name])
+        for name, tmp in tmps.items():
+            os.replace(tmp, out / name)
+    finally:
+        for tmp in tmps.values():
+            if tmp.exists():
+                tmp.unlink()
+    return list(writers)
