@@ -50,7 +50,7 @@ def test_calibrate_bad_input_is_one_line_and_exit_2(tmp_path):
     short = write_asl_folder(rec_s, tmp_path / "short", truth_s)  # 1 s: too few target frames
     (tmp_path / "bad.json").write_text("{not json")
     cases = [
-        (["calibrate", tmp_path / "nope", "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine"], "dataset folder not found"),
+        (["calibrate", tmp_path / "nope", "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine"], "dataset not found"),
         (["calibrate", ds, "--initial", tmp_path / "bad.json", "--noise", "fixed", "--no-refine"], "not valid JSON"),
         (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine", "--camera", "cam3"], "no camera 'cam3'"),
         (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine", "--fix", "focus"], "unknown parameter"),

@@ -132,12 +132,12 @@ def calibrate(
     )
     cameras = list(rec.cameras) if camera == "all" else [camera]
     with _progress_factory() as progress:
-        cal, runs, warnings = run_calibrate(rec, cameras, opts, init, camera_model, progress, cache_root=out / "corners")
+        cal, runs, warnings, rec = run_calibrate(rec, cameras, opts, init, camera_model, progress, cache_root=out / "corners")
     truth_file = dataset / "truth.json" if dataset.is_dir() else None  # simulated datasets carry their truth
     truth = read_calibration(truth_file) if truth_file is not None and truth_file.exists() else None
     written = write_outputs(out, cal, runs, rec, truth)
-    for cam in cameras:
-        print_summary(console, cal, camera=cam)
+    for run in runs:
+        print_summary(console, run.calibration, camera=run.camera)
     for w in warnings + list(cal.diagnostics.get("warnings", [])):
         console.print(f"[yellow]warning:[/yellow] {w}")
     console.print(f"wrote {', '.join(written)} to {out}")
@@ -191,6 +191,71 @@ def demo(
     from graycal.demo import run_demo
 
     run_demo(out, seed, console)
+
+
+evaluate_app = typer.Typer(help="The reference experiments: Monte Carlo, noise study, loop closing (Markdown + CSV tables, PNG plots in --out).", no_args_is_help=True)
+app.add_typer(evaluate_app, name="evaluate")
+
+_RUNS = typer.Option(100, "--runs", help="Number of runs (seeds seed, seed+1, ...).")
+_SCEN = typer.Option("reference", "--scenario", help="'reference' or a scenario YAML.")
+_SEED = typer.Option(0, "--seed", help="First seed.")
+_DUR = typer.Option(None, "--duration", help="Override the scenario's duration [s] (shorter runs for a quick check).")
+_JOBS = typer.Option(0, "--jobs", help="Local worker processes (0: all cores).")
+_SCHED = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler (tcp://HOST:PORT) to run on instead (extra [cluster]).")
+_OUT = typer.Option(..., "--out", help="Folder for summary.md, the CSV tables and plots (replaced).")
+
+
+def _check_runs(runs: int, jobs: int) -> None:
+    if runs < 1:
+        raise InputError("--runs", f"must be >= 1, got {runs}")
+    if jobs < 0:
+        raise InputError("--jobs", f"must be >= 0, got {jobs}")
+
+
+def _report_outcomes(outcomes, out: Path) -> None:
+    failed = [o for o in outcomes if not o.ok]
+    for o in failed:
+        console.print(f"[yellow]failed run[/yellow] seed {o.task[1]}: {o.error}")
+    console.print(f"{len(outcomes) - len(failed)} of {len(outcomes)} runs succeeded; tables in {out / 'summary.md'}")
+
+
+@evaluate_app.command("montecarlo")
+def evaluate_montecarlo(runs: int = _RUNS, scenario: str = _SCEN, seed: int = _SEED, duration: Optional[float] = _DUR, jobs: int = _JOBS,
+                        scheduler: Optional[str] = _SCHED, out: Path = _OUT,
+                        noise: str = typer.Option("identify", "--noise", help="'identify' (from a start 3x off) or 'true' (given).")):
+    """Fixed true noise, a new noise realisation per run: mean/std of every estimate, NEES, 3-sigma coverage."""
+    from graycal.evaluate.commands import montecarlo
+
+    _check_runs(runs, jobs)
+    if noise not in ("identify", "true"):
+        raise InputError("--noise", f"must be 'identify' or 'true', got {noise!r}")
+    with _progress_factory() as progress:
+        _, outcomes = montecarlo(out, runs, scenario, seed, duration, noise == "identify", jobs, scheduler, progress("Monte Carlo runs"))
+    _report_outcomes(outcomes, out)
+
+
+@evaluate_app.command("noise-study")
+def evaluate_noise_study(runs: int = _RUNS, scenario: str = _SCEN, seed: int = _SEED, duration: Optional[float] = _DUR, jobs: int = _JOBS,
+                         scheduler: Optional[str] = _SCHED, out: Path = _OUT):
+    """Densities drawn in [0.001, 0.2] per run: identified noise vs fixed 0.2/0.2 and 0.001/0.001."""
+    from graycal.evaluate.commands import noise_study
+
+    _check_runs(runs, jobs)
+    with _progress_factory() as progress:
+        _, outcomes = noise_study(out, runs, scenario, seed, duration, jobs, scheduler, progress("noise-study runs"))
+    _report_outcomes(outcomes, out)
+
+
+@evaluate_app.command("loop-closing")
+def evaluate_loop_closing(runs: int = typer.Option(10, "--runs", help="Stereo sequences N (N x N pairs)."), scenario: str = _SCEN, seed: int = _SEED,
+                          duration: Optional[float] = _DUR, jobs: int = _JOBS, scheduler: Optional[str] = _SCHED, out: Path = _OUT):
+    """Simulated stereo rig: cam0-IMU and cam1-IMU calibrated separately, N x N loop-closing errors."""
+    from graycal.evaluate.commands import loop_closing
+
+    _check_runs(runs, jobs)
+    with _progress_factory() as progress:
+        _, outcomes = loop_closing(out, runs, scenario, seed, duration, jobs, scheduler, progress("stereo sequences"))
+    _report_outcomes(outcomes, out)
 
 
 def main() -> None:

@@ -16,13 +16,14 @@ from rich.console import Console
 DEG = np.pi / 180.0
 
 
-def perturbed_guess(truth, seed: int):
-    """A starting guess off by about one prior sigma in each block (deterministic per seed)."""
+def perturbed_guess(truth, seed: int, camera: str = "cam0"):
+    """A starting guess for ``camera`` off by about one prior sigma in each block
+    (deterministic per seed)."""
     from graycal.geometry import make_transform, so3
     from graycal.models.params import Calibration, ImuCalibration
 
     rng = np.random.default_rng(1000 + seed)
-    c = truth.cameras["cam0"]
+    c = truth.cameras[camera]
     cam = c.replace(
         intrinsics=c.intrinsics * np.r_[1.04, np.ones(c.intrinsics.size - 1)],
         distortion=c.distortion + rng.normal(0, 0.03, c.distortion.size),
@@ -30,7 +31,7 @@ def perturbed_guess(truth, seed: int):
         timeshift_cam_imu_s=c.timeshift_cam_imu_s + 0.015,
         line_delay_s=0.0,
     )
-    return Calibration({"cam0": cam}, ImuCalibration())
+    return Calibration({camera: cam}, ImuCalibration())
 
 
 def run_demo(out: Path, seed: int, console: Console) -> None:

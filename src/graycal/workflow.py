@@ -59,7 +59,8 @@ def merge(runs: list[CameraRun]) -> Calibration:
 
 
 def run_calibrate(rec: Recording, cameras: list[str], options: CalibrateOptions, initial: Calibration | None, camera_model: str | None,
-                  progress: ProgressFactory, cache_root: Path | None = None) -> tuple[Calibration, list[CameraRun], list[str]]:
+                  progress: ProgressFactory, cache_root: Path | None = None) -> tuple[Calibration, list[CameraRun], list[str], Recording]:
+    """Calibrate each camera; also returns the recording with its corners (for the report)."""
     for cam in cameras:
         if cam not in rec.cameras:
             raise InputError("--camera", f"no camera {cam!r} in {rec.source} (has {', '.join(rec.cameras)})")
@@ -71,7 +72,7 @@ def run_calibrate(rec: Recording, cameras: list[str], options: CalibrateOptions,
         runs.append(CameraRun(cam, cal, result, how[cam]))
     merged = merge(runs)
     merged.diagnostics["corners"] = how
-    return merged, runs, warnings
+    return merged, runs, warnings, rec
 
 
 def write_outputs(out: Path, cal: Calibration, runs: list[CameraRun], rec: Recording, truth: Calibration | None = None) -> list[str]:

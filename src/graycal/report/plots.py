@@ -124,6 +124,7 @@ def noise_criterion(evaluations: list[dict], optimum: dict) -> bytes | None:
         a.axvline(optimum.get(k, np.nan), color="k", ls="--", lw=0.8)
         a.set_xscale("log")
         a.set_yscale("symlog", linthresh=1.0)
+        a.set_ylim(bottom=0.0)
         a.set_xlabel(k, fontsize=8)
         a.set_ylabel("criterion - min", fontsize=8)
         a.set_title("noise criterion (colour = evaluation order), optimum dashed", fontsize=8)

@@ -1,0 +1,1 @@
+"""The reference experiments as commands: Monte Carlo, noise study, loop closing."""

@@ -1,0 +1,66 @@
+"""``graycal evaluate ...``: run a study through the executors and write its tables."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import time
+from pathlib import Path
+
+import numpy as np
+
+from graycal.evaluate import studies
+from graycal.evaluate.executors import run_tasks
+from graycal.evaluate.outputs import histogram_png, write_evaluation
+
+
+def _scenario(spec: str, duration_s: float | None):
+    from graycal.sim.scenario import load_scenario
+
+    sc = load_scenario(spec)
+    return dc.replace(sc, duration_s=duration_s) if duration_s else sc
+
+
+def montecarlo(out: Path, runs: int, scenario: str, seed: int, duration_s: float | None, identify: bool, jobs: int, scheduler: str | None, progress=None) -> tuple[list[dict], list]:
+    sc = _scenario(scenario, duration_s)
+    t0 = time.perf_counter()
+    outcomes = run_tasks(studies.montecarlo_run, [(sc, seed + i, identify) for i in range(runs)], jobs, scheduler, progress)
+    ok = [o.value for o in outcomes if o.ok]
+    rows = studies.summarize_montecarlo(ok) if ok else []
+    z2 = [r["mean_z2"] for r in rows if np.isfinite(r["mean_z2"])]
+    header = (f"Scenario '{sc.name}' ({sc.duration_s:g} s), seeds {seed}..{seed + runs - 1}, noise {'identified from a start 3x off' if identify else 'true, given'}; "
+              f"wall time {time.perf_counter() - t0:.0f} s. Average NEES per dimension (marginal sigmas): {np.mean(z2) if z2 else float('nan'):.2f}.")
+    plots = {"z_scores.png": histogram_png({"err/sigma": np.concatenate([[(v['errors'][n][1] - v['errors'][n][0]) / v['errors'][n][2] for n in v['errors'] if v['errors'][n][2] > 0] for v in ok])}, "error / reported sigma")} if ok else {}
+    write_evaluation(out, "Monte Carlo", header, {"parameters": rows}, outcomes, plots)
+    return rows, outcomes
+
+
+def noise_study(out: Path, runs: int, scenario: str, seed: int, duration_s: float | None, jobs: int, scheduler: str | None, progress=None) -> tuple[list[dict], list]:
+    sc = _scenario(scenario, duration_s)
+    t0 = time.perf_counter()
+    outcomes = run_tasks(studies.noise_study_run, [(sc, seed + i) for i in range(runs)], jobs, scheduler, progress)
+    ok = [o.value for o in outcomes if o.ok]
+    rows = studies.summarize_noise_study(ok) if ok else []
+    per_run = [{"seed": o.task[1], "accel_noise_density": o.value["accel_noise_density"], "gyro_noise_density_deg": o.value["gyro_noise_density_deg"],
+                **{f"{s} {k}": o.value[s][k] for s in ("identified", "fixed 0.2/0.2", "fixed 0.001/0.001") for k in o.value[s]}} for o in outcomes if o.ok]
+    header = f"Scenario '{sc.name}' ({sc.duration_s:g} s), densities uniform in [0.001, 0.2] (accel m/s^2/sqrt(Hz), gyro deg/s/sqrt(Hz)); wall time {time.perf_counter() - t0:.0f} s."
+    write_evaluation(out, "Noise study", header, {"errors by setting": rows, "runs": per_run}, outcomes)
+    return rows, outcomes
+
+
+def loop_closing(out: Path, runs: int, scenario: str, seed: int, duration_s: float | None, jobs: int, scheduler: str | None, progress=None) -> tuple[dict, list]:
+    sc = _scenario(scenario, duration_s)
+    t0 = time.perf_counter()
+    outcomes = run_tasks(studies.stereo_run, [(sc, seed + i) for i in range(runs)], jobs, scheduler, progress)
+    ok = [o.value for o in outcomes if o.ok]
+    result = {}
+    tables = {}
+    if ok:
+        rot, tra = studies.loop_errors([np.array(v["cam0"]) for v in ok], [np.array(v["cam1"]) for v in ok], np.array(ok[0]["T_C0_C1"]))
+        result = {"rotation_deg": rot, "translation_mm": tra}
+        tables["summary"] = [{"metric": "rotation [deg]", "mean": float(rot.mean()), "std": float(rot.std()), "max": float(rot.max())},
+                             {"metric": "translation [mm]", "mean": float(tra.mean()), "std": float(tra.std()), "max": float(tra.max())}]
+        tables["rotation_deg"] = [{"cam0 run": i, **{f"cam1 run {j}": float(rot[i, j]) for j in range(rot.shape[1])}} for i in range(rot.shape[0])]
+        tables["translation_mm"] = [{"cam0 run": i, **{f"cam1 run {j}": float(tra[i, j]) for j in range(tra.shape[1])}} for i in range(tra.shape[0])]
+    header = f"Stereo scenario '{sc.name}' ({sc.duration_s:g} s), {len(ok)} sequences, every cam0 result paired with every cam1 result, true T_C0_C1; wall time {time.perf_counter() - t0:.0f} s."
+    write_evaluation(out, "Loop closing", header, tables, outcomes)
+    return result, outcomes

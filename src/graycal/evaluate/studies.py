@@ -1,0 +1,116 @@
+"""The reference experiments, each a task function (one run, picklable arguments, seeded by
+them) and a summary of the outcomes into table rows.
+
+- Monte Carlo: the scenario with its true noise, a new noise realisation per seed, a perturbed
+  start (``graycal.demo.perturbed_guess``), noise identified from a start 3x off (or given).
+  Summary per scalar parameter: truth, mean and std of the estimates, mean reported sigma,
+  ``mean((err / sigma)^2)`` (1 for a consistent estimator; averaged over all parameters it is
+  the average NEES per dimension, from the marginal sigmas) and the fraction of runs with the
+  error inside 3 sigma.
+- Noise study: per seed, densities drawn uniformly in [0.001, 0.2] (accel m/s^2/sqrt(Hz), gyro
+  deg/s/sqrt(Hz)); the same recording calibrated with identified noise and with the fixed
+  wrong values 0.2/0.2 and 0.001/0.001. Summary: mean and std of the headline errors per setting.
+- Loop closing: a stereo rig per seed; cam0-IMU and cam1-IMU calibrated separately; every
+  cam0 result paired with every cam1 result: ``T_I_C0 T_C0_C1 T_C1_I`` against identity with
+  the true ``T_C0_C1`` (rotation deg, translation mm), N x N.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+
+from graycal.evaluate.errors import calibration_errors, headline_errors
+
+DEG = np.pi / 180.0
+
+
+def _calibrate(rec, truth, seed: int, camera: str, noise, identify: bool):
+    from graycal.demo import perturbed_guess
+    from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
+
+    guess = perturbed_guess(truth, seed, camera)
+    opts = CalibrateOptions(camera=camera, noise=noise, identify_noise=identify, jobs=1)
+    cal, result = calibrate_from_initial(rec, guess, opts)
+    return cal, result
+
+
+def montecarlo_run(scenario, seed: int, identify: bool = True) -> dict:
+    from graycal.sim.simulate import simulate
+
+    rec, truth = simulate(scenario, seed=seed)
+    start = dc.replace(truth.noise, accel_noise_density=truth.noise.accel_noise_density / 3, gyro_noise_density=truth.noise.gyro_noise_density * 3) if identify else truth.noise
+    cal, result = _calibrate(rec, truth, seed, "cam0", start, identify)
+    return {"errors": calibration_errors(cal, truth), "nis": result.nis_mean_per_dof, "runtime_s": cal.diagnostics.get("total_runtime_s")}
+
+
+def summarize_montecarlo(values: list[dict]) -> list[dict]:
+    names = list(values[0]["errors"])
+    rows = []
+    for n in names:
+        a = np.array([v["errors"][n] for v in values])  # (runs, 3): truth, est, sigma
+        err, sd = a[:, 1] - a[:, 0], a[:, 2]
+        has_sd = np.isfinite(sd) & (sd > 0)
+        z = err[has_sd] / sd[has_sd]
+        rows.append({"parameter": n, "truth": a[0, 0], "mean": a[:, 1].mean(), "std": a[:, 1].std(ddof=1) if len(a) > 1 else 0.0,
+                     "mean_sigma": sd[has_sd].mean() if has_sd.any() else float("nan"),
+                     "mean_z2": float(np.mean(z ** 2)) if z.size else float("nan"),
+                     "within_3sigma": float(np.mean(np.abs(z) <= 3)) if z.size else float("nan")})
+    return rows
+
+
+def noise_study_run(scenario, seed: int) -> dict:
+    from graycal.models.params import NoiseParams
+    from graycal.sim.simulate import simulate
+
+    rng = np.random.default_rng((7919, seed))
+    accel, gyro_deg = rng.uniform(0.001, 0.2, 2)
+    sc = dc.replace(scenario, imu=dc.replace(scenario.imu, accel_noise_density=float(accel), gyro_noise_density=float(gyro_deg) * DEG))
+    rec, truth = simulate(sc, seed=seed)
+    px = truth.noise.pixel_noise_std_px
+    out = {"accel_noise_density": float(accel), "gyro_noise_density_deg": float(gyro_deg)}
+    for label, noise, identify in (("identified", NoiseParams(0.05, 0.05 * DEG, pixel_noise_std_px=px), True),
+                                   ("fixed 0.2/0.2", NoiseParams(0.2, 0.2 * DEG, pixel_noise_std_px=px), False),
+                                   ("fixed 0.001/0.001", NoiseParams(0.001, 0.001 * DEG, pixel_noise_std_px=px), False)):
+        cal, _ = _calibrate(rec, truth, seed, "cam0", noise, identify)
+        out[label] = headline_errors(cal, truth)
+    return out
+
+
+def summarize_noise_study(values: list[dict]) -> list[dict]:
+    rows = []
+    for setting in ("identified", "fixed 0.2/0.2", "fixed 0.001/0.001"):
+        row = {"setting": setting}
+        for k in values[0][setting]:
+            e = np.array([v[setting][k] for v in values])
+            row[f"{k} mean"], row[f"{k} std"] = float(e.mean()), float(e.std(ddof=1)) if e.size > 1 else 0.0
+        rows.append(row)
+    return rows
+
+
+def stereo_run(scenario, seed: int, identify: bool = False) -> dict:
+    """cam0-IMU and cam1-IMU calibrated separately on one stereo sequence: their ``T_C_I``."""
+    from graycal.sim.simulate import simulate
+
+    rec, truth = simulate(scenario, seed=seed, stereo=True)
+    out = {}
+    for cam in ("cam0", "cam1"):
+        cal, _ = _calibrate(rec, truth, seed, cam, truth.noise, identify)
+        out[cam] = cal.cameras[cam].T_C_I.tolist()
+    out["T_C0_C1"] = (truth.cameras["cam0"].T_C_I @ np.linalg.inv(truth.cameras["cam1"].T_C_I)).tolist()
+    return out
+
+
+def loop_errors(T_C0_I: list[np.ndarray], T_C1_I: list[np.ndarray], T_C0_C1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """N x M rotation [deg] and translation [mm] errors of ``T_I_C0 T_C0_C1 T_C1_I``."""
+    from graycal.geometry import so3
+
+    rot = np.zeros((len(T_C0_I), len(T_C1_I)))
+    tra = np.zeros_like(rot)
+    for i, A in enumerate(T_C0_I):
+        for j, B in enumerate(T_C1_I):
+            L = np.linalg.inv(A) @ T_C0_C1 @ B
+            rot[i, j] = np.linalg.norm(so3.log(L[:3, :3])) / DEG
+            tra[i, j] = np.linalg.norm(L[:3, 3]) * 1e3
+    return rot, tra

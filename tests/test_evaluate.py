@@ -1,0 +1,71 @@
+"""graycal evaluate: each study end to end on reduced runs; local pool and Dask agree."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from graycal.evaluate import studies
+from graycal.evaluate.commands import montecarlo
+from graycal.evaluate.executors import run_tasks
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "graycal.cli", *map(str, args)], capture_output=True, text=True)
+
+
+def test_montecarlo_local_pool_and_dask_cluster_give_the_same_table(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    rows_local, out_local = montecarlo(tmp_path / "local", 2, "reference", 3, 6.0, False, 2, None)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        rows_dask, out_dask = montecarlo(tmp_path / "dask", 2, "reference", 3, 6.0, False, 0, cluster.scheduler_address)
+    assert all(o.ok for o in out_local + out_dask)
+    np.testing.assert_equal(rows_local, rows_dask)  # bit-identical (NaN for fixed parameters)
+    by_name = {r["parameter"]: r for r in rows_local}
+    assert abs(by_name["timeshift_ms"]["mean"] - 100.0) < 3 * by_name["timeshift_ms"]["mean_sigma"] + 0.5
+    with open(tmp_path / "local" / "parameters.csv") as f:
+        assert len(list(csv.DictReader(f))) == len(rows_local)
+    assert "Average NEES" in (tmp_path / "local" / "summary.md").read_text()
+
+
+def _explode(x):
+    if x == 1:
+        raise RuntimeError("diverged")
+    return x * 2
+
+
+def test_failed_runs_are_counted_and_listed_not_dropped():
+    out = run_tasks(_explode, [(0,), (1,), (2,)], jobs=1)
+    assert [o.ok for o in out] == [True, False, True]
+    assert out[1].error.startswith("RuntimeError: diverged") and out[2].value == 4
+
+
+def test_loop_closing_pairs_every_cam0_run_with_every_cam1_run():
+    rng = np.random.default_rng(0)
+    from graycal.geometry import make_transform, so3
+
+    T01 = make_transform(so3.exp([0.01, -0.02, 0.005]), [0.11, 0.0, 0.0])
+    T0 = [make_transform(so3.exp(rng.normal(0, 0.5, 3)), rng.normal(0, 0.1, 3)) for _ in range(3)]
+    T1 = [np.linalg.inv(T01) @ T for T in T0]  # perfect: loops close exactly
+    rot, tra = studies.loop_errors(T0, T1, T01)
+    assert rot.shape == (3, 3) and np.allclose(np.diag(rot), 0, atol=1e-6) and np.allclose(np.diag(tra), 0, atol=1e-9)
+    assert rot[0, 1] > 1.0  # different extrinsics do not close
+
+
+def test_evaluate_cli_noise_study_and_loop_closing_run_end_to_end(tmp_path):
+    r = _cli("evaluate", "noise-study", "--runs", 2, "--duration", 8, "--jobs", 2, "--out", tmp_path / "ns")
+    assert r.returncode == 0, r.stderr
+    text = (tmp_path / "ns" / "summary.md").read_text()
+    assert "fixed 0.2/0.2" in text and "Runs: 2 (2 succeeded, 0 failed)" in text
+    r = _cli("evaluate", "loop-closing", "--runs", 2, "--duration", 8, "--jobs", 2, "--out", tmp_path / "lc")
+    assert r.returncode == 0, r.stderr
+    with open(tmp_path / "lc" / "rotation_deg.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 and len(rows[0]) == 3
+    assert all(float(v) < 0.5 for row in rows for k, v in row.items() if k.startswith("cam1"))
+    r = _cli("evaluate", "montecarlo", "--runs", 0, "--out", tmp_path / "x")
+    assert r.returncode == 2 and "--runs: must be >= 1" in r.stderr

@@ -1,0 +1,138 @@
+"""ROS bags, phone videos and the bad inputs each reader must name in one line."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from graycal.data.asl_folder import write_asl_folder
+from graycal.data.readers import ReaderOptions, read_dataset
+from graycal.data.rosbag import write_rosbag
+from graycal.errors import DatasetError, InputError
+from graycal.sim.scenario import REFERENCE
+from graycal.sim.simulate import render_recording, simulate
+
+SMALL = REFERENCE.replace(duration_s=1.0, camera=dc.replace(REFERENCE.camera, resolution=(320, 240), intrinsics=(175.0, 160.0, 120.0)),
+                          render=dc.replace(REFERENCE.render, supersample=1, texture_m_per_px=0.002))
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    rec, truth = simulate(SMALL, seed=2)
+    return render_recording(SMALL, rec, truth, seed=2), truth
+
+
+def _same_recording(a, b):
+    assert a.t0_ns == b.t0_ns
+    np.testing.assert_array_equal(a.imu.t_s, b.imu.t_s)
+    np.testing.assert_array_equal(a.imu.gyro_rad_s, b.imu.gyro_rad_s)
+    np.testing.assert_array_equal(a.imu.accel_m_s2, b.imu.accel_m_s2)
+    assert list(a.cameras) == list(b.cameras)
+    for name in a.cameras:
+        ca, cb = a.cameras[name], b.cameras[name]
+        np.testing.assert_array_equal(ca.t_s, cb.t_s)
+        for k in (0, ca.n_frames // 2, ca.n_frames - 1):
+            np.testing.assert_array_equal(ca.images.read(k), cb.images.read(k))
+
+
+@pytest.mark.parametrize("ros_version", [1, 2])
+def test_bag_and_asl_folder_of_the_same_recording_read_the_same(tmp_path, rendered, ros_version):
+    rec, truth = rendered
+    folder = read_dataset(write_asl_folder(rec, tmp_path / "ds", truth))
+    bag = write_rosbag(rec, tmp_path / ("r.bag" if ros_version == 1 else "r2"), ros_version)
+    _same_recording(folder, read_dataset(bag))
+
+
+def test_bag_topics_missing_ambiguous_and_truncated(tmp_path, rendered):
+    rec, _ = rendered
+    bag = write_rosbag(rec, tmp_path / "r.bag", 1)
+    with pytest.raises(DatasetError, match="no image topic '/cam9'"):
+        read_dataset(bag, options=ReaderOptions(camera_topics=("/cam9",)))
+    with pytest.raises(DatasetError, match="no sensor_msgs/Imu topic '/imu9'"):
+        read_dataset(bag, options=ReaderOptions(imu_topic="/imu9"))
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])
+    with pytest.raises(DatasetError, match="cut.bag: cannot read"):
+        read_dataset(cut)
+
+
+def test_phone_video_with_gcsv_and_plain_csv(tmp_path, rendered):
+    rec, _ = rendered
+    cam = rec.cameras["cam0"]
+    video = tmp_path / "clip.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (320, 240), isColor=False)
+    for k in range(cam.n_frames):
+        w.write(cam.images.read(k))
+    w.release()
+    t = rec.imu.t_s - rec.imu.t_s[0]
+    gcsv = tmp_path / "clip.gcsv"
+    rows = [f"{ti * 1e3:.3f},{g[0] / 0.001:.6f},{g[1] / 0.001:.6f},{g[2] / 0.001:.6f},{a[0] / 9.80665 / 0.0005:.6f},{a[1] / 9.80665 / 0.0005:.6f},{a[2] / 9.80665 / 0.0005:.6f}"
+            for ti, g, a in zip(t, rec.imu.gyro_rad_s, rec.imu.accel_m_s2)]
+    gcsv.write_text("GYROFLOW IMU LOG\nversion,1.3\nid,test\norientation,XYZ\ntscale,0.001\ngscale,0.001\nascale,0.0005\nt,gx,gy,gz,ax,ay,az\n" + "\n".join(rows) + "\n")
+    r = read_dataset(video, options=ReaderOptions(imu_file=str(gcsv)))
+    c = r.cameras["cam0"]
+    assert c.n_frames == cam.n_frames and c.resolution == (320, 240)
+    np.testing.assert_allclose(np.diff(c.t_s), 0.04, atol=1e-6)
+    np.testing.assert_allclose(r.imu.gyro_rad_s, rec.imu.gyro_rad_s, atol=1e-6)
+    np.testing.assert_allclose(r.imu.accel_m_s2, rec.imu.accel_m_s2, atol=1e-5)
+    assert np.abs(c.images.read(5).astype(int) - cam.images.read(5)).mean() < 3  # MJPG is lossy
+    plain = tmp_path / "imu.csv"
+    plain.write_text("t,gx,gy,gz,ax,ay,az\n" + "\n".join(f"{ti * 1e3:.3f},{g[0] * 57.29577951308232:.8f},{g[1] * 57.29577951308232:.8f},{g[2] * 57.29577951308232:.8f},{a[0]},{a[1]},{a[2]}"
+                                                          for ti, g, a in zip(t, rec.imu.gyro_rad_s, rec.imu.accel_m_s2)) + "\n")
+    r2 = read_dataset(video, options=ReaderOptions(imu_file=str(plain), imu_time_unit="ms", gyro_unit="deg/s"))
+    np.testing.assert_allclose(r2.imu.gyro_rad_s, rec.imu.gyro_rad_s, atol=1e-7)
+    bad = tmp_path / "dup.csv"
+    bad.write_text("t,gx,gy,gz,ax,ay,az\n0,0,0,0,0,0,9.8\n0,0,0,0,0,0,9.8\n")
+    with pytest.raises(DatasetError, match="dup.csv: timestamps not strictly increasing"):
+        read_dataset(video, options=ReaderOptions(imu_file=str(bad)))
+    late = tmp_path / "late.csv"
+    late.write_text("t,gx,gy,gz,ax,ay,az\n1000,0,0,0,0,0,9.8\n1001,0,0,0,0,0,9.8\n")
+    with pytest.raises(DatasetError, match="do not overlap"):
+        read_dataset(video, options=ReaderOptions(imu_file=str(late)))
+    with pytest.raises(DatasetError, match="needs its IMU log"):
+        read_dataset(video)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "graycal.cli", *map(str, args)], capture_output=True, text=True)
+
+
+def test_cli_bad_inputs_name_the_file_exit_2_and_write_nothing(tmp_path, rendered):
+    rec, truth = rendered
+    ds = write_asl_folder(rec, tmp_path / "ds", truth)
+    first = sorted((ds / "mav0" / "cam0" / "data").glob("*.png"))[0]
+    broken = tmp_path / "broken"
+    import shutil
+
+    shutil.copytree(ds, broken)
+    (broken / "mav0" / "cam0" / "data" / first.name).write_bytes(b"not a png")
+    bag = write_rosbag(rec, tmp_path / "r.bag", 1)
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(bag.read_bytes()[:1000])
+    wrong_target = tmp_path / "t.yaml"
+    wrong_target.write_text("target_type: aprilgrid\ntagRows: 6\ntagCols: 6\ntagSize: 0.088\nspacing: 0.3\n")
+    shifted = tmp_path / "shifted"
+    shutil.copytree(ds, shifted)
+    csv = shifted / "mav0" / "imu0" / "data.csv"
+    lines = csv.read_text().splitlines()
+    csv.write_text("\n".join([lines[0]] + [str(int(l.split(",")[0]) + 10**12) + "," + l.split(",", 1)[1] for l in lines[1:]]) + "\n")
+    cases = [
+        ([broken], f"{first.name}: cannot decode the image"),
+        ([cut], "cut.bag: cannot read"),
+        ([bag, "--imu-topic", "/nope"], "no sensor_msgs/Imu topic '/nope'"),
+        ([ds, "--target", wrong_target], "aprilgrid target is missing key(s) tagSpacing"),
+        ([shifted], "do not overlap"),
+    ]
+    for args, message in cases:
+        out = tmp_path / "out"
+        r = _cli("calibrate", *args, "--noise", "fixed", "--out", out)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2, (args, r.stderr)
+        assert len(lines) == 1 and message in lines[0], (args, r.stderr)
+        assert not out.exists() or not any(out.iterdir())
+    assert first.read_bytes()[:4] == b"\x89PNG"
