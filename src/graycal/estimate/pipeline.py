@@ -109,6 +109,23 @@ def calibrate(
     return Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std, cal.imu_std, cal.noise_std, diag), result
 
 
+def result_warnings(result: FilterResult, noise_diag: dict, pixel_noise_px: float) -> list[str]:
+    """Plain-words warnings about a filter run: many outliers, a noise density at its bound,
+    corners much more or less precise than the assumed pixel noise."""
+    out = []
+    n_all = result.n_corners_used + result.n_corners_gated
+    if n_all and result.n_corners_gated > 0.02 * n_all:
+        out.append(f"{100.0 * result.n_corners_gated / n_all:.1f} % of the corners were rejected as outliers; check the detections and the target file")
+    for name in noise_diag.get("noise_at_bound", []):
+        out.append(f"the noise criterion's minimum is at the search bound for {name}: that density is not identified by this recording")
+    ratio = result.nis_mean_per_dof
+    if np.isfinite(ratio) and not (0.3 < ratio < 3.0):
+        est = pixel_noise_px * float(np.sqrt(ratio))
+        out.append(f"camera NIS per degree of freedom is {ratio:.2f}: the corners look {'more' if ratio < 1 else 'less'} precise than "
+                   f"--pixel-noise {pixel_noise_px:g} px (about {est:.2g} px); the 1-sigma values are {'pessimistic' if ratio < 1 else 'optimistic'}")
+    return out
+
+
 def calibrate_from_initial(
     rec: Recording,
     initial: Calibration,
@@ -165,5 +182,6 @@ def calibrate_from_initial(
         )
         cal = rr.calibration
     diag.update(stages=stages, camera=options.camera, source=rec.source, timings_s=timings, total_runtime_s=time.perf_counter() - t0)
+    diag["warnings"] = list(diag.get("warnings", [])) + result_warnings(result, extra, options.noise.pixel_noise_std_px)
     cal = Calibration(cal.cameras, cal.imu, result.calibration.noise, cal.camera_std, cal.imu_std, noise_std, diag)
     return cal, result
