@@ -69,3 +69,19 @@ def test_evaluate_cli_noise_study_and_loop_closing_run_end_to_end(tmp_path):
     assert all(float(v) < 0.5 for row in rows for k, v in row.items() if k.startswith("cam1"))
     r = _cli("evaluate", "montecarlo", "--runs", 0, "--out", tmp_path / "x")
     assert r.returncode == 2 and "--runs: must be >= 1" in r.stderr
+
+
+def test_prediction_error_ranks_truth_before_a_perturbed_calibration(tmp_path):
+    from graycal.data.asl_folder import write_asl_folder
+    from graycal.sim.scenario import REFERENCE
+    from graycal.sim.simulate import simulate
+
+    rec, truth = simulate(REFERENCE.replace(duration_s=15.0), seed=8)
+    ds = write_asl_folder(rec, tmp_path / "ds", truth)
+    r = _cli("evaluate", "prediction", ds, "--out", tmp_path / "pred")
+    assert r.returncode == 0, r.stderr
+    with open(tmp_path / "pred" / "prediction.csv") as f:
+        rows = {row["calibration"]: row for row in csv.DictReader(f)}
+    assert float(rows["truth"]["rmse_px"]) < float(rows["perturbed truth"]["rmse_px"])
+    assert 0.9 < float(rows["truth"]["rmse_px"]) < 2.0  # 1-px corner noise plus the prediction's own uncertainty
+    assert (tmp_path / "pred" / "prediction.png").stat().st_size > 1000
