@@ -85,3 +85,14 @@ def test_prediction_error_ranks_truth_before_a_perturbed_calibration(tmp_path):
     assert float(rows["truth"]["rmse_px"]) < float(rows["perturbed truth"]["rmse_px"])
     assert 0.9 < float(rows["truth"]["rmse_px"]) < 2.0  # 1-px corner noise plus the prediction's own uncertainty
     assert (tmp_path / "pred" / "prediction.png").stat().st_size > 1000
+
+
+def test_loop_closing_on_the_real_recording_split_in_two(tmp_path, shared_data):
+    r = _cli("evaluate", "loop-closing", "--dataset", shared_data / "euroc-imu-april", "--runs", 2, "--jobs", 2, "--out", tmp_path / "lc")
+    assert r.returncode == 0, r.stderr
+    with open(tmp_path / "lc" / "rotation_deg.csv") as f:
+        rot = [[float(v) for k, v in row.items() if k.startswith("cam1")] for row in csv.DictReader(f)]
+    with open(tmp_path / "lc" / "translation_mm.csv") as f:
+        tra = [[float(v) for k, v in row.items() if k.startswith("cam1")] for row in csv.DictReader(f)]
+    assert np.array(rot).shape == (2, 2)
+    assert max(rot[0][0], rot[1][1]) < 0.3 and max(tra[0][0], tra[1][1]) < 8.0  # same half: the loop closes

@@ -247,14 +247,35 @@ def evaluate_noise_study(runs: int = _RUNS, scenario: str = _SCEN, seed: int = _
 
 
 @evaluate_app.command("loop-closing")
-def evaluate_loop_closing(runs: int = typer.Option(10, "--runs", help="Stereo sequences N (N x N pairs)."), scenario: str = _SCEN, seed: int = _SEED,
-                          duration: Optional[float] = _DUR, jobs: int = _JOBS, scheduler: Optional[str] = _SCHED, out: Path = _OUT):
-    """Simulated stereo rig: cam0-IMU and cam1-IMU calibrated separately, N x N loop-closing errors."""
+def evaluate_loop_closing(runs: int = typer.Option(10, "--runs", help="Sequences N (N x N pairs); with --dataset the number of parts."), scenario: str = _SCEN, seed: int = _SEED,
+                          duration: Optional[float] = _DUR, jobs: int = _JOBS, scheduler: Optional[str] = _SCHED, out: Path = _OUT,
+                          dataset: Optional[Path] = typer.Option(None, "--dataset", help="A real two-camera recording (cam0, cam1) to split into --runs parts instead of simulating."),
+                          stereo_transform: Optional[Path] = typer.Option(None, "--stereo-transform", help="YAML with T_cam0_cam1 (4x4, or {data: [16]}); default: DATASET/config.yaml."),
+                          camera_model: str = typer.Option("pinhole-radtan", "--camera-model"), fix: Optional[list[str]] = typer.Option(None, "--fix"),
+                          motion_density: float = typer.Option(1000.0, "--motion-density"), accel_noise_density: float = typer.Option(0.002, "--accel-noise-density"),
+                          gyro_noise_density: float = typer.Option(1.7e-4, "--gyro-noise-density")):
+    """cam0-IMU and cam1-IMU calibrated separately on N sequences (simulated stereo, or parts of a
+    real recording): N x N loop-closing errors T_I_C0 T_C0_C1 T_C1_I."""
     from graycal.evaluate.commands import loop_closing
 
     _check_runs(runs, jobs)
+    T01 = None
+    if dataset is not None:
+        import numpy as np
+        import yaml
+
+        src = stereo_transform or dataset / "config.yaml"
+        try:
+            d = yaml.safe_load(Path(src).read_text())
+            m = d["T_cam0_cam1"]
+            T01 = np.array(m["data"] if isinstance(m, dict) else m, float).reshape(4, 4)
+        except FileNotFoundError:
+            raise InputError(src, "file not found (pass --stereo-transform FILE with T_cam0_cam1)") from None
+        except (yaml.YAMLError, KeyError, TypeError, ValueError):
+            raise InputError(src, "needs T_cam0_cam1 as a 4x4 matrix or {data: [16 numbers]}") from None
     with _progress_factory() as progress:
-        _, outcomes = loop_closing(out, runs, scenario, seed, duration, jobs, scheduler, progress("stereo sequences"))
+        _, outcomes = loop_closing(out, runs, scenario, seed, duration, jobs, scheduler, progress("sequences"), dataset, T01,
+                                   (camera_model, tuple(fix) if fix else ("line_delay_s",), motion_density, accel_noise_density, gyro_noise_density))
     _report_outcomes(outcomes, out)
 
 

@@ -47,11 +47,23 @@ def noise_study(out: Path, runs: int, scenario: str, seed: int, duration_s: floa
     return rows, outcomes
 
 
-def loop_closing(out: Path, runs: int, scenario: str, seed: int, duration_s: float | None, jobs: int, scheduler: str | None, progress=None) -> tuple[dict, list]:
-    sc = _scenario(scenario, duration_s)
+def loop_closing(out: Path, runs: int, scenario: str, seed: int, duration_s: float | None, jobs: int, scheduler: str | None, progress=None,
+                 dataset: Path | None = None, T_C0_C1: np.ndarray | None = None, real_options: tuple = ()) -> tuple[dict, list]:
+    """Simulated stereo sequences, or with ``dataset`` a real two-camera recording split into
+    ``runs`` parts (``T_C0_C1`` given, ``real_options`` = camera model, fixed blocks, motion
+    density, accel and gyro densities)."""
     t0 = time.perf_counter()
-    outcomes = run_tasks(studies.stereo_run, [(sc, seed + i) for i in range(runs)], jobs, scheduler, progress)
+    if dataset is None:
+        sc = _scenario(scenario, duration_s)
+        outcomes = run_tasks(studies.stereo_run, [(sc, seed + i) for i in range(runs)], jobs, scheduler, progress)
+        what = f"Stereo scenario '{sc.name}' ({sc.duration_s:g} s)"
+    else:
+        outcomes = run_tasks(studies.dataset_part_run, [(str(dataset), i, runs, *real_options) for i in range(runs)], jobs, scheduler, progress)
+        what = f"Dataset {dataset} split into {runs} equal parts, options {real_options}"
     ok = [o.value for o in outcomes if o.ok]
+    if T_C0_C1 is not None:
+        for v in ok:
+            v["T_C0_C1"] = np.asarray(T_C0_C1).tolist()
     result = {}
     tables = {}
     if ok:
@@ -61,6 +73,6 @@ def loop_closing(out: Path, runs: int, scenario: str, seed: int, duration_s: flo
                              {"metric": "translation [mm]", "mean": float(tra.mean()), "std": float(tra.std()), "max": float(tra.max())}]
         tables["rotation_deg"] = [{"cam0 run": i, **{f"cam1 run {j}": float(rot[i, j]) for j in range(rot.shape[1])}} for i in range(rot.shape[0])]
         tables["translation_mm"] = [{"cam0 run": i, **{f"cam1 run {j}": float(tra[i, j]) for j in range(tra.shape[1])}} for i in range(tra.shape[0])]
-    header = f"Stereo scenario '{sc.name}' ({sc.duration_s:g} s), {len(ok)} sequences, every cam0 result paired with every cam1 result, true T_C0_C1; wall time {time.perf_counter() - t0:.0f} s."
+    header = f"{what}: {len(ok)} sequences, every cam0 result paired with every cam1 result (diagonal: same sequence); wall time {time.perf_counter() - t0:.0f} s."
     write_evaluation(out, "Loop closing", header, tables, outcomes)
     return result, outcomes

@@ -114,3 +114,25 @@ def loop_errors(T_C0_I: list[np.ndarray], T_C1_I: list[np.ndarray], T_C0_C1: np.
             rot[i, j] = np.linalg.norm(so3.log(L[:3, :3])) / DEG
             tra[i, j] = np.linalg.norm(L[:3, 3]) * 1e3
     return rot, tra
+
+
+def dataset_part_run(dataset: str, part: int, n_parts: int, camera_model: str, fixed: tuple[str, ...], motion_density: float,
+                     accel_noise_density: float, gyro_noise_density: float) -> dict:
+    """cam0-IMU and cam1-IMU calibrated from the data alone on part ``part`` of ``n_parts``
+    equal time slices of a real two-camera recording (fixed noise): their ``T_C_I``."""
+    from graycal.data.readers import read_dataset
+    from graycal.estimate.calib_filter import MotionPrior
+    from graycal.estimate.pipeline import CalibrateOptions, calibrate
+    from graycal.models.params import NoiseParams
+
+    rec = read_dataset(dataset)
+    t0, t1 = float(rec.imu.t_s[0]), float(rec.imu.t_s[-1])
+    step = (t1 - t0) / n_parts
+    part_rec = rec.window(t0 + part * step, t0 + (part + 1) * step)
+    out = {}
+    for cam in ("cam0", "cam1"):
+        opts = CalibrateOptions(camera=cam, fixed=fixed or None, noise=NoiseParams(accel_noise_density, gyro_noise_density),
+                                motion=MotionPrior(motion_density, motion_density), jobs=1)
+        cal, _ = calibrate(part_rec, opts, None, camera_model)
+        out[cam] = cal.cameras[cam].T_C_I.tolist()
+    return out
