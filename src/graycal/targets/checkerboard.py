@@ -14,7 +14,10 @@ sub-pixel accurate, but leaves two choices open that our corner ids fix:
    ``rows + cols``: white when it is odd. So the darker of the two squares (always inside the
    detected grid) tells the orientation. When ``rows + cols`` is even the half turn cannot be
    told (a board property, Kalibr has the same ambiguity) and the detector's order is kept.
-3. **Accuracy.** The SB corners are refined by ``cv2.cornerSubPix`` (these are X-junctions, on
+3. **Speed.** SB runs first without ``CALIB_CB_ACCURACY`` (0.18 s against 0.7 s per
+   1280x960 frame; the refinement below makes its upsampling redundant), and with it only when
+   the fast pass finds nothing (on OpenCV's 13 real boards the fast pass alone finds 12).
+4. **Accuracy.** The SB corners are refined by ``cv2.cornerSubPix`` (these are X-junctions, on
    which it is unbiased) in a window of a quarter square: median error 0.04 px on rendered
    boards against 0.1 px for the SB corners alone.
 """
@@ -26,7 +29,7 @@ import numpy as np
 
 from graycal.targets.target import Checkerboard
 
-SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE  # ACCURACY (4x slower) is redundant before cornerSubPix
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 40, 0.001)
 
 
@@ -56,6 +59,8 @@ def orient_checkerboard(t: Checkerboard, gray: np.ndarray, uv: np.ndarray) -> np
 def detect_checkerboard(t: Checkerboard, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Corner ids and pixels (all of them, or none: the SB detector needs the whole board)."""
     found, corners = cv2.findChessboardCornersSB(gray, (t.cols, t.rows), flags=SB_FLAGS)
+    if not found:  # the upsampling ACCURACY pass finds some small or blurred boards the fast one misses
+        found, corners = cv2.findChessboardCornersSB(gray, (t.cols, t.rows), flags=SB_FLAGS | cv2.CALIB_CB_ACCURACY)
     if not found or corners is None:
         return np.zeros(0, np.int64), np.zeros((0, 2))
     uv = orient_checkerboard(t, gray, corners.reshape(-1, 2).astype(float))
