@@ -292,39 +292,9 @@ def evaluate_prediction(
 ):
     """One-step motion-prediction error (px) of a pose-only UKF run with each calibration held fixed;
     with a simulated dataset also the truth and a perturbed truth (0.5 deg, 5 mm, 2 ms)."""
-    import dataclasses as dc
+    from graycal.evaluate.commands import prediction
 
-    from graycal.data.calibration_json import read_calibration
-    from graycal.data.corner_cache import ensure_corners
-    from graycal.data.readers import read_dataset
-    from graycal.evaluate.executors import TaskOutcome
-    from graycal.evaluate.outputs import write_evaluation
-    from graycal.evaluate.prediction import load_calibration_file, perturbed, prediction_error, prediction_plot
-    from graycal.models.params import NoiseParams
-
-    rec = read_dataset(dataset, target)
-    stream = rec.cameras.get(camera)
-    cache = None if stream is None or stream.folder else out.parent / f".{out.name}-corners"  # --out itself is replaced
-    rec, _, _ = ensure_corners(rec, camera, rec.target, 0, None, cache)
-    truth_file = dataset / "truth.json" if dataset.is_dir() else None
-    truth = read_calibration(truth_file) if truth_file is not None and truth_file.exists() else None
-    cands = []
-    if truth is not None:
-        cands += [("truth", truth), ("perturbed truth", perturbed(truth, camera))]
-    cands += [(str(p), load_calibration_file(p, camera)) for p in (calibration or [])]
-    cands += [(str(p), load_calibration_file(p, camera)) for p in (compare or [])]
-    if not cands:
-        raise InputError("--calibration", "nothing to test: give --calibration FILE or --compare camchain.yaml (or a simulated dataset with truth.json)")
-    results = []
-    for label, cal in cands:
-        base = cal.noise or (truth.noise if truth is not None else None) or NoiseParams(0.1, 1.745e-3)
-        noise = dc.replace(base, **({"accel_noise_density": accel_noise_density} if accel_noise_density > 0 else {}),
-                           **({"gyro_noise_density": gyro_noise_density} if gyro_noise_density > 0 else {}))
-        results.append(prediction_error(rec, camera, label, cal, noise))
-    rows = [{"calibration": r.label, "rmse_px": r.rmse_px, "median_frame_rms_px": r.median_frame_rms_px, "diverged": r.diverged} for r in results]
-    outcomes = [TaskOutcome(("prediction", r.label), not r.diverged, None, "" if not r.diverged else "filter diverged with this calibration") for r in results]
-    write_evaluation(out, "Motion prediction", f"Dataset {dataset}, camera {camera}, one-step prediction of the corners by a pose-only UKF.",
-                     {"prediction": rows}, outcomes, {"prediction.png": prediction_plot(results)})
+    rows = prediction(out, dataset, target, camera, list(calibration or []) + list(compare or []), accel_noise_density, gyro_noise_density)
     for r in rows:
         console.print(f"{r['calibration']}: RMSE {r['rmse_px']:.3f} px{' (diverged)' if r['diverged'] else ''}")
 

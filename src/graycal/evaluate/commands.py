@@ -76,3 +76,37 @@ def loop_closing(out: Path, runs: int, scenario: str, seed: int, duration_s: flo
     header = f"{what}: {len(ok)} sequences, every cam0 result paired with every cam1 result (diagonal: same sequence); wall time {time.perf_counter() - t0:.0f} s."
     write_evaluation(out, "Loop closing", header, tables, outcomes)
     return result, outcomes
+
+
+def prediction(out: Path, dataset: Path, target: Path | None, camera: str, files: list[Path], accel_noise_density: float = 0.0, gyro_noise_density: float = 0.0) -> list[dict]:
+    """Prediction error of each calibration file (calibration.json or Kalibr camchain), plus the
+    truth and a perturbed truth when the dataset is simulated; noise: the calibration's own,
+    else the truth's, else 0.1 / 1.745e-3 (overridden by positive densities)."""
+    from graycal.data.calibration_json import read_calibration
+    from graycal.data.corner_cache import ensure_corners
+    from graycal.data.readers import read_dataset
+    from graycal.errors import InputError
+    from graycal.evaluate.executors import TaskOutcome
+    from graycal.evaluate.prediction import load_calibration_file, perturbed, prediction_error, prediction_plot
+    from graycal.models.params import NoiseParams
+
+    rec = read_dataset(dataset, target)
+    stream = rec.cameras.get(camera)
+    cache = None if stream is None or stream.folder else out.parent / f".{out.name}-corners"  # out itself is replaced
+    rec, _, _ = ensure_corners(rec, camera, rec.target, 0, None, cache)
+    truth_file = dataset / "truth.json" if dataset.is_dir() else None
+    truth = read_calibration(truth_file) if truth_file is not None and truth_file.exists() else None
+    cands = [("truth", truth), ("perturbed truth", perturbed(truth, camera))] if truth is not None else []
+    cands += [(str(p), load_calibration_file(p, camera)) for p in files]
+    if not cands:
+        raise InputError("--calibration", "nothing to test: give --calibration FILE or --compare camchain.yaml (or a simulated dataset with truth.json)")
+    results = []
+    for label, cal in cands:
+        base = cal.noise or (truth.noise if truth is not None else None) or NoiseParams(0.1, 1.745e-3)
+        over = {k: v for k, v in (("accel_noise_density", accel_noise_density), ("gyro_noise_density", gyro_noise_density)) if v > 0}
+        results.append(prediction_error(rec, camera, label, cal, dc.replace(base, **over)))
+    rows = [{"calibration": r.label, "rmse_px": r.rmse_px, "median_frame_rms_px": r.median_frame_rms_px, "diverged": r.diverged} for r in results]
+    outcomes = [TaskOutcome(("prediction", r.label), not r.diverged, None, "" if not r.diverged else "filter diverged with this calibration") for r in results]
+    write_evaluation(out, "Motion prediction", f"Dataset {dataset}, camera {camera}, one-step prediction of the corners by a pose-only UKF.",
+                     {"prediction": rows}, outcomes, {"prediction.png": prediction_plot(results)})
+    return rows
