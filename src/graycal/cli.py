@@ -80,7 +80,8 @@ def calibrate(
     jobs: int = typer.Option(0, "--jobs", help="Processes for detection and noise identification (0: all cores)."),
     identify_motion: bool = typer.Option(False, "--identify-motion/--fixed-motion", help="Also identify how smooth the motion is (the motion prior's densities) with the noise (experimental)."),
     motion_density: float = typer.Option(100.0, "--motion-density", help="Motion prior: density of the snap [m/s^4/sqrt(Hz)] and of the angular jerk's rate [rad/s^4/sqrt(Hz)]. 100 suits the simulator's motion; hand-held real recordings (EuRoC) need ~1000. Too small lags (biases the time delay), too large lets the state follow the accelerometer noise (biases the lever arm)."),
-    pixel_noise: float = typer.Option(1.0, "--pixel-noise", help="Corner noise, 1-sigma per coordinate [px]."),
+    pixel_noise: float = typer.Option(1.0, "--pixel-noise", help="Corner noise, 1-sigma per coordinate [px] (the start with --identify-pixel-noise)."),
+    identify_pixel_noise: bool = typer.Option(False, "--identify-pixel-noise/--fixed-pixel-noise", help="With --noise identify: also identify the corners' pixel noise (real detections are often 0.2-0.5 px, which makes every 1-sigma honest)."),
     refine: bool = typer.Option(False, "--refine/--no-refine", help="Batch refinement (sparse least squares over the whole recording) after the filter. Off by default: on the reference scenario it did not improve on the filter (docs/method.md)."),
     robust_loss: str = typer.Option("linear", "--robust-loss", help="Loss of the refinement: linear, huber, soft_l1 or cauchy (the robust ones down-weight outlier corners beyond 3 sigma)."),
     camera_topic: Optional[list[str]] = typer.Option(None, "--camera-topic", help="ROS bag: image topic (repeatable; default: every image topic)."),
@@ -127,6 +128,7 @@ def calibrate(
         refine=refine,
         jobs=jobs,
         identify_motion=identify_motion,
+        identify_pixel_noise=identify_pixel_noise,
         refine_options=RefineOptions(loss=robust_loss),
         motion=MotionPrior(motion_density, motion_density),
     )

@@ -34,6 +34,7 @@ class CalibrateOptions:
     refine: bool = False
     jobs: int = 0  # processes for noise identification (0: all cores)
     identify_motion: bool = False  # also identify the motion prior's densities (nuisance)
+    identify_pixel_noise: bool = False  # also identify the corners' pixel noise
     refine_options: RefineOptions = field(default_factory=RefineOptions)
     motion: MotionPrior = field(default_factory=MotionPrior)
     priors: PriorSigmas = field(default_factory=PriorSigmas)
@@ -146,7 +147,7 @@ def calibrate_from_initial(
     extra: dict = {"noise_mode": "fixed"}
     t0 = time.perf_counter()
     if options.identify_noise:
-        params = PARAMETERS + (MOTION if options.identify_motion else ())
+        params = PARAMETERS + (("pixel_noise_std_px",) if options.identify_pixel_noise else ()) + (MOTION if options.identify_motion else ())
         nid = identify_noise(rec, options.camera, cam0, initial.imu, options.noise, fopts, NoiseIdOptions(parameters=params, jobs=options.jobs), progress)
         result = nid.filter_result
         noise_std = {k: v for k, v in nid.std.items() if k not in MOTION}
