@@ -152,16 +152,11 @@ def read_rosbag(path: str | Path, target_file: str | Path | None = None, camera_
         wanted = [c for c in reader.connections if c.topic in stamps]
         try:
             for conn, _, raw in reader.messages(connections=wanted):
-                if conn.msgtype in IMAGE_TYPES:  # only the header: images are decoded lazily
-                    msg = reader.deserialize(raw, conn.msgtype)
-                    stamps[conn.topic].append(int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec))
-                else:
-                    msg = reader.deserialize(raw, conn.msgtype)
-                    stamps[conn.topic].append(int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec))
+                msg = reader.deserialize(raw, conn.msgtype)  # images: only the stamp is kept, pixels are decoded lazily
+                stamps[conn.topic].append(int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec))
+                if conn.msgtype == IMU_TYPE:
                     w, a = msg.angular_velocity, msg.linear_acceleration
                     imu_vals.append((w.x, w.y, w.z, a.x, a.y, a.z))
-        except DatasetError:
-            raise
         except Exception as e:
             raise DatasetError(path, f"cannot read the bag's messages ({type(e).__name__}); truncated bag?") from None
     finally:

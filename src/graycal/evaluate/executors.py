@@ -16,6 +16,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
 from graycal.errors import InputError
+from graycal.targets.detect import default_jobs
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,7 @@ def run_tasks(fn: Callable, tasks: Sequence[tuple], jobs: int = 0, scheduler: st
         finally:
             client.close()
         return out
-    jobs = jobs if jobs > 0 else (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    jobs = jobs if jobs > 0 else default_jobs()
     if jobs == 1:
         for i, t in enumerate(tasks):
             out[i] = _guarded(fn, t)
