@@ -170,18 +170,9 @@ class _progress_factory:
 
 
 def _with_progress(work, label: str):
-    """Run ``work(progress)`` with a rich progress bar on a TTY (silent otherwise)."""
-    if not console.is_terminal:
-        return work(None)
-    from rich.progress import BarColumn, Progress, TimeRemainingColumn
-
-    with Progress("[progress.description]{task.description}", BarColumn(), "{task.completed}/{task.total}", TimeRemainingColumn(), console=console) as bar:
-        task = bar.add_task(label, total=None)
-
-        def progress(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
-
-        return work(progress)
+    """Run ``work(progress)`` with one rich progress bar on a TTY (silent otherwise)."""
+    with _progress_factory() as progress:
+        return work(progress(label))
 
 
 @app.command()

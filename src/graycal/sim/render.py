@@ -176,7 +176,7 @@ class RenderedImages(ImageSource):
         return f"rendered frame {k}"
 
     def fingerprint(self) -> str:
-        return hashlib.sha1(repr((self.seed_key, self.t_cam_s.tobytes().hex()[:64], self.t_cam_s.size)).encode()).hexdigest()
+        return hashlib.sha1(repr(self.seed_key).encode() + self.t_cam_s.tobytes()).hexdigest()
 
 
 def camera_pose_fn(traj, R_C_I: np.ndarray, t_C_I: np.ndarray) -> PoseFn:
