@@ -378,13 +378,15 @@ def _gate(probability: float | None):
     return gate
 
 
-def _history_value(layout: StateLayout, x: np.ndarray, name: str) -> np.ndarray:
+def _history_values(layout: StateLayout, X: np.ndarray, name: str) -> np.ndarray:
+    """One block over the stacked states ``X (frames, storage)``: rotation vectors for rot
+    blocks, the third column (the direction) for dir blocks, the values otherwise."""
     b = layout.block(name)
-    v = layout.get(x, name)
+    v = layout.get(X, name)
     if b.kind == "rot":
         return so3.log(v)
     if b.kind == "dir":
-        return v[:, 2]
+        return v[..., :, 2]
     return np.array(v)
 
 
@@ -431,8 +433,7 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
     R_px = noise.pixel_noise_std_px**2
     row_mid = 0.5 * (initial.resolution[1] - 1)
     cal_names = [n for n in CALIBRATION_BLOCKS if n in layout]
-    hist_t, hist_v, hist_s = [], {n: [] for n in cal_names}, {n: [] for n in cal_names}
-    hist_motion: list = []
+    hist_t, hist_x, hist_sig, hist_k = [], [], [], []
     records, imu_records = [], []
     t_state = motion.t_s
     n_used = n_corners = n_gated = 0
@@ -501,22 +502,23 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
         n_used += 1
         n_corners += r.dof // 2
         n_gated += r.n_gated // 2
-        sig = np.sqrt(np.maximum(np.diag(P), 0.0))
         hist_t.append(t_ref)
-        hist_motion.append((k - 1, layout.get(x, "R_W_I").copy(), np.array(layout.get(x, "p_W_I")), np.array(layout.get(x, "v_W_I"))))
-        for n in cal_names:
-            hist_v[n].append(_history_value(layout, x, n))
-            hist_s[n].append(sig[layout.tangent_slice(n)])
+        hist_k.append(k - 1)
+        hist_x.append(np.array(x))
+        hist_sig.append(np.diag(P).copy())
         if progress is not None:
             progress(k, n_frames)
     if n_used < 10:
         raise InsufficientDataError(camera, f"only {n_used} frames with the target could be used")
     x = np.array(x)
     cal = calibration_from_state(layout, x, P, initial, gravity_m_s2, camera)
+    X_hist = np.array(hist_x)
+    sig_hist = np.sqrt(np.maximum(np.array(hist_sig), 0.0))
     history = FilterHistory(
-        np.array(hist_t), {n: np.array(a) for n, a in hist_v.items()}, {n: np.array(a) for n, a in hist_s.items()},
-        np.array([m[0] for m in hist_motion]), np.array([m[1] for m in hist_motion]),
-        np.array([m[2] for m in hist_motion]), np.array([m[3] for m in hist_motion]),
+        np.array(hist_t), {n: _history_values(layout, X_hist, n) for n in cal_names},
+        {n: sig_hist[:, layout.tangent_slice(n)] for n in cal_names},
+        np.array(hist_k), np.array(layout.get(X_hist, "R_W_I")),
+        np.array(layout.get(X_hist, "p_W_I")), np.array(layout.get(X_hist, "v_W_I")),
     )
     res = FilterResult(layout, x, P, cal, tuple(records), tuple(imu_records), history, n_used, n_corners, n_gated, 0.0)
     diagnostics = {

@@ -35,7 +35,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_solve, cholesky, solve_triangular
+from scipy.linalg.lapack import dpotrf, dpotrs, dtrtrs
 
 from graycal.errors import EstimationError
 from graycal.estimate.state import SigmaPoints, StateLayout
@@ -80,19 +80,30 @@ class StepRecord:
         return -0.5 * (self.nis + self.log_det_S + self.dof * LOG_2PI)
 
 
+def _lower_cholesky(P: np.ndarray) -> np.ndarray | None:
+    """LAPACK ``potrf`` called directly (the scipy.linalg wrappers cost more than the
+    factorisation at these sizes); None when P is not positive definite."""
+    L, info = dpotrf(P, lower=1, clean=1)
+    return L if info == 0 else None
+
+
+def cho_solve_lower(L: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``(L Lᵀ)⁻¹ B`` for a lower Cholesky factor L (LAPACK ``potrs``)."""
+    X, _ = dpotrs(L, B, lower=1)
+    return X
+
+
 def robust_cholesky(P: np.ndarray, what: str = "covariance") -> np.ndarray:
     """Lower Cholesky factor of the symmetrised P, with growing jitter if round-off broke it."""
     P = 0.5 * (P + P.T)
-    try:
-        return cholesky(P, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
-        pass
+    L = _lower_cholesky(P)
+    if L is not None:
+        return L
     scale = float(np.mean(np.abs(np.diag(P)))) or 1.0
     for k in range(-12, -3):
-        try:
-            return cholesky(P + np.eye(P.shape[0]) * scale * 10.0**k, lower=True, check_finite=False)
-        except np.linalg.LinAlgError:
-            continue
+        L = _lower_cholesky(P + np.eye(P.shape[0]) * scale * 10.0**k)
+        if L is not None:
+            return L
     raise EstimationError(f"{what} is not positive definite (filter diverged)")
 
 
@@ -178,13 +189,13 @@ def update(
             dZ, nu, S = dZ[:, keep], nu[keep], S[np.ix_(keep, keep)]
     C = (Dr.T * w.wc) @ dZ
     if reads is not None:
-        C = P[:, reads] @ cho_solve((robust_cholesky(Prr), True), C, check_finite=False)
+        C = P[:, reads] @ cho_solve_lower(robust_cholesky(Prr), C)
     L = robust_cholesky(S, "innovation covariance")
-    K = cho_solve((L, True), C.T, check_finite=False).T
+    K = cho_solve_lower(L, C.T).T
     x_new = (boxplus or layout.boxplus)(x, K @ nu)
     P_new = P - K @ C.T
     P_new = 0.5 * (P_new + P_new.T)
-    white = solve_triangular(L, nu, lower=True, check_finite=False)
+    white = dtrtrs(L, nu, lower=1)[0]
     rec = StepRecord(
         t_s=t_s,
         prior=x,
