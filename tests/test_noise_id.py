@@ -7,7 +7,7 @@ import pytest
 
 from graycal.errors import EstimationError
 from graycal.estimate.calib_filter import FilterOptions, run_calibration_filter
-from graycal.estimate.noise_id import NoiseIdOptions, _quadratic, _stencil, identify_noise
+from graycal.estimate.noise_id import NoiseIdOptions, _quadratic, _stencil, curvature_std, identify_noise
 from graycal.models.params import NoiseParams
 from graycal.sim.scenario import scenario_from_dict
 from graycal.sim.simulate import simulate
@@ -29,6 +29,17 @@ def test_stencil_fit_recovers_a_quadratic_exactly():
     vals[2] = np.inf  # the filter diverged at -h on axis 0: one-sided, never step there
     g, H, side = _quadratic(vals, 2, 0.1)
     assert side[0] == -1 and H[0, 0] == 0 and H[0, 1] == 0
+
+
+def test_sigma_from_curvature_is_the_delta_method_or_nothing():
+    H = np.array([[4.0, 1.0], [1.0, 2.0]])
+    u = np.log([2.0, 3.0])
+    sd = curvature_std(("a", "b"), u, H)
+    expected = np.exp(u) * np.sqrt(np.diag(2.0 * np.linalg.inv(H)))
+    np.testing.assert_allclose([sd["a"], sd["b"]], expected, rtol=1e-12)
+    # an indefinite fit (saddle) or a one-sided one gives no sigma, never a clipped 0
+    for bad in (np.array([[1.0, 2.0], [2.0, 1.0]]), None):
+        assert all(np.isnan(v) for v in curvature_std(("a", "b"), u, bad).values())
 
 
 @pytest.fixture(scope="module")

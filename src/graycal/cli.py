@@ -146,12 +146,13 @@ def calibrate(
 
 
 class _progress_factory:
-    """Context manager giving ``label -> progress callback`` with one rich bar per stage on a
-    TTY (and ``None``, no output, otherwise)."""
+    """Context manager giving ``label -> progress callback``: one rich bar per stage on a TTY;
+    otherwise (logs, nohup, CI) plain lines on stderr, at most one per minute per stage plus
+    the last, so a long unattended run shows how far it is."""
 
     def __enter__(self):
         if not console.is_terminal:
-            return lambda label: None
+            return _log_progress
         from rich.progress import BarColumn, Progress, TimeRemainingColumn
 
         self.bar = Progress("[progress.description]{task.description}", BarColumn(), "{task.completed}/{task.total}", TimeRemainingColumn(), console=console)
@@ -167,6 +168,24 @@ class _progress_factory:
         if hasattr(self, "bar"):
             self.bar.stop()
         return False
+
+
+def _log_progress(label: str, every_s: float = 60.0):
+    """Progress callback writing ``label: done/total, elapsed, eta`` lines to stderr."""
+    t0 = time.monotonic()
+    last = [-1e9]
+
+    def report(done: int, total: int | None) -> None:
+        now = time.monotonic()
+        final = total is not None and done >= total
+        if not final and now - last[0] < every_s:
+            return
+        last[0] = now
+        el = now - t0
+        eta = f", about {el / done * (total - done):.0f} s left" if total and 0 < done < total else ""
+        print(f"{label}: {done}/{total if total is not None else '?'} after {el:.0f} s{eta}", file=sys.stderr, flush=True)
+
+    return report
 
 
 def _with_progress(work, label: str):

@@ -155,6 +155,23 @@ def _quadratic(values: np.ndarray, k: int, h: float) -> tuple[np.ndarray, np.nda
     return g, H, side
 
 
+def curvature_std(names: tuple[str, ...], u: np.ndarray, H: np.ndarray | None) -> dict:
+    """1-sigma of each density from ``cov(u) = 2 H⁻¹`` (u = log θ, delta method
+    ``σ_θ = θ σ_u``). NaN for every parameter unless H is a two-sided fit and positive
+    definite: an indefinite fit says the stencil straddled no minimum, and clipping its
+    negative variances would report a certainty (σ = 0) that the data never gave."""
+    nan = {n: float("nan") for n in names}
+    if H is None:
+        return nan
+    try:
+        Lh = np.linalg.cholesky(0.5 * (H + H.T))
+    except np.linalg.LinAlgError:
+        return nan
+    Li = np.linalg.inv(Lh)
+    var_u = 2.0 * np.sum(Li * Li, axis=0)  # diag of 2 (L Lᵀ)⁻¹ = 2 L⁻ᵀ L⁻¹
+    return {n: float(np.exp(u[i]) * np.sqrt(var_u[i])) for i, n in enumerate(names)}
+
+
 def identify_noise(
     rec: Recording,
     camera: str,
@@ -222,12 +239,6 @@ def identify_noise(
     final = run_calibration_filter(rec, camera, initial, imu_initial, noise, final_options)
     J_final = final.neg_log_likelihood()
     evaluations.append(({n: float(np.exp(v)) for n, v in zip(names, u)}, J_final))
-    std = {n: float("nan") for n in names}  # unknown unless the last fit was two-sided
-    if H_fit is not None:
-        try:
-            cov_u = 2.0 * np.linalg.inv(H_fit)
-            std = {n: float(np.exp(u[i]) * np.sqrt(max(cov_u[i, i], 0.0))) for i, n in enumerate(names)}
-        except np.linalg.LinAlgError:
-            pass
+    std = curvature_std(names, u, H_fit)
     at_bound = tuple(n for n, v, a, b in zip(names, u, lo, hi) if v <= a + 1e-9 or v >= b - 1e-9)
     return NoiseIdResult(noise, final_options.motion, std, tuple(evaluations), J_final, it, converged, at_bound, final, time.perf_counter() - t0)

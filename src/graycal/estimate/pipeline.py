@@ -119,6 +119,9 @@ def result_warnings(result: FilterResult, noise_diag: dict, pixel_noise_px: floa
         out.append(f"{100.0 * result.n_corners_gated / n_all:.1f} % of the corners were rejected as outliers; check the detections and the target file")
     for name in noise_diag.get("noise_at_bound", []):
         out.append(f"the noise criterion's minimum is at the search bound for {name}: that density is not identified by this recording")
+    for name in noise_diag.get("noise_without_sigma", []):
+        if name not in noise_diag.get("noise_at_bound", []):
+            out.append(f"the noise criterion's curvature at the optimum is not positive definite: no 1-sigma for {name} (the search may have stopped early)")
     ratio = result.nis_mean_per_dof
     if np.isfinite(ratio) and not (0.3 < ratio < 3.0):
         est = pixel_noise_px * float(np.sqrt(ratio))
@@ -150,7 +153,7 @@ def calibrate_from_initial(
         params = PARAMETERS + (("pixel_noise_std_px",) if options.identify_pixel_noise else ()) + (MOTION if options.identify_motion else ())
         nid = identify_noise(rec, options.camera, cam0, initial.imu, options.noise, fopts, NoiseIdOptions(parameters=params, jobs=options.jobs), progress)
         result = nid.filter_result
-        noise_std = {k: v for k, v in nid.std.items() if k not in MOTION}
+        noise_std = {k: v for k, v in nid.std.items() if k not in MOTION and np.isfinite(v)}
         options = replace(options, motion=nid.motion)
         timings["noise_identification_s"] = nid.runtime_s
         extra = {
@@ -159,6 +162,7 @@ def calibrate_from_initial(
             "noise_iterations": nid.iterations,
             "noise_converged": nid.converged,
             "noise_at_bound": list(nid.at_bound),
+            "noise_without_sigma": [k for k, v in nid.std.items() if k not in MOTION and not np.isfinite(v)],
             "noise_evaluations": [dict(theta, criterion=J) for theta, J in nid.evaluations],
             "motion_prior_identified": {"snap_density": nid.motion.snap_density, "angular_snap_density": nid.motion.angular_snap_density} if options.identify_motion else None,
         }
