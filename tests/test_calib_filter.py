@@ -152,3 +152,26 @@ def test_motion_chain_constants_are_the_exact_discretisation():
     np.testing.assert_allclose(Qr, 2 * Q, rtol=1e-6, atol=1e-30)
     np.testing.assert_allclose(T, phi(dt), atol=1e-15)
     np.testing.assert_allclose(w, [dt, dt**2 / 2, dt**3 / 6], rtol=1e-14)
+
+
+def test_frames_processed_at_their_last_row_keep_the_lever_arm_unbiased():
+    """Perfect corners, the reference IMU noise, a random R_C_I (docs/method.md): processed at
+    the middle row the lever arm along the optical axis came out +46 mm (14 sigma) and the time
+    delay -0.87 ms; at the last row both stay within 3 sigma."""
+    from scipy.spatial.transform import Rotation
+
+    from graycal.evaluate.errors import calibration_errors
+    from graycal.models.params import NoiseParams
+    from graycal.sim.scenario import scenario_from_dict
+
+    euler = Rotation.random(random_state=5).as_euler("xyz", degrees=True)
+    sc = scenario_from_dict({"duration_s": 30.0, "extrinsics": {"rotation_euler_xyz_deg": euler.tolist()}, "camera": {"pixel_noise_std_px": 0.0}})
+    rec, truth = simulate(sc, seed=5)
+    z = {}
+    for ref in (0.5, 1.0):
+        r = run_calibration_filter(rec, "cam0", truth.cameras["cam0"], truth.imu, NoiseParams(0.1, 1.745e-3, pixel_noise_std_px=0.05),
+                                   FilterOptions(fixed=("principal_point",), keep_S=False, frame_reference=ref))
+        e = calibration_errors(r.calibration, truth)
+        z[ref] = {k: (e[k][1] - e[k][0]) / e[k][2] for k in ("translation_mm[2]", "timeshift_ms")}
+    assert abs(z[1.0]["translation_mm[2]"]) < 3.0 and abs(z[1.0]["timeshift_ms"]) < 3.0, z
+    assert abs(z[0.5]["translation_mm[2]"]) > 3 * abs(z[1.0]["translation_mm[2]"]), z

@@ -102,3 +102,23 @@ def test_cli_turns_bad_input_into_one_line_and_exit_2(copy, tmp_path):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "missing.yaml" in lines[0] and "not found" in lines[0]
     assert not out.exists()
+
+
+def test_output_folder_is_complete_or_absent_and_has_normal_permissions(tmp_path):
+    import os
+
+    from graycal.data.csv_table import atomic_output_dir
+
+    out = tmp_path / "out"
+    with pytest.raises(RuntimeError):
+        with atomic_output_dir(out) as tmp:
+            (tmp / "half.csv").write_text("a\n")
+            raise RuntimeError("interrupted")
+    assert not out.exists() and not any(tmp_path.iterdir())  # nothing half-written left behind
+    umask = os.umask(0o022)
+    try:
+        with atomic_output_dir(out) as tmp:
+            (tmp / "done.csv").write_text("a\n")
+    finally:
+        os.umask(umask)
+    assert (out / "done.csv").exists() and (out.stat().st_mode & 0o777) == 0o755

@@ -61,7 +61,7 @@ def test_evaluate_cli_noise_study_and_loop_closing_run_end_to_end(tmp_path):
     assert r.returncode == 0, r.stderr
     text = (tmp_path / "ns" / "summary.md").read_text()
     assert "fixed 0.2/0.2" in text and "Runs: 2 (2 succeeded, 0 failed)" in text
-    assert "noise-study runs: 2/2 after" in r.stderr  # not a TTY: progress as log lines
+    assert "noise-study runs: 2/2 after" in r.stdout  # not a TTY: progress as log lines
     r = _cli("evaluate", "loop-closing", "--runs", 2, "--duration", 8, "--jobs", 2, "--out", tmp_path / "lc")
     assert r.returncode == 0, r.stderr
     with open(tmp_path / "lc" / "rotation_deg.csv") as f:

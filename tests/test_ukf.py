@@ -17,8 +17,8 @@ def _kalman(x, P, F, Q, H, R, z):
     return x + K @ nu, P - K @ S @ K.T, nu, S
 
 
-@pytest.mark.parametrize("alpha, beta", [(1.0, 0.0), (0.5, 2.0), (1e-2, 2.0)])
-def test_equals_the_kalman_filter_on_a_linear_gaussian_model(alpha, beta):
+@pytest.mark.parametrize("alpha, beta, iterations", [(1.0, 0.0, 1), (0.5, 2.0, 1), (1e-2, 2.0, 1), (1.0, 0.0, 3)])
+def test_equals_the_kalman_filter_on_a_linear_gaussian_model(alpha, beta, iterations):
     rng = np.random.default_rng(0)
     n, m = 5, 3
     layout = StateLayout((Block("a", "vec", 2), Block("b", "vec", 3)))
@@ -34,7 +34,7 @@ def test_equals_the_kalman_filter_on_a_linear_gaussian_model(alpha, beta):
         z = rng.normal(size=m)
         x_kf, P_kf, nu_kf, S_kf = _kalman(x_kf, P_kf, F, Q, H, R, z)
         x_u, P_u = ukf.predict(layout, x_u, P_u, lambda X: X @ F.T, Q, w)
-        x_u, P_u, rec = ukf.update(layout, x_u, P_u, z, lambda sp: sp.storage() @ H.T, R, w)
+        x_u, P_u, rec = ukf.update(layout, x_u, P_u, z, lambda sp: sp.storage() @ H.T, R, w, iterations=iterations)
         np.testing.assert_allclose(rec.innovation, nu_kf, atol=1e-10)
         np.testing.assert_allclose(rec.S, S_kf, atol=1e-10)
     np.testing.assert_allclose(x_u, x_kf, atol=1e-10)
@@ -101,3 +101,25 @@ def test_a_broken_covariance_is_reported_not_silently_used():
 
     with pytest.raises(EstimationError, match="not positive definite"):
         ukf.robust_cholesky(-np.eye(3))
+
+
+def test_iterated_update_moves_toward_the_exact_posterior_of_an_informative_measurement():
+    """A precise nonlinear measurement against a wide prior: the plain update linearises over
+    the prior, the iterated one over the posterior and lands nearer the true posterior mean
+    (importance-sampled)."""
+    layout = StateLayout((Block("a", "vec", 3),))
+    x0, P0, R = np.array([1.0, 2.0, 0.5]), np.diag([0.2, 0.2, 0.1]), np.eye(2) * 1e-3
+    rng = np.random.default_rng(1)
+
+    def h(X):
+        return np.stack([X[..., 0] * X[..., 1] + X[..., 2], X[..., 0] + X[..., 1] ** 2], -1)
+
+    z = h(rng.multivariate_normal(x0, P0)) + rng.normal(0, np.sqrt(1e-3), 2)
+    S = rng.multivariate_normal(x0, P0, 400_000)
+    lw = -0.5 * np.sum((z - h(S)) ** 2, 1) / 1e-3
+    wts = np.exp(lw - lw.max())
+    exact = (S * wts[:, None]).sum(0) / wts.sum()
+    w = ukf.UkfWeights.make(3)
+    err = [np.linalg.norm(ukf.update(layout, x0, P0, z, lambda sp: h(sp.storage()), R, w, iterations=k, reads=np.arange(3))[0] - exact)
+           for k in (1, 2, 3)]
+    assert err[1] < 0.5 * err[0] and err[2] < 0.5 * err[0], err

@@ -147,7 +147,7 @@ def calibrate(
 
 class _progress_factory:
     """Context manager giving ``label -> progress callback``: one rich bar per stage on a TTY;
-    otherwise (logs, nohup, CI) plain lines on stderr, at most one per minute per stage plus
+    otherwise (logs, nohup, CI) plain lines on stdout, at most one per minute per stage plus
     the last, so a long unattended run shows how far it is."""
 
     def __enter__(self):
@@ -171,25 +171,27 @@ class _progress_factory:
 
 
 def _log_progress(label: str, every_s: float = 60.0):
-    """Progress callback writing ``label: done/total, elapsed, eta`` lines to stderr."""
+    """Progress callback writing ``label: done/total, elapsed, eta`` lines to stdout (stderr
+    stays for the one-line error); nothing at 0, then at most one line per ``every_s``, and
+    the last."""
     t0 = time.monotonic()
-    last = [-1e9]
+    last = [t0]
 
     def report(done: int, total: int | None) -> None:
         now = time.monotonic()
         final = total is not None and done >= total
-        if not final and now - last[0] < every_s:
+        if done <= 0 or (not final and now - last[0] < every_s):
             return
         last[0] = now
         el = now - t0
         eta = f", about {el / done * (total - done):.0f} s left" if total and 0 < done < total else ""
-        print(f"{label}: {done}/{total if total is not None else '?'} after {el:.0f} s{eta}", file=sys.stderr, flush=True)
+        print(f"{label}: {done}/{total if total is not None else '?'} after {el:.0f} s{eta}", flush=True)
 
     return report
 
 
 def _with_progress(work, label: str):
-    """Run ``work(progress)`` with one rich progress bar on a TTY (silent otherwise)."""
+    """Run ``work(progress)`` with one rich progress bar on a TTY (log lines otherwise)."""
     with _progress_factory() as progress:
         return work(progress(label))
 

@@ -112,6 +112,9 @@ def atomic_output_dir(out_dir: str | Path, overwrite: bool = False):
         except OSError as e:
             raise InputError(parent, f"cannot create folder ({e.strerror})") from None
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private (0700); the result is a normal folder
     try:
         yield tmp
         if out.exists():

@@ -35,13 +35,23 @@ second-order one, which matters: a lag looks like a time delay (-1..-2 ms with o
 **Camera measurement** of a frame stamped ``t_cam``: corner j measured at row ``v_j`` was
 exposed at ``t_j = t_cam + dt + v_j ℓ`` (IMU clock; dt and ℓ from the sigma point, so the
 frame's reference time depends on the state). The state sits at the frame's reference time
-``t_r`` (middle row under the current estimates); each sigma point moves its pose by
-``δ_j = t_j - t_r`` with its own (bias-free) rate and derivatives:
+``t_r`` (by default its *last* row under the current estimates, ``FilterOptions.frame_reference``);
+each sigma point moves its pose by ``δ_j = t_j - t_r`` (here ``-40 ms <= δ <= 0``) with its own
+(bias-free) rate and derivatives:
 
     R(t_j) = R Exp(ω δ + α δ²/2 + ζ δ³/6),      p(t_j) = p + v δ + a δ²/2 + j δ³/6
 
 Third order, the chains' own: the dropped fourth-order terms are below 1e-6 rad and 1 um for
 |δ| <= 40 ms on the reference motion, far below a pixel.
+
+*Why the last row.* With the frame processed at its middle row, half of its rows lie after
+IMU samples the filter has not yet fused, and their poses come from the prior's extrapolation
+alone; the (very informative) corner update then linearises the latent motion where the IMU
+would soon have contradicted it. On a random-rotation seed with perfect corners and the
+reference IMU noise that biased the lever arm along the optical axis by +42 mm (17 σ) and the
+time delay by -0.50 ms; processed at the last row (every row in the past of the state): +15 mm
+(4.3 σ) and +0.008 ms; with 0.3-px corners over six seeds the lever-arm error went from
+3.7-6.4 σ to 0.2-4.0 σ, the 1-px reference scenario is unchanged (docs/method.md).
 Then ``p_C = R_C_I R(t_j)ᵀ (p_W - p(t_j)) + t_C_I`` and ``uv = π(p_C)`` with the sigma point's
 intrinsics. Corners whose 2-D innovation fails a chi-square gate on their 2x2 block of S are
 dropped and counted.
@@ -94,6 +104,8 @@ class FilterOptions:
     beta: float = 0.0
     kappa: float = 0.0
     keep_S: bool = True  # keep each frame's innovation covariance in its record
+    camera_iterations: int = 1  # passes of the iterated camera update (ukf.update), 1 = plain UKF
+    frame_reference: float = 1.0  # row a frame is processed at, as a fraction of the height: 0 first, 0.5 middle, 1 last
     use_kernels: bool = True  # compiled IMU-rate kernels when numba is there (same results)
     priors: PriorSigmas = field(default_factory=PriorSigmas)
     motion: MotionPrior = field(default_factory=MotionPrior)
@@ -320,7 +332,11 @@ class _ImuKernel:
 
         def make(t_ref, t_cam, uv, p_W):
             def h(sp):
-                return kernels.camera_predict(self.xa, sp.D, q_s, q_pos, n_focal, n_dist, t_ref, t_cam, uv, p_W)
+                xa = self.xa
+                if not np.shares_memory(sp.x, self.xa):
+                    xa = self.xa.copy()  # an iterated update linearises around another point
+                    xa[: self.S] = sp.x
+                return kernels.camera_predict(xa, sp.D, q_s, q_pos, n_focal, n_dist, t_ref, t_cam, uv, p_W)
 
             return h
 
@@ -431,7 +447,7 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
     w_cam = ukf.UkfWeights.make(cam_reads.size, options.alpha, options.beta, options.kappa)
     gate = _gate(options.gate_probability)
     R_px = noise.pixel_noise_std_px**2
-    row_mid = 0.5 * (initial.resolution[1] - 1)
+    row_ref = options.frame_reference * (initial.resolution[1] - 1)
     cal_names = [n for n in CALIBRATION_BLOCKS if n in layout]
     hist_t, hist_x, hist_sig, hist_k = [], [], [], []
     records, imu_records = [], []
@@ -441,10 +457,10 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
     j = int(np.searchsorted(imu.t_s, t_state, side="right"))  # next IMU sample
     imu_z = np.concatenate([rec.imu.gyro_rad_s, rec.imu.accel_m_s2], axis=1)
     def frame_ref_time(k: int) -> float:
-        """Reference (middle-row) time of frame k under the current dt and line delay."""
+        """Reference time of frame k (its ``frame_reference`` row) under the current dt and line delay."""
         dt = float(layout.get(x, "timeshift_cam_imu_s")[0])
         ld = float(layout.get(x, "line_delay_s")[0])
-        return float(stream.t_s[k] + dt + row_mid * ld)
+        return float(stream.t_s[k] + dt + row_ref * ld)
 
     kern = _ImuKernel(layout, model, w_imu, imu_reads) if (options.use_kernels and kernels.HAVE_NUMBA) else None
     if kern is not None:
@@ -489,7 +505,7 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
         x, P, r = ukf.update(
             layout, x, P, z, h,
             np.eye(z.size) * R_px, w_cam, t_s=t_ref, gate=gate, keep_S=options.keep_S, reads=cam_reads,
-            boxplus=kern.boxplus if kern is not None else None,
+            boxplus=kern.boxplus if kern is not None else None, iterations=options.camera_iterations,
         )
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))) or (r.dof and r.nis > 1e6 * r.dof):
             raise EstimationError(f"calibration filter diverged at frame {k - 1} (t = {t_cam:.2f} s)")

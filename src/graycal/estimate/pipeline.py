@@ -35,6 +35,7 @@ class CalibrateOptions:
     jobs: int = 0  # processes for noise identification (0: all cores)
     identify_motion: bool = False  # also identify the motion prior's densities (nuisance)
     identify_pixel_noise: bool = False  # also identify the corners' pixel noise
+    camera_iterations: int = 1  # iterated camera update passes (FilterOptions.camera_iterations)
     refine_options: RefineOptions = field(default_factory=RefineOptions)
     motion: MotionPrior = field(default_factory=MotionPrior)
     priors: PriorSigmas = field(default_factory=PriorSigmas)
@@ -144,7 +145,7 @@ def calibrate_from_initial(
     if stream.resolution is not None and tuple(stream.resolution) != tuple(cam0.resolution):
         raise InputError("--initial", f"resolution {list(cam0.resolution)} differs from the recording's {list(stream.resolution)}")
     fixed = fixed_blocks(cam0.camera_model, options.fixed)
-    fopts = FilterOptions(fixed=fixed, motion=options.motion, priors=options.priors, keep_S=False)
+    fopts = FilterOptions(fixed=fixed, motion=options.motion, priors=options.priors, keep_S=False, camera_iterations=options.camera_iterations)
     timings = {}
     noise_std: dict = {}
     extra: dict = {"noise_mode": "fixed"}

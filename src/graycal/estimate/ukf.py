@@ -27,6 +27,24 @@ alone, ``X_i = x ⊞ (±sqrt(c) chol(P_rr))_i``, and the cross-covariance with t
 This is the full UKF with the square root of P taken in an order that puts ``r`` first (the
 other columns of that factor leave h unchanged), so it is exact, with 2|r|+1 points instead of
 2n+1.
+
+**Iterated update** (``iterations > 1``; iterated posterior linearisation). The update above
+linearises h statistically over the *prior*; when the measurement is far more informative
+than the prior (dozens of sub-pixel corners against a prior of a few millimetres) that
+linearisation is poor exactly where the posterior ends up, and the update is biased. Each
+further pass takes the sigma points from the current posterior ``(x_i, P_i)`` instead, fits
+
+    A = C_iᵀ P_i⁻¹,   Ω = S_i - A P_i Aᵀ      (S_i, C_i as above, without R, around x_i)
+
+(h ≈ ẑ_i + A (x ⊟ x_i), with Ω the spread the line does not explain) and repeats the Kalman
+update *from the prior* with that linear model:
+
+    ẑ = ẑ_i + A (x ⊟ x_i),   S = A P Aᵀ + Ω + R,   C = P Aᵀ,   K = C S⁻¹,
+    x⁺ = x ⊞ K (z - ẑ),      P⁺ = P - K Cᵀ.
+
+The first pass (x_i = x) is the plain update. The record (ν, S, NIS, log det S) is that of
+the last pass: the prior's predictive distribution under the final linearisation. Rows
+dropped by the gate in the first pass stay dropped.
 """
 
 from __future__ import annotations
@@ -158,43 +176,60 @@ def update(
     keep_S: bool = True,
     reads: np.ndarray | None = None,
     boxplus: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    iterations: int = 1,
 ) -> tuple[np.ndarray, np.ndarray, StepRecord]:
     """Measurement update. ``h`` maps :class:`SigmaPoints` (blocks formed on demand; use
-    ``.storage()`` for full rows) to predicted measurements ``(2n+1, m)``. ``gate(ν, S) ->
-    keep (m,)`` may drop outlying measurement rows before the gain is formed (their count goes
-    into the record). ``reads`` (tangent indices, sorted) restricts the sigma points to the
-    coordinates h depends on (see the module docstring); ``w`` must then be made for their
-    count. ``boxplus(x, δ)`` may replace ``layout.boxplus`` for the final step (a compiled
-    equivalent)."""
-    if reads is None:
-        D = sigma_deviations(P, w)
-        Dr = D
-    else:
-        Prr = P[np.ix_(reads, reads)]
-        Dr = sigma_deviations(Prr, w)
-        D = np.zeros((Dr.shape[0], P.shape[0]))
-        D[:, reads] = Dr
-    Z = h(SigmaPoints(layout, x, D))
-    zhat = w.wm @ Z
-    dZ = Z - zhat
-    nu = z - zhat
-    S = (dZ.T * w.wc) @ dZ + R
+    ``.storage()`` for full rows; ``.x`` is the point they are drawn around) to predicted
+    measurements ``(2n+1, m)``. ``gate(ν, S) -> keep (m,)`` may drop outlying measurement rows
+    before the gain is formed (their count goes into the record). ``reads`` (tangent indices,
+    sorted) restricts the sigma points to the coordinates h depends on (see the module
+    docstring); ``w`` must then be made for their count. ``boxplus(x, δ)`` may replace
+    ``layout.boxplus`` for the final step (a compiled equivalent). ``iterations > 1``: iterated
+    posterior linearisation (module docstring)."""
+    plus = boxplus or layout.boxplus
+    r_idx = np.arange(P.shape[0]) if reads is None else reads
+    Prr = P[np.ix_(r_idx, r_idx)]
+    Pxr = P[:, r_idx]
+    keep = None
     n_gated = 0
-    if gate is not None:
-        keep = gate(nu, S)
-        n_gated = int(np.count_nonzero(~keep))
-        if n_gated:
-            if not keep.any():
-                return x, P, StepRecord(t_s, x, nu[:0], None, 0.0, 0.0, 0, n_gated)
-            dZ, nu, S = dZ[:, keep], nu[keep], S[np.ix_(keep, keep)]
-    C = (Dr.T * w.wc) @ dZ
-    if reads is not None:
-        C = P[:, reads] @ cho_solve_lower(robust_cholesky(Prr), C)
-    L = robust_cholesky(S, "innovation covariance")
-    K = cho_solve_lower(L, C.T).T
-    x_new = (boxplus or layout.boxplus)(x, K @ nu)
-    P_new = P - K @ C.T
-    P_new = 0.5 * (P_new + P_new.T)
+    xi, Pi = x, Prr
+    for it in range(max(1, iterations)):
+        Dr = sigma_deviations(Pi, w)
+        D = Dr if reads is None else np.zeros((Dr.shape[0], P.shape[0]))
+        if reads is not None:
+            D[:, reads] = Dr
+        Z = h(SigmaPoints(layout, xi, D))
+        if keep is not None:
+            Z = Z[:, keep]
+        zhat = w.wm @ Z
+        dZ = Z - zhat
+        Cr = (Dr.T * w.wc) @ dZ  # (r, m) around xi
+        if it == 0:
+            S = (dZ.T * w.wc) @ dZ + R
+            nu = z - zhat
+            if gate is not None:
+                k = gate(nu, S)
+                n_gated = int(np.count_nonzero(~k))
+                if n_gated:
+                    if not k.any():
+                        return x, P, StepRecord(t_s, x, nu[:0], None, 0.0, 0.0, 0, n_gated)
+                    keep = k
+                    z, R, dZ, nu, S, Cr, zhat = z[k], R[np.ix_(k, k)], dZ[:, k], nu[k], S[np.ix_(k, k)], Cr[:, k], zhat[k]
+            At = cho_solve_lower(robust_cholesky(Prr), Cr)  # Prr⁻¹ C_r = Aᵀ (r, m)
+        else:
+            At = cho_solve_lower(robust_cholesky(Pi), Cr)
+            Omega = (dZ.T * w.wc) @ dZ - Cr.T @ At  # S_i - A P_i Aᵀ
+            e = layout.boxminus(np.asarray(x)[None], np.asarray(xi)[None])[0][r_idx]
+            nu = z - (zhat + At.T @ e)
+            S = At.T @ Prr @ At + Omega + R
+        C = Pxr @ At  # P Aᵀ: cross-covariance of the whole state with z
+        L = robust_cholesky(S, "innovation covariance")
+        K = cho_solve_lower(L, C.T).T
+        x_new = plus(x, K @ nu)
+        P_new = P - K @ C.T
+        P_new = 0.5 * (P_new + P_new.T)
+        if it + 1 < iterations:
+            xi, Pi = x_new, P_new[np.ix_(r_idx, r_idx)]
     white = dtrtrs(L, nu, lower=1)[0]
     rec = StepRecord(
         t_s=t_s,
