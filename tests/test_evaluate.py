@@ -32,6 +32,20 @@ def test_montecarlo_local_pool_and_dask_cluster_give_the_same_table(tmp_path):
     assert "Average NEES" in (tmp_path / "local" / "summary.md").read_text()
 
 
+def test_montecarlo_with_random_extrinsics_starts_from_the_data_alone(tmp_path):
+    rows, outcomes = montecarlo(tmp_path / "rx", 2, "reference", 11, 20.0, False, 2, None, from_data=True)
+    assert all(o.ok for o in outcomes), [o.error for o in outcomes]
+    truths = [o.value["errors"]["timeshift_ms"][0] for o in outcomes]
+    assert len(set(truths)) == 2 and all(-300 <= t <= 300 for t in truths)  # a new delay per run
+    for o in outcomes:
+        assert o.value["initial"]["rotation_error_deg"] < 2.0 and abs(o.value["initial"]["timeshift_error_ms"]) < 5.0
+    by_name = {r["parameter"]: r for r in rows}
+    assert np.isnan(by_name["timeshift_ms"]["truth"]) and abs(by_name["timeshift_ms"]["mean_error"]) < 1.0
+    assert all(abs(by_name[f"rotation_deg[{i}]"]["rms_error"]) < 0.2 for i in range(3))
+    text = (tmp_path / "rx" / "summary.md").read_text()
+    assert "## initialisation" in text and "initialised from the data alone" in text and "2/2" in text
+
+
 def _explode(x):
     if x == 1:
         raise RuntimeError("diverged")

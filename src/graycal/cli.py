@@ -236,7 +236,8 @@ def _report_outcomes(outcomes, out: Path) -> None:
 @evaluate_app.command("montecarlo")
 def evaluate_montecarlo(runs: int = _RUNS, scenario: str = _SCEN, seed: int = _SEED, duration: Optional[float] = _DUR, jobs: int = _JOBS,
                         scheduler: Optional[str] = _SCHED, out: Path = _OUT,
-                        noise: str = typer.Option("identify", "--noise", help="'identify' (from a start 3x off) or 'true' (given).")):
+                        noise: str = typer.Option("identify", "--noise", help="'identify' (from a start 3x off) or 'true' (given)."),
+                        random_extrinsics: bool = typer.Option(False, "--random-extrinsics", help="A random R_C_I (any rotation) and time delay in [-300, 300] ms per run, the whole pipeline from the data alone (no starting guess); adds the initialisation errors.")):
     """Fixed true noise, a new noise realisation per run: mean/std of every estimate, NEES, 3-sigma coverage."""
     from graycal.evaluate.commands import montecarlo
 
@@ -244,7 +245,7 @@ def evaluate_montecarlo(runs: int = _RUNS, scenario: str = _SCEN, seed: int = _S
     if noise not in ("identify", "true"):
         raise InputError("--noise", f"must be 'identify' or 'true', got {noise!r}")
     with _progress_factory() as progress:
-        _, outcomes = montecarlo(out, runs, scenario, seed, duration, noise == "identify", jobs, scheduler, progress("Monte Carlo runs"))
+        _, outcomes = montecarlo(out, runs, scenario, seed, duration, noise == "identify", jobs, scheduler, progress("Monte Carlo runs"), random_extrinsics)
     _report_outcomes(outcomes, out)
 
 

@@ -102,6 +102,7 @@ def calibrate(
     diag["initialisation"] = {
         "from": "data" if initial is None else "--initial",
         "timeshift_cam_imu_s": init.calibration.cameras[options.camera].timeshift_cam_imu_s,
+        "T_cam_imu": init.calibration.cameras[options.camera].T_C_I.tolist(),
         "intrinsics_rms_px": init.intrinsics_rms_px,
         "rotation_rms_deg": np.asarray(init.rotation_rms_deg).tolist(),
         "frames_with_target": init.frames_with_target,

@@ -20,17 +20,25 @@ def _scenario(spec: str, duration_s: float | None):
     return dc.replace(sc, duration_s=duration_s) if duration_s else sc
 
 
-def montecarlo(out: Path, runs: int, scenario: str, seed: int, duration_s: float | None, identify: bool, jobs: int, scheduler: str | None, progress=None) -> tuple[list[dict], list]:
+def montecarlo(out: Path, runs: int, scenario: str, seed: int, duration_s: float | None, identify: bool, jobs: int, scheduler: str | None, progress=None,
+               from_data: bool = False) -> tuple[list[dict], list]:
     sc = _scenario(scenario, duration_s)
     t0 = time.perf_counter()
-    outcomes = run_tasks(studies.montecarlo_run, [(sc, seed + i, identify) for i in range(runs)], jobs, scheduler, progress)
+    outcomes = run_tasks(studies.montecarlo_run, [(sc, seed + i, identify, from_data) for i in range(runs)], jobs, scheduler, progress)
     ok = [o.value for o in outcomes if o.ok]
     rows = studies.summarize_montecarlo(ok) if ok else []
     z2 = [r["mean_z2"] for r in rows if np.isfinite(r["mean_z2"])]
-    header = (f"Scenario '{sc.name}' ({sc.duration_s:g} s), seeds {seed}..{seed + runs - 1}, noise {'identified from a start 3x off' if identify else 'true, given'}; "
+    start = ("random R_C_I and time delay in [-300, 300] ms per run, initialised from the data alone" if from_data
+             else "start perturbed from the truth")
+    header = (f"Scenario '{sc.name}' ({sc.duration_s:g} s), seeds {seed}..{seed + runs - 1}, {start}, noise {'identified from a start 3x off' if identify else 'true, given'}; "
               f"wall time {time.perf_counter() - t0:.0f} s. Average NEES per dimension (marginal sigmas): {np.mean(z2) if z2 else float('nan'):.2f}.")
     plots = {"z_scores.png": histogram_png({"err/sigma": np.concatenate([[(v['errors'][n][1] - v['errors'][n][0]) / v['errors'][n][2] for n in v['errors'] if v['errors'][n][2] > 0] for v in ok])}, "error / reported sigma")} if ok else {}
-    write_evaluation(out, "Monte Carlo", header, {"parameters": rows}, outcomes, plots)
+    tables = {"parameters": rows}
+    if from_data and ok:
+        tables = {"initialisation": studies.summarize_initialisation(ok), **tables,
+                  "runs": [{"seed": o.task[1], **o.value["initial"], **{f"{n} err/sigma": (e[1] - e[0]) / e[2] for n, e in o.value["errors"].items() if e[2] > 0}}
+                           for o in outcomes if o.ok]}
+    write_evaluation(out, "Monte Carlo", header, tables, outcomes, plots)
     return rows, outcomes
 
 

@@ -3,7 +3,8 @@ them) and a summary of the outcomes into table rows.
 
 - Monte Carlo: the scenario with its true noise, a new noise realisation per seed, a perturbed
   start (``graycal.demo.perturbed_guess``), noise identified from a start 3x off (or given).
-  Summary per scalar parameter: truth, mean and std of the estimates, mean reported sigma,
+  Summary per scalar parameter: truth (NaN when it varies per run, as with random
+  extrinsics), mean and std of the estimates, mean and rms error, mean reported sigma,
   ``mean((err / sigma)^2)`` (1 for a consistent estimator; averaged over all parameters it is
   the average NEES per dimension, from the marginal sigmas) and the fraction of runs with the
   error inside 3 sigma.
@@ -36,13 +37,51 @@ def _calibrate(rec, truth, seed: int, camera: str, noise, identify: bool):
     return cal, result
 
 
-def montecarlo_run(scenario, seed: int, identify: bool = True) -> dict:
+def random_extrinsics(scenario, seed: int):
+    """The scenario with a uniformly random ``R_C_I`` (any rotation) and a time delay uniform
+    in [-300, 300] ms, drawn from the seed."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng((104729, seed))
+    euler = Rotation.random(random_state=rng).as_euler("xyz", degrees=True)
+    ext = dc.replace(scenario.extrinsics, rotation_euler_xyz_deg=tuple(float(a) for a in euler), timeshift_cam_imu_s=float(rng.uniform(-0.3, 0.3)))
+    return dc.replace(scenario, extrinsics=ext)
+
+
+def montecarlo_run(scenario, seed: int, identify: bool = True, from_data: bool = False) -> dict:
+    """One Monte Carlo run. ``from_data``: random extrinsics (:func:`random_extrinsics`) and
+    the whole pipeline from the data alone (initialisation, no guess), with the initial
+    rotation and time-delay errors recorded."""
+    from graycal.geometry import so3
     from graycal.sim.simulate import simulate
 
+    if from_data:
+        scenario = random_extrinsics(scenario, seed)
     rec, truth = simulate(scenario, seed=seed)
     start = dc.replace(truth.noise, accel_noise_density=truth.noise.accel_noise_density / 3, gyro_noise_density=truth.noise.gyro_noise_density * 3) if identify else truth.noise
-    cal, result = _calibrate(rec, truth, seed, "cam0", start, identify)
-    return {"errors": calibration_errors(cal, truth), "nis": result.nis_mean_per_dof, "runtime_s": cal.diagnostics.get("total_runtime_s")}
+    out: dict = {}
+    if from_data:
+        from graycal.estimate.pipeline import CalibrateOptions, calibrate
+
+        tc = truth.cameras["cam0"]
+        cal, result = calibrate(rec, CalibrateOptions(camera="cam0", noise=start, identify_noise=identify, jobs=1), None, tc.camera_model)
+        ini = cal.diagnostics["initialisation"]
+        R0 = np.asarray(ini["T_cam_imu"])[:3, :3]
+        out["initial"] = {"rotation_error_deg": float(np.rad2deg(np.linalg.norm(so3.boxminus(R0, tc.R_C_I)))),
+                          "timeshift_error_ms": float((ini["timeshift_cam_imu_s"] - tc.timeshift_cam_imu_s) * 1e3)}
+    else:
+        cal, result = _calibrate(rec, truth, seed, "cam0", start, identify)
+    out.update(errors=calibration_errors(cal, truth), nis=result.nis_mean_per_dof, runtime_s=cal.diagnostics.get("total_runtime_s"))
+    return out
+
+
+def summarize_initialisation(values: list[dict]) -> list[dict]:
+    """Initial rotation / time-delay errors over the runs (from-data Monte Carlo)."""
+    rows = []
+    for key, bound in (("rotation_error_deg", 2.0), ("timeshift_error_ms", 5.0)):
+        e = np.abs([v["initial"][key] for v in values])
+        rows.append({"initial error": key, "mean": float(e.mean()), "max": float(e.max()), "bound": bound, "runs within bound": f"{int(np.sum(e < bound))}/{e.size}"})
+    return rows
 
 
 def summarize_montecarlo(values: list[dict]) -> list[dict]:
@@ -53,7 +92,9 @@ def summarize_montecarlo(values: list[dict]) -> list[dict]:
         err, sd = a[:, 1] - a[:, 0], a[:, 2]
         has_sd = np.isfinite(sd) & (sd > 0)
         z = err[has_sd] / sd[has_sd]
-        rows.append({"parameter": n, "truth": a[0, 0], "mean": a[:, 1].mean(), "std": a[:, 1].std(ddof=1) if len(a) > 1 else 0.0,
+        same_truth = bool(np.all(a[:, 0] == a[0, 0]))
+        rows.append({"parameter": n, "truth": a[0, 0] if same_truth else float("nan"), "mean": a[:, 1].mean(),
+                     "std": a[:, 1].std(ddof=1) if len(a) > 1 else 0.0, "mean_error": float(err.mean()), "rms_error": float(np.sqrt(np.mean(err**2))),
                      "mean_sigma": sd[has_sd].mean() if has_sd.any() else float("nan"),
                      "mean_z2": float(np.mean(z ** 2)) if z.size else float("nan"),
                      "within_3sigma": float(np.mean(np.abs(z) <= 3)) if z.size else float("nan")})
