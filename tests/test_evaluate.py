@@ -46,6 +46,21 @@ def test_montecarlo_with_random_extrinsics_starts_from_the_data_alone(tmp_path):
     assert "## initialisation" in text and "initialised from the data alone" in text and "2/2" in text
 
 
+def test_noise_study_counts_a_diverged_setting_and_keeps_the_run():
+    def run(err, div=False):
+        nan = float("nan")
+        e = {k: (nan if div else err) for k in ("rotation_deg", "translation_mm", "timeshift_ms", "focal_px")}
+        return {**e, "diverged": 1.0 if div else 0.0}
+
+    values = [{"identified": run(1.0), "fixed 0.2/0.2": run(2.0), "fixed 0.001/0.001": run(9.0)},
+              {"identified": run(3.0), "fixed 0.2/0.2": run(4.0), "fixed 0.001/0.001": run(0.0, div=True)},
+              {"identified": run(2.0), "fixed 0.2/0.2": run(6.0), "fixed 0.001/0.001": run(7.0)}]
+    rows = {r["setting"]: r for r in studies.summarize_noise_study(values)}
+    assert rows["fixed 0.001/0.001"]["diverged"] == "1/3" and rows["identified"]["diverged"] == "0/3"
+    assert rows["fixed 0.001/0.001"]["translation_mm mean"] == 8.0 and rows["identified"]["translation_mm mean"] == 2.0
+    assert rows["fixed 0.2/0.2"]["focal_px std"] == 2.0
+
+
 def _explode(x):
     if x == 1:
         raise RuntimeError("diverged")

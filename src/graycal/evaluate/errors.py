@@ -41,6 +41,9 @@ def calibration_errors(cal, truth, camera: str = "cam0") -> dict[str, tuple[floa
     return out
 
 
+HEADLINE_KEYS = ("rotation_deg", "translation_mm", "timeshift_ms", "focal_px")
+
+
 def headline_errors(cal, truth, camera: str = "cam0") -> dict[str, float]:
     """The comparison the noise study reports: |rotation| [deg], |translation| [mm],
     |time delay| [ms], |focal| [px]."""

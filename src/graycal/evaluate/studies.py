@@ -10,7 +10,9 @@ them) and a summary of the outcomes into table rows.
   error inside 3 sigma.
 - Noise study: per seed, densities drawn uniformly in [0.001, 0.2] (accel m/s^2/sqrt(Hz), gyro
   deg/s/sqrt(Hz)); the same recording calibrated with identified noise and with the fixed
-  wrong values 0.2/0.2 and 0.001/0.001. Summary: mean and std of the headline errors per setting.
+  wrong values 0.2/0.2 and 0.001/0.001. Summary: mean and std of the headline errors per setting
+  over its non-diverged runs, and the number of runs in which that setting's filter diverged
+  (counted, not dropped: the run's other settings still count).
 - Loop closing: a stereo rig per seed; cam0-IMU and cam1-IMU calibrated separately; every
   cam0 result paired with every cam1 result: ``T_I_C0 T_C0_C1 T_C1_I`` against identity with
   the true ``T_C0_C1`` (rotation deg, translation mm), N x N.
@@ -22,7 +24,8 @@ import dataclasses as dc
 
 import numpy as np
 
-from graycal.evaluate.errors import calibration_errors, headline_errors
+from graycal.errors import EstimationError
+from graycal.evaluate.errors import HEADLINE_KEYS, calibration_errors, headline_errors
 
 DEG = np.pi / 180.0
 
@@ -114,18 +117,25 @@ def noise_study_run(scenario, seed: int) -> dict:
     for label, noise, identify in (("identified", NoiseParams(0.05, 0.05 * DEG, pixel_noise_std_px=px), True),
                                    ("fixed 0.2/0.2", NoiseParams(0.2, 0.2 * DEG, pixel_noise_std_px=px), False),
                                    ("fixed 0.001/0.001", NoiseParams(0.001, 0.001 * DEG, pixel_noise_std_px=px), False)):
-        cal, _ = _calibrate(rec, truth, seed, "cam0", noise, identify)
-        out[label] = headline_errors(cal, truth)
+        try:
+            cal, _ = _calibrate(rec, truth, seed, "cam0", noise, identify)
+            out[label] = {**headline_errors(cal, truth), "diverged": 0.0}
+        except EstimationError:  # a wrong density can make the filter diverge: that is a result
+            out[label] = {k: float("nan") for k in HEADLINE_KEYS} | {"diverged": 1.0}
     return out
 
 
 def summarize_noise_study(values: list[dict]) -> list[dict]:
+    """Per setting: mean and std of each headline error over the runs where that setting's
+    filter did not diverge, and how many diverged."""
     rows = []
     for setting in ("identified", "fixed 0.2/0.2", "fixed 0.001/0.001"):
-        row = {"setting": setting}
-        for k in values[0][setting]:
-            e = np.array([v[setting][k] for v in values])
-            row[f"{k} mean"], row[f"{k} std"] = float(e.mean()), float(e.std(ddof=1)) if e.size > 1 else 0.0
+        div = np.array([v[setting].get("diverged", 0.0) for v in values]) > 0
+        row = {"setting": setting, "diverged": f"{int(div.sum())}/{div.size}"}
+        for k in HEADLINE_KEYS:
+            e = np.array([v[setting][k] for v in values])[~div]
+            row[f"{k} mean"] = float(e.mean()) if e.size else float("nan")
+            row[f"{k} std"] = float(e.std(ddof=1)) if e.size > 1 else float("nan")
         rows.append(row)
     return rows
 
