@@ -59,18 +59,11 @@ def write_evaluation(out: Path, title: str, header: str, tables: dict[str, list[
 
 
 def histogram_png(values: dict[str, np.ndarray], xlabel: str) -> bytes:
-    import matplotlib
+    from graycal.report.plots import figure_png, new_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 3))
+    plt, fig, ax = new_figure(size=(7, 3))
     for label, v in values.items():
-        ax.hist(np.asarray(v, float), bins=30, histtype="step", label=label)
-    ax.set_xlabel(xlabel)
-    ax.legend(fontsize=8)
-    buf = io.BytesIO()
-    fig.tight_layout()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    return buf.getvalue()
+        ax[0, 0].hist(np.asarray(v, float), bins=30, histtype="step", label=label)
+    ax[0, 0].set_xlabel(xlabel)
+    ax[0, 0].legend(fontsize=8)
+    return figure_png(plt, fig)

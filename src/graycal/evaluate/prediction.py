@@ -12,7 +12,6 @@ innovations blow up (non-finite, or an RMSE above ``diverged_px``) is marked div
 from __future__ import annotations
 
 import dataclasses as dc
-import io
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,23 +44,17 @@ def prediction_error(rec, camera: str, label: str, cal: Calibration, noise: Nois
 
 
 def prediction_plot(results: list[PredictionResult]) -> bytes:
-    import matplotlib
+    from graycal.report.plots import figure_png, new_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(8, 3))
+    plt, fig, axs = new_figure(size=(8, 3))
+    ax = axs[0, 0]
     for res in results:
         if not res.diverged:
             ax.plot(res.t_s, res.frame_rms_px, lw=0.8, label=f"{res.label}: RMSE {res.rmse_px:.2f} px")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("one-step prediction RMS [px]")
     ax.legend(fontsize=8)
-    buf = io.BytesIO()
-    fig.tight_layout()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    return buf.getvalue()
+    return figure_png(plt, fig)
 
 
 def load_calibration_file(path, camera: str) -> Calibration:

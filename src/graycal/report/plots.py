@@ -20,7 +20,7 @@ CONVERGENCE_BLOCKS = (
 )
 
 
-def _figure(nrows=1, ncols=1, size=(7.5, 3.2)):
+def new_figure(nrows=1, ncols=1, size=(7.5, 3.2)):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -30,7 +30,7 @@ def _figure(nrows=1, ncols=1, size=(7.5, 3.2)):
     return plt, fig, ax
 
 
-def _png(plt, fig) -> bytes:
+def figure_png(plt, fig) -> bytes:
     buf = io.BytesIO()
     fig.tight_layout()
     fig.savefig(buf, format="png", dpi=90)
@@ -44,7 +44,7 @@ def convergence(history, truth_values: dict | None = None) -> bytes | None:
     names = [b for b in CONVERGENCE_BLOCKS if b[1] in history.values]
     if not names:
         return None
-    plt, fig, ax = _figure((len(names) + 1) // 2, 2, (10, 2.1 * ((len(names) + 1) // 2)))
+    plt, fig, ax = new_figure((len(names) + 1) // 2, 2, (10, 2.1 * ((len(names) + 1) // 2)))
     t = history.t_s
     for a, (label, key, scale, unit) in zip(ax.ravel(), names):
         v = np.asarray(history.values[key], float)
@@ -63,14 +63,14 @@ def convergence(history, truth_values: dict | None = None) -> bytes | None:
         a.tick_params(labelsize=7)
     for a in ax.ravel()[len(names):]:
         a.axis("off")
-    return _png(plt, fig)
+    return figure_png(plt, fig)
 
 
 def reprojection(residual_px: np.ndarray, uv_px: np.ndarray, resolution) -> bytes | None:
     """Residuals over the image (arrows scaled x20, coloured by row) and their histogram."""
     if residual_px.size == 0:
         return None
-    plt, fig, ax = _figure(1, 2, (10, 3.6))
+    plt, fig, ax = new_figure(1, 2, (10, 3.6))
     a = ax[0, 0]
     sc = a.scatter(uv_px[:, 0], uv_px[:, 1], c=uv_px[:, 1], s=2, cmap="viridis")
     step = max(1, uv_px.shape[0] // 3000)
@@ -83,7 +83,7 @@ def reprojection(residual_px: np.ndarray, uv_px: np.ndarray, resolution) -> byte
     norm = np.linalg.norm(residual_px, axis=1)
     ax[0, 1].hist(residual_px.ravel(), bins=80, color="tab:blue", alpha=0.8)
     ax[0, 1].set_title(f"residual per coordinate [px]: rms {np.sqrt(np.mean(residual_px ** 2)):.3f}, median |r| {np.median(norm):.3f}", fontsize=8)
-    return _png(plt, fig)
+    return figure_png(plt, fig)
 
 
 def imu_residuals(t_s: np.ndarray, nis: np.ndarray, dof: int = 6) -> bytes | None:
@@ -95,7 +95,7 @@ def imu_residuals(t_s: np.ndarray, nis: np.ndarray, dof: int = 6) -> bytes | Non
         return None
     from scipy.stats import chi2
 
-    plt, fig, ax = _figure(1, 2, (10, 3.0))
+    plt, fig, ax = new_figure(1, 2, (10, 3.0))
     hi = float(np.percentile(nis, 99.5))
     ax[0, 0].hist(nis, bins=100, range=(0, hi), density=True, alpha=0.7, label=f"mean {nis.mean():.2f}")
     x = np.linspace(0, hi, 200)
@@ -108,7 +108,7 @@ def imu_residuals(t_s: np.ndarray, nis: np.ndarray, dof: int = 6) -> bytes | Non
     ax[0, 1].axhline(dof, color="k", ls="--", lw=0.8)
     ax[0, 1].set_xlabel("time [s]", fontsize=8)
     ax[0, 1].set_title("IMU NIS, running mean", fontsize=8)
-    return _png(plt, fig)
+    return figure_png(plt, fig)
 
 
 def noise_criterion(evaluations: list[dict], optimum: dict) -> bytes | None:
@@ -116,7 +116,7 @@ def noise_criterion(evaluations: list[dict], optimum: dict) -> bytes | None:
     if not evaluations:
         return None
     keys = [k for k in ("accel_noise_density", "gyro_noise_density") if k in evaluations[0]]
-    plt, fig, ax = _figure(1, len(keys), (10, 3.2))
+    plt, fig, ax = new_figure(1, len(keys), (10, 3.2))
     J = np.array([e["criterion"] for e in evaluations])
     for a, k in zip(ax.ravel(), keys):
         x = np.array([e[k] for e in evaluations])
@@ -128,26 +128,26 @@ def noise_criterion(evaluations: list[dict], optimum: dict) -> bytes | None:
         a.set_xlabel(k, fontsize=8)
         a.set_ylabel("criterion - min", fontsize=8)
         a.set_title("noise criterion (colour = evaluation order), optimum dashed", fontsize=8)
-    return _png(plt, fig)
+    return figure_png(plt, fig)
 
 
 def time_delay_correlation(lag_s, corr, chosen_s) -> bytes | None:
     if lag_s is None or len(lag_s) == 0:
         return None
-    plt, fig, ax = _figure(1, 1, (7.5, 2.6))
+    plt, fig, ax = new_figure(1, 1, (7.5, 2.6))
     ax[0, 0].plot(np.asarray(lag_s) * 1e3, corr, lw=0.9)
     ax[0, 0].axvline(chosen_s * 1e3, color="k", ls="--", lw=0.8)
     ax[0, 0].set_xlabel("time delay [ms]", fontsize=8)
     ax[0, 0].set_title("angular-speed correlation (initialisation)", fontsize=8)
-    return _png(plt, fig)
+    return figure_png(plt, fig)
 
 
 def excitation(gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray, rotation_rms_deg) -> bytes:
     """Per-axis excitation: gyro rms, accelerometer std, rotation about the camera axes."""
-    plt, fig, ax = _figure(1, 3, (10, 2.6))
+    plt, fig, ax = new_figure(1, 3, (10, 2.6))
     for a, vals, title in ((ax[0, 0], np.sqrt(np.mean(gyro_rad_s ** 2, axis=0)), "gyro rms [rad/s] (IMU axes)"),
                            (ax[0, 1], np.std(accel_m_s2, axis=0), "accel std [m/s^2] (IMU axes)"),
                            (ax[0, 2], np.asarray(rotation_rms_deg, float) if rotation_rms_deg is not None else np.zeros(3), "rotation rms [deg] (camera axes)")):
         a.bar(["x", "y", "z"], vals, color=["tab:red", "tab:green", "tab:blue"])
         a.set_title(title, fontsize=8)
-    return _png(plt, fig)
+    return figure_png(plt, fig)
