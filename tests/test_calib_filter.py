@@ -52,7 +52,7 @@ def error_ratios(cal, truth) -> dict:
 def reference_run():
     rec, truth = simulate(REFERENCE, seed=11)
     start = perturbed_start(truth, np.random.default_rng(5))
-    cal, result = calibrate_from_initial(rec, start, CalibrateOptions(noise=truth.noise))
+    cal, result = calibrate_from_initial(rec, start, CalibrateOptions(noise=truth.noise, refine=False))
     return rec, truth, cal, result
 
 
@@ -65,7 +65,7 @@ def test_reference_scenario_from_a_perturbed_start(reference_run):
     for name, r in camera_and_gyro.items():
         assert np.all(r < 3.0), (name, r)
     # the accelerometer-side estimates carry a small bias of the causal filter (see
-    # docs/method.md): within 4 sigma here, removed by the batch refinement stage
+    # docs/method.md): within 4 sigma here (the refinement stage brings them within 3, test_refine)
     for name in ("translation", "accelerometer scale", "accelerometer misalignment", "accelerometer bias"):
         assert np.all(ratios[name] < 4.0), (name, ratios[name])
     c, s = cal.cameras["cam0"], cal.camera_std["cam0"]

@@ -82,7 +82,7 @@ def test_a_given_initial_guess_is_checked_against_the_data():
     rec, truth = simulate(scenario_from_dict({"duration_s": 15.0}), seed=4)
     c = truth.cameras["cam0"]
     wrong = c.replace(T_C_I=make_transform(c.R_C_I @ so3.exp(np.array([0.0, 0.0, 0.6])), c.t_C_I), timeshift_cam_imu_s=0.0)
-    cal, _ = calibrate(rec, CalibrateOptions(noise=truth.noise), initial=Calibration({"cam0": wrong}, ImuCalibration()))
+    cal, _ = calibrate(rec, CalibrateOptions(noise=truth.noise, refine=False), initial=Calibration({"cam0": wrong}, ImuCalibration()))
     w = " ".join(cal.diagnostics["warnings"])
     assert "rotation differs from the data's by 34 deg" in w and "time delay differs from the data's by 100 ms" in w
     assert cal.diagnostics["initialisation"]["from"] == "--initial"

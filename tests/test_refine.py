@@ -1,43 +1,65 @@
-"""Batch refinement on simulated data with known truth."""
+"""Batch refinement (spline trajectory, IMU samples as measurements) on simulated data."""
 
 import numpy as np
 import pytest
 
+from graycal.estimate.calib_filter import FilterOptions, run_calibration_filter
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
-from graycal.estimate.refine import RefineOptions
-from graycal.geometry import so3
+from graycal.errors import EstimationError
+from graycal.estimate.refine import _Problem, knots_for_rate
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
-from tests.test_calib_filter import perturbed_start
+from tests.test_calib_filter import error_ratios, perturbed_start
 
 
 @pytest.fixture(scope="module")
 def refined():
-    rec, truth = simulate(REFERENCE.replace(duration_s=20.0), seed=3)
-    start = perturbed_start(truth, np.random.default_rng(2))
-    cal, filt = calibrate_from_initial(rec, start, CalibrateOptions(noise=truth.noise, refine=True, refine_options=RefineOptions(max_nfev=15)))
+    rec, truth = simulate(REFERENCE, seed=11)
+    start = perturbed_start(truth, np.random.default_rng(5))
+    cal, filt = calibrate_from_initial(rec, start, CalibrateOptions(noise=truth.noise))
     return truth, cal, filt
 
 
 @pytest.mark.slow
-def test_refinement_is_statistically_consistent_and_accurate(refined):
+def test_refinement_is_consistent_and_every_parameter_within_3_sigma(refined):
+    """60 s of the reference scenario from a perturbed start: unlike the filter (whose
+    accelerometer-side estimates are only within 4 sigma, test_calib_filter), every refined
+    parameter, the accelerometer's included, is within 3 of its Gauss-Newton sigma."""
     truth, cal, filt = refined
     d = cal.diagnostics
     assert d["stages"] == ["filter", "refinement"]
-    # whitened residuals: chi2 per degree of freedom near 1 when the model and noise are right
-    assert 0.9 < d["refine_chi2_per_dof"] < 1.1
-    assert d["reprojection_rms_px"] < 1.1
-    c, t, s = cal.cameras["cam0"], truth.cameras["cam0"], cal.camera_std["cam0"]
-    assert np.all(np.abs(so3.boxminus(c.R_C_I, t.R_C_I)) < 3 * s.rotation_rad)
-    assert abs(c.timeshift_cam_imu_s - t.timeshift_cam_imu_s) < 3 * s.timeshift_cam_imu_s
-    assert abs(c.intrinsics[0] - t.intrinsics[0]) < 3 * s.intrinsics[0]
-    assert abs(c.line_delay_s - t.line_delay_s) < 3 * s.line_delay_s
-    assert np.all(np.abs(c.t_C_I - t.t_C_I) < 4 * s.translation_m)
-    for sensor in ("gyroscope", "accelerometer"):
-        for part in ("scale", "misalignment", "bias"):
-            err = getattr(getattr(cal.imu, sensor), part) - getattr(getattr(truth.imu, sensor), part)
-            assert np.all(np.abs(err) < 4 * getattr(getattr(cal.imu_std, sensor), part)), (sensor, part, err)
-    # its 1-sigma come from the Gauss-Newton information and are of the filter's size
-    ratio = s.translation_m / filt.calibration.camera_std["cam0"].translation_m
-    assert np.all((0.5 < ratio) & (ratio < 2.0))
+    assert 0.97 < d["refine_chi2_per_dof"] < 1.03  # whitened residuals: model and noise agree with the data
+    assert 0.45 < d["refine_imu_chi2_per_sample"] < 0.7  # 1 minus the share the spline absorbs (50 knots/s, 100-Hz IMU: 0.57)
+    assert d["reprojection_rms_px"] < 1.05
+    for name, r in error_ratios(cal, truth).items():
+        assert np.all(r < 3.0), (name, r)
+    s, sf = cal.camera_std["cam0"], filt.calibration.camera_std["cam0"]
+    ratio = s.translation_m / sf.translation_m  # sigma of the filter's size (same data, same prior)
+    assert np.all((0.8 < ratio) & (ratio < 1.25)), ratio
     assert np.isnan(s.intrinsics[1]) and np.isnan(s.intrinsics[2])  # principal point held fixed
+    assert cal.noise == filt.calibration.noise
+
+
+def test_refinement_jacobian_matches_central_differences():
+    rec, truth = simulate(REFERENCE.replace(duration_s=4.0), seed=2)
+    filt = run_calibration_filter(rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(fixed=("principal_point",), keep_S=False))
+    prob = _Problem(rec, "cam0", filt, truth.noise, None, 20.0)
+    rng = np.random.default_rng(0)
+    z = rng.normal(0.0, 1e-5, prob.n_motion + prob.nc)
+    J = prob.jacobian(z)
+    cols = list(rng.choice(prob.n_motion, 12, replace=False)) + list(prob.n_motion + np.arange(prob.nc))
+    for col in cols:
+        step = 1e-6 if col < prob.n_motion else 10 * prob.fd_step[col - prob.n_motion]
+        e = np.zeros_like(z)
+        e[col] = step
+        num = (prob.residuals(z + e) - prob.residuals(z - e)) / (2 * step)
+        assert np.max(np.abs(J[:, [col]].toarray().ravel() - num)) < 2e-3 * max(1.0, np.max(np.abs(num))), col
+
+
+def test_knot_density_defaults_to_half_the_imu_rate_and_is_bounded_by_it():
+    rec, truth = simulate(REFERENCE.replace(duration_s=3.0), seed=2)
+    filt = run_calibration_filter(rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(keep_S=False))
+    assert _Problem(rec, "cam0", filt, truth.noise, None, None).knots_per_second == 50.0  # 100-Hz IMU
+    assert knots_for_rate(800.0) == 100.0
+    with pytest.raises(EstimationError, match="more than half the IMU rate"):
+        _Problem(rec, "cam0", filt, truth.noise, None, 60.0)

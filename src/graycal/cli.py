@@ -82,7 +82,8 @@ def calibrate(
     motion_density: float = typer.Option(100.0, "--motion-density", help="Motion prior: density of the snap [m/s^4/sqrt(Hz)] and of the angular jerk's rate [rad/s^4/sqrt(Hz)]. 100 suits the simulator's motion; hand-held real recordings (EuRoC) need ~1000. Too small lags (biases the time delay), too large lets the state follow the accelerometer noise (biases the lever arm)."),
     pixel_noise: float = typer.Option(1.0, "--pixel-noise", help="Corner noise, 1-sigma per coordinate [px] (the start with --identify-pixel-noise)."),
     identify_pixel_noise: bool = typer.Option(False, "--identify-pixel-noise/--fixed-pixel-noise", help="With --noise identify: also identify the corners' pixel noise (real detections are often 0.2-0.5 px, which makes every 1-sigma honest)."),
-    refine: bool = typer.Option(False, "--refine/--no-refine", help="Batch refinement (sparse least squares over the whole recording) after the filter. Off by default: on the reference scenario it did not improve on the filter (docs/method.md)."),
+    refine: bool = typer.Option(True, "--refine/--no-refine", help="Batch refinement after the filter: the calibration re-estimated over the whole recording with a spline trajectory and every IMU sample as a measurement (docs/method.md). --no-refine keeps the filter's estimate (about half the run time)."),
+    knots_per_second: Optional[float] = typer.Option(None, "--knots-per-second", help="Refinement: knots per second of the trajectory spline (degree 5; ~1/6 of it is the fastest motion it follows, in Hz). Default: half the IMU rate, at most 100; at most half the IMU rate. The diagnostics' refine_gyro/accel_chi2_per_axis well above 1 say the spline cannot follow the motion."),
     robust_loss: str = typer.Option("linear", "--robust-loss", help="Loss of the refinement: linear, huber, soft_l1 or cauchy (the robust ones down-weight outlier corners beyond 3 sigma)."),
     camera_topic: Optional[list[str]] = typer.Option(None, "--camera-topic", help="ROS bag: image topic (repeatable; default: every image topic)."),
     imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="ROS bag: IMU topic (default: the only sensor_msgs/Imu topic)."),
@@ -109,6 +110,8 @@ def calibrate(
             raise InputError(name, f"must be positive, got {v}")
     if robust_loss not in ("linear", "huber", "soft_l1", "cauchy"):
         raise InputError("--robust-loss", f"must be linear, huber, soft_l1 or cauchy, got {robust_loss!r}")
+    if knots_per_second is not None and not (2.0 <= knots_per_second <= 400.0):
+        raise InputError("--knots-per-second", f"must be between 2 and 400, got {knots_per_second}")
     if jobs < 0:
         raise InputError("--jobs", f"must be >= 0, got {jobs}")
     if out.exists() and not out.is_dir():
@@ -129,7 +132,7 @@ def calibrate(
         jobs=jobs,
         identify_motion=identify_motion,
         identify_pixel_noise=identify_pixel_noise,
-        refine_options=RefineOptions(loss=robust_loss),
+        refine_options=RefineOptions(loss=robust_loss, knots_per_second=knots_per_second),
         motion=MotionPrior(motion_density, motion_density),
     )
     cameras = list(rec.cameras) if camera == "all" else [camera]

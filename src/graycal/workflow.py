@@ -1,5 +1,6 @@
-"""``graycal calibrate`` end to end: read -> detect (cached) -> initialise -> filter / identify
-noise -> [refine] for every camera-IMU pair -> ``calibration.json``, ``camchain-imucam.yaml``,
+"""``graycal calibrate`` end to end: read -> detect (cached) -> initialise -> identify noise
+(unless fixed) -> filter -> refinement (unless --no-refine) for every camera-IMU pair ->
+``calibration.json``, ``camchain-imucam.yaml``,
 ``imu.yaml`` and ``report.html``.
 
 Each camera is calibrated against the IMU on its own (its own time delay, extrinsics and lens;

@@ -54,7 +54,10 @@ time delay by -0.50 ms; processed at the last row (every row in the past of the 
 3.7-6.4 σ to 0.2-4.0 σ, the 1-px reference scenario is unchanged (docs/method.md).
 Then ``p_C = R_C_I R(t_j)ᵀ (p_W - p(t_j)) + t_C_I`` and ``uv = π(p_C)`` with the sigma point's
 intrinsics. Corners whose 2-D innovation fails a chi-square gate on their 2x2 block of S are
-dropped and counted.
+dropped and counted - unless more than half of the frame's corners fail: then the prediction,
+not the corners, is off (on EuRoC, dead reckoning through a 1.2-s gap without the target drifted
+10 cm; gating corner by corner rejected 299 of the next 300 frames, 37 k corners, and the filter
+never regained the target), and the whole frame is used.
 """
 
 from __future__ import annotations
@@ -389,7 +392,10 @@ def _gate(probability: float | None):
         with np.errstate(all="ignore"):  # a diverging filter is caught by the caller
             det = np.maximum(a * d - b * b, 1e-300)
             d2 = (d * e0 * e0 - 2 * b * e0 * e1 + a * e1 * e1) / det
-        return np.repeat(d2 <= threshold, 2)
+        keep = d2 <= threshold
+        if np.count_nonzero(keep) < 0.5 * keep.size:  # most of the frame fails: the prediction is off, not the corners
+            keep[:] = True
+        return np.repeat(keep, 2)
 
     return gate
 

@@ -1,7 +1,7 @@
 """The calibration pipeline: from a recording and a starting guess to a :class:`Calibration`.
 
 Stages: noise identification (each evaluation a whole filter run, in parallel) or fixed noise
--> calibration filter (UKF) at that noise -> [batch refinement]. Pure: reads nothing, writes
+-> calibration filter (UKF) at that noise -> batch refinement (on by default). Pure: reads nothing, writes
 nothing; the CLI does I/O and reporting around it.
 """
 
@@ -16,7 +16,7 @@ import numpy as np
 from graycal.data.recording import Recording
 from graycal.errors import InputError
 from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
-from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas
+from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas, prior_sigma_vector, values_from_calibration
 from graycal.estimate.noise_id import MOTION, PARAMETERS, NoiseIdOptions, identify_noise
 from graycal.estimate.refine import RefineOptions, refine
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
@@ -31,7 +31,7 @@ class CalibrateOptions:
     fixed: tuple[str, ...] | None = None  # None: the camera model's default
     noise: NoiseParams = field(default_factory=NoiseParams)  # fixed values, or the start of identification
     identify_noise: bool = False
-    refine: bool = False
+    refine: bool = True  # batch refinement after the filter (estimate/refine.py)
     jobs: int = 0  # processes for noise identification (0: all cores)
     identify_motion: bool = False  # also identify the motion prior's densities (nuisance)
     identify_pixel_noise: bool = False  # also identify the corners' pixel noise
@@ -132,6 +132,17 @@ def result_warnings(result: FilterResult, noise_diag: dict, pixel_noise_px: floa
     return out
 
 
+def refinement_prior(result: FilterResult, cam0: CameraCalibration, initial: Calibration, priors: PriorSigmas) -> tuple[dict, np.ndarray]:
+    """The filter's own prior on the calibration blocks: starting values and tangent 1-sigma
+    (none on the gravity direction, which the filter initialises from the data)."""
+    values = values_from_calibration(cam0, initial.imu)
+    names = [n for n in result.layout.names() if n in CALIBRATION_BLOCKS]
+    sigma = prior_sigma_vector(result.layout, values, priors)
+    if "gravity_dir" in result.layout:  # the filter starts gravity from the data (motion_init), not from the guess
+        sigma[result.layout.tangent_slice("gravity_dir")] = np.inf
+    return values, sigma[result.layout.tangent_indices(names)]
+
+
 def calibrate_from_initial(
     rec: Recording,
     initial: Calibration,
@@ -176,7 +187,8 @@ def calibrate_from_initial(
     diag.update(extra)
     stages = (["noise_identification"] if options.identify_noise else []) + ["filter"]
     if options.refine:
-        rr = refine(rec, options.camera, result, cal.noise, cam0, options.refine_options, options.motion)
+        rr = refine(rec, options.camera, result, cal.noise, cam0, options.refine_options, options.motion,
+                    prior=refinement_prior(result, cam0, initial, options.priors))
         timings["refinement_s"] = rr.runtime_s
         stages.append("refinement")
         diag.update(
@@ -184,8 +196,10 @@ def calibrate_from_initial(
                                              "timeshift_cam_imu_s": v.timeshift_cam_imu_s, "line_delay_s": v.line_delay_s}
                                          for k, v in cal.cameras.items()}},
             refine_cost=rr.cost, refine_chi2_per_dof=2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
-            refine_evaluations=rr.nfev, refine_status=rr.message, refine_loss=options.refine_options.loss,
+            refine_iterations=rr.iterations, refine_status=rr.message, refine_loss=options.refine_options.loss,
             reprojection_rms_px=rr.reprojection_rms_px, refine_variables=rr.n_variables, refine_residuals=rr.n_residuals,
+            refine_imu_chi2_per_sample=rr.imu_chi2_per_sample, refine_gyro_chi2_per_axis=rr.gyro_chi2_per_axis,
+            refine_accel_chi2_per_axis=rr.accel_chi2_per_axis, refine_knots_per_second=rr.knots_per_second,
         )
         cal = rr.calibration
     diag.update(stages=stages, camera=options.camera, source=rec.source, timings_s=timings, total_runtime_s=time.perf_counter() - t0)

@@ -1,31 +1,43 @@
 """Batch refinement: all calibration parameters re-estimated over the whole recording.
 
-**Variables**: for every frame k the filter used, the IMU pose ``R_k, p_k`` and velocity
-``v_k`` at the frame's reference time ``t_k`` (kept from the filter run), and the calibration
-blocks the filter estimated (same names, same ⊞). Started from the filter's estimates.
+**Why a continuous-time trajectory, with the IMU samples as measurements.** The first version
+of this stage preintegrated the raw samples between camera frames with the intrinsics
+inside (``Δv = Σ ΔR A_a (y_a - b_a) δt``) and compared the result with per-frame velocities.
+That puts the accelerometer's noise into the regressor that the scale multiplies, an
+errors-in-variables setting whose joint maximum is biased (on the reference scenario:
+accelerometer scales +0.0115 / +0.0104, about 3 σ, also when started at the truth). The
+filter avoids it by modelling the motion and measuring it with both sensors; this stage does
+the same in batch, like Kalibr: the motion is a spline and every IMU sample a measurement of it.
 
-**Residuals** (each whitened by its standard deviation; noise from the identified densities):
+**Variables**: control points of two uniform B-splines of degree 5 (``bspline``, knot spacing
+``1 / knots_per_second``), the IMU position ``p(t)`` in W and the rotation vector ``r(t)`` of
+``R_W_I(t) = R_0 Exp(r(t))`` (``R_0``: the filter's attitude mid-recording; ``r`` unwrapped, so
+it only has to stay away from |r| = 2π), and the calibration blocks the filter estimated
+(same names, same ⊞). Started from a fit to the filter's per-frame motion and its calibration.
 
-- corner j of frame k, exposed at ``δ = t_cam + dt + v_j ℓ - t_k`` from the frame's time:
-  ``r = (π(R_C_I R(δ)ᵀ (p_W - p(δ)) + t_C_I) - uv_j) / σ_px`` with
-  ``R(δ) = R_k Exp(A_g (G(t_k + δ) - G(t_k) - b_g δ))`` (G: raw-gyro integral) and
-  ``p(δ) = p_k + v_k δ + ½ (R_k f̄_k + g_W) δ²`` (f̄_k: corrected accelerometer averaged over
-  ±20 ms);
-- IMU between frames k and k+1 (Δ = t_k+1 - t_k), the IMU intrinsics applied inside the
-  preintegration of the raw samples, ``ω = A_g (y_g - b_g)``, ``f = A_a (y_a - b_a)``,
-  ``ΔR = Π Exp(ω̄ δt)``, ``Δv = Σ ΔR f̄ δt``, ``Δp = Σ (Δv δt + ½ ΔR f̄ δt²)``:
+**Residuals** (each whitened; noise from the identified densities, ``σ_g = n_g √rate``,
+``σ_a = n_a √rate``):
 
-      r_R = Log(ΔRᵀ R_kᵀ R_k+1) / (σ_g √Δ)
-      [r_p, r_v] = L⁻¹ [R_kᵀ (p_k+1 - p_k - v_k Δ - ½ g Δ²) - Δp,  R_kᵀ (v_k+1 - v_k - g Δ) - Δv]
+- every IMU sample ``y_g, y_a`` at ``t`` (IMU clock), with ``ω = J_r(r) ṙ`` and
+  ``f = R(t)ᵀ (p̈(t) - g_W)``, ``g_W = |g| R_g e_z`` - the filter's measurement model:
 
-  with ``L L ᵀ = σ_a² [[Δ³/3, Δ²/2], [Δ²/2, Δ]]`` per axis (white noise through a double
-  integrator), and bias random-walk terms added to the rotation/velocity variances when given.
+      r_g = (y_g - S_g M_g ω - b_g) / σ_g,      r_a = (y_a - S_a M_a f - b_a) / σ_a
 
-Solved by ``scipy.optimize.least_squares`` (trust-region reflective, LSMR, finite-difference
-Jacobian on the known sparsity pattern: a frame's columns touch its corners and its two IMU
-terms, calibration columns touch everything), optionally with a robust loss for outlying
-corners. The calibration covariance is the calibration block of ``(Jᵀ J)⁻¹`` (Gauss-Newton
-information of the whitened problem), obtained by sparse LU solves.
+- corner j of frame k, exposed at ``t_j = t_cam + dt + v_j ℓ``:
+  ``r = (π(R_C_I R(t_j)ᵀ (p_W - p(t_j)) + t_C_I) - uv_j) / σ_px``;
+- the starting guess's prior on the calibration, ``(x ⊟ x_prior) / σ_prior`` (the same prior
+  the filter started from; together the stage maximises the same posterior as the filter).
+
+Biases are constant over the recording (random walks are not modelled here).
+
+**Jacobian**: analytic for the spline control points through the local quantities, with
+``∂f/∂r = [f]× J_r(r)``, ``∂f/∂p̈ = Rᵀ``, ``∂ω/∂ṙ = J_r(r)`` (``∂ω/∂r`` by central differences) and
+``∂p_I/∂r = [p_I]× J_r(r)``, ``∂p_I/∂p = -Rᵀ`` for ``p_I = Rᵀ (p_W - p)``, each times the spline
+weights; forward differences for the calibration columns (each touching only the residuals
+that depend on it). Solved by ``scipy.optimize.least_squares`` (trust-region reflective, LSMR,
+Jacobian scaling), optionally with a robust loss for outlying corners. The calibration
+covariance is the calibration block of ``(Jᵀ J)⁻¹`` (Gauss-Newton information of the whitened
+problem), by sparse LU solves.
 """
 
 from __future__ import annotations
@@ -35,30 +47,30 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
-from scipy.optimize import least_squares
-from scipy.sparse.linalg import splu
 
 from graycal.data.recording import Recording
 from graycal.errors import EstimationError
+from graycal.estimate.bspline import UniformBSpline
 from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas, calibration_from_state
-from graycal.estimate.imu_track import ImuTrack
+from graycal.estimate.sparse_lm import BandedBorderFactor, levenberg_marquardt
 from graycal.estimate.state import StateLayout
 from graycal.geometry import so3
 from graycal.models.camera import camera_model_class
-from graycal.models.imu import correct_triad
+from graycal.models.imu import discretise_density, distort_triad, misalignment_matrix
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
 
-_ACCEL_AVG_S = 0.02
+CAMERA_BLOCKS = ("R_C_I", "t_C_I", "timeshift_cam_imu_s", "focal", "principal_point", "distortion", "line_delay_s")
+_SPLINE_MARGIN_S = 0.1  # spline domain beyond the first / last corner time
 
 
 @dataclass(frozen=True)
 class RefineOptions:
     loss: str = "linear"  # or "huber", "soft_l1", "cauchy" (robust to outlier corners)
     f_scale: float = 3.0  # robust loss scale, in sigmas
-    max_nfev: int = 20
-    ftol: float = 1e-5  # relative cost change that ends the iterations (5e-6 of ~3e4 ~ 0.1)
-    verbose: int = 0
+    max_iterations: int = 20  # Levenberg-Marquardt iterations (each one Jacobian and one sparse factorisation)
+    ftol: float = 1e-6  # relative cost decrease that ends the iterations
+    knots_per_second: float | None = None  # trajectory spline knots; None: half the IMU rate, at most 100 (knots_for_rate)
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,15 +79,34 @@ class RefineResult:
     cost: float
     n_residuals: int
     n_variables: int
-    nfev: int
-    status: int
+    iterations: int  # Levenberg-Marquardt iterations (Jacobian evaluations)
     message: str
     reprojection_rms_px: float
+    imu_chi2_per_sample: float  # mean of r_g² + r_a² per sample / 6 (1 for a consistent fit)
+    knots_per_second: float
+    gyro_chi2_per_axis: float  # mean r_g² alone
+    accel_chi2_per_axis: float  # mean r_a² alone
     runtime_s: float
 
 
+def knots_for_rate(imu_rate_hz: float) -> float:
+    """Default knot density: half the IMU rate, at most 100 per second. A degree-5 spline with
+    knot spacing ``h`` follows motion up to roughly ``1 / (6 h)`` Hz; at 20 knots/s hand-held
+    recordings (EuRoC's) leave IMU residuals 50x their noise, at 100 knots/s they match it,
+    and a smooth simulated motion gives the same estimates at 20 and 50 (docs/method.md).
+    More than half the IMU rate leaves the spline undetermined between samples."""
+    return float(min(round(0.5 * imu_rate_hz, 3), 100.0))
+
+
+def _triad_matrix(scale, mis) -> np.ndarray:
+    return np.diag(np.asarray(scale, dtype=float)) @ misalignment_matrix(np.asarray(mis, dtype=float))
+
+
 class _Problem:
-    def __init__(self, rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams):
+    """The whitened residual vector ``[corners, IMU samples, prior]`` over ``z = [c_r, c_p, δx_cal]``."""
+
+    def __init__(self, rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams,
+                 prior: tuple[dict, np.ndarray] | None, knots_per_second: float | None):
         h = filt.history
         if h.frame_index is None or h.frame_index.size < 10:
             raise EstimationError("refinement needs the filter's per-frame motion (at least 10 frames)")
@@ -83,128 +114,210 @@ class _Problem:
         self.cal_layout = StateLayout(tuple(b for b in L.blocks if b.name in CALIBRATION_BLOCKS), L.fixed)
         self.x_cal0 = np.concatenate([filt.x[L.storage_slice(b.name)] for b in self.cal_layout.blocks])
         self.nc = self.cal_layout.tangent_size
-        self.F = h.frame_index.size
-        self.t_k = h.t_s
-        self.R0, self.p0, self.v0 = h.R_W_I, h.p_W_I, h.v_W_I
-        self.imu = ImuTrack.from_samples(rec.imu)
+        self.cam_idx = self.cal_layout.tangent_indices(CAMERA_BLOCKS)
+        self.time_idx = self.cal_layout.tangent_indices(("timeshift_cam_imu_s", "line_delay_s"))
+        self.imu_idx = np.setdiff1d(np.arange(self.nc), self.cam_idx)
+        # step of the calibration columns' forward differences: 1e-4 of the filter's 1-sigma
+        P_cal = filt.P[np.ix_(L.tangent_indices(self.cal_layout.names()), L.tangent_indices(self.cal_layout.names()))]
+        self.fd_step = np.maximum(1e-4 * np.sqrt(np.clip(np.diag(P_cal), 0.0, None)), 1e-12)
+        self.prior = None
+        if prior is not None:
+            values, sigma = prior
+            self.prior = (self.cal_layout.pack(values), np.asarray(sigma, dtype=float))
         cam = rec.cameras[camera]
         obs = cam.corners
-        self.frames = h.frame_index
-        rows = [np.arange(obs.offsets[f], obs.offsets[f + 1]) for f in self.frames]
-        self.corner_frame = np.concatenate([np.full(r.size, i) for i, r in enumerate(rows)])
+        rows = [np.arange(obs.offsets[f], obs.offsets[f + 1]) for f in h.frame_index]
         sel = np.concatenate(rows)
         self.uv = obs.uv_px[sel]
         self.p_W = obs.p_W_m[sel]
-        self.t_cam = cam.t_s[self.frames][self.corner_frame]
+        self.t_cam = cam.t_s[h.frame_index][np.concatenate([np.full(r.size, i) for i, r in enumerate(rows)])]
         self.cam_cls = camera_model_class(filt.calibration.cameras[camera].camera_model)
         self.gravity_m_s2 = float(np.linalg.norm(filt.calibration.imu.gravity_in_target))
         self.sigma_px = noise.pixel_noise_std_px
-        self.noise = noise
-        # accelerometer averaged around each frame time (raw; corrected per evaluation)
-        self.f_raw = np.array([self.imu.accel[(self.imu.t_s > t - _ACCEL_AVG_S) & (self.imu.t_s < t + _ACCEL_AVG_S)].mean(0) for t in self.t_k])
-        self._prepare_imu_intervals()
+        c0 = self.cal_layout.unpack(self.x_cal0)
+        t_rows = self._row_times(c0)
+        imu = rec.imu
+        t_a = max(float(t_rows.min()) - _SPLINE_MARGIN_S, float(imu.t_s[0]))
+        t_b = min(float(t_rows.max()) + _SPLINE_MARGIN_S, float(imu.t_s[-1]))
+        keep = (imu.t_s >= t_a) & (imu.t_s <= t_b)
+        self.t_imu, self.y_g, self.y_a = imu.t_s[keep], imu.gyro_rad_s[keep], imu.accel_m_s2[keep]
+        rate = float(1.0 / np.median(np.diff(imu.t_s)))
+        self.sigma_g = discretise_density(noise.gyro_noise_density, rate)
+        self.sigma_a = discretise_density(noise.accel_noise_density, rate)
+        if knots_per_second is None:
+            knots_per_second = knots_for_rate(rate)
+        if knots_per_second > 0.5 * rate * (1 + 1e-6):
+            raise EstimationError(f"knots_per_second={knots_per_second:g} is more than half the IMU rate ({rate:.0f} Hz): "
+                                  f"the trajectory spline would not be determined between samples; use at most {0.5 * rate:g}")
+        self.knots_per_second = float(knots_per_second)
+        self.spline = UniformBSpline.covering(t_a, t_b, knots_per_second)
+        self.n = self.spline.n_control
+        self.imu_w = [self.spline.weights(self.t_imu, d) for d in (0, 1, 2)]
+        self.c_r0, self.c_p0 = self._initial_spline(h)
         self.n_cam = 2 * self.uv.shape[0]
-        self.n_imu = 9 * (self.F - 1)
+        self.n_imu = 6 * self.t_imu.size
+        self.n_prior = self.nc if self.prior is not None else 0
+        self.n_motion = 6 * self.n
 
-    def _prepare_imu_intervals(self):
-        """Nodes of each interval [t_k, t_k+1]: the ends and the samples between, padded."""
-        t = self.imu.t_s
-        nodes = []
-        for a, b in zip(self.t_k[:-1], self.t_k[1:]):
-            inner = t[(t > a) & (t < b)]
-            nodes.append(np.concatenate([[a], inner, [b]]))
-        K = max(n.size for n in nodes)
-        self.K = K
-        T = np.array([np.concatenate([n, np.full(K - n.size, n[-1])]) for n in nodes])  # pad: zero-length steps
-        g, f = self.imu.interpolate(T)
-        self.node_t, self.node_g, self.node_f = T, g, f
-        self.dt_int = self.t_k[1:] - self.t_k[:-1]
-        D = self.dt_int
-        cov = np.stack([np.stack([D**3 / 3, D**2 / 2], -1), np.stack([D**2 / 2, D], -1)], -2)
-        Lc = np.linalg.cholesky(cov) * self.noise.accel_noise_density
-        self.W_pv = np.linalg.inv(Lc)  # (F-1, 2, 2)
-        var_R = self.noise.gyro_noise_density**2 * D + self.noise.gyro_random_walk**2 * D**3 / 3
-        self.w_R = 1.0 / np.sqrt(var_R)
+    # ------------------------------------------------------------------ set-up
+    def _row_times(self, c: dict) -> np.ndarray:
+        return self.t_cam + float(c["timeshift_cam_imu_s"][0]) + self.uv[:, 1] * float(c["line_delay_s"][0])
+
+    def _initial_spline(self, h) -> tuple[np.ndarray, np.ndarray]:
+        """Control points fitted to the filter's per-frame attitude, position and velocity."""
+        mid = h.t_s.size // 2
+        self.R_0 = h.R_W_I[mid]
+        r = so3.log(np.swapaxes(self.R_0, -1, -2) @ h.R_W_I)
+        for k in range(1, r.shape[0]):  # unwrap: the equivalent rotation vector nearest the previous one
+            th = np.linalg.norm(r[k])
+            if th > 1e-9:
+                cands = r[k] + np.outer(2.0 * np.pi * np.array([-1.0, 0.0, 1.0]), r[k] / th)
+                r[k] = cands[np.argmin(np.linalg.norm(cands - r[k - 1], axis=1))]
+        c_r = self.spline.fit(h.t_s, r)
+        c_p = self.spline.fit(h.t_s, h.p_W_I, rate_t=h.t_s, rates=h.v_W_I)
+        return c_r, c_p
 
     # ------------------------------------------------------------------ parameterisation
     def split(self, z: np.ndarray):
-        m = z[: 9 * self.F].reshape(self.F, 9)
-        R = self.R0 @ so3.exp(m[:, :3])
-        p = self.p0 + m[:, 3:6]
-        v = self.v0 + m[:, 6:9]
-        vals = self.cal_layout.unpack(self.cal_layout.boxplus(self.x_cal0, z[9 * self.F :]))
-        return R, p, v, vals
+        n = self.n
+        dm = z[: 6 * n].reshape(n, 6)  # control point i: columns 6 i .. 6 i + 5 = (δr, δp), a banded motion block
+        c_r = self.c_r0 + dm[:, :3]
+        c_p = self.c_p0 + dm[:, 3:]
+        vals = self.cal_layout.unpack(self.cal_layout.boxplus(self.x_cal0, z[6 * n :]))
+        return c_r, c_p, vals
 
-    def residuals(self, z: np.ndarray) -> np.ndarray:
-        R, p, v, c = self.split(z)
-        g = self.gravity_m_s2 * c["gravity_dir"][:, 2]
-        gs, gm, gb = c["gyro_scale"], c["gyro_misalignment"], c["gyro_bias"]
-        as_, am, ab = c["accel_scale"], c["accel_misalignment"], c["accel_bias"]
-        # ---- camera
-        k = self.corner_frame
-        dt = float(c["timeshift_cam_imu_s"][0])
-        ld = float(c["line_delay_s"][0])
-        delta = self.t_cam + dt + self.uv[:, 1] * ld - self.t_k[k]
-        dG = self.imu.gyro_integral(self.t_k[k] + delta) - self.imu.gyro_integral(self.t_k[k])
-        phi = correct_triad(dG - gb * delta[:, None], gs, gm, np.zeros(3))
-        R_rows = R[k] @ so3.exp(phi)
-        f_bar = correct_triad(self.f_raw, as_, am, ab)
-        a_k = np.einsum("kij,kj->ki", R, f_bar) + g
-        d = delta[:, None]
-        p_rows = p[k] + v[k] * d + 0.5 * a_k[k] * d * d
-        p_I = np.einsum("nji,nj->ni", R_rows, self.p_W - p_rows)
+    def _gravity(self, c: dict) -> np.ndarray:
+        return self.gravity_m_s2 * c["gravity_dir"][:, 2]
+
+    # ------------------------------------------------------------------ residual blocks
+    def imu_residuals(self, c_r, c_p, c: dict, local: bool = False):
+        """``(r_g, r_a)`` per sample -> (6 N,); with ``local`` also their derivatives w.r.t.
+        ``r, ṙ, p̈`` at each sample: three (N, 6, 3) arrays."""
+        (i0, w0), (i1, w1), (i2, w2) = self.imu_w
+        sp = self.spline
+        r, rd, pdd = sp.evaluate(c_r, i0, w0), sp.evaluate(c_r, i1, w1), sp.evaluate(c_p, i2, w2)
+        Jr = so3.right_jacobian(r)
+        omega = np.einsum("nij,nj->ni", Jr, rd)
+        R = self.R_0 @ so3.exp(r)
+        f = np.einsum("nji,nj->ni", R, pdd - self._gravity(c))
+        g_model = distort_triad(omega, c["gyro_scale"], c["gyro_misalignment"], c["gyro_bias"])
+        a_model = distort_triad(f, c["accel_scale"], c["accel_misalignment"], c["accel_bias"])
+        res = np.concatenate([(self.y_g - g_model) / self.sigma_g, (self.y_a - a_model) / self.sigma_a], axis=1)
+        if not local:
+            return res.reshape(-1)
+        Tg = _triad_matrix(c["gyro_scale"], c["gyro_misalignment"]) / self.sigma_g
+        Ta = _triad_matrix(c["accel_scale"], c["accel_misalignment"]) / self.sigma_a
+        N = r.shape[0]
+        d_r, d_rd, d_pdd = (np.zeros((N, 6, 3)) for _ in range(3))
+        eps = 1e-6
+        for a in range(3):  # ∂ω/∂r by central differences
+            e = np.zeros(3)
+            e[a] = eps
+            dw = (np.einsum("nij,nj->ni", so3.right_jacobian(r + e), rd) - np.einsum("nij,nj->ni", so3.right_jacobian(r - e), rd)) / (2 * eps)
+            d_r[:, :3, a] = -dw @ Tg.T
+        d_rd[:, :3, :] = -np.einsum("ij,njk->nik", Tg, Jr)
+        d_r[:, 3:, :] = -np.einsum("ij,njk,nkl->nil", Ta, so3.hat(f), Jr)
+        d_pdd[:, 3:, :] = -np.einsum("ij,nkj->nik", Ta, R)
+        return res.reshape(-1), d_r, d_rd, d_pdd
+
+    def corner_points(self, c_r, c_p, c: dict):
+        """Each corner in the IMU frame at its row's time: ``p_I = R(t_j)ᵀ (p_W - p(t_j))``, with
+        ``r(t_j)``, ``R(t_j)`` and the spline weights at ``t_j``."""
+        i, w = self.spline.weights(self._row_times(c))
+        r, p = self.spline.evaluate(c_r, i, w), self.spline.evaluate(c_p, i, w)
+        R = self.R_0 @ so3.exp(r)
+        return np.einsum("nji,nj->ni", R, self.p_W - p), r, R, (i, w)
+
+    def project(self, p_I: np.ndarray, c: dict, local: bool = False):
+        """Whitened corner residuals (2 N,) of the points ``p_I``; with ``local`` also the
+        projection's Jacobian w.r.t. ``p_I`` (N, 2, 3), whitened."""
         p_C = p_I @ c["R_C_I"].T + c["t_C_I"]
         params = np.concatenate([c["focal"], c["principal_point"], c["distortion"]])
-        uv, _ = self.cam_cls.project_params(params, p_C, validity=False)
-        r_cam = ((uv - self.uv) / self.sigma_px).reshape(-1)
-        # ---- IMU preintegration with the intrinsics inside
-        w = correct_triad(self.node_g, gs, gm, gb)
-        f = correct_triad(self.node_f, as_, am, ab)
-        n = self.F - 1
-        dR = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
-        dv = np.zeros((n, 3))
-        dp = np.zeros((n, 3))
-        for i in range(self.K - 1):
-            st = (self.node_t[:, i + 1] - self.node_t[:, i])[:, None]
-            dR_next = dR @ so3.exp(0.5 * (w[:, i] + w[:, i + 1]) * st)
-            acc = 0.5 * (np.einsum("nij,nj->ni", dR, f[:, i]) + np.einsum("nij,nj->ni", dR_next, f[:, i + 1]))
-            dp = dp + dv * st + 0.5 * acc * st * st
-            dv = dv + acc * st
-            dR = dR_next
-        D = self.dt_int[:, None]
-        Rk, Rk1 = R[:-1], R[1:]
-        r_R = so3.log(np.einsum("nji,njk->nik", dR, np.einsum("nji,njk->nik", Rk, Rk1))) * self.w_R[:, None]
-        e_p = np.einsum("nji,nj->ni", Rk, p[1:] - p[:-1] - v[:-1] * D - 0.5 * g * D * D) - dp
-        e_v = np.einsum("nji,nj->ni", Rk, v[1:] - v[:-1] - g * D) - dv
-        pv = np.stack([e_p, e_v], axis=1)  # (n, 2, 3)
-        r_pv = np.einsum("nab,nbc->nac", self.W_pv, pv).reshape(n, 6)
-        return np.concatenate([r_cam, np.concatenate([r_R, r_pv], axis=1).reshape(-1)])
+        out = self.cam_cls.project_params(params, p_C, jacobians=local, validity=False)
+        res = ((out[0] - self.uv) / self.sigma_px).reshape(-1)
+        return (res, out[2] @ c["R_C_I"] / self.sigma_px) if local else res
 
-    def sparsity(self) -> sparse.csr_matrix:
-        nf = 9 * self.F
-        rows, cols = [], []
-        # camera rows: own frame + all calibration
-        ri = np.arange(self.n_cam)
-        fr = np.repeat(self.corner_frame, 2)
-        for j in range(9):
-            rows.append(ri)
-            cols.append(9 * fr + j)
-        cal_cols = nf + np.arange(self.nc)
-        rows.append(np.repeat(ri, self.nc))
-        cols.append(np.tile(cal_cols, ri.size))
-        # IMU rows: frames k, k+1 + IMU calibration blocks
-        imu_blocks = [b.name for b in self.cal_layout.blocks if b.name.startswith(("gyro_", "accel_")) or b.name == "gravity_dir"]
-        imu_cols = nf + np.concatenate([np.arange(self.cal_layout.tangent_slice(n).start, self.cal_layout.tangent_slice(n).stop) for n in imu_blocks])
-        ri = self.n_cam + np.arange(self.n_imu)
-        kk = np.repeat(np.arange(self.F - 1), 9)
-        for j in range(18):
-            rows.append(ri)
-            cols.append(9 * kk + j)
-        rows.append(np.repeat(ri, imu_cols.size))
-        cols.append(np.tile(imu_cols, ri.size))
-        r = np.concatenate(rows)
-        c = np.concatenate(cols)
-        return sparse.csr_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(self.n_cam + self.n_imu, nf + self.nc))
+    def camera_residuals(self, c_r, c_p, c: dict, local: bool = False):
+        """Whitened corner residuals (2 N,); with ``local`` also their derivatives w.r.t.
+        ``r`` and ``p`` at each corner's time, that time's spline weights and the points ``p_I``."""
+        p_I, r, R, iw = self.corner_points(c_r, c_p, c)
+        if not local:
+            return self.project(p_I, c)
+        res, JR = self.project(p_I, c, local=True)
+        d_r = np.einsum("nij,njk,nkl->nil", JR, so3.hat(p_I), so3.right_jacobian(r))
+        d_p = -np.einsum("nij,nkj->nik", JR, R)
+        return res, d_r, d_p, iw, p_I
+
+    def prior_residuals(self, x_cal: np.ndarray) -> np.ndarray:
+        if self.prior is None:
+            return np.zeros(0)
+        x_prior, sigma = self.prior
+        return self.cal_layout.boxminus(x_cal, x_prior) / sigma
+
+    def residuals(self, z: np.ndarray) -> np.ndarray:
+        c_r, c_p, c = self.split(z)
+        x_cal = self.cal_layout.boxplus(self.x_cal0, z[6 * self.n :])
+        return np.concatenate([self.camera_residuals(c_r, c_p, c), self.imu_residuals(c_r, c_p, c), self.prior_residuals(x_cal)])
+
+    # ------------------------------------------------------------------ Jacobian
+    def _spline_entries(self, row0: int, n_res: int, iw, derivs, col0: int):
+        """COO entries of ``Σ_q ∂res/∂q(t) · w_q,j`` on control points ``i + j`` (columns
+        ``6 (i + j) + col0 + 0..2``; ``col0`` 0 for ``r``, 3 for ``p``).
+        ``derivs``: list of (N, m, 3) local derivatives, ``iw``: their (i, w) weights."""
+        k1 = self.spline.degree + 1
+        N, m, _ = derivs[0].shape
+        i = iw[0][0]
+        vals = sum(np.einsum("nad,nj->najd", d, w) for d, (_, w) in zip(derivs, iw))  # (N, m, k1, 3)
+        rows = row0 + (np.arange(N)[:, None] * m + np.arange(m))[:, :, None, None]
+        cols = col0 + 6 * (i[:, None, None, None] + np.arange(k1)[None, None, :, None]) + np.arange(3)
+        shape = (N, m, k1, 3)
+        return np.broadcast_to(rows, shape).ravel(), np.broadcast_to(cols, shape).ravel(), vals.ravel()
+
+    def jacobian(self, z: np.ndarray) -> sparse.csr_matrix:
+        c_r, c_p, c = self.split(z)
+        n3 = 3
+        r_cam, dc_r, dc_p, iw, p_I = self.camera_residuals(c_r, c_p, c, local=True)
+        r_imu, di_r, di_rd, di_pdd = self.imu_residuals(c_r, c_p, c, local=True)
+        parts = [
+            self._spline_entries(0, self.n_cam, [iw], [dc_r], 0),
+            self._spline_entries(0, self.n_cam, [iw], [dc_p], n3),
+            self._spline_entries(self.n_cam, self.n_imu, self.imu_w[:2], [di_r, di_rd], 0),
+            self._spline_entries(self.n_cam, self.n_imu, self.imu_w[2:], [di_pdd], n3),
+        ]
+        # calibration columns: forward differences, each on the residual blocks it touches
+        dz = z[6 * self.n :]
+        x_cal = self.cal_layout.boxplus(self.x_cal0, dz)
+        base_prior = self.prior_residuals(x_cal)
+        cal_rows, cal_cols, cal_vals = [], [], []
+        for col in range(self.nc):
+            e = dz.copy()
+            e[col] += self.fd_step[col]
+            x_e = self.cal_layout.boxplus(self.x_cal0, e)
+            c_e = self.cal_layout.unpack(x_e)
+            if col in self.time_idx:  # moves the rows' times: the points too
+                d = (self.camera_residuals(c_r, c_p, c_e) - r_cam) / self.fd_step[col]
+                row0 = 0
+            elif col in self.cam_idx:  # extrinsics and intrinsics: the same points, projected anew
+                d = (self.project(p_I, c_e) - r_cam) / self.fd_step[col]
+                row0 = 0
+            else:
+                d = (self.imu_residuals(c_r, c_p, c_e) - r_imu) / self.fd_step[col]
+                row0 = self.n_cam
+            nz = np.flatnonzero(d)
+            cal_rows.append(row0 + nz)
+            cal_cols.append(np.full(nz.size, 6 * self.n + col))
+            cal_vals.append(d[nz])
+            if self.prior is not None:
+                dp = (self.prior_residuals(x_e) - base_prior) / self.fd_step[col]
+                nz = np.flatnonzero(dp)
+                cal_rows.append(self.n_cam + self.n_imu + nz)
+                cal_cols.append(np.full(nz.size, 6 * self.n + col))
+                cal_vals.append(dp[nz])
+        rows = np.concatenate([p[0] for p in parts] + cal_rows)
+        cols = np.concatenate([p[1] for p in parts] + cal_cols)
+        vals = np.concatenate([p[2] for p in parts] + cal_vals)
+        shape = (self.n_cam + self.n_imu + self.n_prior, 6 * self.n + self.nc)
+        return sparse.csr_matrix((vals, (rows, cols)), shape=shape)
 
 
 def tight_priors(cal: Calibration, camera: str, factor: float = 3.0) -> PriorSigmas:
@@ -230,45 +343,44 @@ def tight_priors(cal: Calibration, camera: str, factor: float = 3.0) -> PriorSig
     )
 
 
-def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, template: CameraCalibration, options: RefineOptions = RefineOptions(), motion: MotionPrior | None = None) -> RefineResult:
+def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, template: CameraCalibration,
+           options: RefineOptions = RefineOptions(), motion: MotionPrior | None = None,
+           prior: tuple[dict, np.ndarray] | None = None) -> RefineResult:
     """Batch refinement started from the filter run ``filt`` (module docstring).
 
-    The filter is first re-run from its own result with :func:`tight_priors`, so that the
-    starting per-frame motion is consistent with the calibration from the first frame on.
+    ``prior``: the starting guess's calibration block values and their tangent 1-sigma (the
+    filter's own prior); None leaves the calibration without a prior. The filter is first
+    re-run from its own result with :func:`tight_priors`, so that the per-frame motion the
+    spline starts from is consistent with the calibration from the first frame on.
     """
     t0 = time.perf_counter()
     cal0 = filt.calibration
     fopts = FilterOptions(fixed=tuple(filt.layout.fixed), keep_S=False, priors=tight_priors(cal0, camera), motion=motion or MotionPrior())
     filt = run_calibration_filter(rec, camera, cal0.cameras[camera], cal0.imu, noise, fopts)
-    prob = _Problem(rec, camera, filt, noise)
-    z0 = np.zeros(9 * prob.F + prob.nc)
-    sol = least_squares(
-        prob.residuals, z0, jac_sparsity=prob.sparsity(), method="trf", tr_solver="lsmr", x_scale="jac",
-        loss=options.loss, f_scale=options.f_scale, max_nfev=options.max_nfev, verbose=options.verbose,
-        ftol=options.ftol, xtol=1e-8, gtol=1e-8,
-    )
-    J = sol.jac.tocsc()  # with a robust loss scipy returns it already loss-weighted
-    JtJ = (J.T @ J).tocsc()
-    n = JtJ.shape[0]
-    nf = 9 * prob.F
+    prob = _Problem(rec, camera, filt, noise, prior, options.knots_per_second)
+    band = (prob.n_motion, 6 * (prob.spline.degree + 1) - 1)  # control point i couples to i - degree .. i + degree
+    sol = levenberg_marquardt(prob.residuals, prob.jacobian, np.zeros(prob.n_motion + prob.nc), options.max_iterations, options.ftol,
+                              options.loss, options.f_scale, banded=band)
     try:
-        lu = splu(JtJ)
-        E = np.zeros((n, prob.nc))
-        E[nf + np.arange(prob.nc), np.arange(prob.nc)] = 1.0
-        cov_cal = lu.solve(E)[nf:, :]
-    except RuntimeError as e:
-        raise EstimationError(f"refinement information matrix is singular ({e})") from None
-    _, _, _, vals = prob.split(sol.x)
+        cov_cal = BandedBorderFactor(sol.information, *band).border_covariance()
+    except np.linalg.LinAlgError:
+        raise EstimationError("refinement information matrix is not positive definite (a calibration parameter is not observable)") from None
+    if not np.all(np.isfinite(cov_cal)) or np.any(np.diag(cov_cal) <= 0):
+        raise EstimationError("refinement information matrix is not positive definite (a calibration parameter is not observable)")
+    _, _, vals = prob.split(sol.x)
     # assemble a full-layout state to reuse the filter's result writer
     L = filt.layout
     x = filt.x.copy()
     for b in prob.cal_layout.blocks:
         x[L.storage_slice(b.name)] = np.asarray(vals[b.name]).reshape(-1)
     P = np.zeros((L.tangent_size, L.tangent_size))
-    idx = np.concatenate([np.arange(L.tangent_slice(b.name).start, L.tangent_slice(b.name).stop) for b in prob.cal_layout.blocks])
+    idx = L.tangent_indices(prob.cal_layout.names())
     P[np.ix_(idx, idx)] = 0.5 * (cov_cal + cov_cal.T)
     cal = calibration_from_state(L, x, P, template, prob.gravity_m_s2, camera)
-    r_cam = sol.fun[: prob.n_cam] * prob.sigma_px
-    rms = float(np.sqrt(np.mean(r_cam**2)))
+    f = np.asarray(sol.fun)
+    rms = float(np.sqrt(np.mean((f[: prob.n_cam] * prob.sigma_px) ** 2)))
+    r_imu = f[prob.n_cam : prob.n_cam + prob.n_imu].reshape(-1, 6)
+    imu_chi2 = float(np.mean(r_imu**2))
     res_cal = Calibration(cal.cameras, cal.imu, noise, cal.camera_std, cal.imu_std, {}, {})
-    return RefineResult(res_cal, float(sol.cost), int(sol.fun.size), int(z0.size), int(sol.nfev), int(sol.status), str(sol.message), rms, time.perf_counter() - t0)
+    return RefineResult(res_cal, float(sol.cost), int(f.size), int(sol.x.size), sol.iterations, sol.message,
+                        rms, imu_chi2, prob.knots_per_second, float(np.mean(r_imu[:, :3] ** 2)), float(np.mean(r_imu[:, 3:] ** 2)), time.perf_counter() - t0)

@@ -92,7 +92,7 @@ def print_summary(console: Console, cal: Calibration, truth: Calibration | None 
     if d.get("timings_s"):
         console.print("stages: " + ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in d["timings_s"].items()))
     if "refine_chi2_per_dof" in d:
-        console.print(f"refinement: chi2/dof {d['refine_chi2_per_dof']:.3f}, {d['refine_evaluations']} evaluations ({d['refine_status']})")
+        console.print(f"refinement: chi2/dof {d['refine_chi2_per_dof']:.3f}, {d['refine_iterations']} iterations ({d['refine_status']})")
     if d:
         console.print(
             f"frames {d.get('frames_used')}, corners {d.get('corners_used')} ({d.get('corners_gated')} gated), "

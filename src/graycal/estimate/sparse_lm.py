@@ -1,0 +1,187 @@
+"""Levenberg-Marquardt on a sparse whitened least-squares problem, by sparse direct solves.
+
+Minimises ``C(z) = ½ c² Σ_i ρ((f_i(z) / c)²)`` (``ρ`` the robust loss, scipy's definitions,
+``c = f_scale``; ``ρ(s) = s`` for the plain sum of squares). Each iteration linearises
+``f(z + δ) ≈ f + J δ`` and takes the iteratively reweighted Gauss-Newton step with
+Marquardt's damping
+
+    (A + λ diag(A)) δ = -g,     A = Jᵀ W J,   g = Jᵀ W f,   W = diag(ρ'((f_i / c)²))
+
+solved by one direct factorisation: a sparse LU, or, when the caller declares it, a banded
+Cholesky with a dense border (the refinement's ``A`` is banded - spline control points couple
+only to their neighbours - plus a few dense calibration columns; :class:`BandedBorderFactor`).
+An iterative solver such as LSMR needs hundreds of products with ``J`` for the same step on
+this ill-conditioned problem. The damping follows
+Nielsen's rule: with gain ratio ``ϱ = (C(z) - C(z + δ)) / (-(gᵀδ + ½ δᵀ A δ))``, an accepted
+step (``ϱ > 0``) scales ``λ`` by ``max(1/3, 1 - (2ϱ - 1)³)``, a rejected one by ``ν`` (doubling
+``ν`` each time). The iterations end when an accepted step lowers ``C`` by less than
+``ftol · C``. ``A`` at the solution is returned: with ``W = I`` it is the Gauss-Newton
+information of the whitened problem, with a robust loss its IRLS-weighted counterpart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy import sparse
+from scipy.linalg import cho_factor, cho_solve, cho_solve_banded, cholesky_banded
+from scipy.sparse.linalg import splu
+
+LOSSES = ("linear", "huber", "soft_l1", "cauchy")
+
+
+def robust_rho(s: np.ndarray, loss: str) -> np.ndarray:
+    """``ρ(s)`` of scipy's robust losses, ``s`` the squared scaled residual."""
+    if loss == "linear":
+        return s
+    if loss == "huber":
+        return np.where(s <= 1.0, s, 2.0 * np.sqrt(np.maximum(s, 1.0)) - 1.0)
+    if loss == "soft_l1":
+        return 2.0 * (np.sqrt(1.0 + s) - 1.0)
+    if loss == "cauchy":
+        return np.log1p(s)
+    raise ValueError(f"unknown loss {loss!r} ({', '.join(LOSSES)})")
+
+
+def robust_weights(res: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
+    """IRLS weight ``ρ'(s)`` of each residual, ``s = (res / f_scale)²``."""
+    s = (np.asarray(res, dtype=float) / f_scale) ** 2
+    if loss == "huber":
+        return np.where(s <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(s, 1.0)))
+    if loss == "soft_l1":
+        return 1.0 / np.sqrt(1.0 + s)
+    if loss == "cauchy":
+        return 1.0 / (1.0 + s)
+    if loss == "linear":
+        return np.ones_like(s)
+    raise ValueError(f"unknown loss {loss!r} ({', '.join(LOSSES)})")
+
+
+def robust_cost(res: np.ndarray, loss: str, f_scale: float) -> float:
+    """``½ c² Σ ρ((res / c)²)``."""
+    return 0.5 * f_scale**2 * float(np.sum(robust_rho((np.asarray(res) / f_scale) ** 2, loss)))
+
+
+@dataclass(frozen=True, eq=False)
+class LMResult:
+    x: np.ndarray
+    fun: np.ndarray  # residuals at x
+    cost: float
+    iterations: int  # Jacobian evaluations
+    evaluations: int  # residual evaluations
+    converged: bool
+    message: str
+    information: sparse.csc_matrix  # Jᵀ W J at x
+
+
+class BandedBorderFactor:
+    """Cholesky factorisation of a symmetric positive definite ``A = [[B, C], [Cᵀ, D]]`` whose
+    leading ``m x m`` block ``B`` is banded (half-bandwidth ``u``) and whose border ``C, D``
+    (a few dense columns) is small: ``B = Uᵀ U`` banded, the Schur complement
+    ``S = D - Cᵀ B⁻¹ C`` dense. Then ``A x = g`` is ``x_2 = S⁻¹ (g_2 - Cᵀ B⁻¹ g_1)``,
+    ``x_1 = B⁻¹ (g_1 - C x_2)``, and the border block of ``A⁻¹`` is ``S⁻¹`` - the marginal
+    covariance of the border variables. Cost ``O(m u²)`` against a general sparse LU's fill-in.
+    Raises ``numpy.linalg.LinAlgError`` if ``A`` is not positive definite."""
+
+    def __init__(self, A: sparse.spmatrix, m: int, u: int):
+        A = sparse.csr_matrix(A)
+        B = A[:m, :m]
+        upper = sparse.triu(B).tocoo()
+        if upper.nnz and int((upper.col - upper.row).max()) > u:
+            raise ValueError(f"the leading {m} x {m} block is not banded with half-bandwidth {u}")
+        ab = np.zeros((u + 1, m))
+        for k in range(u + 1):
+            ab[u - k, k:] = B.diagonal(k)
+        self.m = m
+        self.U = cholesky_banded(ab, lower=False)
+        self.C = A[:m, m:].toarray()
+        self.BiC = cho_solve_banded((self.U, False), self.C)
+        S = A[m:, m:].toarray() - self.C.T @ self.BiC
+        self.S = cho_factor(0.5 * (S + S.T))
+
+    def solve(self, g: np.ndarray) -> np.ndarray:
+        g1, g2 = g[: self.m], g[self.m :]
+        y1 = cho_solve_banded((self.U, False), g1)
+        x2 = cho_solve(self.S, g2 - self.C.T @ y1)
+        return np.concatenate([y1 - self.BiC @ x2, x2])
+
+    def border_covariance(self) -> np.ndarray:
+        n = self.C.shape[1]
+        return cho_solve(self.S, np.eye(n))
+
+
+class _SparseLU:
+    def __init__(self, M: sparse.spmatrix):
+        self.lu = splu(sparse.csc_matrix(M), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+
+    def solve(self, g: np.ndarray) -> np.ndarray:
+        return self.lu.solve(g)
+
+
+def factorise(M: sparse.spmatrix, banded: tuple[int, int] | None = None):
+    """A factor of the symmetric ``M`` with ``.solve``: banded-plus-border Cholesky if
+    ``banded = (m, u)`` is given, else a sparse LU with a symmetric fill-reducing ordering."""
+    return BandedBorderFactor(M, *banded) if banded is not None else _SparseLU(M)
+
+
+def _normal_equations(J: sparse.csr_matrix, f: np.ndarray, loss: str, f_scale: float):
+    w = robust_weights(f, loss, f_scale)
+    Jw = sparse.diags(np.sqrt(w)) @ J if loss != "linear" else J
+    A = (Jw.T @ Jw).tocsc()
+    g = J.T @ (w * f)
+    return A, g
+
+
+def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray], jac: Callable[[np.ndarray], sparse.spmatrix], z0: np.ndarray,
+                        max_iterations: int = 20, ftol: float = 1e-6, loss: str = "linear", f_scale: float = 1.0,
+                        lam0: float = 1e-10, banded: tuple[int, int] | None = None,
+                        progress: Callable[[int, float], None] | None = None) -> LMResult:
+    """Minimise ``C(z)`` from ``z0`` (module docstring); ``banded = (m, u)``: the first ``m``
+    variables' information is banded with half-bandwidth ``u`` (:class:`BandedBorderFactor`);
+    ``progress(iteration, cost)`` after each accepted step."""
+    robust_rho(np.zeros(1), loss)  # unknown loss -> ValueError before any work
+    z = np.asarray(z0, dtype=float).copy()
+    f = np.asarray(fun(z), dtype=float)
+    cost = robust_cost(f, loss, f_scale)
+    if not np.isfinite(cost):
+        raise ValueError("the residuals at the starting point are not finite")
+    lam, nu = lam0, 2.0
+    n_jac, n_fun, converged, message = 0, 1, False, "iteration limit reached"
+    A, g = _normal_equations(jac(z).tocsr(), f, loss, f_scale)
+    n_jac += 1
+    while n_jac <= max_iterations:
+        d = np.maximum(A.diagonal(), 1e-12 * max(float(A.diagonal().max()), 1e-300))
+        accepted = False
+        for _ in range(12):
+            try:
+                step = -factorise(A + sparse.diags(lam * d), banded).solve(g)
+            except (RuntimeError, np.linalg.LinAlgError):
+                lam, nu = lam * nu, 2.0 * nu
+                continue
+            with np.errstate(over="ignore", invalid="ignore"):  # a wild trial step is just rejected
+                f_new = np.asarray(fun(z + step), dtype=float)
+                cost_new = robust_cost(f_new, loss, f_scale)
+            n_fun += 1
+            predicted = -(g @ step + 0.5 * step @ (A @ step))
+            gain = (cost - cost_new) / predicted if predicted > 0 else -1.0
+            if np.isfinite(cost_new) and cost_new < cost and gain > 0:
+                accepted = True
+                break
+            lam, nu = lam * nu, 2.0 * nu
+        if not accepted:
+            message = "no step lowers the cost (converged to the numerical precision)"
+            converged = True
+            break
+        decrease = cost - cost_new
+        z, f, cost = z + step, f_new, cost_new
+        lam, nu = lam * max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3), 2.0
+        if progress is not None:
+            progress(n_jac, cost)
+        A, g = _normal_equations(jac(z).tocsr(), f, loss, f_scale)
+        n_jac += 1
+        if decrease < ftol * cost:
+            converged, message = True, f"relative cost decrease below ftol={ftol:g}"
+            break
+    return LMResult(z, f, cost, n_jac, n_fun, converged, message, A)
