@@ -40,6 +40,6 @@ def test_loop_closes_on_the_real_stereo_rig(shared_data):
     rot_f, trans_f = loop(T_filter)
     assert rot_f < 0.1 and trans_f < 3.5, (rot_f, trans_f)  # measured 0.05 deg, 2.8 mm
     # the refinement closes the loop less well on this recording (measured 0.31 deg, 3.2 mm; see
-    # docs/method.md, "refinement on EuRoC"): bounded here so that a further regression shows
+    # docs/method.md section 3, "On EuRoC the refinement is worse"): bounded so a regression shows
     rot_r, trans_r = loop(T)
     assert rot_r < 0.4 and trans_r < 4.5, (rot_r, trans_r)

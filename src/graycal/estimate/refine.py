@@ -34,10 +34,15 @@ Biases are constant over the recording (random walks are not modelled here).
 ``∂f/∂r = [f]× J_r(r)``, ``∂f/∂p̈ = Rᵀ``, ``∂ω/∂ṙ = J_r(r)`` (``∂ω/∂r`` by central differences) and
 ``∂p_I/∂r = [p_I]× J_r(r)``, ``∂p_I/∂p = -Rᵀ`` for ``p_I = Rᵀ (p_W - p)``, each times the spline
 weights; forward differences for the calibration columns (each touching only the residuals
-that depend on it). Solved by ``scipy.optimize.least_squares`` (trust-region reflective, LSMR,
-Jacobian scaling), optionally with a robust loss for outlying corners. The calibration
-covariance is the calibration block of ``(Jᵀ J)⁻¹`` (Gauss-Newton information of the whitened
-problem), by sparse LU solves.
+that depend on it; extrinsics and intrinsics reuse the corner points in the IMU frame).
+Variables are ordered control point by control point, so the motion block of ``Jᵀ J`` is
+banded and the calibration columns form a dense border: solved by Levenberg-Marquardt with a
+banded Cholesky and a Schur complement per step (``sparse_lm``), optionally with a robust loss
+for outlying corners. The calibration covariance is the inverse of that Schur complement at
+the solution - the calibration block of ``(Jᵀ J)⁻¹``, the Gauss-Newton information of the
+whitened problem.
+
+**Knots**: ``knots_per_second`` (default :func:`knots_for_rate`: half the IMU rate, at most 100).
 """
 
 from __future__ import annotations
