@@ -54,7 +54,7 @@ import numpy as np
 from scipy import sparse
 
 from graycal.data.recording import Recording
-from graycal.errors import EstimationError
+from graycal.errors import EstimationError, InsufficientDataError
 from graycal.estimate.bspline import UniformBSpline
 from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas, calibration_from_state
@@ -361,7 +361,11 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
     t0 = time.perf_counter()
     cal0 = filt.calibration
     fopts = FilterOptions(fixed=tuple(filt.layout.fixed), keep_S=False, priors=tight_priors(cal0, camera), motion=motion or MotionPrior())
-    filt = run_calibration_filter(rec, camera, cal0.cameras[camera], cal0.imu, noise, fopts)
+    try:
+        filt = run_calibration_filter(rec, camera, cal0.cameras[camera], cal0.imu, noise, fopts)
+    except InsufficientDataError as e:  # the data were fine for the first run: its estimate is not
+        raise EstimationError(f"refinement: the filter's estimate does not explain the data ({e}); "
+                              "the filter diverged - check the noise densities") from None
     prob = _Problem(rec, camera, filt, noise, prior, options.knots_per_second)
     band = (prob.n_motion, 6 * (prob.spline.degree + 1) - 1)  # control point i couples to i - degree .. i + degree
     sol = levenberg_marquardt(prob.residuals, prob.jacobian, np.zeros(prob.n_motion + prob.nc), options.max_iterations, options.ftol,
