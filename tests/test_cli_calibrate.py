@@ -57,6 +57,8 @@ def test_calibrate_bad_input_is_one_line_and_exit_2(tmp_path):
         (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--gyro-noise-density", "-1", "--no-refine"], "must be positive"),
         (["calibrate", ds, "--noise", "fixed", "--no-refine", "--camera-model", "pinhole-fancy"], "unknown camera model"),
         (["calibrate", short, "--noise", "fixed", "--no-refine"], "target corners"),
+        (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--robust-loss", "tukey"], "must be one of linear, huber"),
+        (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--knots-per-second", "80"], "more than half the IMU rate"),
     ]
     for args, message in cases:
         out = tmp_path / "out"

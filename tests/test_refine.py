@@ -5,7 +5,7 @@ import pytest
 
 from graycal.estimate.calib_filter import FilterOptions, run_calibration_filter
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
-from graycal.errors import EstimationError
+from graycal.errors import InputError
 from graycal.estimate.refine import _Problem, knots_for_rate
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
@@ -61,5 +61,5 @@ def test_knot_density_defaults_to_half_the_imu_rate_and_is_bounded_by_it():
     filt = run_calibration_filter(rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(keep_S=False))
     assert _Problem(rec, "cam0", filt, truth.noise, None, None).knots_per_second == 50.0  # 100-Hz IMU
     assert knots_for_rate(800.0) == 100.0
-    with pytest.raises(EstimationError, match="more than half the IMU rate"):
+    with pytest.raises(InputError, match="more than half the IMU rate"):
         _Problem(rec, "cam0", filt, truth.noise, None, 60.0)

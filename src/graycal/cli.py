@@ -99,6 +99,7 @@ def calibrate(
     from graycal.estimate.calib_filter import MotionPrior
     from graycal.estimate.pipeline import CalibrateOptions
     from graycal.estimate.refine import RefineOptions
+    from graycal.estimate.sparse_lm import LOSSES
     from graycal.models.params import NoiseParams
     from graycal.report.summary import print_summary
     from graycal.workflow import run_calibrate, write_outputs
@@ -108,8 +109,8 @@ def calibrate(
     for name, v in (("--accel-noise-density", accel_noise_density), ("--gyro-noise-density", gyro_noise_density), ("--pixel-noise", pixel_noise), ("--motion-density", motion_density)):
         if not (v > 0):
             raise InputError(name, f"must be positive, got {v}")
-    if robust_loss not in ("linear", "huber", "soft_l1", "cauchy"):
-        raise InputError("--robust-loss", f"must be linear, huber, soft_l1 or cauchy, got {robust_loss!r}")
+    if robust_loss not in LOSSES:
+        raise InputError("--robust-loss", f"must be one of {', '.join(LOSSES)}, got {robust_loss!r}")
     if knots_per_second is not None and not (2.0 <= knots_per_second <= 400.0):
         raise InputError("--knots-per-second", f"must be between 2 and 400, got {knots_per_second}")
     if jobs < 0:

@@ -54,7 +54,7 @@ import numpy as np
 from scipy import sparse
 
 from graycal.data.recording import Recording
-from graycal.errors import EstimationError, InsufficientDataError
+from graycal.errors import EstimationError, InputError, InsufficientDataError
 from graycal.estimate.bspline import UniformBSpline
 from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas, calibration_from_state
@@ -87,11 +87,15 @@ class RefineResult:
     iterations: int  # Levenberg-Marquardt iterations (Jacobian evaluations)
     message: str
     reprojection_rms_px: float
-    imu_chi2_per_sample: float  # mean of r_g² + r_a² per sample / 6 (1 for a consistent fit)
     knots_per_second: float
-    gyro_chi2_per_axis: float  # mean r_g² alone
-    accel_chi2_per_axis: float  # mean r_a² alone
+    gyro_chi2_per_axis: float  # mean r_g² (1 for a consistent fit, less by the share the spline absorbs)
+    accel_chi2_per_axis: float  # mean r_a²
     runtime_s: float
+
+    @property
+    def imu_chi2_per_sample(self) -> float:
+        """Mean of ``r_g² + r_a²`` per sample / 6."""
+        return 0.5 * (self.gyro_chi2_per_axis + self.accel_chi2_per_axis)
 
 
 def knots_for_rate(imu_rate_hz: float) -> float:
@@ -152,8 +156,8 @@ class _Problem:
         if knots_per_second is None:
             knots_per_second = knots_for_rate(rate)
         if knots_per_second > 0.5 * rate * (1 + 1e-6):
-            raise EstimationError(f"knots_per_second={knots_per_second:g} is more than half the IMU rate ({rate:.0f} Hz): "
-                                  f"the trajectory spline would not be determined between samples; use at most {0.5 * rate:g}")
+            raise InputError("--knots-per-second", f"{knots_per_second:g} is more than half the IMU rate ({rate:.0f} Hz): "
+                             f"the trajectory spline would not be determined between samples; use at most {0.5 * rate:g}")
         self.knots_per_second = float(knots_per_second)
         self.spline = UniformBSpline.covering(t_a, t_b, knots_per_second)
         self.n = self.spline.n_control
@@ -163,6 +167,8 @@ class _Problem:
         self.n_imu = 6 * self.t_imu.size
         self.n_prior = self.nc if self.prior is not None else 0
         self.n_motion = 6 * self.n
+        # the motion block of JᵀJ is banded: control point i couples to i - degree .. i + degree
+        self.band = (self.n_motion, 6 * (self.spline.degree + 1) - 1)
 
     # ------------------------------------------------------------------ set-up
     def _row_times(self, c: dict) -> np.ndarray:
@@ -367,14 +373,13 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
         raise EstimationError(f"refinement: the filter's estimate does not explain the data ({e}); "
                               "the filter diverged - check the noise densities") from None
     prob = _Problem(rec, camera, filt, noise, prior, options.knots_per_second)
-    band = (prob.n_motion, 6 * (prob.spline.degree + 1) - 1)  # control point i couples to i - degree .. i + degree
     sol = levenberg_marquardt(prob.residuals, prob.jacobian, np.zeros(prob.n_motion + prob.nc), options.max_iterations, options.ftol,
-                              options.loss, options.f_scale, banded=band)
+                              options.loss, options.f_scale, banded=prob.band)
     try:
-        cov_cal = BandedBorderFactor(sol.information, *band).border_covariance()
+        cov_cal = BandedBorderFactor(sol.information, *prob.band).border_covariance()
     except np.linalg.LinAlgError:
-        raise EstimationError("refinement information matrix is not positive definite (a calibration parameter is not observable)") from None
-    if not np.all(np.isfinite(cov_cal)) or np.any(np.diag(cov_cal) <= 0):
+        cov_cal = None
+    if cov_cal is None or not np.all(np.isfinite(cov_cal)) or np.any(np.diag(cov_cal) <= 0):
         raise EstimationError("refinement information matrix is not positive definite (a calibration parameter is not observable)")
     _, _, vals = prob.split(sol.x)
     # assemble a full-layout state to reuse the filter's result writer
@@ -389,7 +394,6 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
     f = np.asarray(sol.fun)
     rms = float(np.sqrt(np.mean((f[: prob.n_cam] * prob.sigma_px) ** 2)))
     r_imu = f[prob.n_cam : prob.n_cam + prob.n_imu].reshape(-1, 6)
-    imu_chi2 = float(np.mean(r_imu**2))
     res_cal = Calibration(cal.cameras, cal.imu, noise, cal.camera_std, cal.imu_std, {}, {})
     return RefineResult(res_cal, float(sol.cost), int(f.size), int(sol.x.size), sol.iterations, sol.message,
-                        rms, imu_chi2, prob.knots_per_second, float(np.mean(r_imu[:, :3] ** 2)), float(np.mean(r_imu[:, 3:] ** 2)), time.perf_counter() - t0)
+                        rms, prob.knots_per_second, float(np.mean(r_imu[:, :3] ** 2)), float(np.mean(r_imu[:, 3:] ** 2)), time.perf_counter() - t0)
