@@ -1,15 +1,23 @@
+"""Shared fixtures. ``shared_data`` is the real data the tests use, carried in the repository
+(``tests/data/``, see its README): the EuRoC corners are one compressed archive, unpacked once
+per test session into a temporary folder, so the suite passes on a bare clone."""
+
 from __future__ import annotations
 
+import shutil
+import tarfile
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = ROOT.parent / "shared" / "data"
+FIXTURES = ROOT / "tests" / "data"
 
 
 @pytest.fixture(scope="session")
-def shared_data() -> Path:
-    if not SHARED_DATA.is_dir():
-        pytest.fail(f"shared data folder missing: {SHARED_DATA}")
-    return SHARED_DATA
+def shared_data(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("real-data")
+    with tarfile.open(FIXTURES / "euroc-imu-april.tar.xz") as tar:
+        tar.extractall(root, filter="data")
+    shutil.copytree(FIXTURES / "opencv-chessboard", root / "opencv-chessboard")
+    return root

@@ -122,3 +122,21 @@ def test_output_folder_is_complete_or_absent_and_has_normal_permissions(tmp_path
     finally:
         os.umask(umask)
     assert (out / "done.csv").exists() and (out.stat().st_mode & 0o777) == 0o755
+
+
+def test_resolution_comes_from_the_first_image_when_no_sensor_yaml_gives_it(copy):
+    import cv2
+    import numpy as np
+
+    from graycal.data.readers import read_dataset
+
+    cam = copy / "mav0" / "cam0"
+    (cam / "sensor.yaml").unlink()
+    (cam / "corners.csv").unlink()
+    names = [line.split(",")[1].strip() for line in (cam / "data.csv").read_text().splitlines()[1:]]
+    (cam / "data").mkdir(exist_ok=True)
+    (cam / "data" / names[0]).write_bytes(b"not a png")  # an unreadable first frame is skipped
+    for n in names[1:3]:
+        cv2.imwrite(str(cam / "data" / n), np.zeros((120, 160), np.uint8))
+    rec = read_dataset(copy)
+    assert rec.cameras["cam0"].resolution == (160, 120)

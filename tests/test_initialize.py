@@ -84,5 +84,40 @@ def test_a_given_initial_guess_is_checked_against_the_data():
     wrong = c.replace(T_C_I=make_transform(c.R_C_I @ so3.exp(np.array([0.0, 0.0, 0.6])), c.t_C_I), timeshift_cam_imu_s=0.0)
     cal, _ = calibrate(rec, CalibrateOptions(noise=truth.noise, refine=False), initial=Calibration({"cam0": wrong}, ImuCalibration()))
     w = " ".join(cal.diagnostics["warnings"])
-    assert "rotation differs from the data's by 34 deg" in w and "time delay differs from the data's by 100 ms" in w
+    assert "rotation differs from the data's by 34 deg" in w and "--initial time delay 0.0 ms explains the gyro worse than the data's 99." in w
     assert cal.diagnostics["initialisation"]["from"] == "--initial"
+
+
+@pytest.mark.parametrize("seed", [0, 2, 5, 7])
+def test_gentle_quasi_periodic_motion_from_the_family_is_initialised(seed):
+    """The gentle family (two sinusoids of +-8 and +-5 deg per axis, random R_C_I, delay in
+    +-300 ms): the 3-D gyro fit finds the delay (rolling shutter: within the half read-out the
+    short filter run cannot always split off) and a rotation within 3 deg."""
+    from graycal.sim.families import draw_scenario
+
+    sc = draw_scenario("gentle", seed)
+    rec, truth = simulate(sc, seed=seed)
+    t = truth.cameras["cam0"]
+    gs = t.line_delay_s == 0
+    res = initialize(rec, "cam0", t.camera_model, options=InitOptions(fixed=("line_delay_s",) if gs else ()))
+    c = res.calibration.cameras["cam0"]
+    assert np.rad2deg(np.linalg.norm(so3.boxminus(c.R_C_I, t.R_C_I))) < 3.0
+    assert abs(c.timeshift_cam_imu_s - t.timeshift_cam_imu_s) < (3e-3 if gs else 20e-3)
+    best = res.delay_candidates[0]
+    assert all(c["residual"] > 1.5 * best["residual"] for c in res.delay_candidates[1:])  # other minima clearly worse: no ambiguity
+    assert abs(best["timeshift_s"] - t.timeshift_cam_imu_s) < (3e-3 if gs else 20e-3)
+    assert not any("two time delays" in w for w in res.warnings)
+
+
+def test_strictly_periodic_motion_reports_both_delays():
+    """Every axis at 1.25 Hz: the motion repeats every 0.8 s, so the delay is undetermined
+    between the truth and the truth plus or minus one period - both values are named (the
+    half-period shift, which a mirrored rotation would fit, is not a candidate)."""
+    sc = scenario_from_dict({"duration_s": 20.0, "camera": {"line_delay_s": 0.0}, "extrinsics": {"timeshift_cam_imu_s": 0.1},
+                             "motion": {"rotation_frequency_hz": [1.25, 1.25, 1.25], "translation_amplitude_m": [0.0, 0.0, 0.0]}})
+    rec, truth = simulate(sc, seed=1)
+    res = initialize(rec, "cam0", "pinhole-radial", options=InitOptions(fixed=("line_delay_s",)))
+    w = [x for x in res.warnings if "two time delays" in x]
+    assert w, res.warnings
+    found = sorted(round(c["timeshift_s"], 2) for c in res.delay_candidates[:2])
+    assert 0.1 in found and (-0.7 in found or 0.9 in found), res.delay_candidates  # the truth and the truth +- one period

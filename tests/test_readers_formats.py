@@ -48,6 +48,14 @@ def test_bag_and_asl_folder_of_the_same_recording_read_the_same(tmp_path, render
     _same_recording(folder, read_dataset(bag))
 
 
+def test_a_compressed_image_bag_reads_the_same_and_takes_its_resolution_from_the_images(tmp_path, rendered):
+    rec, truth = rendered
+    folder = read_dataset(write_asl_folder(rec, tmp_path / "ds", truth))
+    bag = read_dataset(write_rosbag(rec, tmp_path / "c.bag", 1, compressed=True))
+    _same_recording(folder, bag)
+    assert bag.cameras["cam0"].resolution == (320, 240)
+
+
 def test_bag_topics_missing_ambiguous_and_truncated(tmp_path, rendered):
     rec, _ = rendered
     bag = write_rosbag(rec, tmp_path / "r.bag", 1)

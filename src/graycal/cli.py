@@ -1,5 +1,6 @@
-"""The ``graycal`` command line (typer). Exit codes (DESIGN.md §3): 0 success, 2 bad input or
-usage (one line on stderr naming the file and the problem), 1 internal failure."""
+"""The ``graycal`` command line (typer). Exit codes (docs/conventions.md): 0 success, 2 bad input
+or usage (one line on stderr naming the file and the problem), 3 finished but the self-check
+failed (outputs written, one ``self-check failed:`` line per reason on stderr), 1 internal failure."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from typing import Optional
 import typer
 from rich.console import Console
 
-from graycal.errors import GraycalError, InputError
+from graycal.data.csv_table import check_output_location
+from graycal.errors import GraycalError, InputError, SelfCheckFailed
 
 app = typer.Typer(
     add_completion=False,
@@ -39,6 +41,7 @@ def simulate(
     from graycal.sim.scenario import load_scenario
     from graycal.sim.simulate import simulate as run_simulation
 
+    check_output_location(out)
     t0 = time.perf_counter()
     sc = load_scenario(scenario)
     rec, truth = run_simulation(sc, seed=seed, stereo=stereo)
@@ -58,6 +61,8 @@ def simulate(
     )
 
 
+NOISE_MODES = ("identify", "identify-filter", "fixed")
+
 PRIOR_HELP = (
     "The starting guess's 1-sigma is wide enough for datasheet or CAD values: rotation 5 deg, "
     "translation 40 mm, time delay 20 ms, focal length 5 %, principal point 10 px, distortion 0.05, "
@@ -74,14 +79,14 @@ def calibrate(
     camera_model: Optional[str] = typer.Option(None, "--camera-model", help="pinhole-radial, pinhole-radtan or pinhole-equi (default: sensor.yaml's, else pinhole-radtan)."),
     target: Optional[Path] = typer.Option(None, "--target", help="Kalibr target YAML (aprilgrid, checkerboard) or graycal's charuco YAML (default: target.yaml in the dataset)."),
     fix: Optional[list[str]] = typer.Option(None, "--fix", help="Hold a parameter block fixed (repeatable; replaces the model's default, which for pinhole-radial is principal_point). --fix line_delay_s for a global-shutter camera."),
-    noise: str = typer.Option("identify", "--noise", help="'identify' the IMU noise densities from the recording (maximum likelihood), or use 'fixed' values."),
+    noise: str = typer.Option("identify", "--noise", help="'identify': gyro, accelerometer and corner noise re-estimated from the batch refinement's own residuals (variance components, docs/method.md), the filter run at the starting densities below; 'identify-filter': first the filter-likelihood identification (the reference method; slower), then variance components, both reported; 'fixed': the given densities as they are."),
     accel_noise_density: float = typer.Option(0.1, "--accel-noise-density", help="Accelerometer noise density [m/s^2/sqrt(Hz)]: the value with --noise fixed, the starting point with identify."),
     gyro_noise_density: float = typer.Option(1.745e-3, "--gyro-noise-density", help="Gyro noise density [rad/s/sqrt(Hz)]: the value with --noise fixed, the starting point with identify."),
     jobs: int = typer.Option(0, "--jobs", help="Processes for detection and noise identification (0: all cores)."),
     identify_motion: bool = typer.Option(False, "--identify-motion/--fixed-motion", help="Also identify how smooth the motion is (the motion prior's densities) with the noise (experimental)."),
     motion_density: float = typer.Option(100.0, "--motion-density", help="Motion prior: density of the snap [m/s^4/sqrt(Hz)] and of the angular jerk's rate [rad/s^4/sqrt(Hz)]. 100 suits the simulator's motion; hand-held real recordings (EuRoC) need ~1000. Too small lags (biases the time delay), too large lets the state follow the accelerometer noise (biases the lever arm)."),
     pixel_noise: float = typer.Option(1.0, "--pixel-noise", help="Corner noise, 1-sigma per coordinate [px] (the start with --identify-pixel-noise)."),
-    identify_pixel_noise: bool = typer.Option(False, "--identify-pixel-noise/--fixed-pixel-noise", help="With --noise identify: also identify the corners' pixel noise (real detections are often 0.2-0.5 px, which makes every 1-sigma honest)."),
+    identify_pixel_noise: bool = typer.Option(True, "--identify-pixel-noise/--fixed-pixel-noise", help="Re-estimate the corners' noise in the refinement (variance components; real detections are often 0.2-0.5 px, which makes every 1-sigma honest), also with --noise fixed; with --noise identify-filter also in the filter-likelihood search. --fixed-pixel-noise holds it at --pixel-noise."),
     refine: bool = typer.Option(True, "--refine/--no-refine", help="Batch refinement after the filter: the calibration re-estimated over the whole recording with a spline trajectory and every IMU sample as a measurement (docs/method.md). --no-refine keeps the filter's estimate (about half the run time)."),
     knots_per_second: Optional[float] = typer.Option(None, "--knots-per-second", help="Refinement: knots per second of the trajectory spline (degree 5; ~1/6 of it is the fastest motion it follows, in Hz). Default: half the IMU rate, at most 100; at most half the IMU rate. The diagnostics' refine_gyro/accel_chi2_per_axis well above 1 say the spline cannot follow the motion."),
     robust_loss: str = typer.Option("linear", "--robust-loss", help="Loss of the refinement: linear, huber, soft_l1 or cauchy (the robust ones down-weight outlier corners beyond 3 sigma). On real recordings cauchy is recommended: on EuRoC it closes the stereo loop to 0.09 deg against 0.31 deg with linear (docs/method.md)."),
@@ -101,22 +106,21 @@ def calibrate(
     from graycal.estimate.refine import RefineOptions
     from graycal.estimate.sparse_lm import LOSSES
     from graycal.models.params import NoiseParams
-    from graycal.report.summary import print_summary
+    from graycal.report.summary import print_self_check, print_summary
     from graycal.workflow import run_calibrate, write_outputs
 
-    if noise not in ("identify", "fixed"):
-        raise InputError("--noise", f"must be 'identify' or 'fixed', got {noise!r}")
+    if noise not in NOISE_MODES:
+        raise InputError("--noise", f"must be one of {', '.join(NOISE_MODES)}, got {noise!r}")
     for name, v in (("--accel-noise-density", accel_noise_density), ("--gyro-noise-density", gyro_noise_density), ("--pixel-noise", pixel_noise), ("--motion-density", motion_density)):
-        if not (v > 0):
-            raise InputError(name, f"must be positive, got {v}")
+        if not (0 < v < float("inf")):
+            raise InputError(name, f"must be a positive finite number, got {v}")
     if robust_loss not in LOSSES:
         raise InputError("--robust-loss", f"must be one of {', '.join(LOSSES)}, got {robust_loss!r}")
     if knots_per_second is not None and not (2.0 <= knots_per_second <= 400.0):
         raise InputError("--knots-per-second", f"must be between 2 and 400, got {knots_per_second}")
     if jobs < 0:
         raise InputError("--jobs", f"must be >= 0, got {jobs}")
-    if out.exists() and not out.is_dir():
-        raise InputError(out, "exists and is not a folder")
+    check_output_location(out)
     if camera_model is not None:
         from graycal.models.camera import camera_model_class
 
@@ -128,11 +132,12 @@ def calibrate(
     opts = CalibrateOptions(
         fixed=tuple(fix) if fix else None,
         noise=NoiseParams(accel_noise_density, gyro_noise_density, pixel_noise_std_px=pixel_noise),
-        identify_noise=noise == "identify",
+        identify_noise=noise == "identify-filter" or (noise == "identify" and not refine),
+        variance_components=(("corners",) if identify_pixel_noise else ()) + (("gyro", "accel") if noise != "fixed" else ()),
         refine=refine,
         jobs=jobs,
         identify_motion=identify_motion,
-        identify_pixel_noise=identify_pixel_noise,
+        identify_pixel_noise=identify_pixel_noise and noise == "identify-filter",
         refine_options=RefineOptions(loss=robust_loss, knots_per_second=knots_per_second),
         motion=MotionPrior(motion_density, motion_density),
     )
@@ -142,11 +147,15 @@ def calibrate(
     truth_file = dataset / "truth.json" if dataset.is_dir() else None  # simulated datasets carry their truth
     truth = read_calibration(truth_file) if truth_file is not None and truth_file.exists() else None
     written = write_outputs(out, cal, runs, rec, truth)
+    print_self_check(console, cal)
     for run in runs:
         print_summary(console, run.calibration, camera=run.camera)
     for w in warnings + list(cal.diagnostics.get("warnings", [])):
         console.print(f"[yellow]warning:[/yellow] {w}")
     console.print(f"wrote {', '.join(written)} to {out}")
+    check = cal.diagnostics.get("self_check", {"passed": True, "reasons": []})
+    if not check["passed"]:
+        raise SelfCheckFailed(check["reasons"])
 
 
 class _progress_factory:
@@ -205,10 +214,14 @@ def demo(
     out: Path = typer.Option(Path("graycal-demo"), "--out", help="Folder for the simulated dataset and results."),
     seed: int = typer.Option(0, "--seed", help="Seed of the noise realisation."),
 ):
-    """Simulate the reference scenario and calibrate it (no input needed)."""
+    """Simulate the reference scenario and calibrate it (no input needed): calibration.json, the
+    Kalibr files and report.html in --out."""
     from graycal.demo import run_demo
 
-    run_demo(out, seed, console)
+    check_output_location(out)
+    cal = run_demo(out, seed, console, _progress_factory)
+    if not cal.diagnostics["self_check"]["passed"]:
+        raise SelfCheckFailed(cal.diagnostics["self_check"]["reasons"])
 
 
 evaluate_app = typer.Typer(help="The reference experiments: Monte Carlo, noise study, loop closing (Markdown + CSV tables, PNG plots in --out).", no_args_is_help=True)
@@ -223,7 +236,9 @@ _SCHED = typer.Option(None, "--scheduler", help="Address of a running Dask sched
 _OUT = typer.Option(..., "--out", help="Folder for summary.md, the CSV tables and plots (replaced).")
 
 
-def _check_runs(runs: int, jobs: int) -> None:
+def _check_runs(runs: int, jobs: int, out: Path | None = None) -> None:
+    if out is not None:
+        check_output_location(out)
     if runs < 1:
         raise InputError("--runs", f"must be >= 1, got {runs}")
     if jobs < 0:
@@ -245,7 +260,7 @@ def evaluate_montecarlo(runs: int = _RUNS, scenario: str = _SCEN, seed: int = _S
     """Fixed true noise, a new noise realisation per run: mean/std of every estimate, NEES, 3-sigma coverage."""
     from graycal.evaluate.commands import montecarlo
 
-    _check_runs(runs, jobs)
+    _check_runs(runs, jobs, out)
     if noise not in ("identify", "true"):
         raise InputError("--noise", f"must be 'identify' or 'true', got {noise!r}")
     with _progress_factory() as progress:
@@ -259,7 +274,7 @@ def evaluate_noise_study(runs: int = _RUNS, scenario: str = _SCEN, seed: int = _
     """Densities drawn in [0.001, 0.2] per run: identified noise vs fixed 0.2/0.2 and 0.001/0.001."""
     from graycal.evaluate.commands import noise_study
 
-    _check_runs(runs, jobs)
+    _check_runs(runs, jobs, out)
     with _progress_factory() as progress:
         _, outcomes = noise_study(out, runs, scenario, seed, duration, jobs, scheduler, progress("noise-study runs"))
     _report_outcomes(outcomes, out)
@@ -277,7 +292,7 @@ def evaluate_loop_closing(runs: int = typer.Option(10, "--runs", help="Sequences
     real recording): N x N loop-closing errors T_I_C0 T_C0_C1 T_C1_I."""
     from graycal.evaluate.commands import loop_closing
 
-    _check_runs(runs, jobs)
+    _check_runs(runs, jobs, out)
     T01 = None
     if dataset is not None:
         import numpy as np
@@ -318,13 +333,45 @@ def evaluate_prediction(
         console.print(f"{r['calibration']}: RMSE {r['rmse_px']:.3f} px{' (diverged)' if r['diverged'] else ''}")
 
 
+def _click_exception_types() -> tuple[tuple[type, ...], tuple[type, ...], tuple[type, ...]]:
+    """``(ClickException, UsageError, Abort)`` classes of every click the installed typer may
+    raise: typer >= 0.20 ships its own vendored copy (``typer._click``), older typers use the
+    ``click`` package. Both are caught so a typo is a usage error (exit 2), never "internal"."""
+    mods = []
+    for name in ("typer._click.exceptions", "click.exceptions"):
+        try:
+            mods.append(__import__(name, fromlist=["ClickException"]))
+        except ImportError:
+            continue
+    return (tuple(m.ClickException for m in mods), tuple(m.UsageError for m in mods), tuple(getattr(m, "Abort") for m in mods if hasattr(m, "Abort")))
+
+
+def usage_error_line(e: Exception) -> str:
+    """One line for a usage error: the problem, then the command's usage and where help is."""
+    ctx = getattr(e, "ctx", None)
+    usage = ""
+    if ctx is not None:
+        try:
+            usage = " ".join(ctx.get_usage().split())
+        except Exception:  # noqa: BLE001 - the message without the usage is still the message
+            usage = ""
+        usage = f" ({usage}; --help for more)" if usage else ""
+    return f"error: {e.format_message()}{usage}"
+
+
 def main() -> None:
-    """Entry point: maps graycal's typed errors to exit codes and one-line messages."""
+    """Entry point: maps graycal's typed errors to exit codes and one-line messages
+    (2 bad input or usage, 3 self-check failed - raised by the command itself, 1 our bug)."""
+    click_errors, usage_errors, aborts = _click_exception_types()
     try:
         app(standalone_mode=False)
     except InputError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
+    except SelfCheckFailed as e:
+        for reason in e.reasons:
+            print(f"self-check failed: {reason}", file=sys.stderr)
+        sys.exit(3)
     except GraycalError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(1)
@@ -333,14 +380,19 @@ def main() -> None:
         sys.exit(130)
     except SystemExit:
         raise
-    except Exception as e:  # noqa: BLE001 - last line of defence for users
-        import click
-
-        if isinstance(e, click.exceptions.ClickException):
+    except usage_errors as e:
+        if type(e).__name__ == "NoArgsIsHelpError":  # bare `graycal` / `graycal evaluate`: the help is the answer
             e.show()
-            sys.exit(e.exit_code)
-        if isinstance(e, click.exceptions.Abort):
-            sys.exit(1)
+            sys.exit(2)
+        print(usage_error_line(e), file=sys.stderr)
+        sys.exit(2)
+    except click_errors as e:
+        e.show()
+        sys.exit(e.exit_code)
+    except aborts:
+        print("aborted", file=sys.stderr)
+        sys.exit(1)
+    except Exception as e:  # noqa: BLE001 - last line of defence for users
         if os.environ.get("GRAYCAL_DEBUG"):
             raise
         print(f"internal error: {type(e).__name__}: {e} (set GRAYCAL_DEBUG=1 for a traceback)", file=sys.stderr)

@@ -1,7 +1,8 @@
 """Typed exceptions raised by the core and the readers.
 
 The CLI turns :class:`InputError` into one line on stderr (``error: <file>: <problem>``) and
-exit code 2; any other :class:`GraycalError` is an internal failure (exit 1).
+exit code 2, :class:`SelfCheckFailed` into exit code 3 (the outputs are written); any other
+:class:`GraycalError` is an internal failure (exit 1).
 """
 
 from __future__ import annotations
@@ -39,6 +40,18 @@ class ScenarioError(InputError):
 
 class EstimationError(GraycalError):
     """The estimator cannot proceed (diverged, or the data cannot determine the result)."""
+
+
+class SelfCheckFailed(GraycalError):
+    """The calibration finished and its outputs are written, but the self-check failed
+    (``diagnostics.self_check``): the CLI exits with 3 and prints the reasons."""
+
+    def __init__(self, reasons: list[str]):
+        self.reasons = list(reasons)
+        super().__init__("self-check failed: " + "; ".join(self.reasons))
+
+    def __reduce__(self):
+        return (type(self), (self.reasons,))
 
 
 class InsufficientDataError(InputError):

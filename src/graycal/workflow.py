@@ -56,6 +56,9 @@ def merge(runs: list[CameraRun]) -> Calibration:
     if len(runs) > 1:
         diag["per_camera"] = {r.camera: r.calibration.diagnostics for r in runs}
         diag["warnings"] = [f"{r.camera}: {w}" for r in runs for w in r.calibration.diagnostics.get("warnings", [])]
+        checks = {r.camera: r.calibration.diagnostics.get("self_check", {"passed": True, "reasons": []}) for r in runs}
+        diag["self_check"] = {"passed": all(c["passed"] for c in checks.values()),
+                              "reasons": [f"{cam}: {reason}" for cam, c in checks.items() for reason in c["reasons"]]}
     return Calibration(cameras, first.imu, first.noise, camera_std, first.imu_std, first.noise_std, diag)
 
 

@@ -93,6 +93,25 @@ def write_csv(path: Path, header: str, rows: Iterator[list]) -> None:
             f.write("\n")
 
 
+def check_output_location(out_dir: str | Path, option: str = "--out") -> None:
+    """Refuse an output folder that cannot be written, before any work: a name too long for the
+    file system, a path below a file, or an existing (or first existing ancestor) folder that is
+    not writable. Creates nothing."""
+    out = Path(out_dir).absolute()
+    for part in out.parts:
+        if len(os.fsencode(part)) > 255:
+            raise InputError(option, f"{str(out_dir)[:60]}...: a path component is longer than 255 bytes")
+    if out.exists() and not out.is_dir():
+        raise InputError(option, f"{out_dir}: exists and is not a folder")
+    probe = out
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise InputError(option, f"{out_dir}: cannot be created below the file {probe}")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(option, f"{out_dir}: no permission to write in {probe}")
+
+
 @contextmanager
 def atomic_output_dir(out_dir: str | Path, overwrite: bool = False):
     """Yield a temporary folder beside ``out_dir``; on success it replaces ``out_dir``.

@@ -50,6 +50,20 @@ class ImageSource(ABC):
     def subset(self, keep: np.ndarray) -> ImageSource:
         return _Subset(self, np.asarray(keep, dtype=np.int64))
 
+    def first_resolution(self, tries: int = 10) -> tuple[int, int] | None:
+        """``(width, height)`` of the first image that decodes among the first ``tries`` (None if
+        none does): the resolution when no sensor.yaml or message field gives it."""
+        from graycal.errors import DatasetError
+
+        for k in range(min(tries, len(self))):
+            try:
+                img = self.read(k)
+            except (DatasetError, OSError, ValueError):
+                continue
+            if img is not None and img.ndim >= 2 and img.shape[0] > 0 and img.shape[1] > 0:
+                return int(img.shape[1]), int(img.shape[0])
+        return None
+
 
 class _Subset(ImageSource):
     def __init__(self, base: ImageSource, keep: np.ndarray):

@@ -26,7 +26,27 @@ class ReaderOptions:
 
 def read_dataset(path: str | Path, target_file: str | Path | None = None, options: ReaderOptions = ReaderOptions()) -> Recording:
     """ASL/EuRoC folder (``mav0/``), per-frame corner files (``imu0.csv`` + ``camN/<ts>.csv``),
-    a ROS1/ROS2 bag, or a video file with ``options.imu_file``."""
+    a ROS1/ROS2 bag, or a video file with ``options.imu_file``. A camera whose resolution the
+    format does not state gets it from its first decodable image."""
+    return with_image_resolution(_read_any(path, target_file, options))
+
+
+def with_image_resolution(rec: Recording) -> Recording:
+    """``rec`` with every camera that has images but no resolution given the first image's size."""
+    from dataclasses import replace
+
+    cams = dict(rec.cameras)
+    changed = False
+    for name, cam in cams.items():
+        if cam.resolution is None and cam.images is not None and len(cam.images):
+            res = cam.images.first_resolution()
+            if res is not None:
+                cams[name] = replace(cam, resolution=res)
+                changed = True
+    return replace(rec, cameras=cams) if changed else rec
+
+
+def _read_any(path: str | Path, target_file: str | Path | None, options: ReaderOptions) -> Recording:
     from graycal.data.asl_folder import read_asl_folder
     from graycal.data.corner_files import is_corner_folder, read_corner_folder
     from graycal.data.rosbag import is_rosbag, read_rosbag

@@ -187,8 +187,10 @@ def read_rosbag(path: str | Path, target_file: str | Path | None = None, camera_
     return Recording(t0, imu, cameras, target, str(path))
 
 
-def write_rosbag(rec: Recording, path: str | Path, ros_version: int = 1, camera_topic: str = "/{cam}/image_raw", imu_topic: str = "/imu0") -> Path:
-    """Write ``rec``'s IMU and images (``mono8`` Image messages) as a ROS1 or ROS2 bag."""
+def write_rosbag(rec: Recording, path: str | Path, ros_version: int = 1, camera_topic: str = "/{cam}/image_raw", imu_topic: str = "/imu0",
+                 compressed: bool = False) -> Path:
+    """Write ``rec``'s IMU and images (``mono8`` Image messages, or PNG CompressedImage
+    messages with ``compressed``) as a ROS1 or ROS2 bag."""
     from rosbags.typesys import Stores, get_typestore
 
     path = Path(path)
@@ -221,6 +223,11 @@ def write_rosbag(rec: Recording, path: str | Path, ros_version: int = 1, camera_
             raise DatasetError(path, f"{name} has no images to write")
         for k, ns in enumerate(rec.to_ns(cam.t_s)):
             img = cam.images.read(k)
+            if compressed:
+                png = np.frombuffer(cv2.imencode(".png", img)[1].tobytes(), np.uint8)
+                m = T["sensor_msgs/msg/CompressedImage"](header=header(int(ns), name), format="png", data=png)
+                msgs.append((int(ns), camera_topic.format(cam=name), "sensor_msgs/msg/CompressedImage", m))
+                continue
             m = T["sensor_msgs/msg/Image"](header=header(int(ns), name), height=img.shape[0], width=img.shape[1], encoding="mono8", is_bigendian=0, step=img.shape[1], data=img.reshape(-1))
             msgs.append((int(ns), camera_topic.format(cam=name), "sensor_msgs/msg/Image", m))
     msgs.sort(key=lambda x: x[0])

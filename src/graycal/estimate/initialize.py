@@ -4,18 +4,17 @@
    ``max_frames`` frames spread over the recording (rolling shutter ignored at this stage),
    mapped to the chosen model; their 1-sigma from OpenCV's.
 2. **Target poses** ``T_W_C(t_k)`` by PnP in every frame with the target.
-3. **Time delay** by cross-correlating the angular speed of the camera (from consecutive PnP
-   rotations, ``|Log(R_kᵀ R_k+1)| / Δt``) with the gyro's ``|y_g|``: the shift τ maximising
-   the correlation of ``|ω_C|(t)`` with ``|y_g|(t + τ)`` is ``timeshift_cam_imu`` (``t_imu =
-   t_cam + τ``), refined to sub-sample precision by a parabola through the peak. The
-   correlation is insensitive to the gyro's scale; a second peak within 80 % of the first is
-   reported as ambiguous.
-4. **Rotation and gyro intrinsics** jointly, linearly: with the camera's body rates
-   ``ω_C,k`` and the gyro at the matching times, ``y_g = G ω_C + b`` with
-   ``G = S_g M_g R_I_C`` is linear least squares in (G, b); the RQ decomposition
-   ``G = U Q`` (U upper triangular, positive diagonal) gives ``S_g M_g = U`` and
-   ``R_C_I = Qᵀ``. The shift is then refined by minimising this fit's residual over ±3 frame
-   periods around the correlation peak.
+3. **Time delay** over ``±time_search_s`` (1 s): for every lag τ (5-ms steps) the camera's
+   body rates ``ω_C,k`` (from consecutive PnP rotations) are regressed on the gyro,
+   ``y_g(t_k + τ) = G ω_C,k + b`` (linear least squares in G, b; one pseudo-inverse for all
+   lags), and the local minima of that fit's mean squared residual are the candidates, each
+   refined by a parabola, best first (``t_imu = t_cam + τ``). The full 3-D rates decide:
+   quasi-periodic motion repeats its angular *speed* (the correlation of ``|ω_C|`` with
+   ``|y_g|``, also computed and reported) but not the direction of every axis at once. A second
+   candidate within ``ambiguous_delay_ratio`` of the best is reported with both values.
+4. **Rotation and gyro intrinsics** from the best lag's ``G = S_g M_g R_I_C`` (RQ decomposition,
+   U upper triangular with a positive diagonal); when that gives an implausible gyro (a poorly
+   excited axis leaves ``G`` undetermined) the rotation alone by orthogonal Procrustes.
 5. **Gravity and translation**: with PnP accelerations ``a_W_C`` (second differences of
    smoothed camera positions) and the accelerometer taken at face value,
    ``a_W_C - R_W_I y_a = g_W + (R̈_W_I) t_I_C`` is linear in (g_W, t_I_C) with ``R̈ = R (ω̇× +
@@ -53,7 +52,8 @@ MIN_TARGET_FRAMES = 30
 class InitOptions:
     max_frames: int = 40  # frames given to calibrateCamera
     min_corners: int = 8
-    time_search_s: float = 0.5  # ± range of the time-delay search
+    time_search_s: float = 1.0  # ± range of the time-delay search
+    ambiguous_delay_ratio: float = 1.15  # a second delay candidate whose gyro residual is within this factor is reported
     min_rotation_rms_deg: float = 5.0
     refine_window_s: float = 15.0  # a short filter run over the start refines the guess (0: off)
     # conservative noise for that run (the upper end of MEMS IMUs: too large is safe)
@@ -73,6 +73,17 @@ class InitResult:
     rotation_rms_deg: np.ndarray = field(default_factory=lambda: np.zeros(3))  # about camera x, y, z
     intrinsics_rms_px: float = float("nan")
     frames_with_target: int = 0
+    delay_residual: np.ndarray = field(default_factory=lambda: np.zeros(0))  # gyro-model mse at each correlation lag
+    delay_candidates: tuple[dict, ...] = ()  # best first: {"timeshift_s", "residual", "correlation"}
+    rotation_fit: str = "linear"  # "linear" (G = S M R, RQ) or "procrustes" (rotation only, the intrinsics implausible)
+    time_search_s: float = 1.0
+
+    def delay_residual_at(self, timeshift_s: float) -> float:
+        """The gyro-model mse at ``timeshift_s`` (interpolated; inf outside the search)."""
+        ok = np.isfinite(self.delay_residual)
+        if not ok.any() or not (self.correlation_lag_s[ok][0] <= timeshift_s <= self.correlation_lag_s[ok][-1]):
+            return float("inf")
+        return float(np.interp(timeshift_s, self.correlation_lag_s[ok], self.delay_residual[ok]))
 
 
 def _intrinsics(model_name, resolution, obj, img, max_frames):
@@ -108,6 +119,107 @@ def _uniform(t, y, grid):
     return np.stack([np.interp(grid, t, y[:, i]) for i in range(y.shape[1])], -1) if y.ndim == 2 else np.interp(grid, t, y)
 
 
+def check_imu_units(rec: Recording) -> None:
+    """Unit and column mistakes that the IMU data show by themselves (InputError naming them):
+    the accelerometer's median magnitude is gravity plus motion (3-100 m/s²); near 1 it is in g;
+    a gyro whose median magnitude is that of gravity while the accelerometer's is small means
+    swapped columns. (A gyro in deg/s shows only against the camera: see _rotation_and_gyro.)"""
+    src = f"{rec.source} (IMU)"
+    a = float(np.median(np.linalg.norm(rec.imu.accel_m_s2, axis=1)))
+    w = float(np.median(np.linalg.norm(rec.imu.gyro_rad_s, axis=1)))
+    if 5.0 < w < 25.0 and a < 5.0:
+        raise InputError(src, f"the gyro columns look like accelerations (median |gyro| {w:.2f}, median |accel| {a:.2f}): "
+                              "gyro and accelerometer columns swapped?")
+    if 0.5 < a < 2.5:
+        raise InputError(src, f"the accelerometer looks like it is in g (median |accel| {a:.2f}, expected about 9.8 m/s^2): "
+                              "give m/s^2 (--accel-unit g for a plain CSV log)")
+    if not 3.0 < a < 100.0:
+        raise InputError(src, f"median |accel| is {a:.3g}, not gravity plus motion (3-100 m/s^2): wrong unit or columns")
+
+
+def _speed_correlation(imu: ImuTrack, t_w: np.ndarray, w_C: np.ndarray, search_s: float, step: float = 0.005):
+    """Correlation of the camera's angular speed ``|ω_C|(t)`` with the gyro's ``|y_g|(t + τ)``
+    over ``τ`` in ``±search_s`` (``-inf`` where less than half the frames overlap the IMU)."""
+    grid = np.arange(t_w[0], t_w[-1], step)
+    sc = _uniform(t_w, np.linalg.norm(w_C, axis=1), grid)
+    sc = (sc - sc.mean()) / (sc.std() + 1e-12)
+    lags = np.arange(-search_s, search_s + step / 2, step)
+    speed_g = np.linalg.norm(imu.gyro, axis=1)
+    corr = np.full(lags.size, -np.inf)
+    for i, tau in enumerate(lags):
+        tg = grid + tau
+        ok = (tg >= imu.t_first) & (tg <= imu.t_last)
+        if ok.sum() < 0.5 * grid.size:
+            continue
+        corr[i] = np.corrcoef(sc[ok], np.interp(tg[ok], imu.t_s, speed_g))[0, 1]
+    return lags, corr
+
+
+def _parabola_vertex(x: np.ndarray, y: np.ndarray, i: int) -> float:
+    """Abscissa of the parabola's vertex through ``(x, y)[i-1:i+2]`` (``x[i]`` at an end or a
+    flat/concave triple); ``x`` uniformly spaced."""
+    if not (0 < i < x.size - 1) or not np.all(np.isfinite(y[i - 1 : i + 2])):
+        return float(x[i])
+    a, b, c = y[i - 1 : i + 2]
+    den = a - 2 * b + c
+    return float(x[i] + 0.5 * (x[1] - x[0]) * (a - c) / den) if den > 0 else float(x[i])
+
+
+def _delay_candidates(lags: np.ndarray, resid: np.ndarray, corr: np.ndarray, fit, max_candidates: int = 4, min_separation_s: float = 0.03) -> list[dict]:
+    """Local minima of the 3-D gyro-model residual ``mse(τ)`` (``y_g(t_w + τ) = G ω_C + b`` fitted
+    at every lag), each refined by a parabola, best first, at least ``min_separation_s`` apart.
+    Unlike the speed correlation this uses the direction of the rotation, so a quasi-periodic
+    motion whose speed repeats still has one clear minimum when its axes move differently."""
+    ok = np.isfinite(resid)
+    lower_left = np.r_[True, resid[1:] <= resid[:-1]]
+    lower_right = np.r_[resid[:-1] <= resid[1:], True]
+    minima = np.flatnonzero(ok & lower_left & lower_right)
+    out: list[dict] = []
+    for i in minima[np.argsort(resid[minima])]:
+        tau = _parabola_vertex(lags, resid, int(i))
+        if any(abs(tau - c["timeshift_s"]) < min_separation_s for c in out):
+            continue
+        G, _, mse = fit(tau)
+        if np.linalg.det(G) <= 0:  # a mirrored rotation (-R fits a motion shifted by half its period): not a candidate
+            continue
+        out.append({"timeshift_s": tau, "residual": mse, "correlation": float(corr[i])})
+        if len(out) == max_candidates:
+            break
+    out.sort(key=lambda c: c["residual"])
+    return out
+
+
+def _rotation_and_gyro(G: np.ndarray, b_g: np.ndarray, w_C: np.ndarray, y_g: np.ndarray, camera: str):
+    """``R_C_I`` and the gyro intrinsics from the linear fit ``y_g = G ω_C + b``: the RQ
+    decomposition ``G = (S_g M_g) R_I_C`` when it gives a plausible gyro (scales within 20 %,
+    misalignments below 0.1); otherwise - little rotation about some axis leaves ``G`` poorly
+    determined - the rotation alone by orthogonal Procrustes (``R_I_C = argmin Σ |y_c - R ω_c|²``
+    over centred samples, by SVD) with a neutral gyro and the bias that fits it.
+    Returns ``(R_C_I, gyro TriadIntrinsics, "linear" | "procrustes")``."""
+    U, Q = rq(G)
+    D = np.diag(np.sign(np.diag(U)))
+    U, Q = U @ D, D @ Q
+    if np.linalg.det(Q) < 0:
+        raise InsufficientDataError(camera, "the gyro's rotations are a mirror image of the camera's: check the IMU axes "
+                                    "(a swapped or negated gyro axis)")
+    s_g = np.diag(U).copy()
+    m_g = np.array([U[0, 1] / U[0, 0], U[0, 2] / U[0, 0], U[1, 2] / U[1, 1]])
+    scale = float(np.median(s_g))
+    if 40.0 < scale < 80.0:
+        raise InputError(f"{camera} / IMU", f"the gyro's rates are {scale:.0f}x the camera's rotation rates: the gyro looks like deg/s "
+                                            "(give rad/s; --gyro-unit deg/s for a plain CSV log)")
+    if not 0.2 < scale < 5.0:
+        raise InputError(f"{camera} / IMU", f"the gyro's rates are {scale:.3g}x the camera's rotation rates: wrong gyro unit, axes or "
+                                            "camera-IMU pairing")
+    if np.all(np.abs(s_g - 1.0) < 0.2) and np.all(np.abs(m_g) < 0.1):
+        return Q.T, TriadIntrinsics(s_g, m_g, b_g), "linear"
+    wc, yc = w_C - w_C.mean(0), y_g - y_g.mean(0)
+    u, _, vt = np.linalg.svd(yc.T @ wc)
+    R_I_C = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+    bias = y_g.mean(0) - R_I_C @ w_C.mean(0)
+    return R_I_C.T, TriadIntrinsics(np.ones(3), np.zeros(3), bias), "procrustes"
+
+
 def initialize(rec: Recording, camera: str, camera_model: str, resolution: tuple[int, int] | None = None, options: InitOptions = InitOptions()) -> InitResult:
     """Starting calibration of ``camera`` and the IMU from the recording alone."""
     if camera not in rec.cameras:
@@ -117,7 +229,9 @@ def initialize(rec: Recording, camera: str, camera_model: str, resolution: tuple
         raise InsufficientDataError(camera, "no corner detections")
     resolution = resolution or stream.resolution
     if resolution is None:
-        raise InputError(camera, "image resolution unknown (give it in sensor.yaml)")
+        raise InputError(camera, "image resolution unknown: no image of this camera decodes and the dataset does not state it "
+                                 "(mav0/camN/sensor.yaml in an ASL folder, camN: resolution in config.yaml beside corner files)")
+    check_imu_units(rec)
     warnings: list[str] = []
     obs = stream.corners
     frames = [k for k in range(stream.n_frames) if obs.counts()[k] >= options.min_corners]
@@ -152,76 +266,47 @@ def initialize(rec: Recording, camera: str, camera_model: str, resolution: tuple
         if r < options.min_rotation_rms_deg:
             warnings.append(f"rotation about the camera's {axis} axis is only {r:.0f} deg rms; rotate more about it")
 
-    # ---- time delay: cross-correlation of angular speeds
+    # ---- time delay: angular-speed correlation, then the 3-D gyro model ranks the candidates
     imu = ImuTrack.from_samples(rec.imu)
-    step = 0.005
-    grid = np.arange(t_w[0], t_w[-1], step)
-    sc = _uniform(t_w, np.linalg.norm(w_C, axis=1), grid)
-    sc = (sc - sc.mean()) / (sc.std() + 1e-12)
-    lags = np.arange(-options.time_search_s, options.time_search_s + step / 2, step)
-    speed_g = np.linalg.norm(imu.gyro, axis=1)
-    corr = np.full(lags.size, -np.inf)
-    for i, tau in enumerate(lags):
-        tg = grid + tau
-        ok = (tg >= imu.t_first) & (tg <= imu.t_last)
-        if ok.sum() < 0.5 * grid.size:
-            continue
-        sg = np.interp(tg[ok], imu.t_s, speed_g)
-        corr[i] = np.corrcoef(sc[ok], sg)[0, 1]
-    i = int(np.argmax(corr))
-    if not np.isfinite(corr[i]):
+    lags, corr = _speed_correlation(imu, t_w, w_C, options.time_search_s)
+    if not np.any(np.isfinite(corr)):
         raise InsufficientDataError(camera, "camera and IMU time ranges do not overlap enough to align them")
-    tau = lags[i]
-    if 0 < i < lags.size - 1 and np.all(np.isfinite(corr[i - 1 : i + 2])):
-        a, b, c = corr[i - 1], corr[i], corr[i + 1]
-        den = a - 2 * b + c
-        if den < 0:
-            tau += 0.5 * step * (a - c) / den
-    interior = np.zeros(lags.size, dtype=bool)
-    interior[1:-1] = (corr[1:-1] > corr[:-2]) & (corr[1:-1] >= corr[2:])
-    peaks = np.flatnonzero(interior & (np.abs(lags - lags[i]) > 0.1))
-    second = float(corr[peaks].max()) if peaks.size else -np.inf
-    if second > 0.8 * corr[i]:
-        warnings.append(f"the time-delay correlation peak is not distinct ({corr[i]:.2f} vs {second:.2f} elsewhere); move with sharper turns")
-    if abs(tau) > options.time_search_s - 2 * step:
-        warnings.append(f"time delay at the edge of the search range (+-{options.time_search_s} s); widen it")
+    X = np.column_stack([w_C, np.ones(len(w_C))])
+    X_pinv = np.linalg.pinv(X)
 
-    # ---- gyro model y = G w_C + b, shift refined on its residual
     def fit(shift):
-        y, _ = imu.interpolate(t_w + shift)
-        X = np.column_stack([w_C, np.ones(len(w_C))])
-        coef, *_ = np.linalg.lstsq(X, y, rcond=None)
-        r = y - X @ coef
+        """``(G, b, mse)`` of ``y_g(t_w + shift) = G ω_C + b`` over the frames whose shifted time
+        the IMU covers (all of them for the delays that matter: one pseudo-inverse)."""
+        t = t_w + shift
+        inside = (t >= imu.t_first) & (t <= imu.t_last)
+        if inside.sum() < 0.5 * t.size:
+            return np.eye(3), np.zeros(3), float("inf")
+        y, _ = imu.interpolate(t[inside])
+        coef = X_pinv @ y if inside.all() else np.linalg.lstsq(X[inside], y, rcond=None)[0]
+        r = y - X[inside] @ coef
         return coef[:3].T, coef[3], float(np.mean(r * r))
 
-    shifts = tau + np.linspace(-0.12, 0.12, 49)
-    errs = np.array([fit(s)[2] for s in shifts])
-    j = int(np.argmin(errs))
-    tau2 = shifts[j]
-    if 0 < j < shifts.size - 1:
-        a, b, c = errs[j - 1 : j + 2]
-        den = a - 2 * b + c
-        if den > 0:
-            tau2 += 0.5 * (shifts[1] - shifts[0]) * (a - c) / den
+    resid = np.array([fit(tau)[2] if np.isfinite(c) else np.inf for tau, c in zip(lags, corr)])
+    candidates = _delay_candidates(lags, resid, corr, fit)
+    tau2 = candidates[0]["timeshift_s"]
+    if len(candidates) > 1 and candidates[1]["residual"] < options.ambiguous_delay_ratio * candidates[0]["residual"]:
+        warnings.append(f"two time delays explain the gyro almost equally well: {tau2 * 1e3:.1f} ms and {candidates[1]['timeshift_s'] * 1e3:.1f} ms "
+                        f"(residuals {candidates[0]['residual']:.3g} and {candidates[1]['residual']:.3g}); the motion is too periodic - "
+                        "move with irregular, sharper turns or give --initial")
+    if abs(tau2) > options.time_search_s - 0.02:
+        warnings.append(f"time delay at the edge of the search range (+-{options.time_search_s} s); widen it")
     G, b_g, mse = fit(tau2)
-    U, Q = rq(G)
-    D = np.diag(np.sign(np.diag(U)))
-    U, Q = U @ D, D @ Q
-    if np.linalg.det(Q) < 0:
-        raise InsufficientDataError(camera, "gyro and camera rotations do not fit a rotation (check the IMU axes)")
-    s_g = np.diag(U).copy()
-    m_g = np.array([U[0, 1] / U[0, 0], U[0, 2] / U[0, 0], U[1, 2] / U[1, 1]])
-    R_C_I = Q.T
-    gyro = TriadIntrinsics(s_g, m_g, b_g)
+    R_C_I, gyro, rotation_fit = _rotation_and_gyro(G, b_g, w_C, imu.interpolate(t_w + tau2)[0], camera)
+    s_g, m_g, b_g = gyro.scale, gyro.misalignment, gyro.bias
     # curvature of the residual around the optimum -> time-delay sigma (3x, floored)
-    dt_sigma = max(0.002, 3 * float(np.std(shifts[errs < errs[j] * 1.05]) if np.sum(errs < errs[j] * 1.05) > 2 else 0.005))
+    near = (np.abs(lags - tau2) < 0.15) & (resid < 1.05 * mse)
+    dt_sigma = max(0.002, 3 * float(np.std(lags[near])) if np.sum(near) > 2 else 0.005)
     rot_sigma = max(0.5 * DEG, 3 * float(np.sqrt(mse) / np.sqrt(np.mean(np.sum(w_C**2, 1)))))
 
     # ---- gravity and translation from accelerations
     h = float(np.median(dt_f))
     win = max(5, int(round(0.25 / h)) | 1)
     use = np.arange(t_k.size)
-    pos_s = savgol_filter(p_WC, win, 3, axis=0)
     acc_C = savgol_filter(p_WC, win, 3, deriv=2, delta=h, axis=0)
     t_imu = t_k + tau2
     inside = (t_imu > imu.t_first + 0.05) & (t_imu < imu.t_last - 0.05)
@@ -250,7 +335,6 @@ def initialize(rec: Recording, camera: str, camera_model: str, resolution: tuple
     else:
         t_C_I, trans_prior = -R_C_I @ t_I_C, max(0.01, 3 * t_sig)
     g_sig = max(1.0 * DEG, 3 * float(np.sqrt(np.max(np.diag(cov)[:3]))) / STANDARD_GRAVITY_M_S2)
-    del pos_s
 
     cam = CameraCalibration(camera_model, resolution, intr, dist, make_transform(R_C_I, t_C_I), float(tau2), 0.0)
     imu_cal = ImuCalibration(TriadIntrinsics(), gyro, g)
@@ -274,7 +358,8 @@ def initialize(rec: Recording, camera: str, camera_model: str, resolution: tuple
     # with the line delay held (global shutter) the correlation's estimate is the delay itself
     if options.refine_window_s > 0 and "line_delay_s" not in options.fixed:
         cal = _refine_on_window(rec, camera, cal, priors, options)
-    return InitResult(cal, priors, tuple(warnings), lags, corr, rot_rms, rms, int(t_k.size))
+    return InitResult(cal, priors, tuple(warnings), lags, corr, rot_rms, rms, int(t_k.size), resid, tuple(candidates), rotation_fit,
+                      options.time_search_s)
 
 
 def _refine_on_window(rec: Recording, camera: str, cal: Calibration, priors: PriorSigmas, options: InitOptions) -> Calibration:

@@ -19,6 +19,7 @@ from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPri
 from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas, prior_sigma_vector, values_from_calibration
 from graycal.estimate.noise_id import MOTION, PARAMETERS, NoiseIdOptions, identify_noise
 from graycal.estimate.refine import RefineOptions, refine
+from graycal.estimate.self_check import SelfCheckOptions, self_check
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
 
 # Blocks a camera model holds fixed unless the user says otherwise (--fix replaces these).
@@ -30,7 +31,8 @@ class CalibrateOptions:
     camera: str = "cam0"
     fixed: tuple[str, ...] | None = None  # None: the camera model's default
     noise: NoiseParams = field(default_factory=NoiseParams)  # fixed values, or the start of identification
-    identify_noise: bool = False
+    identify_noise: bool = False  # filter-likelihood identification of the IMU densities before the filter run
+    variance_components: tuple[str, ...] = ()  # noise groups ("corners", "gyro", "accel") the refinement re-estimates from its residuals (VCE)
     refine: bool = True  # batch refinement after the filter (estimate/refine.py)
     jobs: int = 0  # processes for noise identification (0: all cores)
     identify_motion: bool = False  # also identify the motion prior's densities (nuisance)
@@ -39,6 +41,7 @@ class CalibrateOptions:
     refine_options: RefineOptions = field(default_factory=RefineOptions)
     motion: MotionPrior = field(default_factory=MotionPrior)
     priors: PriorSigmas = field(default_factory=PriorSigmas)
+    self_check: SelfCheckOptions = field(default_factory=SelfCheckOptions)
 
 
 def select_initial_camera(initial: Calibration, camera: str, source: str = "--initial") -> CameraCalibration:
@@ -85,15 +88,7 @@ def calibrate(
         start, opts = initial, options
         given = select_initial_camera(initial, options.camera)
         data = init.calibration.cameras[options.camera]
-        from graycal.geometry import so3
-
-        ang = float(np.rad2deg(np.linalg.norm(so3.boxminus(given.R_C_I, data.R_C_I))))
-        ddt = abs(given.timeshift_cam_imu_s - data.timeshift_cam_imu_s)
-        if ang > 10.0:
-            warnings.append(f"--initial rotation differs from the data's by {ang:.0f} deg; the data suggest euler xyz "
-                            f"{np.round(np.rad2deg(so3.log(data.R_C_I)), 1).tolist()} (rotation vector, deg)")
-        if ddt > 0.05:
-            warnings.append(f"--initial time delay differs from the data's by {ddt * 1e3:.0f} ms (data: {data.timeshift_cam_imu_s * 1e3:.1f} ms)")
+        warnings += initial_guess_warnings(given, data, init)
     t_init = time.perf_counter() - t0
     cal, result = calibrate_from_initial(rec, start, opts, progress)
     diag = dict(cal.diagnostics)
@@ -108,8 +103,34 @@ def calibrate(
         "frames_with_target": init.frames_with_target,
         "correlation_lag_s": init.correlation_lag_s[:: max(1, init.correlation_lag_s.size // 400)].tolist(),
         "correlation": init.correlation[:: max(1, init.correlation.size // 400)].tolist(),
+        "time_search_s": init.time_search_s,
+        "delay_candidates": [dict(c) for c in init.delay_candidates],
+        "rotation_fit": init.rotation_fit,
     }
-    return Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std, cal.imu_std, cal.noise_std, diag), result
+    out = Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std, cal.imu_std, cal.noise_std, diag)
+    diag["self_check"] = self_check(out, options.camera, options.self_check).to_json()
+    return out, result
+
+
+def initial_guess_warnings(given: CameraCalibration, data: CameraCalibration, init) -> list[str]:
+    """Plain-words disagreements of a ``--initial`` guess with the data: its rotation more than
+    10 deg from the data's, or its time delay
+    explaining the gyro clearly worse (gyro-model residual 1.5x the best candidate's) than the
+    data's delay. A correct guess draws no warning even where the data's own estimate is poor."""
+    from graycal.geometry import so3
+
+    out = []
+    ang = float(np.rad2deg(np.linalg.norm(so3.boxminus(given.R_C_I, data.R_C_I))))
+    if ang > 10.0:
+        out.append(f"--initial rotation differs from the data's by {ang:.0f} deg; the data suggest the rotation vector "
+                   f"{np.round(np.rad2deg(so3.log(data.R_C_I)), 1).tolist()} deg")
+    best = init.delay_candidates[0]["residual"] if init.delay_candidates else float("nan")
+    at_given = init.delay_residual_at(given.timeshift_cam_imu_s)
+    ddt = abs(given.timeshift_cam_imu_s - data.timeshift_cam_imu_s)
+    if ddt > 0.05 and at_given > 1.5 * best:
+        out.append(f"--initial time delay {given.timeshift_cam_imu_s * 1e3:.1f} ms explains the gyro worse than the data's "
+                   f"{data.timeshift_cam_imu_s * 1e3:.1f} ms (residual {at_given:.3g} vs {best:.3g})")
+    return out
 
 
 def result_warnings(result: FilterResult, noise_diag: dict, pixel_noise_px: float) -> list[str]:
@@ -141,6 +162,20 @@ def refinement_prior(result: FilterResult, cam0: CameraCalibration, initial: Cal
     if "gravity_dir" in result.layout:  # the filter starts gravity from the data (motion_init), not from the guess
         sigma[result.layout.tangent_slice("gravity_dir")] = np.inf
     return values, sigma[result.layout.tangent_indices(names)]
+
+
+def _camera_std_record(s) -> dict | None:
+    """Extrinsic 1-sigma of a filter estimate (for the self-check's stage comparison)."""
+    if s is None:
+        return None
+    as_list = lambda a: None if a is None else np.asarray(a, dtype=float).tolist()  # noqa: E731
+    return {"rotation_rad": as_list(s.rotation_rad), "translation_m": as_list(s.translation_m), "timeshift_cam_imu_s": s.timeshift_cam_imu_s}
+
+
+def noise_record(noise: NoiseParams, std: dict) -> dict:
+    """The three densities and their 1-sigma (None where there is none), for the diagnostics."""
+    keys = ("accel_noise_density", "gyro_noise_density", "pixel_noise_std_px")
+    return {k: float(getattr(noise, k)) for k in keys} | {f"{k}_std": (float(std[k]) if k in std else None) for k in keys}
 
 
 def calibrate_from_initial(
@@ -183,26 +218,40 @@ def calibrate_from_initial(
         result = run_calibration_filter(rec, options.camera, cam0, initial.imu, options.noise, fopts, progress)
     timings["filter_s"] = result.runtime_s
     cal = result.calibration
+    final_noise = cal.noise
     diag = dict(cal.diagnostics)
     diag.update(extra)
     stages = (["noise_identification"] if options.identify_noise else []) + ["filter"]
     if options.refine:
-        rr = refine(rec, options.camera, result, cal.noise, cam0, options.refine_options, options.motion,
+        ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
+        rr = refine(rec, options.camera, result, cal.noise, cam0, ropts, options.motion,
                     prior=refinement_prior(result, cam0, initial, options.priors))
         timings["refinement_s"] = rr.runtime_s
         stages.append("refinement")
         diag.update(
             filter_estimate={"cameras": {k: {"intrinsics": v.intrinsics.tolist(), "T_cam_imu": v.T_C_I.tolist(),
-                                             "timeshift_cam_imu_s": v.timeshift_cam_imu_s, "line_delay_s": v.line_delay_s}
+                                             "timeshift_cam_imu_s": v.timeshift_cam_imu_s, "line_delay_s": v.line_delay_s,
+                                             "std": _camera_std_record(cal.camera_std.get(k))}
                                          for k, v in cal.cameras.items()}},
             refine_cost=rr.cost, refine_chi2_per_dof=2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
             refine_iterations=rr.iterations, refine_status=rr.message, refine_loss=options.refine_options.loss,
             reprojection_rms_px=rr.reprojection_rms_px, refine_variables=rr.n_variables, refine_residuals=rr.n_residuals,
             refine_imu_chi2_per_sample=rr.imu_chi2_per_sample, refine_gyro_chi2_per_axis=rr.gyro_chi2_per_axis,
             refine_accel_chi2_per_axis=rr.accel_chi2_per_axis, refine_knots_per_second=rr.knots_per_second,
+            refine_groups={k: {"n": g.n, "redundancy": g.redundancy, "chi2": g.chi2} for k, g in (rr.groups or {}).items()},
+            refine_frame_whiteness=rr.frame_whiteness, refine_reweightings=rr.reweightings, refine_corners_rejected=rr.corners_rejected, refine_corners=rr.n_corners,
+            noise_variance_components=noise_record(rr.noise, rr.noise_std) if rr.noise_std else None,
+            noise_filter=noise_record(cal.noise, noise_std),
         )
         cal = rr.calibration
+        if rr.noise_std:  # the final weights are the refinement's own (variance components)
+            final_noise, noise_std = rr.noise, dict(rr.noise_std)
+            groups = set(options.variance_components)
+            diag["noise_mode"] = ("variance components" + (" (after filter-likelihood identification)" if options.identify_noise else "")
+                                  if {"gyro", "accel"} <= groups else "fixed IMU densities, corner noise from variance components" if groups == {"corners"}
+                                  else f"variance components of {', '.join(sorted(groups))}")
     diag.update(stages=stages, camera=options.camera, source=rec.source, timings_s=timings, total_runtime_s=time.perf_counter() - t0)
     diag["warnings"] = list(diag.get("warnings", [])) + result_warnings(result, extra, options.noise.pixel_noise_std_px)
-    cal = Calibration(cal.cameras, cal.imu, result.calibration.noise, cal.camera_std, cal.imu_std, noise_std, diag)
+    cal = Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, diag)
+    diag["self_check"] = self_check(cal, options.camera, options.self_check).to_json()
     return cal, result

@@ -48,7 +48,7 @@ whitened problem.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import sparse
@@ -60,11 +60,13 @@ from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPri
 from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas, calibration_from_state
 from graycal.estimate.sparse_lm import BandedBorderFactor, levenberg_marquardt
 from graycal.estimate.state import StateLayout
+from graycal.estimate.variance_components import group_variances
 from graycal.geometry import so3
 from graycal.models.camera import camera_model_class
 from graycal.models.imu import discretise_density, distort_triad, misalignment_matrix
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
 
+VCE_GROUPS = ("corners", "gyro", "accel")  # the refinement's noise groups (variance components)
 CAMERA_BLOCKS = ("R_C_I", "t_C_I", "timeshift_cam_imu_s", "focal", "principal_point", "distortion", "line_delay_s")
 _SPLINE_MARGIN_S = 0.1  # spline domain beyond the first / last corner time
 
@@ -76,6 +78,11 @@ class RefineOptions:
     max_iterations: int = 20  # Levenberg-Marquardt iterations (each one Jacobian and one sparse factorisation)
     ftol: float = 1e-6  # relative cost decrease that ends the iterations
     knots_per_second: float | None = None  # trajectory spline knots; None: half the IMU rate, at most 100 (knots_for_rate)
+    variance_components: tuple[str, ...] = VCE_GROUPS  # groups whose noise is re-estimated from the fit's residuals (VCE); () for none
+    outlier_chi2: float = 18.42  # a corner with |residual|²/σ_px² above this is dropped (2-dof chi-square, p = 1e-4); 0 keeps all
+    max_reweightings: int = 8  # VCE / outlier-rejection passes, each a warm-started solve
+    reweight_tol: float = 0.02  # the passes end when every group's chi2 is within this of 1 and the kept corners settle
+    reweight_iterations: int = 2  # Levenberg-Marquardt steps per pass while the weights still move
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,6 +98,13 @@ class RefineResult:
     gyro_chi2_per_axis: float  # mean r_g² (1 for a consistent fit, less by the share the spline absorbs)
     accel_chi2_per_axis: float  # mean r_a²
     runtime_s: float
+    noise: NoiseParams | None = None  # the weights of the final solve (VCE's when it ran)
+    noise_std: dict | None = None  # 1-sigma of the VCE densities (empty without VCE)
+    groups: dict | None = None  # name -> GroupVariance at the final solve (chi2 = Σ f² / redundancy)
+    reweightings: int = 0  # VCE / outlier passes after the first solve
+    corners_rejected: int = 0
+    n_corners: int = 0
+    frame_whiteness: float = float("nan")  # _Problem.frame_whiteness at the solution
 
     @property
     def imu_chi2_per_sample(self) -> float:
@@ -139,10 +153,12 @@ class _Problem:
         sel = np.concatenate(rows)
         self.uv = obs.uv_px[sel]
         self.p_W = obs.p_W_m[sel]
-        self.t_cam = cam.t_s[h.frame_index][np.concatenate([np.full(r.size, i) for i, r in enumerate(rows)])]
+        self.corner_frame = np.concatenate([np.full(r.size, i) for i, r in enumerate(rows)])
+        self.t_cam = cam.t_s[h.frame_index][self.corner_frame]
         self.cam_cls = camera_model_class(filt.calibration.cameras[camera].camera_model)
         self.gravity_m_s2 = float(np.linalg.norm(filt.calibration.imu.gravity_in_target))
         self.sigma_px = noise.pixel_noise_std_px
+        self.corner_keep = np.ones(self.uv.shape[0])  # 0 drops an outlying corner (refine: outlier rejection)
         c0 = self.cal_layout.unpack(self.x_cal0)
         t_rows = self._row_times(c0)
         imu = rec.imu
@@ -151,6 +167,7 @@ class _Problem:
         keep = (imu.t_s >= t_a) & (imu.t_s <= t_b)
         self.t_imu, self.y_g, self.y_a = imu.t_s[keep], imu.gyro_rad_s[keep], imu.accel_m_s2[keep]
         rate = float(1.0 / np.median(np.diff(imu.t_s)))
+        self.rate = rate
         self.sigma_g = discretise_density(noise.gyro_noise_density, rate)
         self.sigma_a = discretise_density(noise.accel_noise_density, rate)
         if knots_per_second is None:
@@ -245,8 +262,41 @@ class _Problem:
         p_C = p_I @ c["R_C_I"].T + c["t_C_I"]
         params = np.concatenate([c["focal"], c["principal_point"], c["distortion"]])
         out = self.cam_cls.project_params(params, p_C, jacobians=local, validity=False)
-        res = ((out[0] - self.uv) / self.sigma_px).reshape(-1)
-        return (res, out[2] @ c["R_C_I"] / self.sigma_px) if local else res
+        w = self.corner_keep / self.sigma_px
+        res = ((out[0] - self.uv) * w[:, None]).reshape(-1)
+        return (res, out[2] @ c["R_C_I"] * w[:, None, None]) if local else res
+
+    def corner_chi2(self, z: np.ndarray) -> np.ndarray:
+        """``|uv_model - uv|² / σ_px²`` of every corner, dropped ones included (N,)."""
+        keep, self.corner_keep = self.corner_keep, np.ones_like(self.corner_keep)
+        try:
+            c_r, c_p, c = self.split(z)
+            r = self.camera_residuals(c_r, c_p, c).reshape(-1, 2)
+        finally:
+            self.corner_keep = keep
+        return np.sum(r * r, axis=1)
+
+    def frame_whiteness(self, f_cam: np.ndarray) -> float:
+        """``W = mean_f n_f |m_f|² / 2`` over frames with at least 4 kept corners, ``m_f`` the mean
+        whitened residual of frame ``f``: about 1 when the corners' errors are independent, large
+        when each frame carries an offset the model does not explain."""
+        r = f_cam.reshape(-1, 2)
+        keep = self.corner_keep > 0
+        n = np.bincount(self.corner_frame[keep], minlength=self.corner_frame.max() + 1).astype(float)
+        s = np.stack([np.bincount(self.corner_frame[keep], r[keep, a], minlength=n.size) for a in range(2)], 1)
+        use = n >= 4
+        if not np.any(use):
+            return float("nan")
+        m = s[use] / n[use, None]
+        return float(np.mean(n[use] * np.sum(m * m, axis=1)) / 2.0)
+
+    def group_rows(self) -> dict[str, np.ndarray]:
+        """Row indices of the residual vector per noise group: the kept corners' rows, the gyro's and
+        the accelerometer's."""
+        kept = np.flatnonzero(self.corner_keep > 0)
+        imu = self.n_cam + 6 * np.arange(self.t_imu.size)[:, None]
+        return {"corners": (2 * kept[:, None] + np.arange(2)).ravel(), "gyro": (imu + np.arange(3)).ravel(),
+                "accel": (imu + 3 + np.arange(3)).ravel()}
 
     def camera_residuals(self, c_r, c_p, c: dict, local: bool = False):
         """Whitened corner residuals (2 N,); with ``local`` also their derivatives w.r.t.
@@ -373,12 +423,11 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
         raise EstimationError(f"refinement: the filter's estimate does not explain the data ({e}); "
                               "the filter diverged - check the noise densities") from None
     prob = _Problem(rec, camera, filt, noise, prior, options.knots_per_second)
-    sol = levenberg_marquardt(prob.residuals, prob.jacobian, np.zeros(prob.n_motion + prob.nc), options.max_iterations, options.ftol,
-                              options.loss, options.f_scale, banded=prob.band)
-    try:
-        cov_cal = BandedBorderFactor(sol.information, *prob.band).border_covariance()
-    except np.linalg.LinAlgError:
-        cov_cal = None
+    solve = lambda z0, iters=options.max_iterations: levenberg_marquardt(prob.residuals, prob.jacobian, z0, iters, options.ftol,  # noqa: E731
+                                                                         options.loss, options.f_scale, banded=prob.band)
+    sol = solve(np.zeros(prob.n_motion + prob.nc))
+    sol, factor, groups, passes, iterations = _reweight(prob, sol, solve, options)
+    cov_cal = None if factor is None else factor.border_covariance()
     if cov_cal is None or not np.all(np.isfinite(cov_cal)) or np.any(np.diag(cov_cal) <= 0):
         raise EstimationError("refinement information matrix is not positive definite (a calibration parameter is not observable)")
     _, _, vals = prob.split(sol.x)
@@ -392,8 +441,60 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
     P[np.ix_(idx, idx)] = 0.5 * (cov_cal + cov_cal.T)
     cal = calibration_from_state(L, x, P, template, prob.gravity_m_s2, camera)
     f = np.asarray(sol.fun)
-    rms = float(np.sqrt(np.mean((f[: prob.n_cam] * prob.sigma_px) ** 2)))
     r_imu = f[prob.n_cam : prob.n_cam + prob.n_imu].reshape(-1, 6)
-    res_cal = Calibration(cal.cameras, cal.imu, noise, cal.camera_std, cal.imu_std, {}, {})
-    return RefineResult(res_cal, float(sol.cost), int(f.size), int(sol.x.size), sol.iterations, sol.message,
-                        rms, prob.knots_per_second, float(np.mean(r_imu[:, :3] ** 2)), float(np.mean(r_imu[:, 3:] ** 2)), time.perf_counter() - t0)
+    kept = prob.corner_keep > 0
+    rms = float(np.sqrt(np.mean((f[: prob.n_cam].reshape(-1, 2)[kept] * prob.sigma_px) ** 2)))
+    final_noise = replace(noise, accel_noise_density=prob.sigma_a / np.sqrt(prob.rate), gyro_noise_density=prob.sigma_g / np.sqrt(prob.rate),
+                          pixel_noise_std_px=prob.sigma_px)
+    noise_std = {}
+    if options.loss == "linear":
+        names = {"accel": "accel_noise_density", "gyro": "gyro_noise_density", "corners": "pixel_noise_std_px"}
+        noise_std = {names[g]: getattr(final_noise, names[g]) * groups[g].relative_std for g in options.variance_components if g in groups}
+    res_cal = Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, {})
+    return RefineResult(res_cal, float(sol.cost), int(f.size), int(sol.x.size), iterations, sol.message,
+                        rms, prob.knots_per_second, float(np.mean(r_imu[:, :3] ** 2)), float(np.mean(r_imu[:, 3:] ** 2)), time.perf_counter() - t0,
+                        final_noise, noise_std, groups, passes, int(np.sum(~kept)), int(kept.size),
+                        prob.frame_whiteness(f[: prob.n_cam]))
+
+
+def _reweight(prob: _Problem, sol, solve, options: RefineOptions):
+    """Variance components and outlier rejection, iterated with warm-started solves.
+
+    Each pass: (1) factor the information at the current solution; (2) every group's
+    ``chi2 = f_kᵀ f_k / ρ_k`` (``variance_components``); (3) if every chi2 is within
+    ``reweight_tol`` of 1 and at most 0.1 % of the corners change side of the outlier threshold,
+    stop - after one full solve if the last one was cut short, so the solution, its weights and
+    its covariance belong together; (4) otherwise scale each group's σ by ``√chi2`` (VCE), drop
+    the corners whose ``|r|²/σ_px²`` exceeds ``outlier_chi2`` (re-admitting those back inside),
+    and take ``reweight_iterations`` Levenberg-Marquardt steps from the current solution (the
+    weights still move, so converging each pass fully would be wasted work).
+    Returns ``(solution, factor, groups, passes, LM iterations in all)``."""
+    vce = set(options.variance_components) if options.loss == "linear" else set()
+    iterations, passes = sol.iterations, 0
+    while True:
+        try:
+            factor = BandedBorderFactor(sol.information, *prob.band)
+        except np.linalg.LinAlgError:
+            return sol, None, {}, passes, iterations
+        groups = group_variances(sol.fun, sol.jacobian, prob.group_rows(), factor.solve)
+        sigma_px = prob.sigma_px * groups["corners"].factor if "corners" in vce else prob.sigma_px
+        keep = prob.corner_keep
+        if options.outlier_chi2 > 0:
+            keep = (prob.corner_chi2(sol.x) * (prob.sigma_px / sigma_px) ** 2 <= options.outlier_chi2).astype(float)
+        changed = int(np.sum(keep != prob.corner_keep))
+        settled = all(abs(groups[g].chi2 - 1.0) < options.reweight_tol for g in vce) and changed <= 1e-3 * keep.size
+        if settled and not sol.converged:
+            sol = solve(sol.x)
+            iterations += sol.iterations
+            continue
+        if settled or passes >= options.max_reweightings:
+            return sol, factor, groups, passes, iterations
+        prob.sigma_px = sigma_px
+        if "gyro" in vce:
+            prob.sigma_g *= groups["gyro"].factor
+        if "accel" in vce:
+            prob.sigma_a *= groups["accel"].factor
+        prob.corner_keep = keep
+        sol = solve(sol.x, options.reweight_iterations if passes + 1 < options.max_reweightings else options.max_iterations)
+        iterations += sol.iterations
+        passes += 1

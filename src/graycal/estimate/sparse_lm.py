@@ -74,6 +74,7 @@ class LMResult:
     converged: bool
     message: str
     information: sparse.csc_matrix  # Jᵀ W J at x
+    jacobian: sparse.csr_matrix | None = None  # J at x (unweighted)
 
 
 class BandedBorderFactor:
@@ -149,7 +150,8 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray], jac: Callable[[
         raise ValueError("the residuals at the starting point are not finite")
     lam, nu = lam0, 2.0
     n_jac, n_fun, converged, message = 0, 1, False, "iteration limit reached"
-    A, g = _normal_equations(jac(z).tocsr(), f, loss, f_scale)
+    J = jac(z).tocsr()
+    A, g = _normal_equations(J, f, loss, f_scale)
     n_jac += 1
     while n_jac <= max_iterations:
         d = np.maximum(A.diagonal(), 1e-12 * max(float(A.diagonal().max()), 1e-300))
@@ -179,9 +181,10 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray], jac: Callable[[
         lam, nu = lam * max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3), 2.0
         if progress is not None:
             progress(n_jac, cost)
-        A, g = _normal_equations(jac(z).tocsr(), f, loss, f_scale)
+        J = jac(z).tocsr()
+        A, g = _normal_equations(J, f, loss, f_scale)
         n_jac += 1
         if decrease < ftol * cost:
             converged, message = True, f"relative cost decrease below ftol={ftol:g}"
             break
-    return LMResult(z, f, cost, n_jac, n_fun, converged, message, A)
+    return LMResult(z, f, cost, n_jac, n_fun, converged, message, A, J)

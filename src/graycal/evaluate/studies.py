@@ -187,3 +187,64 @@ def dataset_part_run(dataset: str, part: int, n_parts: int, camera_model: str, f
         cal, _ = calibrate(part_rec, opts, None, camera_model)
         out[cam] = cal.cameras[cam].T_C_I.tolist()
     return out
+
+
+def verdict(errors: dict, self_check_passed: bool, z_max: float = 3.5, rotation_max_deg: float = 1.0, delay_max_ms: float = 5.0) -> tuple[str, str, float]:
+    """``("right" | "flagged" | "silently wrong", worst parameter, its |error| / sigma)``: right when
+    every parameter with a 1-sigma is within ``z_max`` of the truth, the rotation error below
+    ``rotation_max_deg`` and the delay error below ``delay_max_ms``; else flagged if the
+    self-check failed, silently wrong if it passed. (A right run can still be flagged: a false
+    alarm, counted by the caller.)"""
+    z = {n: abs(e[1] - e[0]) / e[2] for n, e in errors.items() if np.isfinite(e[2]) and e[2] > 0 and not n.endswith("noise_density")}
+    worst = max(z, key=z.get) if z else ""
+    rot = float(np.linalg.norm([errors[f"rotation_deg[{i}]"][1] for i in range(3)]))
+    dt = abs(errors["timeshift_ms"][1] - errors["timeshift_ms"][0])
+    right = (not z or z[worst] <= z_max) and rot < rotation_max_deg and dt < delay_max_ms
+    if right:
+        return "right", worst, z.get(worst, float("nan"))
+    return ("flagged" if not self_check_passed else "silently wrong"), worst, z.get(worst, float("nan"))
+
+
+def family_run(family: str, seed: int, identify: bool = False) -> dict:
+    """One recording of a scenario family (``graycal.sim.families``), calibrated as a new user
+    would: from the data alone, default options (line delay held for a global shutter; noise
+    re-estimated by the refinement's variance components, the filter-likelihood identification
+    first with ``identify``). Records the errors, the self-check and the verdict; an input or estimation
+    error raised by the pipeline is a refusal, which counts as flagged."""
+    from graycal.errors import GraycalError
+    from graycal.estimate.pipeline import CalibrateOptions, calibrate
+    from graycal.estimate.refine import VCE_GROUPS
+    from graycal.geometry import so3
+    from graycal.sim.families import describe, draw_scenario
+    from graycal.sim.simulate import simulate
+
+    sc = draw_scenario(family, seed)
+    rec, truth = simulate(sc, seed=seed)
+    tc = truth.cameras["cam0"]
+    fixed = ("line_delay_s",) + (("principal_point",) if tc.camera_model == "pinhole-radial" else ()) if tc.line_delay_s == 0 else None
+    out: dict = {"seed": seed, "scenario": describe(sc)}
+    try:
+        cal, _ = calibrate(rec, CalibrateOptions(camera="cam0", fixed=fixed, identify_noise=identify, variance_components=VCE_GROUPS, jobs=1), None, tc.camera_model)
+    except GraycalError as e:
+        return out | {"verdict": "flagged", "reasons": [f"refused: {e}"], "worst": "", "worst_z": float("nan"), "rotation_error_deg": float("nan"),
+                      "timeshift_error_ms": float("nan"), "accel_density_ratio": float("nan"), "gyro_density_ratio": float("nan"), "runtime_s": float("nan")}
+    d = cal.diagnostics
+    check = d["self_check"]
+    errors = calibration_errors(cal, truth)
+    v, worst, z = verdict(errors, check["passed"])
+    c = cal.cameras["cam0"]
+    return out | {"verdict": v, "reasons": check["reasons"], "worst": worst, "worst_z": z,
+                  "rotation_error_deg": float(np.rad2deg(np.linalg.norm(so3.boxminus(c.R_C_I, tc.R_C_I)))),
+                  "timeshift_error_ms": float((c.timeshift_cam_imu_s - tc.timeshift_cam_imu_s) * 1e3),
+                  "accel_density_ratio": cal.noise.accel_noise_density / truth.noise.accel_noise_density,
+                  "gyro_density_ratio": cal.noise.gyro_noise_density / truth.noise.gyro_noise_density,
+                  "runtime_s": d.get("total_runtime_s")}
+
+
+def summarize_family(values: list[dict]) -> list[dict]:
+    """Counts of right / flagged / silently wrong runs, false alarms (right but flagged)."""
+    n = len(values)
+    count = lambda v: sum(1 for x in values if x["verdict"] == v)  # noqa: E731
+    false_alarms = sum(1 for x in values if x["verdict"] == "right" and x["reasons"])
+    return [{"runs": n, "right": count("right"), "flagged": count("flagged"), "silently wrong": count("silently wrong"),
+             "right but flagged (false alarm)": false_alarms}]

@@ -18,6 +18,7 @@ h1{font-size:22px;margin-bottom:2px} h2{font-size:17px;border-bottom:1px solid #
 .meta{color:#666;font-size:13px} table{border-collapse:collapse;font-size:12.5px;margin:8px 0}
 td,th{border:1px solid #ddd;padding:3px 8px;text-align:right} th{background:#f3f3f3} td:first-child,th:first-child{text-align:left}
 .warn{background:#fff6e0;border-left:4px solid #e0a000;padding:6px 10px;margin:6px 0;font-size:13px}
+.fail{background:#fde8e8;border-left:4px solid #c00;padding:6px 10px;margin:6px 0;font-size:13px}
 img{max-width:100%;display:block;margin:6px 0 14px} figure{margin:0} figcaption{font-size:12px;color:#555}
 """
 
@@ -54,6 +55,8 @@ def residuals_of(result, stream) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _table(cal, truth, camera) -> str:
+    if truth is not None and (camera not in truth.cameras or truth.cameras[camera].camera_model != cal.cameras[camera].camera_model):
+        truth = None  # another lens model than the truth's: its parameters are not comparable one by one
     rows = parameter_table(cal, truth, camera)
     head = "<tr><th>parameter</th><th>estimate</th><th>1σ</th>" + ("<th>truth</th><th>error/σ</th>" if truth is not None else "") + "</tr>"
     body = []
@@ -72,15 +75,33 @@ def _table(cal, truth, camera) -> str:
 
 
 def _noise_table(cal) -> str:
+    """The final densities with 1-sigma; beside them what the filter ran with (its starting or
+    filter-likelihood values) when the refinement re-estimated them."""
     if cal.noise is None:
         return ""
+    d = cal.diagnostics
+    nf = d.get("noise_filter") if d.get("noise_variance_components") else None
+    head = "<tr><th>density</th><th>value</th><th>1σ</th>" + ("<th>filter ran with</th><th>its 1σ</th>" if nf else "") + "</tr>"
     rows = []
     for k in ("accel_noise_density", "gyro_noise_density", "pixel_noise_std_px"):
         v = getattr(cal.noise, k, None)
         s = cal.noise_std.get(k)
-        rows.append(f"<tr><td>{k}</td><td>{_fmt(v)}</td><td>{'-' if s is None else _fmt(s)}</td></tr>")
-    mode = cal.diagnostics.get("noise_mode", "fixed")
-    return f"<p>noise: <b>{html.escape(str(mode))}</b></p><table><tr><th>density</th><th>value</th><th>1σ</th></tr>{''.join(rows)}</table>"
+        cells = [k, _fmt(v), "-" if s is None else _fmt(s)]
+        if nf:
+            cells += [_fmt(nf[k]), "-" if nf.get(f"{k}_std") is None else _fmt(nf[f"{k}_std"])]
+        rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    mode = d.get("noise_mode", "fixed")
+    return f"<p>noise: <b>{html.escape(str(mode))}</b></p><table>{head}{''.join(rows)}</table>"
+
+
+def _self_check(d: dict) -> str:
+    check = d.get("self_check")
+    if check is None:
+        return ""
+    if check["passed"]:
+        return "<h2>Self-check: passed</h2><p>The result explains its data and is plausible for a camera and a MEMS IMU (docs/method.md, Self-check).</p>"
+    items = "".join(f"<div class='fail'>{html.escape(r)}</div>" for r in check["reasons"])
+    return f"<h2>Self-check: FAILED</h2><p>Do not use this calibration before you understand these:</p>{items}"
 
 
 def render_report(cal, runs, rec, truth=None) -> str:
@@ -90,6 +111,7 @@ def render_report(cal, runs, rec, truth=None) -> str:
              "<h1>graycal calibration report</h1>",
              f"<p class='meta'>{html.escape(str(rec.source))} · {len(rec.imu)} IMU samples at {rec.imu.rate_hz:.0f} Hz · "
              f"cameras {', '.join(r.camera for r in runs)} · generated {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}</p>"]
+    parts.append(_self_check(d))
     warnings = list(d.get("warnings", []))
     if warnings:
         parts.append("<h2>Warnings</h2>" + "".join(f"<div class='warn'>{html.escape(w)}</div>" for w in warnings))

@@ -46,6 +46,19 @@ def _fmt(a, digits: int = 5) -> str:
     return " ".join("fixed" if not np.isfinite(v) else f"{v:.{digits}g}" for v in a)
 
 
+def print_self_check(console: Console, cal: Calibration) -> None:
+    """The self-check verdict, first: passed, or each reason on its own line."""
+    check = cal.diagnostics.get("self_check")
+    if check is None:
+        return
+    if check["passed"]:
+        console.print("[green]self-check passed[/green]: the result explains its data and is plausible for a camera and a MEMS IMU")
+        return
+    console.print("[bold red]self-check FAILED[/bold red] - do not use this calibration without looking at the report:")
+    for reason in check["reasons"]:
+        console.print(f"  - {reason}")
+
+
 def print_summary(console: Console, cal: Calibration, truth: Calibration | None = None, camera: str = "cam0") -> None:
     table = Table(title=f"calibration of {camera} and the IMU", show_lines=False)
     table.add_column("parameter")
@@ -88,11 +101,17 @@ def print_summary(console: Console, cal: Calibration, truth: Calibration | None 
                 text += f" (truth {getattr(truth.noise, field):.4g})"
             parts.append(text + f" {unit}")
         console.print(f"noise ({mode}): " + ", ".join(parts) + f"; pixel {n.pixel_noise_std_px:.3g} px")
+        nf = cal.diagnostics.get("noise_filter")
+        if cal.diagnostics.get("noise_variance_components") and nf:
+            console.print(f"  the filter ran with accel {nf['accel_noise_density']:.4g}, gyro {nf['gyro_noise_density']:.4g}, "
+                          f"pixel {nf['pixel_noise_std_px']:.3g} px ({mode})")
     d = cal.diagnostics
     if d.get("timings_s"):
         console.print("stages: " + ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in d["timings_s"].items()))
     if "refine_chi2_per_dof" in d:
-        console.print(f"refinement: chi2/dof {d['refine_chi2_per_dof']:.3f}, {d['refine_iterations']} iterations ({d['refine_status']})")
+        groups = ", ".join(f"{k} {g['chi2']:.3f}" for k, g in (d.get("refine_groups") or {}).items())
+        console.print(f"refinement: chi2 per redundancy {groups}; {d['refine_iterations']} iterations in {d.get('refine_reweightings', 0) + 1} "
+                      f"solves, {d.get('refine_corners_rejected', 0)} outlying corners dropped ({d['refine_status']})")
     if d:
         console.print(
             f"frames {d.get('frames_used')}, corners {d.get('corners_used')} ({d.get('corners_gated')} gated), "

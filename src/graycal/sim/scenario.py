@@ -108,6 +108,13 @@ class MotionScenario:
     translation_amplitude_m: tuple[float, float, float] = (0.10, 0.08, 0.12)
     translation_frequency_hz: tuple[float, float, float] = (0.53, 0.61, 0.43)
     translation_phase_rad: tuple[float, float, float] = (0.4, 2.0, 1.3)
+    # a second sinusoid per axis, added to the first (amplitude 0: none)
+    rotation_amplitude2_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotation_frequency2_hz: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    rotation_phase2_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    translation_amplitude2_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    translation_frequency2_hz: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    translation_phase2_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)

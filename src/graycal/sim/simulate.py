@@ -93,6 +93,12 @@ def trajectory_of(sc: Scenario, truth: Calibration) -> SinusoidTrajectory:
         trans_amp_m=m.translation_amplitude_m,
         trans_freq_hz=m.translation_frequency_hz,
         trans_phase_rad=m.translation_phase_rad,
+        rot2_amp_rad=tuple(a * DEG for a in m.rotation_amplitude2_deg),
+        rot2_freq_hz=m.rotation_frequency2_hz,
+        rot2_phase_rad=m.rotation_phase2_rad,
+        trans2_amp_m=m.translation_amplitude2_m,
+        trans2_freq_hz=m.translation_frequency2_hz,
+        trans2_phase_rad=m.translation_phase2_rad,
     )
 
 

@@ -3,7 +3,8 @@
 The motion is designed in the nominal camera frame ``C0`` (camera looking at the target centre
 from ``distance_m``) and carried by the IMU:
 
-- camera-frame rotation vector ``φ(t)``, ``φ_i = A_i sin(2π f_i t + ψ_i)``;
+- camera-frame rotation vector ``φ(t)``, ``φ_i = A_i sin(2π f_i t + ψ_i)`` (plus an optional
+  second sinusoid ``A'_i sin(2π f'_i t + ψ'_i)`` per axis; the same for the translation ``T``);
 - IMU orientation ``R_W_I(t) = R0 Exp(θ(t))`` with ``R0 = R_W_C0 R_C_I`` and ``θ = R_I_C φ``,
   so that ``R_W_C(t) = R_W_I R_I_C = R_W_C0 Exp(φ(t))`` (since ``R Exp(w) Rᵀ = Exp(R w)``);
 - body rate ``ω_I = J_r(θ) θ̇`` (right Jacobian; exact for ``R0 Exp(θ(t))``);
@@ -60,14 +61,28 @@ class SinusoidTrajectory:
     trans_amp_m: tuple
     trans_freq_hz: tuple
     trans_phase_rad: tuple
+    # optional second sinusoid per axis (zero amplitude: none), added to the first
+    rot2_amp_rad: tuple = (0.0, 0.0, 0.0)
+    rot2_freq_hz: tuple = (1.0, 1.0, 1.0)
+    rot2_phase_rad: tuple = (0.0, 0.0, 0.0)
+    trans2_amp_m: tuple = (0.0, 0.0, 0.0)
+    trans2_freq_hz: tuple = (1.0, 1.0, 1.0)
+    trans2_phase_rad: tuple = (0.0, 0.0, 0.0)
 
     def _phi(self, t):
-        return _sinusoids(t, self.rot_amp_rad, self.rot_freq_hz, self.rot_phase_rad)
+        a = _sinusoids(t, self.rot_amp_rad, self.rot_freq_hz, self.rot_phase_rad)
+        b = _sinusoids(t, self.rot2_amp_rad, self.rot2_freq_hz, self.rot2_phase_rad)
+        return tuple(x + y for x, y in zip(a, b))
+
+    def _translation(self, t):
+        a = _sinusoids(t, self.trans_amp_m, self.trans_freq_hz, self.trans_phase_rad)
+        b = _sinusoids(t, self.trans2_amp_m, self.trans2_freq_hz, self.trans2_phase_rad)
+        return tuple(x + y for x, y in zip(a, b))
 
     def state(self, t) -> MotionState:
         """Exact pose, velocity, acceleration and body rate at IMU-clock times ``t``."""
         phi, dphi, ddphi = self._phi(t)
-        T, dT, ddT = _sinusoids(t, self.trans_amp_m, self.trans_freq_hz, self.trans_phase_rad)
+        T, dT, ddT = self._translation(t)
         R_I_C = self.R_C_I.T
         theta = phi @ R_I_C.T
         dtheta = dphi @ R_I_C.T

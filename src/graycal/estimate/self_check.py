@@ -1,0 +1,174 @@
+"""The self-check after every calibration: does the result look like a calibration of a real
+camera and MEMS IMU that explains its own data? A failed check never hides the result (the
+outputs are written) but turns the run's exit code into 3 and puts the reasons first.
+
+Each check reads the result record (:class:`~graycal.models.params.Calibration` and its
+diagnostics) and nothing else; its threshold is a field of :class:`SelfCheckOptions`
+(docs/method.md, "Self-check", lists them with the measurements behind them):
+
+1. **IMU intrinsics plausible**: every scale factor in ``scale_range`` and every
+   misalignment within ``±max_misalignment``, each up to 3 of its own 1-sigma (a gyro scale of
+   0.7 is a wrong calibration, not a sensor; odd sensors widen the bounds).
+2. **Noise plausible for a MEMS IMU**: densities inside ``accel_density_range`` /
+   ``gyro_density_range``, corner noise below ``max_pixel_noise_px``, and no density at the
+   noise search's bound.
+3. **Residuals match their weights**: every refinement group's ``chi2 = f_kᵀ f_k / ρ_k``
+   inside ``chi2_range`` (after variance components it is 1 unless they did not settle; with
+   fixed noise it tests the given densities), the filter's camera NIS per degree of freedom
+   below ``max_nis_per_dof``, the reprojection RMS below ``max_reprojection_rms_px``.
+4. **Residuals white within a frame**: ``W = mean_f n_f |m_f|² / 2`` over frames, ``m_f`` the mean
+   whitened corner residual of frame ``f`` (``W ≈ 1`` when the corners' errors are independent;
+   a wrong delay, rotation or lens leaves a per-frame offset) below ``max_frame_whiteness``.
+5. **Filter and refinement agree**: rotation, translation and time delay of the two stages
+   within ``max_stage_sigmas`` of their combined 1-sigma, or within an absolute floor (half the
+   accuracy a usable calibration needs: 0.5 deg, 20 mm, 2.5 ms); they are two estimators on the
+   same data, and a larger gap says one of them did not converge.
+6. **Time delay determined**: not within ``delay_edge_margin_s`` of the initialisation's search
+   bound, and no second delay candidate almost as good (``diagnostics.initialisation.
+   delay_candidates``, ratio of gyro-model residuals below ``ambiguous_delay_ratio``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from graycal.geometry import so3
+from graycal.models.params import Calibration
+
+
+@dataclass(frozen=True)
+class SelfCheckOptions:
+    scale_range: tuple[float, float] = (0.9, 1.1)
+    max_misalignment: float = 0.05
+    accel_density_range: tuple[float, float] = (1e-5, 1.0)  # m/s^2/sqrt(Hz)
+    gyro_density_range: tuple[float, float] = (1e-6, 0.05)  # rad/s/sqrt(Hz)
+    max_pixel_noise_px: float = 3.0
+    chi2_range: tuple[float, float] = (0.7, 1.4)
+    max_nis_per_dof: float = 5.0
+    max_reprojection_rms_px: float = 5.0
+    max_frame_whiteness: float = 4.0
+    max_stage_sigmas: float = 6.0
+    stage_floor_rotation_deg: float = 0.5
+    stage_floor_translation_m: float = 0.02
+    stage_floor_timeshift_s: float = 2.5e-3
+    delay_edge_margin_s: float = 0.02
+    ambiguous_delay_ratio: float = 1.15
+
+
+@dataclass(frozen=True)
+class SelfCheck:
+    passed: bool
+    reasons: tuple[str, ...]
+
+    def to_json(self) -> dict:
+        return {"passed": self.passed, "reasons": list(self.reasons)}
+
+
+def _imu_reasons(cal: Calibration, o: SelfCheckOptions) -> list[str]:
+    """A scale or misalignment beyond its bound by more than 3 of its own 1-sigma (a true value
+    at the bound - the reference simulation's scale 1.1 - is not a failure)."""
+    out = []
+    lo, hi = o.scale_range
+    stds = cal.imu_std
+    for name, attr in (("gyro", "gyroscope"), ("accelerometer", "accelerometer")):
+        triad = getattr(cal.imu, attr)
+        std = getattr(stds, attr) if stds is not None else None
+        s, m = np.asarray(triad.scale, dtype=float), np.asarray(triad.misalignment, dtype=float)
+        ss = np.nan_to_num(np.asarray(std.scale, dtype=float), nan=0.0) if std is not None and std.scale is not None else np.zeros(3)
+        sm = np.nan_to_num(np.asarray(std.misalignment, dtype=float), nan=0.0) if std is not None and std.misalignment is not None else np.zeros(3)
+        if np.any((s < lo - 3 * ss) | (s > hi + 3 * ss)) or not np.all(np.isfinite(s)):
+            out.append(f"{name} scale factors {np.round(s, 3).tolist()} outside [{lo:g}, {hi:g}]: not a plausible MEMS {name} "
+                       "(a wrong time delay, rotation or noise weight usually causes this)")
+        if np.any(np.abs(m) > o.max_misalignment + 3 * sm) or not np.all(np.isfinite(m)):
+            out.append(f"{name} misalignment {np.round(m, 3).tolist()} beyond +-{o.max_misalignment:g}")
+    return out
+
+
+def _noise_reasons(cal: Calibration, d: dict, o: SelfCheckOptions) -> list[str]:
+    out = []
+    n = cal.noise
+    if n is None:
+        return out
+    for label, v, (lo, hi), unit in (("accelerometer noise density", n.accel_noise_density, o.accel_density_range, "m/s^2/sqrt(Hz)"),
+                                     ("gyro noise density", n.gyro_noise_density, o.gyro_density_range, "rad/s/sqrt(Hz)")):
+        if not (lo <= v <= hi):
+            out.append(f"{label} {v:.3g} {unit} outside the MEMS range [{lo:g}, {hi:g}]")
+    if not (n.pixel_noise_std_px <= o.max_pixel_noise_px):
+        out.append(f"corner noise {n.pixel_noise_std_px:.3g} px above {o.max_pixel_noise_px:g} px: the model does not explain the corners")
+    for name in d.get("noise_at_bound", []) or []:
+        out.append(f"the noise search ended at its bound for {name}")
+    return out
+
+
+def _residual_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
+    out = []
+    lo, hi = o.chi2_range
+    for name, g in (d.get("refine_groups") or {}).items():
+        if not (lo <= g["chi2"] <= hi):
+            out.append(f"refinement {name} residuals have chi2 per redundancy {g['chi2']:.3g} outside [{lo:g}, {hi:g}]: their noise weights do not fit")
+    nis = d.get("nis_mean")
+    if nis is not None and np.isfinite(nis) and nis > o.max_nis_per_dof:
+        out.append(f"filter camera NIS per degree of freedom {nis:.3g} above {o.max_nis_per_dof:g}")
+    rms = d.get("reprojection_rms_px")
+    if rms is not None and not (rms <= o.max_reprojection_rms_px):
+        out.append(f"reprojection RMS {rms:.3g} px above {o.max_reprojection_rms_px:g} px")
+    w = d.get("refine_frame_whiteness")
+    if w is not None and not (w <= o.max_frame_whiteness):
+        out.append(f"corner residuals are correlated within frames (whiteness {w:.3g}, expected ~1, limit {o.max_frame_whiteness:g}): "
+                   "a per-frame offset the model does not explain (time delay, rotation, lens or a wrong corner order)")
+    return out
+
+
+def _stage_reasons(cal: Calibration, camera: str, d: dict, o: SelfCheckOptions) -> list[str]:
+    """Filter vs refinement: a gap beyond ``max_stage_sigmas`` of the combined 1-sigma
+    ``√(σ_filter² + σ_refined²)`` and beyond the absolute floor (the filter is known to carry a
+    bias of a few of its sigma on some motions; only a gross gap means a stage failed)."""
+    fe = (d.get("filter_estimate") or {}).get("cameras", {}).get(camera)
+    std = cal.camera_std.get(camera)
+    if fe is None or std is None or camera not in cal.cameras:
+        return []
+    fs = fe.get("std") or {}
+    c = cal.cameras[camera]
+    Tf = np.asarray(fe["T_cam_imu"], dtype=float)
+    out = []
+    checks = (
+        ("rotation", float(np.linalg.norm(so3.boxminus(Tf[:3, :3], c.R_C_I))), std.rotation_rad, fs.get("rotation_rad"),
+         np.deg2rad(o.stage_floor_rotation_deg), np.rad2deg, "deg"),
+        ("translation", float(np.linalg.norm(Tf[:3, 3] - c.t_C_I)), std.translation_m, fs.get("translation_m"), o.stage_floor_translation_m, lambda x: 1e3 * x, "mm"),
+        ("time delay", abs(float(fe["timeshift_cam_imu_s"]) - c.timeshift_cam_imu_s), std.timeshift_cam_imu_s, fs.get("timeshift_cam_imu_s"),
+         o.stage_floor_timeshift_s, lambda x: 1e3 * x, "ms"),
+    )
+    for name, diff, sigma, sigma_f, floor, show, unit in checks:
+        if sigma is None:
+            continue
+        s2 = float(np.sum(np.nan_to_num(np.atleast_1d(np.asarray(sigma, dtype=float))) ** 2))
+        if sigma_f is not None:
+            s2 += float(np.sum(np.nan_to_num(np.atleast_1d(np.asarray(sigma_f, dtype=float))) ** 2))
+        s = float(np.sqrt(s2))
+        if diff > floor and s > 0 and diff > o.max_stage_sigmas * s:
+            out.append(f"filter and refinement disagree on the {name} by {show(diff):.3g} {unit} ({diff / s:.0f} sigma): one of them did not converge")
+    return out
+
+
+def _delay_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
+    init = d.get("initialisation") or {}
+    out = []
+    bound = init.get("time_search_s")
+    dt = init.get("timeshift_cam_imu_s")
+    if bound is not None and dt is not None and abs(dt) > bound - o.delay_edge_margin_s:
+        out.append(f"the initial time delay {dt * 1e3:.0f} ms is at the edge of the search range (+-{bound * 1e3:.0f} ms)")
+    cands = init.get("delay_candidates") or []
+    if len(cands) >= 2 and cands[1]["residual"] < o.ambiguous_delay_ratio * cands[0]["residual"]:
+        out.append(f"two time delays explain the gyro almost equally well ({cands[0]['timeshift_s'] * 1e3:.1f} ms and "
+                   f"{cands[1]['timeshift_s'] * 1e3:.1f} ms): the motion is too periodic to tell them apart")
+    return out
+
+
+def self_check(cal: Calibration, camera: str, options: SelfCheckOptions = SelfCheckOptions()) -> SelfCheck:
+    """All checks of the module docstring on one camera-IMU result."""
+    d = cal.diagnostics
+    reasons = (_imu_reasons(cal, options) + _noise_reasons(cal, d, options) + _residual_reasons(d, options)
+               + _stage_reasons(cal, camera, d, options) + _delay_reasons(d, options))
+    return SelfCheck(not reasons, tuple(reasons))
