@@ -1,45 +1,55 @@
-"""Real data: the EuRoC imu_april corners, cam0-IMU and cam1-IMU calibrated separately, the
-loop closed with the published stereo transform (the reference text's loop-closing metric)."""
+"""Real data: the EuRoC imu_april corners, cam0-IMU and cam1-IMU calibrated separately with the
+default pipeline (no noise values, no motion prior, no robust loss given), the loop closed with
+the published stereo transform (the reference text's loop-closing metric)."""
 
 import numpy as np
 import pytest
 import yaml
 
 from graycal.data.corner_files import read_corner_folder
-from graycal.estimate.calib_filter import MotionPrior
 from graycal.estimate.pipeline import CalibrateOptions, calibrate
+from graycal.estimate.refine import VCE_GROUPS
 from graycal.geometry import so3
-from graycal.models.params import NoiseParams
+
+# EuRoC's published camera-IMU calibration (sensor.yaml T_BS of cam0 / cam1 = T_imu_cam); their
+# composition reproduces config.yaml's T_cam0_cam1 to 1e-9
+T_IMU_CAM = {
+    "cam0": [0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975, 0.999557249008, 0.0149672133247, 0.025715529948, -0.064676986768,
+             -0.0257744366974, 0.00375618835797, 0.999660727178, 0.00981073058949, 0, 0, 0, 1],
+    "cam1": [0.0125552670891, -0.999755099723, 0.0182237714554, -0.0198435579556, 0.999598781151, 0.0130119051815, 0.0251588363115, 0.0453689425024,
+             -0.0253898008918, 0.0179005838253, 0.999517347078, 0.00786212447038, 0, 0, 0, 1],
+}
+
+
+def _rot_trans(E):
+    return np.rad2deg(np.linalg.norm(so3.log(E[:3, :3]))), np.linalg.norm(E[:3, 3]) * 1e3
 
 
 @pytest.mark.slow
-def test_loop_closes_on_the_real_stereo_rig(shared_data):
+def test_default_pipeline_closes_the_loop_on_the_real_stereo_rig(shared_data):
     root = shared_data / "euroc-imu-april"
     rec = read_corner_folder(root)
-    # datasheet-level noise (the config's sigma_a_c, sigma_g_c), a loose hand-held motion prior
-    opts = dict(fixed=("line_delay_s",), noise=NoiseParams(0.002, 1.7e-4), motion=MotionPrior(1000.0, 1000.0))
-    T, T_filter = {}, {}
+    T01 = np.array(yaml.safe_load((root / "config.yaml").read_text())["T_cam0_cam1"]["data"]).reshape(4, 4)
+    T_pub = {k: np.array(v, float).reshape(4, 4) for k, v in T_IMU_CAM.items()}
+    np.testing.assert_allclose(np.linalg.inv(T_pub["cam0"]) @ T_pub["cam1"], T01, atol=1e-8)
+    T = {}
     for cam in ("cam0", "cam1"):
-        cal, _ = calibrate(rec, CalibrateOptions(camera=cam, **opts), camera_model="pinhole-radtan")
+        cal, _ = calibrate(rec, CalibrateOptions(camera=cam, fixed=("line_delay_s",), variance_components=VCE_GROUPS), camera_model="pinhole-radtan")
         c, d = cal.cameras[cam], cal.diagnostics
         T[cam] = c.T_C_I
-        T_filter[cam] = np.array(d["filter_estimate"]["cameras"][cam]["T_cam_imu"])
-        assert d["stages"] == ["filter", "refinement"]
-        assert abs(c.timeshift_cam_imu_s) < 1e-3  # hardware-synchronised
+        assert d["self_check"]["passed"], d["self_check"]
+        assert abs(c.timeshift_cam_imu_s) < 0.5e-3  # hardware-synchronised
         assert abs(c.intrinsics[0] / 458.0 - 1) < 0.01
-        assert d["reprojection_rms_px"] < 0.6
-        assert d["corners_gated"] < 0.01 * d["corners_used"]  # the filter keeps the target through the 1.2-s gap at 56 s
-        assert d["refine_knots_per_second"] == 100.0  # half the 200-Hz IMU rate
-        assert 0.4 < d["refine_gyro_chi2_per_axis"] < 1.5 and 0.4 < d["refine_accel_chi2_per_axis"] < 1.5  # the spline follows the IMU
-    T01 = np.array(yaml.safe_load((root / "config.yaml").read_text())["T_cam0_cam1"]["data"]).reshape(4, 4)
-
-    def loop(T):
-        E = np.linalg.inv(T["cam0"]) @ T01 @ T["cam1"]
-        return np.rad2deg(np.linalg.norm(so3.log(E[:3, :3]))), np.linalg.norm(E[:3, 3]) * 1e3
-
-    rot_f, trans_f = loop(T_filter)
-    assert rot_f < 0.1 and trans_f < 3.5, (rot_f, trans_f)  # measured 0.05 deg, 2.8 mm
-    # the refinement closes the loop less well on this recording (measured 0.31 deg, 3.2 mm; see
-    # docs/method.md section 3, "On EuRoC the refinement is worse"): bounded so a regression shows
-    rot_r, trans_r = loop(T)
-    assert rot_r < 0.4 and trans_r < 4.5, (rot_r, trans_r)
+        for name, g in d["refine_groups"].items():  # the weights fit the refined residuals
+            assert 0.95 < g["chi2"] < 1.05, (name, g)
+        # identified from the data alone: gyro 1.9e-4 (datasheet-derived 1.7e-4), corners 0.3 px
+        assert 1.5e-4 < cal.noise.gyro_noise_density < 2.5e-4 and 1.5e-3 < cal.noise.accel_noise_density < 5e-3
+        assert 0.2 < cal.noise.pixel_noise_std_px < 0.45
+        assert d["refine_corners_rejected"] < 0.02 * d["refine_corners"]
+        # against EuRoC's own calibration: both cameras share an offset that follows our principal
+        # point (6 px from the published one; held at the published intrinsics it is 0.19-0.26
+        # deg, docs/results/euroc-default-pipeline.md) - bounded so that a regression shows
+        rot, trans = _rot_trans(np.linalg.inv(T_pub[cam]) @ np.linalg.inv(c.T_C_I))
+        assert rot < 0.8 and trans < 15.0, (cam, rot, trans)
+    rot, trans = _rot_trans(np.linalg.inv(T["cam0"]) @ T01 @ T["cam1"])
+    assert rot < 0.1 and trans < 2.5, (rot, trans)

@@ -65,6 +65,7 @@ CASES = [
     ("stage rotation", lambda: _result(filter_estimate=_far_filter(rot_deg=5.0)), "disagree on the rotation"),
     ("stage translation", lambda: _result(filter_estimate=_far_filter(trans_m=0.2)), "disagree on the translation"),
     ("stage delay", lambda: _result(filter_estimate=_far_filter(dt_s=0.05)), "disagree on the time delay"),
+    ("check filter failed", lambda: _result(filter_check_error="covariance is not positive definite (filter diverged)"), "filter run at the identified"),
     ("delay at edge", lambda: _result(initialisation={"time_search_s": 1.0, "timeshift_cam_imu_s": -0.995, "delay_candidates": []}), "edge of the search range"),
     ("delay ambiguous", lambda: _result(initialisation={"time_search_s": 1.0, "timeshift_cam_imu_s": 0.01,
                                                         "delay_candidates": [{"timeshift_s": 0.01, "residual": 0.01}, {"timeshift_s": -0.15, "residual": 0.0105}]}),

@@ -10,8 +10,13 @@ import time
 from pathlib import Path
 from typing import Optional
 
-import typer
-from rich.console import Console
+# OpenCV's and FFmpeg's own log lines would break the one-line error contract on stderr; set
+# before anything imports cv2 (a user's own setting wins)
+os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+
+import typer  # noqa: E402
+from rich.console import Console  # noqa: E402
 
 from graycal.data.csv_table import check_output_location
 from graycal.errors import GraycalError, InputError, SelfCheckFailed
@@ -121,6 +126,10 @@ def calibrate(
     if jobs < 0:
         raise InputError("--jobs", f"must be >= 0, got {jobs}")
     check_output_location(out)
+    if fix:
+        from graycal.estimate.pipeline import fixed_blocks
+
+        fixed_blocks("pinhole-radtan", tuple(fix))  # unknown names: exit 2 now, not after detection
     if camera_model is not None:
         from graycal.models.camera import camera_model_class
 
@@ -142,11 +151,12 @@ def calibrate(
         motion=MotionPrior(motion_density, motion_density),
     )
     cameras = list(rec.cameras) if camera == "all" else [camera]
-    with _progress_factory() as progress:
-        cal, runs, warnings, rec = run_calibrate(rec, cameras, opts, init, camera_model, progress, cache_root=out / "corners")
     truth_file = dataset / "truth.json" if dataset.is_dir() else None  # simulated datasets carry their truth
     truth = read_calibration(truth_file) if truth_file is not None and truth_file.exists() else None
-    written = write_outputs(out, cal, runs, rec, truth)
+    with _removed_on_failure(out):
+        with _progress_factory() as progress:
+            cal, runs, warnings, rec = run_calibrate(rec, cameras, opts, init, camera_model, progress, cache_root=out / "corners")
+        written = write_outputs(out, cal, runs, rec, truth)
     print_self_check(console, cal)
     for run in runs:
         print_summary(console, run.calibration, camera=run.camera)
@@ -156,6 +166,30 @@ def calibrate(
     check = cal.diagnostics.get("self_check", {"passed": True, "reasons": []})
     if not check["passed"]:
         raise SelfCheckFailed(check["reasons"])
+
+
+class _removed_on_failure:
+    """Context manager: if the body fails, whatever it created in ``out`` goes (the corner cache
+    of a bag or video, a half-made folder); what was there before stays."""
+
+    def __init__(self, out: Path):
+        self.out = Path(out)
+        self.before = set(self.out.iterdir()) if self.out.is_dir() else None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, *exc):
+        if exc_type is None:
+            return False
+        import shutil
+
+        if self.before is None:
+            shutil.rmtree(self.out, ignore_errors=True)
+        elif self.out.is_dir():
+            for p in set(self.out.iterdir()) - self.before:
+                shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+        return False
 
 
 class _progress_factory:
@@ -228,7 +262,7 @@ evaluate_app = typer.Typer(help="The reference experiments: Monte Carlo, noise s
 app.add_typer(evaluate_app, name="evaluate")
 
 _RUNS = typer.Option(100, "--runs", help="Number of runs (seeds seed, seed+1, ...).")
-_SCEN = typer.Option("reference", "--scenario", help="'reference' or a scenario YAML.")
+_SCEN = typer.Option("reference", "--scenario", help="'reference' or a scenario YAML; with montecarlo --random-extrinsics also a scenario family: 'reference', 'gentle' or 'vigorous' (a random recording per seed, docs/scenario.md).")
 _SEED = typer.Option(0, "--seed", help="First seed.")
 _DUR = typer.Option(None, "--duration", help="Override the scenario's duration [s] (shorter runs for a quick check).")
 _JOBS = typer.Option(0, "--jobs", help="Local worker processes (0: all cores).")
@@ -263,6 +297,23 @@ def evaluate_montecarlo(runs: int = _RUNS, scenario: str = _SCEN, seed: int = _S
     _check_runs(runs, jobs, out)
     if noise not in ("identify", "true"):
         raise InputError("--noise", f"must be 'identify' or 'true', got {noise!r}")
+    from graycal.sim.families import FAMILIES
+
+    if random_extrinsics and scenario in FAMILIES:
+        from graycal.evaluate.commands import family_montecarlo
+
+        if duration is not None:
+            raise InputError("--duration", f"a scenario family draws its own durations; drop --duration with --scenario {scenario}")
+        with _progress_factory() as progress:
+            summary, outcomes = family_montecarlo(out, runs, scenario, seed, jobs, scheduler, progress("Monte Carlo runs"))
+        _report_outcomes(outcomes, out)
+        if summary:
+            s = summary[0]
+            console.print(f"{s['right']} right, {s['flagged']} flagged by the self-check, {s['silently wrong']} silently wrong "
+                          f"({s['right but flagged (false alarm)']} false alarms)")
+        return
+    if scenario in FAMILIES and scenario != "reference":
+        raise InputError("--scenario", f"{scenario!r} is a scenario family: use it with --random-extrinsics")
     with _progress_factory() as progress:
         _, outcomes = montecarlo(out, runs, scenario, seed, duration, noise == "identify", jobs, scheduler, progress("Monte Carlo runs"), random_extrinsics)
     _report_outcomes(outcomes, out)
@@ -363,6 +414,10 @@ def main() -> None:
     """Entry point: maps graycal's typed errors to exit codes and one-line messages
     (2 bad input or usage, 3 self-check failed - raised by the command itself, 1 our bug)."""
     click_errors, usage_errors, aborts = _click_exception_types()
+    import warnings
+
+    if not os.environ.get("GRAYCAL_DEBUG"):
+        warnings.filterwarnings("ignore", category=RuntimeWarning)  # numpy's overflow/invalid notes on bad data: the checks say it in words
     try:
         app(standalone_mode=False)
     except InputError as e:

@@ -70,6 +70,11 @@ def _read_sensor_yaml(path: Path) -> tuple[tuple[int, int] | None, str | None]:
     model = d.get("camera_model")
     if model is not None:
         model = model_from_kalibr(model, d.get("distortion_model")) or model
+        from graycal.models.camera import CAMERA_MODELS
+
+        if model not in CAMERA_MODELS:
+            raise DatasetError(path, f"camera_model {model!r} is not one graycal knows ({', '.join(CAMERA_MODELS)}); "
+                                     "fix it or remove the key")
     return res, model
 
 

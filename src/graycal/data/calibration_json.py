@@ -178,12 +178,18 @@ def calibration_from_dict(d: dict, source: str | Path = "calibration.json") -> C
         except InputError as e:
             raise InputError(source, f"{w}: {e.problem}") from None
         res = _get(c, "resolution", w, source, (2,), required=True)
+        T = _get(c, "T_cam_imu", w, source, (4, 4), np.eye(4))
+        R = np.asarray(T, dtype=float)[:3, :3]
+        if np.max(np.abs(R.T @ R - np.eye(3))) > 1e-3 or np.linalg.det(R) < 0:
+            raise InputError(source, f"{w}.T_cam_imu: its upper-left 3x3 block is not a rotation (R^T R != I or det < 0)")
+        if not np.allclose(np.asarray(T, dtype=float)[3], [0, 0, 0, 1]):
+            raise InputError(source, f"{w}.T_cam_imu: its last row must be [0, 0, 0, 1]")
         cameras[name] = CameraCalibration(
             camera_model=model,
             resolution=(int(res[0]), int(res[1])),
             intrinsics=_get(c, "intrinsics", w, source, (len(cls.intrinsic_names),), required=True),
             distortion=_get(c, "distortion", w, source, (len(cls.distortion_names),), np.zeros(len(cls.distortion_names))),
-            T_C_I=_get(c, "T_cam_imu", w, source, (4, 4), np.eye(4)),
+            T_C_I=T,
             timeshift_cam_imu_s=_get(c, "timeshift_cam_imu_s", w, source, None, 0.0),
             line_delay_s=_get(c, "line_delay_s", w, source, None, 0.0),
         )

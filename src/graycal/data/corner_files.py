@@ -31,7 +31,14 @@ def is_corner_folder(path: Path) -> bool:
 
 
 def _read_frame(path: Path):
-    text = path.read_text()
+    if path.is_dir():
+        raise DatasetError(path, "is a folder, expected a per-frame corner CSV file")
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise DatasetError(path, "not a text file (expected a per-frame corner CSV)") from None
+    except OSError as e:
+        raise DatasetError(path, f"cannot read ({e.strerror})") from None
     lines = [ln for ln in text.splitlines() if ln.strip()]
     if not lines:
         return None
@@ -40,6 +47,18 @@ def _read_frame(path: Path):
     if len(lines) == 1:
         return None
     return read_csv_columns(path, CORNER_HEADER, "iiifffffffii")
+
+
+def _config_aprilgrid(path: Path, ct: dict) -> AprilGrid:
+    """The AprilGrid of a yac-style ``calib_target`` block (tag_rows, tag_cols, tag_size, tag_spacing)."""
+    from graycal.targets.target import target_from_dict
+
+    keys = ("tag_rows", "tag_cols", "tag_size", "tag_spacing")
+    missing = [k for k in keys if k not in ct]
+    if missing:
+        raise DatasetError(path, f"calib_target is missing {', '.join(missing)}")
+    d = {"target_type": "aprilgrid", "tagRows": ct["tag_rows"], "tagCols": ct["tag_cols"], "tagSize": ct["tag_size"], "tagSpacing": ct["tag_spacing"]}
+    return target_from_dict(d, f"{path} (calib_target)")
 
 
 def read_corner_folder(dataset: str | Path) -> Recording:
@@ -62,7 +81,7 @@ def read_corner_folder(dataset: str | Path) -> Recording:
     target = None
     ct = config.get("calib_target") if isinstance(config, dict) else None
     if isinstance(ct, dict) and ct.get("target_type") == "aprilgrid":
-        target = AprilGrid(int(ct["tag_rows"]), int(ct["tag_cols"]), float(ct["tag_size"]), float(ct["tag_spacing"]))
+        target = _config_aprilgrid(root / "config.yaml", ct)
     cameras = {}
     cam_dirs = sorted((p for p in root.iterdir() if p.is_dir() and re.fullmatch(r"cam\d+", p.name)), key=lambda p: int(p.name[3:]))
     for d in cam_dirs:

@@ -60,6 +60,8 @@ def read_csv_columns(path: Path, header: tuple[str, ...], kinds: str) -> list[np
                 raise DatasetError(path, f"line {lineno}: {header[j]} is not a number: {cell!r}") from None
             if kind == "f" and not math.isfinite(value):
                 raise DatasetError(path, f"line {lineno}: {header[j]} is {cell} (not finite)")
+            if kind == "i" and not -(2**63) <= value < 2**63:
+                raise DatasetError(path, f"line {lineno}: {header[j]} {cell} does not fit a 64-bit integer (nanoseconds?)")
             cols[j].append(value)
     out: list = []
     for col, kind in zip(cols, kinds):

@@ -96,6 +96,11 @@ class CornerObservations:
     def frame_index(self) -> np.ndarray:
         return np.repeat(np.arange(self.n_frames), self.counts())
 
+    def select(self, keep: np.ndarray) -> CornerObservations:
+        """The same frames with only the corners where ``keep`` (M,) is true."""
+        keep = np.asarray(keep, dtype=bool)
+        return CornerObservations.from_frame_index(self.n_frames, self.frame_index()[keep], self.corner_id[keep], self.uv_px[keep], self.p_W_m[keep])
+
 
 @dataclass(frozen=True, eq=False)
 class CameraStream:

@@ -380,7 +380,11 @@ def _initial_covariance(layout: StateLayout, sig: np.ndarray, motion) -> np.ndar
 _NO_INNOVATION = np.zeros(0)
 
 
-def _gate(probability: float | None):
+def _gate(probability: float | None, max_whole_frame_px: float = np.inf):
+    """Per-corner chi-square gate. When most of a frame fails, the prediction is off rather than
+    the corners (after the target was out of view): the frame is used whole - unless its median
+    innovation exceeds ``max_whole_frame_px``, which no drift of the motion explains (a
+    mislabelled board, e.g. a half-turned corner order): then the whole frame is dropped."""
     if probability is None:
         return None
     threshold = float(-2.0 * np.log1p(-probability))  # chi-square(2) quantile
@@ -394,7 +398,7 @@ def _gate(probability: float | None):
             d2 = (d * e0 * e0 - 2 * b * e0 * e1 + a * e1 * e1) / det
         keep = d2 <= threshold
         if np.count_nonzero(keep) < 0.5 * keep.size:  # most of the frame fails: the prediction is off, not the corners
-            keep[:] = True
+            keep[:] = np.median(np.hypot(e0, e1)) <= max_whole_frame_px
         return np.repeat(keep, 2)
 
     return gate
@@ -451,7 +455,8 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
     cam_reads = layout.tangent_indices(CalibrationModel.CAMERA_READS)
     w_imu = ukf.UkfWeights.make(imu_reads.size, options.alpha, options.beta, options.kappa)
     w_cam = ukf.UkfWeights.make(cam_reads.size, options.alpha, options.beta, options.kappa)
-    gate = _gate(options.gate_probability)
+    res = rec.cameras[camera].resolution or initial.resolution
+    gate = _gate(options.gate_probability, 0.1 * float(max(res)))
     R_px = noise.pixel_noise_std_px**2
     row_ref = options.frame_reference * (initial.resolution[1] - 1)
     cal_names = [n for n in CALIBRATION_BLOCKS if n in layout]

@@ -137,6 +137,26 @@ def check_imu_units(rec: Recording) -> None:
         raise InputError(src, f"median |accel| is {a:.3g}, not gravity plus motion (3-100 m/s^2): wrong unit or columns")
 
 
+def _pose_jumps(R_WC: np.ndarray, t_k: np.ndarray, min_jump_deg: float = 60.0, max_run: int = 10) -> np.ndarray:
+    """Frames whose pose jumps away and back: the sequence is cut where the rotation between
+    neighbouring frames exceeds ``max(10 x the median step, min_jump_deg)``, and runs of at most
+    ``max_run`` frames are marked (never half the recording). A half-turned or mirrored corner
+    labelling makes a 180-deg jump that no hand-held motion makes between two frames (the
+    reference motion turns 5 deg per 40 ms); a few consecutive frames can share it."""
+    n = t_k.size
+    if n < 3:
+        return np.zeros(n, dtype=bool)
+    step = np.rad2deg(np.linalg.norm(so3.log(np.einsum("nji,njk->nik", R_WC[:-1], R_WC[1:])), axis=1))
+    cut = np.flatnonzero(step > max(10.0 * float(np.median(step)), min_jump_deg))  # cut between frame c and c + 1
+    out = np.zeros(n, dtype=bool)
+    if cut.size == 0:
+        return out
+    for a, b in zip(np.r_[0, cut + 1], np.r_[cut + 1, n]):
+        if b - a <= max_run and (b - a) < n // 2:
+            out[a:b] = True
+    return out
+
+
 def _speed_correlation(imu: ImuTrack, t_w: np.ndarray, w_C: np.ndarray, search_s: float, step: float = 0.005):
     """Correlation of the camera's angular speed ``|ω_C|(t)`` with the gyro's ``|y_g|(t + τ)``
     over ``τ`` in ``±search_s`` (``-inf`` where less than half the frames overlap the IMU)."""
@@ -253,6 +273,11 @@ def initialize(rec: Recording, camera: str, camera_model: str, resolution: tuple
             p_WC.append(-res[0].T @ res[1])
             t_k.append(stream.t_s[k])
     R_WC, p_WC, t_k = np.array(R_WC), np.array(p_WC), np.array(t_k)
+    jumps = _pose_jumps(R_WC, t_k)
+    if jumps.any():
+        warnings.append(f"{int(jumps.sum())} frame(s) of {camera} have a target pose that jumps against both neighbours "
+                        "(a mislabelled corner order?); left out of the initialisation")
+        R_WC, p_WC, t_k = R_WC[~jumps], p_WC[~jumps], t_k[~jumps]
     if t_k.size < MIN_TARGET_FRAMES:
         raise InsufficientDataError(camera, f"target poses could be computed in only {t_k.size} frames")
     # camera body rates between consecutive pose frames (only close pairs)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from graycal.data.recording import Recording
-from graycal.errors import InputError
+from graycal.errors import GraycalError, InputError
 from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas, prior_sigma_vector, values_from_calibration
 from graycal.estimate.noise_id import MOTION, PARAMETERS, NoiseIdOptions, identify_noise
@@ -42,6 +42,37 @@ class CalibrateOptions:
     motion: MotionPrior = field(default_factory=MotionPrior)
     priors: PriorSigmas = field(default_factory=PriorSigmas)
     self_check: SelfCheckOptions = field(default_factory=SelfCheckOptions)
+
+
+def checked_corners(rec: Recording, camera: str, resolution: tuple[int, int] | None) -> tuple[Recording, list[str]]:
+    """The recording with ``camera``'s corners checked: object points that are not a planar
+    board in metres are an input error (a board wider than 10 m is in mm; the filter and the
+    refinement assume z = 0 on the target); corners outside the image (more than 2 px beyond
+    its border) are dropped with a warning - a detector's or a file's mistake, not a measurement."""
+    from dataclasses import replace as dc_replace
+
+    stream = rec.cameras[camera]
+    obs = stream.corners
+    if obs is None or obs.uv_px.shape[0] == 0:
+        return rec, []
+    span = float(np.max(np.ptp(obs.p_W_m[:, :2], axis=0)))
+    if span > 10.0:
+        raise InputError(f"{rec.source} ({camera} corners)", f"the target's points span {span:.3g} along the board: "
+                                                              "object points must be in metres (these look like mm)")
+    if float(np.max(np.abs(obs.p_W_m[:, 2]))) > 1e-6 * max(span, 1e-3):
+        raise InputError(f"{rec.source} ({camera} corners)", "object points are not on the plane z = 0 of the target frame")
+    warnings = []
+    if resolution is not None:
+        w, h = resolution
+        uv = obs.uv_px
+        inside = (uv[:, 0] >= -2.0) & (uv[:, 0] <= w + 2.0) & (uv[:, 1] >= -2.0) & (uv[:, 1] <= h + 2.0)
+        if not inside.all():
+            n = int(np.sum(~inside))
+            warnings.append(f"{n} corner(s) of {camera} lie outside the {w}x{h} image and were dropped")
+            cams = dict(rec.cameras)
+            cams[camera] = dc_replace(stream, corners=obs.select(inside))
+            rec = dc_replace(rec, cameras=cams)
+    return rec, warnings
 
 
 def select_initial_camera(initial: Calibration, camera: str, source: str = "--initial") -> CameraCalibration:
@@ -79,9 +110,10 @@ def calibrate(
     model = camera_model or (initial.cameras[options.camera].camera_model if initial is not None and options.camera in initial.cameras else None)
     model = model or stream.camera_model or "pinhole-radtan"
     t0 = time.perf_counter()
+    rec, corner_warnings = checked_corners(rec, options.camera, stream.resolution)
     extra_fixed = tuple(b for b in (options.fixed or ()) if b == "line_delay_s")
     init = initialize(rec, options.camera, model, stream.resolution, InitOptions(fixed=extra_fixed))
-    warnings = list(init.warnings)
+    warnings = corner_warnings + list(init.warnings)
     if initial is None:
         start, opts = init.calibration, replace(options, priors=init.priors)
     else:
@@ -228,11 +260,23 @@ def calibrate_from_initial(
                     prior=refinement_prior(result, cam0, initial, options.priors))
         timings["refinement_s"] = rr.runtime_s
         stages.append("refinement")
+        check_cal, check_info = cal, {"noise": "as run", "motion": None}
+        if rr.noise_std and {"gyro", "accel"} <= set(ropts.variance_components):
+            # the independent estimate the self-check compares with: the filter again, from the same
+            # start, at the weights the refinement identified (sensor noise and motion spectrum)
+            t_check = time.perf_counter()
+            motion = MotionPrior(*(float(np.clip(q, 1.0, 1e5)) for q in (rr.motion.snap_density, rr.motion.angular_snap_density)))
+            try:
+                check_cal = run_calibration_filter(rec, options.camera, cam0, initial.imu, rr.noise, replace(fopts, motion=motion)).calibration
+                check_info = {"noise": "variance components", "motion": {"snap_density": motion.snap_density, "angular_snap_density": motion.angular_snap_density}}
+            except GraycalError as e:
+                diag["filter_check_error"] = str(e)
+            timings["filter_check_s"] = time.perf_counter() - t_check
         diag.update(
             filter_estimate={"cameras": {k: {"intrinsics": v.intrinsics.tolist(), "T_cam_imu": v.T_C_I.tolist(),
                                              "timeshift_cam_imu_s": v.timeshift_cam_imu_s, "line_delay_s": v.line_delay_s,
-                                             "std": _camera_std_record(cal.camera_std.get(k))}
-                                         for k, v in cal.cameras.items()}},
+                                             "std": _camera_std_record(check_cal.camera_std.get(k))}
+                                         for k, v in check_cal.cameras.items()}, **check_info},
             refine_cost=rr.cost, refine_chi2_per_dof=2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
             refine_iterations=rr.iterations, refine_status=rr.message, refine_loss=options.refine_options.loss,
             reprojection_rms_px=rr.reprojection_rms_px, refine_variables=rr.n_variables, refine_residuals=rr.n_residuals,

@@ -83,6 +83,7 @@ class RefineOptions:
     max_reweightings: int = 8  # VCE / outlier-rejection passes, each a warm-started solve
     reweight_tol: float = 0.02  # the passes end when every group's chi2 is within this of 1 and the kept corners settle
     reweight_iterations: int = 2  # Levenberg-Marquardt steps per pass while the weights still move
+    max_weight_step: float = 3.0  # a pass changes a group's sigma by at most this factor (the trajectory must follow first)
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,6 +106,7 @@ class RefineResult:
     corners_rejected: int = 0
     n_corners: int = 0
     frame_whiteness: float = float("nan")  # _Problem.frame_whiteness at the solution
+    motion: MotionPrior | None = None  # the motion densities the refined trajectory implies (_Problem.motion_densities)
 
     @property
     def imu_chi2_per_sample(self) -> float:
@@ -290,6 +292,24 @@ class _Problem:
         m = s[use] / n[use, None]
         return float(np.mean(n[use] * np.sum(m * m, axis=1)) / 2.0)
 
+    def motion_densities(self, z: np.ndarray) -> tuple[float, float]:
+        """The motion prior's densities that this trajectory implies: under the filter's model the
+        jerk is a Wiener process, ``j(t + Δ) - j(t) ~ N(0, q² Δ)`` per axis, so
+        ``q² = mean |Δj|² / (3 Δ)`` over the spline's third derivative sampled at its knots
+        (position in W; the rotation vector's for the angular chain, which is the body's for the
+        small rotations about ``R_0`` that matter here)."""
+        c_r, c_p, _ = self.split(z)
+        t = self.spline.t0_s + self.spline.h_s * np.arange(self.spline.n_segments + 1)
+        t = t[(t >= self.t_imu[0]) & (t <= self.t_imu[-1])]
+        i, w = self.spline.weights(t, 3)
+        dt = self.spline.h_s
+
+        def q(c):
+            j = self.spline.evaluate(c, i, w)
+            return float(np.sqrt(np.mean(np.sum(np.diff(j, axis=0) ** 2, axis=1)) / (3.0 * dt)))
+
+        return q(c_p), q(c_r)
+
     def group_rows(self) -> dict[str, np.ndarray]:
         """Row indices of the residual vector per noise group: the kept corners' rows, the gyro's and
         the accelerometer's."""
@@ -425,7 +445,10 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
     prob = _Problem(rec, camera, filt, noise, prior, options.knots_per_second)
     solve = lambda z0, iters=options.max_iterations: levenberg_marquardt(prob.residuals, prob.jacobian, z0, iters, options.ftol,  # noqa: E731
                                                                          options.loss, options.f_scale, banded=prob.band)
-    sol = solve(np.zeros(prob.n_motion + prob.nc))
+    z0 = np.zeros(prob.n_motion + prob.nc)
+    if options.outlier_chi2 > 0:  # gross outliers (a mislabelled frame) out before the first solve bends the trajectory to them
+        prob.corner_keep = _inliers(prob.corner_chi2(z0) * prob.sigma_px**2, prob.sigma_px, options.outlier_chi2)
+    sol = solve(z0)
     sol, factor, groups, passes, iterations = _reweight(prob, sol, solve, options)
     cov_cal = None if factor is None else factor.border_covariance()
     if cov_cal is None or not np.all(np.isfinite(cov_cal)) or np.any(np.diag(cov_cal) <= 0):
@@ -444,8 +467,10 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
     r_imu = f[prob.n_cam : prob.n_cam + prob.n_imu].reshape(-1, 6)
     kept = prob.corner_keep > 0
     rms = float(np.sqrt(np.mean((f[: prob.n_cam].reshape(-1, 2)[kept] * prob.sigma_px) ** 2)))
-    final_noise = replace(noise, accel_noise_density=prob.sigma_a / np.sqrt(prob.rate), gyro_noise_density=prob.sigma_g / np.sqrt(prob.rate),
-                          pixel_noise_std_px=prob.sigma_px)
+    # the estimates at the final solution (sigma · √chi2; within reweight_tol of the weights it was solved with)
+    est = {g: (groups[g].factor if g in groups and g in options.variance_components and options.loss == "linear" else 1.0) for g in VCE_GROUPS}
+    final_noise = replace(noise, accel_noise_density=prob.sigma_a * est["accel"] / np.sqrt(prob.rate),
+                          gyro_noise_density=prob.sigma_g * est["gyro"] / np.sqrt(prob.rate), pixel_noise_std_px=prob.sigma_px * est["corners"])
     noise_std = {}
     if options.loss == "linear":
         names = {"accel": "accel_noise_density", "gyro": "gyro_noise_density", "corners": "pixel_noise_std_px"}
@@ -454,7 +479,26 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
     return RefineResult(res_cal, float(sol.cost), int(f.size), int(sol.x.size), iterations, sol.message,
                         rms, prob.knots_per_second, float(np.mean(r_imu[:, :3] ** 2)), float(np.mean(r_imu[:, 3:] ** 2)), time.perf_counter() - t0,
                         final_noise, noise_std, groups, passes, int(np.sum(~kept)), int(kept.size),
-                        prob.frame_whiteness(f[: prob.n_cam]))
+                        prob.frame_whiteness(f[: prob.n_cam]), MotionPrior(*prob.motion_densities(sol.x)))
+
+
+def _trace_factor(information, band: tuple[int, int]) -> BandedBorderFactor:
+    """The information's factor for the redundancy traces, with a ridge of 1e-9 of the mean
+    motion diagonal on the motion block: a spline control point that no measurement reaches (at
+    the recording's ends) has a zero pivot, and Hutchinson's probes would then pick up
+    ``H⁻¹`` along that null direction as noise of any size; the ridge removes it and changes
+    the trace along every determined direction by less than 1e-9 relative."""
+    m = band[0]
+    d = information.diagonal()[:m]
+    ridge = sparse.diags(np.r_[np.full(m, 1e-9 * float(np.mean(d))), np.zeros(information.shape[0] - m)])
+    return BandedBorderFactor(information + ridge, *band)
+
+
+def _inliers(e2_px: np.ndarray, sigma_px: float, chi2: float) -> np.ndarray:
+    """1 for the corners with ``|r|² <= chi2 · σ²``, else 0; ``σ`` is ``sigma_px`` or, while the
+    fit still moves, the residuals' own robust spread ``1.4826 · median(|r| / √2)`` if larger."""
+    robust = 1.4826 * float(np.median(np.sqrt(0.5 * e2_px)))
+    return (e2_px <= chi2 * max(sigma_px, robust) ** 2).astype(float)
 
 
 def _reweight(prob: _Problem, sol, solve, options: RefineOptions):
@@ -464,7 +508,9 @@ def _reweight(prob: _Problem, sol, solve, options: RefineOptions):
     ``chi2 = f_kᵀ f_k / ρ_k`` (``variance_components``); (3) if every chi2 is within
     ``reweight_tol`` of 1 and at most 0.1 % of the corners change side of the outlier threshold,
     stop - after one full solve if the last one was cut short, so the solution, its weights and
-    its covariance belong together; (4) otherwise scale each group's σ by ``√chi2`` (VCE), drop
+    its covariance belong together; (4) otherwise scale each group's σ by ``√chi2`` (VCE; at most
+    ``max_weight_step`` per pass, so a trajectory that starts far off is fitted before a group
+    it misfits is written off as noisy), drop
     the corners whose ``|r|²/σ_px²`` exceeds ``outlier_chi2`` (re-admitting those back inside),
     and take ``reweight_iterations`` Levenberg-Marquardt steps from the current solution (the
     weights still move, so converging each pass fully would be wasted work).
@@ -476,11 +522,12 @@ def _reweight(prob: _Problem, sol, solve, options: RefineOptions):
             factor = BandedBorderFactor(sol.information, *prob.band)
         except np.linalg.LinAlgError:
             return sol, None, {}, passes, iterations
-        groups = group_variances(sol.fun, sol.jacobian, prob.group_rows(), factor.solve)
-        sigma_px = prob.sigma_px * groups["corners"].factor if "corners" in vce else prob.sigma_px
+        groups = group_variances(sol.fun, sol.jacobian, prob.group_rows(), _trace_factor(sol.information, prob.band).solve)
+        step = {k: float(np.clip(g.factor, 1.0 / options.max_weight_step, options.max_weight_step)) for k, g in groups.items()}
+        sigma_px = prob.sigma_px * step["corners"] if "corners" in vce else prob.sigma_px
         keep = prob.corner_keep
         if options.outlier_chi2 > 0:
-            keep = (prob.corner_chi2(sol.x) * (prob.sigma_px / sigma_px) ** 2 <= options.outlier_chi2).astype(float)
+            keep = _inliers(prob.corner_chi2(sol.x) * prob.sigma_px**2, sigma_px, options.outlier_chi2)
         changed = int(np.sum(keep != prob.corner_keep))
         settled = all(abs(groups[g].chi2 - 1.0) < options.reweight_tol for g in vce) and changed <= 1e-3 * keep.size
         if settled and not sol.converged:
@@ -491,9 +538,9 @@ def _reweight(prob: _Problem, sol, solve, options: RefineOptions):
             return sol, factor, groups, passes, iterations
         prob.sigma_px = sigma_px
         if "gyro" in vce:
-            prob.sigma_g *= groups["gyro"].factor
+            prob.sigma_g *= step["gyro"]
         if "accel" in vce:
-            prob.sigma_a *= groups["accel"].factor
+            prob.sigma_a *= step["accel"]
         prob.corner_keep = keep
         sol = solve(sol.x, options.reweight_iterations if passes + 1 < options.max_reweightings else options.max_iterations)
         iterations += sol.iterations

@@ -19,10 +19,13 @@ diagnostics) and nothing else; its threshold is a field of :class:`SelfCheckOpti
 4. **Residuals white within a frame**: ``W = mean_f n_f |m_f|² / 2`` over frames, ``m_f`` the mean
    whitened corner residual of frame ``f`` (``W ≈ 1`` when the corners' errors are independent;
    a wrong delay, rotation or lens leaves a per-frame offset) below ``max_frame_whiteness``.
-5. **Filter and refinement agree**: rotation, translation and time delay of the two stages
-   within ``max_stage_sigmas`` of their combined 1-sigma, or within an absolute floor (half the
+5. **Filter and refinement agree**: rotation, translation and time delay of the refinement and
+   of the filter run again at the weights the refinement identified (its noise densities and the
+   motion densities of its trajectory; ``diagnostics.filter_estimate``) within
+   ``max_stage_sigmas`` of their combined 1-sigma, or within an absolute floor (half the
    accuracy a usable calibration needs: 0.5 deg, 20 mm, 2.5 ms); they are two estimators on the
-   same data, and a larger gap says one of them did not converge.
+   same data, and a larger gap says one of them did not converge. That filter failing is a
+   reason too.
 6. **Time delay determined**: not within ``delay_edge_margin_s`` of the initialisation's search
    bound, and no second delay candidate almost as good (``diagnostics.initialisation.
    delay_candidates``, ratio of gyro-model residuals below ``ambiguous_delay_ratio``).
@@ -125,6 +128,9 @@ def _stage_reasons(cal: Calibration, camera: str, d: dict, o: SelfCheckOptions) 
     """Filter vs refinement: a gap beyond ``max_stage_sigmas`` of the combined 1-sigma
     ``√(σ_filter² + σ_refined²)`` and beyond the absolute floor (the filter is known to carry a
     bias of a few of its sigma on some motions; only a gross gap means a stage failed)."""
+    if d.get("filter_check_error"):
+        return [f"the filter run at the identified noise and motion densities failed ({d['filter_check_error']}): "
+                "the refinement's weights do not describe the data as the filter sees it"]
     fe = (d.get("filter_estimate") or {}).get("cameras", {}).get(camera)
     std = cal.camera_std.get(camera)
     if fe is None or std is None or camera not in cal.cameras:

@@ -42,6 +42,30 @@ def montecarlo(out: Path, runs: int, scenario: str, seed: int, duration_s: float
     return rows, outcomes
 
 
+def family_montecarlo(out: Path, runs: int, family: str, seed: int, jobs: int, scheduler: str | None, progress=None) -> tuple[list[dict], list]:
+    """A scenario family (``graycal.sim.families``), one random recording per seed, calibrated from
+    the data alone with the default pipeline: per run the verdict (right / flagged by the
+    self-check / silently wrong) and the key errors; the parameter table when all runs share
+    one parameter set (the reference family)."""
+    t0 = time.perf_counter()
+    outcomes = run_tasks(studies.family_run, [(family, seed + i) for i in range(runs)], jobs, scheduler, progress)
+    ok = [o.value for o in outcomes if o.ok]
+    summary = studies.summarize_family(ok) if ok else []
+    per_run = [{k: v[k] for k in ("seed", "scenario", "verdict", "worst", "worst_z", "initial_rotation_error_deg", "initial_timeshift_error_ms",
+                                  "rotation_error_deg", "timeshift_error_ms",
+                                  "accel_density_ratio", "gyro_density_ratio", "runtime_s")} | {"self-check reasons": "; ".join(v["reasons"]) or "-"}
+               for v in ok]
+    tables = {"verdicts": summary, "runs": per_run}
+    with_errors = [v for v in ok if "errors" in v]
+    if with_errors and all(set(v["errors"]) == set(with_errors[0]["errors"]) for v in with_errors):
+        tables["parameters"] = studies.summarize_montecarlo(with_errors)
+    header = (f"Scenario family '{family}', seeds {seed}..{seed + runs - 1}, each calibrated from the data alone with the default pipeline "
+              f"(noise from the refinement's variance components); right = every parameter within 3.5 sigma, rotation < 1 deg, delay < 5 ms; "
+              f"wall time {time.perf_counter() - t0:.0f} s.")
+    write_evaluation(out, "Monte Carlo over a scenario family", header, tables, outcomes)
+    return summary, outcomes
+
+
 def noise_study(out: Path, runs: int, scenario: str, seed: int, duration_s: float | None, jobs: int, scheduler: str | None, progress=None) -> tuple[list[dict], list]:
     sc = _scenario(scenario, duration_s)
     t0 = time.perf_counter()

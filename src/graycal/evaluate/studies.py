@@ -227,13 +227,17 @@ def family_run(family: str, seed: int, identify: bool = False) -> dict:
         cal, _ = calibrate(rec, CalibrateOptions(camera="cam0", fixed=fixed, identify_noise=identify, variance_components=VCE_GROUPS, jobs=1), None, tc.camera_model)
     except GraycalError as e:
         return out | {"verdict": "flagged", "reasons": [f"refused: {e}"], "worst": "", "worst_z": float("nan"), "rotation_error_deg": float("nan"),
+                      "initial_rotation_error_deg": float("nan"), "initial_timeshift_error_ms": float("nan"),
                       "timeshift_error_ms": float("nan"), "accel_density_ratio": float("nan"), "gyro_density_ratio": float("nan"), "runtime_s": float("nan")}
     d = cal.diagnostics
     check = d["self_check"]
     errors = calibration_errors(cal, truth)
     v, worst, z = verdict(errors, check["passed"])
     c = cal.cameras["cam0"]
-    return out | {"verdict": v, "reasons": check["reasons"], "worst": worst, "worst_z": z,
+    ini = d["initialisation"]
+    out["initial_rotation_error_deg"] = float(np.rad2deg(np.linalg.norm(so3.boxminus(np.asarray(ini["T_cam_imu"])[:3, :3], tc.R_C_I))))
+    out["initial_timeshift_error_ms"] = float((ini["timeshift_cam_imu_s"] - tc.timeshift_cam_imu_s) * 1e3)
+    return out | {"verdict": v, "reasons": check["reasons"], "worst": worst, "worst_z": z, "errors": errors,
                   "rotation_error_deg": float(np.rad2deg(np.linalg.norm(so3.boxminus(c.R_C_I, tc.R_C_I)))),
                   "timeshift_error_ms": float((c.timeshift_cam_imu_s - tc.timeshift_cam_imu_s) * 1e3),
                   "accel_density_ratio": cal.noise.accel_noise_density / truth.noise.accel_noise_density,

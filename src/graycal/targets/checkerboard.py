@@ -11,9 +11,11 @@ sub-pixel accurate, but leaves two choices open that our corner ids fix:
    square between corners 0, 1, cols and cols + 1 is black (:mod:`graycal.targets.texture`),
    its neighbour along the row (corners 1, 2, cols + 1, cols + 2) white; under the half turn
    the first square becomes the one between the last four corners, whose colour is that of
-   ``rows + cols``: white when it is odd. So the darker of the two squares (always inside the
-   detected grid) tells the orientation. When ``rows + cols`` is even the half turn cannot be
-   told (a board property, Kalibr has the same ambiguity) and the detector's order is kept.
+   ``rows + cols``: white when it is odd. So the darker colour class of all interior squares
+   tells the orientation (one pair of squares flipped 8 of 157 rendered 4x5 frames under
+   perspective and motion blur); a frame whose two classes differ by less than 8 grey levels is
+   dropped. When ``rows + cols`` is even the half turn cannot be told (a board property, Kalibr
+   has the same ambiguity) and the detector's order is kept.
 3. **Speed.** SB runs first without ``CALIB_CB_ACCURACY`` (0.18 s against 0.7 s per
    1280x960 frame; the refinement below makes its upsampling redundant), and with it only when
    the fast pass finds nothing (on OpenCV's 13 real boards the fast pass alone finds 12).
@@ -38,20 +40,28 @@ def _mean_at(gray: np.ndarray, uv: np.ndarray, half: int) -> float:
     return float(patch.mean())
 
 
-def orient_checkerboard(t: Checkerboard, gray: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Corner pixels ``(rows * cols, 2)`` reordered into our ids (see module docstring)."""
+def orient_checkerboard(t: Checkerboard, gray: np.ndarray, uv: np.ndarray, min_contrast: float = 8.0) -> np.ndarray | None:
+    """Corner pixels ``(rows * cols, 2)`` reordered into our ids (see module docstring), or None
+    when the half turn cannot be told in this image (the two square colours differ by less
+    than ``min_contrast`` grey levels): the frame is then dropped rather than mislabelled.
+
+    The half turn is decided on every interior square at once: the square between corners
+    ``(i, j)`` and ``(i + 1, j + 1)`` is black when ``i + j`` is even (the first square's class);
+    with ``rows + cols`` odd the half turn swaps the classes, so the darker class decides."""
     grid = uv.reshape(t.rows, t.cols, 2)
     dx = grid[0, 1] - grid[0, 0]
     dy = grid[1, 0] - grid[0, 0]
     if dx[0] * dy[1] - dx[1] * dy[0] < 0:
         grid = grid[::-1]
     if (t.rows + t.cols) % 2 == 1:
-        if t.cols >= 3:
-            first, second = grid[:2, :2].reshape(-1, 2).mean(axis=0), grid[:2, 1:3].reshape(-1, 2).mean(axis=0)
-        else:
-            first, second = grid[:2, :2].reshape(-1, 2).mean(axis=0), grid[1:3, :2].reshape(-1, 2).mean(axis=0)
+        centres = 0.25 * (grid[:-1, :-1] + grid[:-1, 1:] + grid[1:, :-1] + grid[1:, 1:])  # (rows - 1, cols - 1, 2)
         half = max(1, int(0.15 * np.linalg.norm(grid[1, 1] - grid[0, 0])))
-        if _mean_at(gray, first, half) > _mean_at(gray, second, half):
+        means = np.array([[_mean_at(gray, c, half) for c in row] for row in centres])
+        parity = np.add.outer(np.arange(means.shape[0]), np.arange(means.shape[1])) % 2
+        even, odd = float(means[parity == 0].mean()), float(means[parity == 1].mean())
+        if abs(even - odd) < min_contrast:
+            return None
+        if even > odd:
             grid = grid[::-1, ::-1]
     return grid.reshape(-1, 2)
 
@@ -64,6 +74,8 @@ def detect_checkerboard(t: Checkerboard, gray: np.ndarray) -> tuple[np.ndarray, 
     if not found or corners is None:
         return np.zeros(0, np.int64), np.zeros((0, 2))
     uv = orient_checkerboard(t, gray, corners.reshape(-1, 2).astype(float))
+    if uv is None:
+        return np.zeros(0, np.int64), np.zeros((0, 2))
     grid = uv.reshape(t.rows, t.cols, 2)
     square_px = float(np.median(np.linalg.norm(np.diff(grid, axis=1), axis=2)))
     half = int(np.clip(0.25 * square_px, 2, 11))

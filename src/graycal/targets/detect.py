@@ -56,10 +56,35 @@ def default_jobs() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
+def probe_target(target: Target, source: ImageSource, n_probe: int = 12, min_frames: int = 60) -> None:
+    """Before a long detection: look for the target in ``n_probe`` frames spread over the
+    recording; if it is in none of them, the target file most likely does not describe the
+    board in the images - an input error now rather than minutes of detection first."""
+    from graycal.errors import InsufficientDataError
+
+    n = len(source)
+    if n < min_frames:
+        return
+    for k in np.linspace(0, n - 1, n_probe).round().astype(int):
+        if detect_corners(target, source.read(int(k)))[0].size:
+            return
+    raise InsufficientDataError(source.name(0), f"the target ({describe_target(target)}) is in none of {n_probe} frames spread over the "
+                                                "recording: check that --target / target.yaml describes the board in the images")
+
+
+def describe_target(target: Target) -> str:
+    if isinstance(target, AprilGrid):
+        return f"aprilgrid {target.tag_rows}x{target.tag_cols} tags"
+    if isinstance(target, Checkerboard):
+        return f"checkerboard {target.rows}x{target.cols} inner corners"
+    return f"charuco {target.squares_x}x{target.squares_y} squares"
+
+
 def detect_stream(target: Target, source: ImageSource, jobs: int = 0, progress: Progress | None = None, chunk: int = 16) -> CornerObservations:
     """Detect ``target`` in every image of ``source`` (``jobs`` processes, 0 = all cores)."""
     n = len(source)
     jobs = default_jobs() if jobs <= 0 else jobs
+    probe_target(target, source)
     results: list = [None] * n
     chunks = [list(range(a, min(n, a + chunk))) for a in range(0, n, chunk)]
     done = 0

@@ -20,6 +20,8 @@ looks along ``-z``. The simulator places its camera on the face side.
 
 from __future__ import annotations
 
+import math
+
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -124,6 +126,9 @@ _KEYS = {
 _OPTIONAL = {"charuco": ("dictionary",)}
 
 
+MAX_BOARD_CELLS = 200  # squares, corners or tags along one side of a board
+
+
 def target_from_dict(d: dict, source: str | Path = "target") -> Target:
     """Build a target from Kalibr's keys; any missing, unknown or ill-typed key is an error."""
     if not isinstance(d, dict):
@@ -145,6 +150,10 @@ def target_from_dict(d: dict, source: str | Path = "target") -> Target:
         raise InputError(source, f"{kind} target values must be numbers: {', '.join(need)}") from None
     if min(ints) < 2 or ints != [d[k] for k in need[:2]]:
         raise InputError(source, f"{need[0]} and {need[1]} must be integers >= 2")
+    if max(ints) > MAX_BOARD_CELLS:
+        raise InputError(source, f"{need[0]} x {need[1]} = {ints[0]} x {ints[1]}: more than {MAX_BOARD_CELLS} along a side is not a printable board")
+    if not all(math.isfinite(v) for v in floats) or max(floats) > 10.0:
+        raise InputError(source, f"sizes {', '.join(need[2:])} must be finite and in metres (at most 10 m), got {floats}")
     if kind == "checkerboard":
         if min(floats) <= 0:
             raise InputError(source, "rowSpacingMeters and colSpacingMeters must be positive")
@@ -194,6 +203,10 @@ def read_target_yaml(path: str | Path) -> Target:
         text = path.read_text()
     except FileNotFoundError:
         raise InputError(path, "target file not found") from None
+    except IsADirectoryError:
+        raise InputError(path, "is a folder, not a target file") from None
+    except UnicodeDecodeError:
+        raise InputError(path, "not a text file (a Kalibr target YAML is text)") from None
     except OSError as e:
         raise InputError(path, f"cannot read target file ({e.strerror})") from None
     try:
