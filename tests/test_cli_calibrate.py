@@ -81,3 +81,23 @@ def test_demo_runs_end_to_end(tmp_path):
     truth = read_calibration(tmp_path / "demo" / "dataset" / "truth.json")
     assert abs(cal.cameras["cam0"].timeshift_cam_imu_s - truth.cameras["cam0"].timeshift_cam_imu_s) < 1e-3
     assert "error / sigma" in r.stderr + r.stdout
+    assert "self-check passed" in r.stderr + r.stdout
+    report = (tmp_path / "demo" / "report.html").read_text()
+    assert "Self-check: passed" in report and "filter ran with" in report  # both noise estimates side by side
+    assert abs(cal.noise.gyro_noise_density / truth.noise.gyro_noise_density - 1) < 0.05
+
+
+def test_a_failed_self_check_writes_everything_and_exits_3(tmp_path):
+    """Fixed gyro noise 6x the truth: the refinement's gyro residuals have chi2 ~ 1/36 per
+    redundancy, which the self-check names; every output is still written."""
+    rec, truth = simulate(REFERENCE.replace(duration_s=10.0), seed=6)
+    ds = write_asl_folder(rec, tmp_path / "ds", truth)
+    out = tmp_path / "out"
+    r = _run("calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--gyro-noise-density", 1.05e-2, "--out", out)
+    assert r.returncode == 3, r.stderr
+    fails = [ln for ln in r.stderr.splitlines() if ln.startswith("self-check failed:")]
+    assert fails and any("gyro residuals" in ln for ln in fails), r.stderr
+    assert sorted(p.name for p in out.iterdir() if p.is_file()) == ["calibration.json", "camchain-imucam.yaml", "imu.yaml", "report.html"]
+    d = json.loads((out / "calibration.json").read_text())
+    assert d["diagnostics"]["self_check"]["passed"] is False
+    assert "Self-check: FAILED" in (out / "report.html").read_text()

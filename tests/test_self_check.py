@@ -65,7 +65,8 @@ CASES = [
     ("stage rotation", lambda: _result(filter_estimate=_far_filter(rot_deg=5.0)), "disagree on the rotation"),
     ("stage translation", lambda: _result(filter_estimate=_far_filter(trans_m=0.2)), "disagree on the translation"),
     ("stage delay", lambda: _result(filter_estimate=_far_filter(dt_s=0.05)), "disagree on the time delay"),
-    ("check filter failed", lambda: _result(filter_check_error="covariance is not positive definite (filter diverged)"), "filter run at the identified"),
+    ("check filter failed as well", lambda: _result(filter_estimate=_far_filter(trans_m=0.2), filter_check_error="covariance is not positive definite"),
+     "disagree on the translation"),
     ("delay at edge", lambda: _result(initialisation={"time_search_s": 1.0, "timeshift_cam_imu_s": -0.995, "delay_candidates": []}), "edge of the search range"),
     ("delay ambiguous", lambda: _result(initialisation={"time_search_s": 1.0, "timeshift_cam_imu_s": 0.01,
                                                         "delay_candidates": [{"timeshift_s": 0.01, "residual": 0.01}, {"timeshift_s": -0.15, "residual": 0.0105}]}),
@@ -78,6 +79,15 @@ def test_each_failure_is_caught_with_its_own_reason(name, make, message):
     check = self_check(make(), "cam0")
     assert not check.passed
     assert len(check.reasons) == 1 and message in check.reasons[0], check.reasons
+
+
+def test_one_filter_run_that_confirms_the_refinement_is_enough():
+    far = _result(filter_estimate=_far_filter(trans_m=0.2))
+    near = _result().diagnostics["filter_estimate"]
+    assert not self_check(far, "cam0").passed
+    assert self_check(dc.replace(far, diagnostics={**far.diagnostics, "filter_check_estimate": near}), "cam0").passed
+    both = dc.replace(far, diagnostics={**far.diagnostics, "filter_check_estimate": _far_filter(rot_deg=3.0)})
+    assert not self_check(both, "cam0").passed
 
 
 def test_bounds_are_overridable_for_odd_sensors():

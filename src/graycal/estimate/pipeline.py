@@ -196,6 +196,12 @@ def refinement_prior(result: FilterResult, cam0: CameraCalibration, initial: Cal
     return values, sigma[result.layout.tangent_indices(names)]
 
 
+def _filter_estimate_record(cal: Calibration) -> dict:
+    """A filter run's camera estimates and their extrinsic 1-sigma, for the diagnostics."""
+    return {"cameras": {k: {"intrinsics": v.intrinsics.tolist(), "T_cam_imu": v.T_C_I.tolist(), "timeshift_cam_imu_s": v.timeshift_cam_imu_s,
+                            "line_delay_s": v.line_delay_s, "std": _camera_std_record(cal.camera_std.get(k))} for k, v in cal.cameras.items()}}
+
+
 def _camera_std_record(s) -> dict | None:
     """Extrinsic 1-sigma of a filter estimate (for the self-check's stage comparison)."""
     if s is None:
@@ -260,7 +266,7 @@ def calibrate_from_initial(
                     prior=refinement_prior(result, cam0, initial, options.priors))
         timings["refinement_s"] = rr.runtime_s
         stages.append("refinement")
-        check_cal, check_info = cal, {"noise": "as run", "motion": None}
+        check_cal, check_info = None, {}
         if rr.noise_std and {"gyro", "accel"} <= set(ropts.variance_components):
             # the independent estimate the self-check compares with: the filter again, from the same
             # start, at the weights the refinement identified (sensor noise and motion spectrum)
@@ -273,10 +279,8 @@ def calibrate_from_initial(
                 diag["filter_check_error"] = str(e)
             timings["filter_check_s"] = time.perf_counter() - t_check
         diag.update(
-            filter_estimate={"cameras": {k: {"intrinsics": v.intrinsics.tolist(), "T_cam_imu": v.T_C_I.tolist(),
-                                             "timeshift_cam_imu_s": v.timeshift_cam_imu_s, "line_delay_s": v.line_delay_s,
-                                             "std": _camera_std_record(check_cal.camera_std.get(k))}
-                                         for k, v in check_cal.cameras.items()}, **check_info},
+            filter_estimate=_filter_estimate_record(cal),
+            filter_check_estimate=None if check_cal is None else _filter_estimate_record(check_cal) | check_info,
             refine_cost=rr.cost, refine_chi2_per_dof=2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
             refine_iterations=rr.iterations, refine_status=rr.message, refine_loss=options.refine_options.loss,
             reprojection_rms_px=rr.reprojection_rms_px, refine_variables=rr.n_variables, refine_residuals=rr.n_residuals,

@@ -19,13 +19,15 @@ diagnostics) and nothing else; its threshold is a field of :class:`SelfCheckOpti
 4. **Residuals white within a frame**: ``W = mean_f n_f |m_f|² / 2`` over frames, ``m_f`` the mean
    whitened corner residual of frame ``f`` (``W ≈ 1`` when the corners' errors are independent;
    a wrong delay, rotation or lens leaves a per-frame offset) below ``max_frame_whiteness``.
-5. **Filter and refinement agree**: rotation, translation and time delay of the refinement and
-   of the filter run again at the weights the refinement identified (its noise densities and the
-   motion densities of its trajectory; ``diagnostics.filter_estimate``) within
-   ``max_stage_sigmas`` of their combined 1-sigma, or within an absolute floor (half the
-   accuracy a usable calibration needs: 0.5 deg, 20 mm, 2.5 ms); they are two estimators on the
-   same data, and a larger gap says one of them did not converge. That filter failing is a
-   reason too.
+5. **Filter and refinement agree**: rotation, translation and time delay of the refinement
+   within ``max_stage_sigmas`` of the combined 1-sigma, or within an absolute floor (half the
+   accuracy a usable calibration needs: 0.5 deg, 20 mm, 2.5 ms), of at least one of two filter
+   runs: the first (conservative starting weights, the default motion prior;
+   ``diagnostics.filter_estimate``) and one at the weights the refinement identified (its noise
+   densities and the motion densities of its trajectory; ``filter_check_estimate``). Each filter
+   can be biased on some motions - the first lags hand-held rotation (EuRoC), the second is too
+   stiff for smooth sinusoids (the gentle family) - but a refinement that neither confirms did not
+   converge.
 6. **Time delay determined**: not within ``delay_edge_margin_s`` of the initialisation's search
    bound, and no second delay candidate almost as good (``diagnostics.initialisation.
    delay_candidates``, ratio of gyro-model residuals below ``ambiguous_delay_ratio``).
@@ -124,14 +126,10 @@ def _residual_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
     return out
 
 
-def _stage_reasons(cal: Calibration, camera: str, d: dict, o: SelfCheckOptions) -> list[str]:
-    """Filter vs refinement: a gap beyond ``max_stage_sigmas`` of the combined 1-sigma
-    ``√(σ_filter² + σ_refined²)`` and beyond the absolute floor (the filter is known to carry a
-    bias of a few of its sigma on some motions; only a gross gap means a stage failed)."""
-    if d.get("filter_check_error"):
-        return [f"the filter run at the identified noise and motion densities failed ({d['filter_check_error']}): "
-                "the refinement's weights do not describe the data as the filter sees it"]
-    fe = (d.get("filter_estimate") or {}).get("cameras", {}).get(camera)
+def _stage_gaps(cal: Calibration, camera: str, fe: dict | None, o: SelfCheckOptions) -> list[str]:
+    """Reasons for one filter estimate ``fe``: a gap beyond ``max_stage_sigmas`` of the combined
+    1-sigma ``√(σ_filter² + σ_refined²)`` and beyond the absolute floor."""
+    fe = (fe or {}).get("cameras", {}).get(camera)
     std = cal.camera_std.get(camera)
     if fe is None or std is None or camera not in cal.cameras:
         return []
@@ -156,6 +154,19 @@ def _stage_reasons(cal: Calibration, camera: str, d: dict, o: SelfCheckOptions) 
         if diff > floor and s > 0 and diff > o.max_stage_sigmas * s:
             out.append(f"filter and refinement disagree on the {name} by {show(diff):.3g} {unit} ({diff / s:.0f} sigma): one of them did not converge")
     return out
+
+
+def _stage_reasons(cal: Calibration, camera: str, d: dict, o: SelfCheckOptions) -> list[str]:
+    """The refinement against the filter runs: the first one (conservative starting weights) and
+    the one at the weights the refinement identified. Either agreeing is enough - each can be
+    biased on some motions (module docstring) - so a reason needs both to disagree (or one to
+    disagree and the other to have failed)."""
+    first = _stage_gaps(cal, camera, d.get("filter_estimate"), o)
+    if not first:
+        return []
+    if d.get("filter_check_estimate") is not None and not _stage_gaps(cal, camera, d["filter_check_estimate"], o):
+        return []
+    return first  # the second run disagrees too, or failed (diagnostics.filter_check_error)
 
 
 def _delay_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
