@@ -135,6 +135,7 @@ def test_cli_bad_inputs_name_the_file_exit_2_and_write_nothing(tmp_path, rendere
         ([bag, "--imu-topic", "/nope"], "no sensor_msgs/Imu topic '/nope'"),
         ([ds, "--target", wrong_target], "aprilgrid target is missing key(s) tagSpacing"),
         ([shifted], "do not overlap"),
+        ([bag, "--target", ds / "target.yaml"], "target corners"),  # detected (the corner cache goes into --out), then too short: the cache goes too
     ]
     for args, message in cases:
         out = tmp_path / "out"
@@ -144,3 +145,17 @@ def test_cli_bad_inputs_name_the_file_exit_2_and_write_nothing(tmp_path, rendere
         assert len(lines) == 1 and message in lines[0], (args, r.stderr)
         assert not out.exists() or not any(out.iterdir())
     assert first.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_target_file_that_does_not_match_the_images_is_refused_after_a_few_frames(rendered):
+    """Checkerboard images with an AprilGrid target file: 12 probe frames find nothing, so the
+    detection stops at once with a message naming the target (instead of minutes of detection)."""
+    from graycal.errors import InsufficientDataError
+    from graycal.targets.detect import probe_target
+    from graycal.targets.target import AprilGrid
+
+    rec, _ = rendered
+    images = rec.cameras["cam0"].images
+    with pytest.raises(InsufficientDataError, match="aprilgrid 6x6 tags.*describes the board"):
+        probe_target(AprilGrid(6, 6, 0.088, 0.3), images, min_frames=10)
+    probe_target(rec.target, images, min_frames=10)  # the right target is found: no error
