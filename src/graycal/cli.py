@@ -1,4 +1,4 @@
-"""The ``graycal`` command line (typer). Exit codes (docs/conventions.md): 0 success, 2 bad input
+"""The ``graycal`` command line (typer). Exit codes (README.md): 0 success, 2 bad input
 or usage (one line on stderr naming the file and the problem), 3 finished but the self-check
 failed (outputs written, one ``self-check failed:`` line per reason on stderr), 1 internal failure."""
 
@@ -127,9 +127,9 @@ def calibrate(
         raise InputError("--jobs", f"must be >= 0, got {jobs}")
     check_output_location(out)
     if fix:
-        from graycal.estimate.pipeline import fixed_blocks
+        from graycal.estimate.pipeline import check_fixed_names
 
-        fixed_blocks("pinhole-radtan", tuple(fix))  # unknown names: exit 2 now, not after detection
+        check_fixed_names(tuple(fix))  # unknown names: exit 2 now, not after detection
     if camera_model is not None:
         from graycal.models.camera import camera_model_class
 

@@ -240,6 +240,75 @@ def _rotation_and_gyro(G: np.ndarray, b_g: np.ndarray, w_C: np.ndarray, y_g: np.
     return R_I_C.T, TriadIntrinsics(np.ones(3), np.zeros(3), bias), "procrustes"
 
 
+def _time_delay(imu: ImuTrack, t_w: np.ndarray, w_C: np.ndarray, camera: str, options: InitOptions, warnings: list[str]):
+    """Step 3 of :func:`initialize`: the speed correlation, the 3-D gyro-model residual at every
+    lag and its ranked minima (appends the ambiguity / search-edge warnings). Returns
+    ``(lags, correlation, residual, candidates, fit)``, ``fit(τ) -> (G, b, mse)``."""
+    lags, corr = _speed_correlation(imu, t_w, w_C, options.time_search_s)
+    if not np.any(np.isfinite(corr)):
+        raise InsufficientDataError(camera, "camera and IMU time ranges do not overlap enough to align them")
+    X = np.column_stack([w_C, np.ones(len(w_C))])
+    X_pinv = np.linalg.pinv(X)
+
+    def fit(shift):
+        """``(G, b, mse)`` of ``y_g(t_w + shift) = G ω_C + b`` over the frames whose shifted time
+        the IMU covers (all of them for the delays that matter: one pseudo-inverse)."""
+        t = t_w + shift
+        inside = (t >= imu.t_first) & (t <= imu.t_last)
+        if inside.sum() < 0.5 * t.size:
+            return np.eye(3), np.zeros(3), float("inf")
+        y, _ = imu.interpolate(t[inside])
+        coef = X_pinv @ y if inside.all() else np.linalg.lstsq(X[inside], y, rcond=None)[0]
+        r = y - X[inside] @ coef
+        return coef[:3].T, coef[3], float(np.mean(r * r))
+
+    resid = np.array([fit(tau)[2] if np.isfinite(c) else np.inf for tau, c in zip(lags, corr)])
+    candidates = _delay_candidates(lags, resid, corr, fit)
+    best = candidates[0]
+    if len(candidates) > 1 and candidates[1]["residual"] < options.ambiguous_delay_ratio * best["residual"]:
+        warnings.append(f"two time delays explain the gyro almost equally well: {best['timeshift_s'] * 1e3:.1f} ms and "
+                        f"{candidates[1]['timeshift_s'] * 1e3:.1f} ms (residuals {best['residual']:.3g} and {candidates[1]['residual']:.3g}); "
+                        "the motion is too periodic - move with irregular, sharper turns or give --initial")
+    if abs(best["timeshift_s"]) > options.time_search_s - 0.02:
+        warnings.append(f"time delay at the edge of the search range (+-{options.time_search_s} s); widen it")
+    return lags, corr, resid, candidates, fit
+
+
+def _gravity_and_lever_arm(imu: ImuTrack, t_k, R_WC, p_WC, dt_f, tau: float, R_C_I, gyro: TriadIntrinsics, warnings: list[str]):
+    """Step 5 of :func:`initialize`: with PnP accelerations and the accelerometer at face value,
+    ``a_W_C - R_W_I y_a = g_W + R̈_W_I t_I_C`` is linear in ``(g_W, t_I_C)``. Returns
+    ``(g_W, t_C_I, translation prior 1-sigma, gravity-direction prior 1-sigma)``; the lever arm
+    is zero with a 100-mm prior (and a warning) when its own 1-sigma exceeds 30 mm."""
+    from graycal.models.imu import correct_triad
+
+    h = float(np.median(dt_f))
+    win = max(5, int(round(0.25 / h)) | 1)
+    acc_C = savgol_filter(p_WC, win, 3, deriv=2, delta=h, axis=0)
+    t_imu = t_k + tau
+    inside = (t_imu > imu.t_first + 0.05) & (t_imu < imu.t_last - 0.05)
+    inside[: win // 2] = inside[-(win // 2) :] = False
+    use = np.flatnonzero(inside)
+    R_WI = R_WC[use] @ R_C_I
+    yg, ya = imu.interpolate(t_imu[use])
+    w_I = correct_triad(yg, gyro.scale, gyro.misalignment, gyro.bias)
+    dw = np.gradient(savgol_filter(w_I, win, 3, axis=0), t_imu[use], axis=0)
+    Rdd = np.einsum("nij,njk->nik", R_WI, so3.hat(dw) + so3.hat(w_I) @ so3.hat(w_I))
+    lhs = acc_C[use] - np.einsum("nij,nj->ni", R_WI, ya)
+    A = np.concatenate([np.tile(np.eye(3), (len(use), 1)), Rdd.reshape(-1, 3)], axis=1)
+    sol, *_ = np.linalg.lstsq(A, lhs.reshape(-1), rcond=None)
+    res = lhs.reshape(-1) - A @ sol
+    cov = float(res @ res) / max(res.size - 6, 1) * np.linalg.inv(A.T @ A)
+    g = sol[:3] / np.linalg.norm(sol[:3]) * STANDARD_GRAVITY_M_S2
+    t_sig = float(np.sqrt(np.max(np.diag(cov)[3:])))
+    if t_sig > 0.03:
+        warnings.append(f"the camera-IMU translation is not observable from the initial data (1-sigma {t_sig * 1e3:.0f} mm): starting from zero with a 100-mm prior")
+        t_C_I, trans_prior = np.zeros(3), 0.1
+    else:
+        t_C_I, trans_prior = -R_C_I @ sol[3:], max(0.01, 3 * t_sig)
+    g_sig = max(1.0 * DEG, 3 * float(np.sqrt(np.max(np.diag(cov)[:3]))) / STANDARD_GRAVITY_M_S2)
+    return g, t_C_I, trans_prior, g_sig
+
+
 def initialize(rec: Recording, camera: str, camera_model: str, resolution: tuple[int, int] | None = None, options: InitOptions = InitOptions()) -> InitResult:
     """Starting calibration of ``camera`` and the IMU from the recording alone."""
     if camera not in rec.cameras:
@@ -293,73 +362,17 @@ def initialize(rec: Recording, camera: str, camera_model: str, resolution: tuple
 
     # ---- time delay: angular-speed correlation, then the 3-D gyro model ranks the candidates
     imu = ImuTrack.from_samples(rec.imu)
-    lags, corr = _speed_correlation(imu, t_w, w_C, options.time_search_s)
-    if not np.any(np.isfinite(corr)):
-        raise InsufficientDataError(camera, "camera and IMU time ranges do not overlap enough to align them")
-    X = np.column_stack([w_C, np.ones(len(w_C))])
-    X_pinv = np.linalg.pinv(X)
-
-    def fit(shift):
-        """``(G, b, mse)`` of ``y_g(t_w + shift) = G ω_C + b`` over the frames whose shifted time
-        the IMU covers (all of them for the delays that matter: one pseudo-inverse)."""
-        t = t_w + shift
-        inside = (t >= imu.t_first) & (t <= imu.t_last)
-        if inside.sum() < 0.5 * t.size:
-            return np.eye(3), np.zeros(3), float("inf")
-        y, _ = imu.interpolate(t[inside])
-        coef = X_pinv @ y if inside.all() else np.linalg.lstsq(X[inside], y, rcond=None)[0]
-        r = y - X[inside] @ coef
-        return coef[:3].T, coef[3], float(np.mean(r * r))
-
-    resid = np.array([fit(tau)[2] if np.isfinite(c) else np.inf for tau, c in zip(lags, corr)])
-    candidates = _delay_candidates(lags, resid, corr, fit)
+    lags, corr, resid, candidates, fit = _time_delay(imu, t_w, w_C, camera, options, warnings)
     tau2 = candidates[0]["timeshift_s"]
-    if len(candidates) > 1 and candidates[1]["residual"] < options.ambiguous_delay_ratio * candidates[0]["residual"]:
-        warnings.append(f"two time delays explain the gyro almost equally well: {tau2 * 1e3:.1f} ms and {candidates[1]['timeshift_s'] * 1e3:.1f} ms "
-                        f"(residuals {candidates[0]['residual']:.3g} and {candidates[1]['residual']:.3g}); the motion is too periodic - "
-                        "move with irregular, sharper turns or give --initial")
-    if abs(tau2) > options.time_search_s - 0.02:
-        warnings.append(f"time delay at the edge of the search range (+-{options.time_search_s} s); widen it")
     G, b_g, mse = fit(tau2)
     R_C_I, gyro, rotation_fit = _rotation_and_gyro(G, b_g, w_C, imu.interpolate(t_w + tau2)[0], camera)
-    s_g, m_g, b_g = gyro.scale, gyro.misalignment, gyro.bias
     # curvature of the residual around the optimum -> time-delay sigma (3x, floored)
     near = (np.abs(lags - tau2) < 0.15) & (resid < 1.05 * mse)
     dt_sigma = max(0.002, 3 * float(np.std(lags[near])) if np.sum(near) > 2 else 0.005)
     rot_sigma = max(0.5 * DEG, 3 * float(np.sqrt(mse) / np.sqrt(np.mean(np.sum(w_C**2, 1)))))
 
     # ---- gravity and translation from accelerations
-    h = float(np.median(dt_f))
-    win = max(5, int(round(0.25 / h)) | 1)
-    use = np.arange(t_k.size)
-    acc_C = savgol_filter(p_WC, win, 3, deriv=2, delta=h, axis=0)
-    t_imu = t_k + tau2
-    inside = (t_imu > imu.t_first + 0.05) & (t_imu < imu.t_last - 0.05)
-    inside[: win // 2] = inside[-(win // 2) :] = False
-    use = use[inside]
-    R_WI = R_WC[use] @ R_C_I
-    yg, ya = imu.interpolate(t_imu[use])
-    from graycal.models.imu import correct_triad
-
-    w_I = correct_triad(yg, s_g, m_g, b_g)
-    dw = np.gradient(savgol_filter(w_I, win, 3, axis=0), t_imu[use], axis=0)
-    Rdd = np.einsum("nij,njk->nik", R_WI, so3.hat(dw) + so3.hat(w_I) @ so3.hat(w_I))
-    lhs = acc_C[use] - np.einsum("nij,nj->ni", R_WI, ya)
-    A = np.concatenate([np.tile(np.eye(3), (len(use), 1)), Rdd.reshape(-1, 3)], axis=1)
-    sol, *_ = np.linalg.lstsq(A, lhs.reshape(-1), rcond=None)
-    res = lhs.reshape(-1) - A @ sol
-    sigma2 = float(res @ res) / max(res.size - 6, 1)
-    cov = sigma2 * np.linalg.inv(A.T @ A)
-    g = sol[:3]
-    g = g / np.linalg.norm(g) * STANDARD_GRAVITY_M_S2
-    t_I_C = sol[3:]
-    t_sig = float(np.sqrt(np.max(np.diag(cov)[3:])))
-    if t_sig > 0.03:
-        warnings.append(f"the camera-IMU translation is not observable from the initial data (1-sigma {t_sig * 1e3:.0f} mm): starting from zero with a 100-mm prior")
-        t_C_I, trans_prior = np.zeros(3), 0.1
-    else:
-        t_C_I, trans_prior = -R_C_I @ t_I_C, max(0.01, 3 * t_sig)
-    g_sig = max(1.0 * DEG, 3 * float(np.sqrt(np.max(np.diag(cov)[:3]))) / STANDARD_GRAVITY_M_S2)
+    g, t_C_I, trans_prior, g_sig = _gravity_and_lever_arm(imu, t_k, R_WC, p_WC, dt_f, tau2, R_C_I, gyro, warnings)
 
     cam = CameraCalibration(camera_model, resolution, intr, dist, make_transform(R_C_I, t_C_I), float(tau2), 0.0)
     imu_cal = ImuCalibration(TriadIntrinsics(), gyro, g)

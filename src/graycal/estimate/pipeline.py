@@ -49,8 +49,6 @@ def checked_corners(rec: Recording, camera: str, resolution: tuple[int, int] | N
     board in metres are an input error (a board wider than 10 m is in mm; the filter and the
     refinement assume z = 0 on the target); corners outside the image (more than 2 px beyond
     its border) are dropped with a warning - a detector's or a file's mistake, not a measurement."""
-    from dataclasses import replace as dc_replace
-
     stream = rec.cameras[camera]
     obs = stream.corners
     if obs is None or obs.uv_px.shape[0] == 0:
@@ -70,8 +68,8 @@ def checked_corners(rec: Recording, camera: str, resolution: tuple[int, int] | N
             n = int(np.sum(~inside))
             warnings.append(f"{n} corner(s) of {camera} lie outside the {w}x{h} image and were dropped")
             cams = dict(rec.cameras)
-            cams[camera] = dc_replace(stream, corners=obs.select(inside))
-            rec = dc_replace(rec, cameras=cams)
+            cams[camera] = replace(stream, corners=obs.select(inside))
+            rec = replace(rec, cameras=cams)
     return rec, warnings
 
 
@@ -84,12 +82,17 @@ def select_initial_camera(initial: Calibration, camera: str, source: str = "--in
     raise InputError(source, f"has no entry for camera {camera!r} (has {', '.join(initial.cameras)})")
 
 
-def fixed_blocks(camera_model: str, fixed: tuple[str, ...] | None) -> tuple[str, ...]:
-    if fixed is None:
-        return DEFAULT_FIXED.get(camera_model, ())
+def check_fixed_names(fixed: tuple[str, ...]) -> None:
+    """Every name a calibration block (InputError naming ``--fix`` otherwise)."""
     unknown = sorted(set(fixed) - set(CALIBRATION_BLOCKS))
     if unknown:
         raise InputError("--fix", f"unknown parameter(s) {', '.join(unknown)}; known: {', '.join(CALIBRATION_BLOCKS)}")
+
+
+def fixed_blocks(camera_model: str, fixed: tuple[str, ...] | None) -> tuple[str, ...]:
+    if fixed is None:
+        return DEFAULT_FIXED.get(camera_model, ())
+    check_fixed_names(fixed)
     return tuple(fixed)
 
 
@@ -122,7 +125,7 @@ def calibrate(
         data = init.calibration.cameras[options.camera]
         warnings += initial_guess_warnings(given, data, init)
     t_init = time.perf_counter() - t0
-    cal, result = calibrate_from_initial(rec, start, opts, progress)
+    cal, result = _calibrate_from_initial(rec, start, opts, progress)
     diag = dict(cal.diagnostics)
     diag["warnings"] = warnings + list(diag.get("warnings", []))
     diag.setdefault("timings_s", {})["initialisation_s"] = t_init
@@ -165,9 +168,10 @@ def initial_guess_warnings(given: CameraCalibration, data: CameraCalibration, in
     return out
 
 
-def result_warnings(result: FilterResult, noise_diag: dict, pixel_noise_px: float) -> list[str]:
+def result_warnings(result: FilterResult, noise_diag: dict, pixel_noise_px: float, nis_warning: bool = True) -> list[str]:
     """Plain-words warnings about a filter run: many outliers, a noise density at its bound,
-    corners much more or less precise than the assumed pixel noise."""
+    corners much more or less precise than the assumed pixel noise (``nis_warning``; not when
+    the refinement identified the corner noise, whose 1-sigma values are then the final ones)."""
     out = []
     n_all = result.n_corners_used + result.n_corners_gated
     if n_all and result.n_corners_gated > 0.02 * n_all:
@@ -178,7 +182,7 @@ def result_warnings(result: FilterResult, noise_diag: dict, pixel_noise_px: floa
         if name not in noise_diag.get("noise_at_bound", []):
             out.append(f"the noise criterion's curvature at the optimum is not positive definite: no 1-sigma for {name} (the search may have stopped early)")
     ratio = result.nis_mean_per_dof
-    if np.isfinite(ratio) and not (0.3 < ratio < 3.0):
+    if nis_warning and np.isfinite(ratio) and not (0.3 < ratio < 3.0):
         est = pixel_noise_px * float(np.sqrt(ratio))
         out.append(f"camera NIS per degree of freedom is {ratio:.2f}: the corners look {'more' if ratio < 1 else 'less'} precise than "
                    f"--pixel-noise {pixel_noise_px:g} px (about {est:.2g} px); the 1-sigma values are {'pessimistic' if ratio < 1 else 'optimistic'}")
@@ -222,7 +226,35 @@ def calibrate_from_initial(
     options: CalibrateOptions = CalibrateOptions(),
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[Calibration, FilterResult]:
-    """Run the pipeline on one camera-IMU pair from a starting guess."""
+    """Run the pipeline on one camera-IMU pair from a starting guess, with its self-check."""
+    cal, result = _calibrate_from_initial(rec, initial, options, progress)
+    cal.diagnostics["self_check"] = self_check(cal, options.camera, options.self_check).to_json()
+    return cal, result
+
+
+def _noise_mode(identify_noise: bool, groups: set[str]) -> str:
+    if {"gyro", "accel"} <= groups:
+        return "variance components" + (" (after filter-likelihood identification)" if identify_noise else "")
+    if groups == {"corners"}:
+        return "fixed IMU densities, corner noise from variance components"
+    return f"variance components of {', '.join(sorted(groups))}"
+
+
+def _filter_at_identified_weights(rec, options: CalibrateOptions, cam0, initial: Calibration, fopts: FilterOptions, rr) -> tuple[Calibration | None, dict]:
+    """The independent estimate the self-check compares the refinement with: the filter again,
+    from the same start, at the weights the refinement identified (its noise densities and the
+    motion densities of its trajectory). Returns ``(calibration or None, diagnostics)``."""
+    motion = MotionPrior(*(float(np.clip(q, 1.0, 1e5)) for q in (rr.motion.snap_density, rr.motion.angular_snap_density)))
+    try:
+        cal = run_calibration_filter(rec, options.camera, cam0, initial.imu, rr.noise, replace(fopts, motion=motion)).calibration
+    except GraycalError as e:
+        return None, {"filter_check_error": str(e)}
+    return cal, {"noise": "variance components", "motion": {"snap_density": motion.snap_density, "angular_snap_density": motion.angular_snap_density}}
+
+
+def _calibrate_from_initial(rec: Recording, initial: Calibration, options: CalibrateOptions,
+                            progress: Callable[[int, int], None] | None) -> tuple[Calibration, FilterResult]:
+    """:func:`calibrate_from_initial` without the self-check (the caller adds it last)."""
     cam0 = select_initial_camera(initial, options.camera)
     stream = rec.cameras.get(options.camera)
     if stream is None:
@@ -268,15 +300,10 @@ def calibrate_from_initial(
         stages.append("refinement")
         check_cal, check_info = None, {}
         if rr.noise_std and {"gyro", "accel"} <= set(ropts.variance_components):
-            # the independent estimate the self-check compares with: the filter again, from the same
-            # start, at the weights the refinement identified (sensor noise and motion spectrum)
             t_check = time.perf_counter()
-            motion = MotionPrior(*(float(np.clip(q, 1.0, 1e5)) for q in (rr.motion.snap_density, rr.motion.angular_snap_density)))
-            try:
-                check_cal = run_calibration_filter(rec, options.camera, cam0, initial.imu, rr.noise, replace(fopts, motion=motion)).calibration
-                check_info = {"noise": "variance components", "motion": {"snap_density": motion.snap_density, "angular_snap_density": motion.angular_snap_density}}
-            except GraycalError as e:
-                diag["filter_check_error"] = str(e)
+            check_cal, check_info = _filter_at_identified_weights(rec, options, cam0, initial, fopts, rr)
+            if check_cal is None:
+                diag.update(check_info)
             timings["filter_check_s"] = time.perf_counter() - t_check
         diag.update(
             filter_estimate=_filter_estimate_record(cal),
@@ -294,12 +321,8 @@ def calibrate_from_initial(
         cal = rr.calibration
         if rr.noise_std:  # the final weights are the refinement's own (variance components)
             final_noise, noise_std = rr.noise, dict(rr.noise_std)
-            groups = set(options.variance_components)
-            diag["noise_mode"] = ("variance components" + (" (after filter-likelihood identification)" if options.identify_noise else "")
-                                  if {"gyro", "accel"} <= groups else "fixed IMU densities, corner noise from variance components" if groups == {"corners"}
-                                  else f"variance components of {', '.join(sorted(groups))}")
+            diag["noise_mode"] = _noise_mode(options.identify_noise, set(options.variance_components))
     diag.update(stages=stages, camera=options.camera, source=rec.source, timings_s=timings, total_runtime_s=time.perf_counter() - t0)
-    diag["warnings"] = list(diag.get("warnings", [])) + result_warnings(result, extra, options.noise.pixel_noise_std_px)
-    cal = Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, diag)
-    diag["self_check"] = self_check(cal, options.camera, options.self_check).to_json()
-    return cal, result
+    corners_identified = "pixel_noise_std_px" in noise_std  # the refinement's corner weight replaced the filter's
+    diag["warnings"] = list(diag.get("warnings", [])) + result_warnings(result, extra, options.noise.pixel_noise_std_px, nis_warning=not corners_identified)
+    return Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, diag), result

@@ -468,13 +468,12 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
     kept = prob.corner_keep > 0
     rms = float(np.sqrt(np.mean((f[: prob.n_cam].reshape(-1, 2)[kept] * prob.sigma_px) ** 2)))
     # the estimates at the final solution (sigma · √chi2; within reweight_tol of the weights it was solved with)
-    est = {g: (groups[g].factor if g in groups and g in options.variance_components and options.loss == "linear" else 1.0) for g in VCE_GROUPS}
+    estimated = [g for g in _vce_groups(options) if g in groups]
+    est = {g: (groups[g].factor if g in estimated else 1.0) for g in VCE_GROUPS}
     final_noise = replace(noise, accel_noise_density=prob.sigma_a * est["accel"] / np.sqrt(prob.rate),
                           gyro_noise_density=prob.sigma_g * est["gyro"] / np.sqrt(prob.rate), pixel_noise_std_px=prob.sigma_px * est["corners"])
-    noise_std = {}
-    if options.loss == "linear":
-        names = {"accel": "accel_noise_density", "gyro": "gyro_noise_density", "corners": "pixel_noise_std_px"}
-        noise_std = {names[g]: getattr(final_noise, names[g]) * groups[g].relative_std for g in options.variance_components if g in groups}
+    names = {"accel": "accel_noise_density", "gyro": "gyro_noise_density", "corners": "pixel_noise_std_px"}
+    noise_std = {names[g]: getattr(final_noise, names[g]) * groups[g].relative_std for g in estimated}
     res_cal = Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, {})
     return RefineResult(res_cal, float(sol.cost), int(f.size), int(sol.x.size), iterations, sol.message,
                         rms, prob.knots_per_second, float(np.mean(r_imu[:, :3] ** 2)), float(np.mean(r_imu[:, 3:] ** 2)), time.perf_counter() - t0,
@@ -482,16 +481,24 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
                         prob.frame_whiteness(f[: prob.n_cam]), MotionPrior(*prob.motion_densities(sol.x)))
 
 
-def _trace_factor(information, band: tuple[int, int]) -> BandedBorderFactor:
-    """The information's factor for the redundancy traces, with a ridge of 1e-9 of the mean
-    motion diagonal on the motion block: a spline control point that no measurement reaches (at
-    the recording's ends) has a zero pivot, and Hutchinson's probes would then pick up
-    ``H⁻¹`` along that null direction as noise of any size; the ridge removes it and changes
-    the trace along every determined direction by less than 1e-9 relative."""
+def _information_factor(information, band: tuple[int, int]) -> BandedBorderFactor:
+    """The information's factor - for the redundancy traces and the calibration covariance -
+    with a ridge of 1e-9 of the mean motion diagonal on the motion block: a spline control point
+    that no measurement reaches (at the recording's ends) has a zero pivot, with which the
+    Cholesky either fails ("not positive definite" although every calibration parameter is
+    excited) or Hutchinson's probes pick up ``H⁻¹`` along that null direction as noise of any
+    size. The ridge changes every determined direction by less than 1e-9 relative and leaves
+    the calibration border alone, so an unobservable calibration parameter still fails."""
     m = band[0]
     d = information.diagonal()[:m]
     ridge = sparse.diags(np.r_[np.full(m, 1e-9 * float(np.mean(d))), np.zeros(information.shape[0] - m)])
     return BandedBorderFactor(information + ridge, *band)
+
+
+def _vce_groups(options: RefineOptions) -> tuple[str, ...]:
+    """The groups whose noise is re-estimated: VCE needs the plain sum of squares (with a robust
+    loss the residuals' weights are not the noise's)."""
+    return tuple(options.variance_components) if options.loss == "linear" else ()
 
 
 def _inliers(e2_px: np.ndarray, sigma_px: float, chi2: float) -> np.ndarray:
@@ -515,14 +522,14 @@ def _reweight(prob: _Problem, sol, solve, options: RefineOptions):
     and take ``reweight_iterations`` Levenberg-Marquardt steps from the current solution (the
     weights still move, so converging each pass fully would be wasted work).
     Returns ``(solution, factor, groups, passes, LM iterations in all)``."""
-    vce = set(options.variance_components) if options.loss == "linear" else set()
+    vce = set(_vce_groups(options))
     iterations, passes = sol.iterations, 0
     while True:
         try:
-            factor = BandedBorderFactor(sol.information, *prob.band)
+            factor = _information_factor(sol.information, prob.band)
         except np.linalg.LinAlgError:
             return sol, None, {}, passes, iterations
-        groups = group_variances(sol.fun, sol.jacobian, prob.group_rows(), _trace_factor(sol.information, prob.band).solve)
+        groups = group_variances(sol.fun, sol.jacobian, prob.group_rows(), factor.solve)
         step = {k: float(np.clip(g.factor, 1.0 / options.max_weight_step, options.max_weight_step)) for k, g in groups.items()}
         sigma_px = prob.sigma_px * step["corners"] if "corners" in vce else prob.sigma_px
         keep = prob.corner_keep

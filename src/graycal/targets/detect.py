@@ -56,18 +56,22 @@ def default_jobs() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
-def probe_target(target: Target, source: ImageSource, n_probe: int = 12, min_frames: int = 60) -> None:
-    """Before a long detection: look for the target in ``n_probe`` frames spread over the
-    recording; if it is in none of them, the target file most likely does not describe the
-    board in the images - an input error now rather than minutes of detection first."""
+def probe_target(target: Target, source: ImageSource, n_probe: int = 12, min_frames: int = 60) -> dict[int, tuple]:
+    """Before a long detection: look for the target in up to ``n_probe`` frames spread over the
+    recording, stopping at the first that has it; if none does, the target file most likely
+    does not describe the board in the images - an input error now rather than minutes of
+    detection first. Returns the probed frames' detections (``frame -> (ids, pixels)``) so the
+    full pass does not repeat them."""
     from graycal.errors import InsufficientDataError
 
     n = len(source)
+    probed: dict[int, tuple] = {}
     if n < min_frames:
-        return
-    for k in np.linspace(0, n - 1, n_probe).round().astype(int):
-        if detect_corners(target, source.read(int(k)))[0].size:
-            return
+        return probed
+    for k in np.unique(np.linspace(0, n - 1, n_probe).round().astype(int)):
+        probed[int(k)] = detect_corners(target, source.read(int(k)))
+        if probed[int(k)][0].size:
+            return probed
     raise InsufficientDataError(source.name(0), f"the target ({describe_target(target)}) is in none of {n_probe} frames spread over the "
                                                 "recording: check that --target / target.yaml describes the board in the images")
 
@@ -84,10 +88,12 @@ def detect_stream(target: Target, source: ImageSource, jobs: int = 0, progress: 
     """Detect ``target`` in every image of ``source`` (``jobs`` processes, 0 = all cores)."""
     n = len(source)
     jobs = default_jobs() if jobs <= 0 else jobs
-    probe_target(target, source)
     results: list = [None] * n
-    chunks = [list(range(a, min(n, a + chunk))) for a in range(0, n, chunk)]
-    done = 0
+    for k, r in probe_target(target, source).items():
+        results[k] = r
+    todo = [k for k in range(n) if results[k] is None]
+    chunks = [todo[a : a + chunk] for a in range(0, len(todo), chunk)]
+    done = n - len(todo)
     if progress:
         progress(0, n)
     if jobs == 1 or n <= chunk:
