@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from graycal.estimate.calib_filter import FilterOptions, run_calibration_filter
+from graycal.estimate.filter.calib_filter import FilterOptions, run_calibration_filter
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
 

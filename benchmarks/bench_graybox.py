@@ -23,15 +23,23 @@ def main() -> None:
     args = ap.parse_args()
     rec, truth = simulate(REFERENCE.replace(duration_s=args.duration), seed=0)
     guess = perturbed_guess(truth, 0)
-    start = replace(truth.noise, accel_noise_density=truth.noise.accel_noise_density / 3, gyro_noise_density=truth.noise.gyro_noise_density * 3)
+    start = replace(
+        truth.noise,
+        accel_noise_density=truth.noise.accel_noise_density / 3,
+        gyro_noise_density=truth.noise.gyro_noise_density * 3,
+    )
     t0 = time.perf_counter()
-    cal, _ = calibrate_from_initial(rec, guess, CalibrateOptions(noise=start, identify_noise=True, refine=True, jobs=args.jobs))
+    cal, _ = calibrate_from_initial(
+        rec, guess, CalibrateOptions(noise=start, identify_noise=True, refine=True, jobs=args.jobs)
+    )
     wall = time.perf_counter() - t0
     d = cal.diagnostics
     stages = ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in d["timings_s"].items())
-    print(f"graybox on {args.duration:.0f} s: {wall:.1f} s wall ({stages}); {d['noise_iterations']} identification iterations, "
-          f"{len(d['noise_evaluations'])} filter runs; identified accel {cal.noise.accel_noise_density:.4g} (truth "
-          f"{truth.noise.accel_noise_density:.4g}), gyro {cal.noise.gyro_noise_density:.4g} (truth {truth.noise.gyro_noise_density:.4g})")
+    print(
+        f"graybox on {args.duration:.0f} s: {wall:.1f} s wall ({stages}); {d['noise_iterations']} identification iterations, "
+        f"{len(d['noise_evaluations'])} filter runs; identified accel {cal.noise.accel_noise_density:.4g} (truth "
+        f"{truth.noise.accel_noise_density:.4g}), gyro {cal.noise.gyro_noise_density:.4g} (truth {truth.noise.gyro_noise_density:.4g})"
+    )
 
 
 if __name__ == "__main__":

@@ -18,7 +18,9 @@ from graycal.sim.simulate import simulate
 
 
 def _run(*args):
-    return subprocess.run([sys.executable, "-m", "graycal.cli", *map(str, args)], capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "graycal.cli", *map(str, args)], capture_output=True, text=True, timeout=600
+    )
 
 
 def _digest(folder: Path) -> str:
@@ -42,15 +44,26 @@ def corner_folder(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("fuzz") / "cf"
     (root / "cam0").mkdir(parents=True)
     t_imu = rec.to_ns(rec.imu.t_s)
-    lines = ["#ts,wx,wy,wz,ax,ay,az"] + [",".join([str(t), *(repr(float(v)) for v in (*w, *a))]) for t, w, a in zip(t_imu, rec.imu.gyro_rad_s, rec.imu.accel_m_s2)]
+    lines = ["#ts,wx,wy,wz,ax,ay,az"] + [
+        ",".join([str(t), *(repr(float(v)) for v in (*w, *a))])
+        for t, w, a in zip(t_imu, rec.imu.gyro_rad_s, rec.imu.accel_m_s2)
+    ]
     (root / "imu0.csv").write_text("\n".join(lines) + "\n")
     cam = rec.cameras["cam0"]
     for k, ts in enumerate(rec.to_ns(cam.t_s)):
         ids, uv, p = cam.corners.frame(k)
-        rows = [f"{ts},4,5,0.1,0.3,{float(u)!r},{float(v)!r},{float(x)!r},{float(y)!r},{float(z)!r},{i // 4},{i % 4}" for i, (u, v), (x, y, z) in zip(ids, uv, p)]
-        (root / "cam0" / f"{ts}.csv").write_text("\n".join(["ts,tag_rows,tag_cols,tag_size,tag_spacing,kp_x,kp_y,p_x,p_y,p_z,tag_id,corner_idx", *rows]) + "\n")
-    (root / "config.yaml").write_text("calib_target:\n  target_type: aprilgrid\n  tag_rows: 6\n  tag_cols: 6\n  tag_size: 0.088\n  tag_spacing: 0.3\n"
-                                      "cam0:\n  resolution: [1280, 960]\n")
+        rows = [
+            f"{ts},4,5,0.1,0.3,{float(u)!r},{float(v)!r},{float(x)!r},{float(y)!r},{float(z)!r},{i // 4},{i % 4}"
+            for i, (u, v), (x, y, z) in zip(ids, uv, p)
+        ]
+        (root / "cam0" / f"{ts}.csv").write_text(
+            "\n".join(["ts,tag_rows,tag_cols,tag_size,tag_spacing,kp_x,kp_y,p_x,p_y,p_z,tag_id,corner_idx", *rows])
+            + "\n"
+        )
+    (root / "config.yaml").write_text(
+        "calib_target:\n  target_type: aprilgrid\n  tag_rows: 6\n  tag_cols: 6\n  tag_size: 0.088\n  tag_spacing: 0.3\n"
+        "cam0:\n  resolution: [1280, 960]\n"
+    )
     return root
 
 
@@ -63,7 +76,9 @@ def _edit_imu(ds: Path, fn) -> None:
     rows = [list(map(float, ln.split(",")[1:])) for ln in lines[1:]]
     stamps = [ln.split(",")[0] for ln in lines[1:]]
     new = [fn(np.array(r)) for r in rows]
-    _imu_csv(ds).write_text("\n".join([lines[0]] + [",".join([s, *(repr(float(v)) for v in r)]) for s, r in zip(stamps, new)]) + "\n")
+    _imu_csv(ds).write_text(
+        "\n".join([lines[0]] + [",".join([s, *(repr(float(v)) for v in r)]) for s, r in zip(stamps, new)]) + "\n"
+    )
 
 
 def _set_first_stamp(ds: Path, stamp: str) -> None:
@@ -89,27 +104,124 @@ CASES = [
     ("no DATASET", "asl", None, lambda ds, tmp: None, "Missing argument"),
     ("--jobs not a number", "asl", None, lambda ds, tmp: ["--jobs", "two"], "Invalid value for '--jobs'"),
     ("--noise unknown", "asl", None, lambda ds, tmp: ["--noise", "guess"], "--noise: must be one of"),
-    ("--accel-noise-density inf", "asl", None, lambda ds, tmp: ["--accel-noise-density", "inf"], "--accel-noise-density: must be a positive finite"),
+    (
+        "--accel-noise-density inf",
+        "asl",
+        None,
+        lambda ds, tmp: ["--accel-noise-density", "inf"],
+        "--accel-noise-density: must be a positive finite",
+    ),
     ("--fix unknown", "asl", None, lambda ds, tmp: ["--fix", "focus"], "--fix: unknown parameter"),
-    ("--out below a file", "asl", None, lambda ds, tmp: ["--out", ds / "truth.json" / "out"], "cannot be created below the file"),
+    (
+        "--out below a file",
+        "asl",
+        None,
+        lambda ds, tmp: ["--out", ds / "truth.json" / "out"],
+        "cannot be created below the file",
+    ),
     ("--out name too long", "asl", None, lambda ds, tmp: ["--out", tmp / ("x" * 300)], "longer than 255 bytes"),
-    ("target file binary", "asl", lambda ds, tmp: (tmp / "t.yaml").write_bytes(bytes(range(256)) * 4), lambda ds, tmp: ["--target", tmp / "t.yaml"], "not a text file"),
-    ("target board absurd", "asl", lambda ds, tmp: (tmp / "t.yaml").write_text("target_type: checkerboard\ntargetRows: 100000\ntargetCols: 5\n"
-                                                                             "rowSpacingMeters: 0.1\ncolSpacingMeters: 0.1\n"),
-     lambda ds, tmp: ["--target", tmp / "t.yaml"], "not a printable board"),
-    ("target folder", "asl", lambda ds, tmp: (tmp / "t.yaml").mkdir(), lambda ds, tmp: ["--target", tmp / "t.yaml"], "is a folder"),
-    ("IMU stamp overflows int64", "asl", lambda ds, tmp: _set_first_stamp(ds, "99999999999999999999"), lambda ds, tmp: [], "does not fit a 64-bit integer"),
+    (
+        "target file binary",
+        "asl",
+        lambda ds, tmp: (tmp / "t.yaml").write_bytes(bytes(range(256)) * 4),
+        lambda ds, tmp: ["--target", tmp / "t.yaml"],
+        "not a text file",
+    ),
+    (
+        "target board absurd",
+        "asl",
+        lambda ds, tmp: (tmp / "t.yaml").write_text(
+            "target_type: checkerboard\ntargetRows: 100000\ntargetCols: 5\n"
+            "rowSpacingMeters: 0.1\ncolSpacingMeters: 0.1\n"
+        ),
+        lambda ds, tmp: ["--target", tmp / "t.yaml"],
+        "not a printable board",
+    ),
+    (
+        "target folder",
+        "asl",
+        lambda ds, tmp: (tmp / "t.yaml").mkdir(),
+        lambda ds, tmp: ["--target", tmp / "t.yaml"],
+        "is a folder",
+    ),
+    (
+        "IMU stamp overflows int64",
+        "asl",
+        lambda ds, tmp: _set_first_stamp(ds, "99999999999999999999"),
+        lambda ds, tmp: [],
+        "does not fit a 64-bit integer",
+    ),
     ("IMU NaN", "asl", lambda ds, tmp: _edit_imu(ds, lambda r: np.r_[np.nan, r[1:]]), lambda ds, tmp: [], "not finite"),
-    ("accelerometer in g", "asl", lambda ds, tmp: _edit_imu(ds, lambda r: np.r_[r[:3], r[3:] / 9.80665]), lambda ds, tmp: [], "looks like it is in g"),
-    ("gyro in deg/s", "asl", lambda ds, tmp: _edit_imu(ds, lambda r: np.r_[np.rad2deg(r[:3]), r[3:]]), lambda ds, tmp: [], "gyro looks like deg/s"),
-    ("gyro and accel swapped", "asl", lambda ds, tmp: _edit_imu(ds, lambda r: np.r_[r[3:], r[:3]]), lambda ds, tmp: [], "swapped"),
-    ("object points in mm", "asl", lambda ds, tmp: _scale_object_points(ds, 1000.0), lambda ds, tmp: [], "look like mm"),
-    ("--initial rotation all zeros", "asl", None, lambda ds, tmp: ["--initial", _zero_rotation_initial(ds, tmp)], "is not a rotation"),
-    ("truth.json malformed", "asl", lambda ds, tmp: (ds / "truth.json").write_text("{oops"), lambda ds, tmp: [], "truth.json"),
-    ("corner file binary", "corners", lambda ds, tmp: _first_frame(ds).write_bytes(b"\xff\xfe\x00" * 100), lambda ds, tmp: [], "not a text file"),
-    ("corner file a folder", "corners", lambda ds, tmp: _replace_by_folder(_first_frame(ds)), lambda ds, tmp: [], "is a folder"),
-    ("config target without tag_size", "corners", lambda ds, tmp: _edit_config(ds, "  tag_size: 0.088\n", ""), lambda ds, tmp: [], "missing tag_size"),
-    ("config target sizes not numbers", "corners", lambda ds, tmp: _edit_config(ds, "tag_size: 0.088", "tag_size: big"), lambda ds, tmp: [], "must be numbers"),
+    (
+        "accelerometer in g",
+        "asl",
+        lambda ds, tmp: _edit_imu(ds, lambda r: np.r_[r[:3], r[3:] / 9.80665]),
+        lambda ds, tmp: [],
+        "looks like it is in g",
+    ),
+    (
+        "gyro in deg/s",
+        "asl",
+        lambda ds, tmp: _edit_imu(ds, lambda r: np.r_[np.rad2deg(r[:3]), r[3:]]),
+        lambda ds, tmp: [],
+        "gyro looks like deg/s",
+    ),
+    (
+        "gyro and accel swapped",
+        "asl",
+        lambda ds, tmp: _edit_imu(ds, lambda r: np.r_[r[3:], r[:3]]),
+        lambda ds, tmp: [],
+        "swapped",
+    ),
+    (
+        "object points in mm",
+        "asl",
+        lambda ds, tmp: _scale_object_points(ds, 1000.0),
+        lambda ds, tmp: [],
+        "look like mm",
+    ),
+    (
+        "--initial rotation all zeros",
+        "asl",
+        None,
+        lambda ds, tmp: ["--initial", _zero_rotation_initial(ds, tmp)],
+        "is not a rotation",
+    ),
+    (
+        "truth.json malformed",
+        "asl",
+        lambda ds, tmp: (ds / "truth.json").write_text("{oops"),
+        lambda ds, tmp: [],
+        "truth.json",
+    ),
+    (
+        "corner file binary",
+        "corners",
+        lambda ds, tmp: _first_frame(ds).write_bytes(b"\xff\xfe\x00" * 100),
+        lambda ds, tmp: [],
+        "not a text file",
+    ),
+    (
+        "corner file a folder",
+        "corners",
+        lambda ds, tmp: _replace_by_folder(_first_frame(ds)),
+        lambda ds, tmp: [],
+        "is a folder",
+    ),
+    (
+        "config target without tag_size",
+        "corners",
+        lambda ds, tmp: _edit_config(ds, "  tag_size: 0.088\n", ""),
+        lambda ds, tmp: [],
+        "missing tag_size",
+    ),
+    (
+        "config target sizes not numbers",
+        "corners",
+        lambda ds, tmp: _edit_config(ds, "tag_size: 0.088", "tag_size: big"),
+        lambda ds, tmp: [],
+        "must be numbers",
+    ),
 ]
 
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from graycal.estimate.bspline import UniformBSpline
+from graycal.estimate.batch.bspline import UniformBSpline
 
 
 def test_degree_five_spline_reproduces_a_quintic_and_its_derivatives():

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from graycal.errors import InputError, InsufficientDataError
-from graycal.estimate.calib_filter import FilterOptions, run_calibration_filter
+from graycal.estimate.filter.calib_filter import FilterOptions, run_calibration_filter
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
 from graycal.geometry import make_transform, so3
 from graycal.models.params import Calibration, CameraCalibration, ImuCalibration
@@ -90,7 +90,11 @@ def test_history_converges_like_figure_6(reference_run):
     assert h.t_s.size == result.n_frames_used and np.all(np.diff(h.t_s) > 0)
     sig_dt = h.sigma["timeshift_cam_imu_s"][:, 0]
     # sigma shrinks fast, then keeps shrinking: 20 ms -> < 1 ms within 5 s, lower at the end
-    assert sig_dt[0] < 0.02 and sig_dt[np.searchsorted(h.t_s, h.t_s[0] + 5.0)] < 1e-3 and sig_dt[-1] < sig_dt[len(sig_dt) // 2]
+    assert (
+        sig_dt[0] < 0.02
+        and sig_dt[np.searchsorted(h.t_s, h.t_s[0] + 5.0)] < 1e-3
+        and sig_dt[-1] < sig_dt[len(sig_dt) // 2]
+    )
     err_f = np.abs(h.values["focal"][:, 0] - 700.0)
     assert err_f[0] > 5 * err_f[-1] and err_f[-1] < 3 * h.sigma["focal"][-1, 0]
 
@@ -109,20 +113,31 @@ def test_no_target_in_view_is_reported():
     rec, truth = simulate(REFERENCE.replace(duration_s=3.0), seed=0)
     cam = rec.cameras["cam0"]
     empty = CornerObservations.from_frame_index(cam.n_frames, [], [], np.zeros((0, 2)), np.zeros((0, 3)))
-    blind = Recording(rec.t0_ns, rec.imu, {"cam0": CameraStream("cam0", cam.t_s, None, empty, cam.resolution)}, rec.target)
+    blind = Recording(
+        rec.t0_ns, rec.imu, {"cam0": CameraStream("cam0", cam.t_s, None, empty, cam.resolution)}, rec.target
+    )
     with pytest.raises(InsufficientDataError, match="target visible"):
-        run_calibration_filter(blind, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(fixed=("principal_point",)))
+        run_calibration_filter(
+            blind, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(fixed=("principal_point",))
+        )
 
 
 def test_compiled_kernels_match_the_plain_numpy_twin():
-    from graycal.estimate import kernels
+    from graycal.estimate.filter import kernels
 
     if not kernels.HAVE_NUMBA:
         pytest.skip("numba not installed: only the numpy path exists")
     rec, truth = simulate(REFERENCE.replace(duration_s=4.0), seed=2)
     start = perturbed_start(truth, np.random.default_rng(1))
     runs = [
-        run_calibration_filter(rec, "cam0", start.cameras["cam0"], start.imu, truth.noise, FilterOptions(fixed=("principal_point",), use_kernels=k))
+        run_calibration_filter(
+            rec,
+            "cam0",
+            start.cameras["cam0"],
+            start.imu,
+            truth.noise,
+            FilterOptions(fixed=("principal_point",), use_kernels=k),
+        )
         for k in (True, False)
     ]
     a, b = runs
@@ -137,7 +152,7 @@ def test_motion_chain_constants_are_the_exact_discretisation():
     T = Φ(Δ), and the rotation weights are (Δ, Δ²/2, Δ³/6)."""
     from math import factorial
 
-    from graycal.estimate import kernels
+    from graycal.estimate.filter import kernels
 
     dt, q2 = 0.013, 7.0
     Qs, Qr, T, w = kernels.chain_constants(dt, q2, 2 * q2)
@@ -165,12 +180,24 @@ def test_frames_processed_at_their_last_row_keep_the_lever_arm_unbiased():
     from graycal.sim.scenario import scenario_from_dict
 
     euler = Rotation.random(random_state=5).as_euler("xyz", degrees=True)
-    sc = scenario_from_dict({"duration_s": 30.0, "extrinsics": {"rotation_euler_xyz_deg": euler.tolist()}, "camera": {"pixel_noise_std_px": 0.0}})
+    sc = scenario_from_dict(
+        {
+            "duration_s": 30.0,
+            "extrinsics": {"rotation_euler_xyz_deg": euler.tolist()},
+            "camera": {"pixel_noise_std_px": 0.0},
+        }
+    )
     rec, truth = simulate(sc, seed=5)
     z = {}
     for ref in (0.5, 1.0):
-        r = run_calibration_filter(rec, "cam0", truth.cameras["cam0"], truth.imu, NoiseParams(0.1, 1.745e-3, pixel_noise_std_px=0.05),
-                                   FilterOptions(fixed=("principal_point",), keep_S=False, frame_reference=ref))
+        r = run_calibration_filter(
+            rec,
+            "cam0",
+            truth.cameras["cam0"],
+            truth.imu,
+            NoiseParams(0.1, 1.745e-3, pixel_noise_std_px=0.05),
+            FilterOptions(fixed=("principal_point",), keep_S=False, frame_reference=ref),
+        )
         e = calibration_errors(r.calibration, truth)
         z[ref] = {k: (e[k][1] - e[k][0]) / e[k][2] for k in ("translation_mm[2]", "timeshift_ms")}
     assert abs(z[1.0]["translation_mm[2]"]) < 3.0 and abs(z[1.0]["timeshift_ms"]) < 3.0, z

@@ -44,16 +44,38 @@ def test_calibrate_rendered_aprilgrid_images_end_to_end(tmp_path):
     sc = REFERENCE.replace(
         duration_s=12.0,
         target=dc.replace(REFERENCE.target, kind="aprilgrid", rows=6, cols=6, spacing_m=0.088),
-        camera=dc.replace(REFERENCE.camera, resolution=(640, 480), intrinsics=(350.0, 320.0, 240.0), line_delay_s=83.6e-6),
+        camera=dc.replace(
+            REFERENCE.camera, resolution=(640, 480), intrinsics=(350.0, 320.0, 240.0), line_delay_s=83.6e-6
+        ),
         render=dc.replace(REFERENCE.render, supersample=2, texture_m_per_px=0.0008),
     )
     rec, truth = simulate(sc, seed=5)
     ds = write_asl_folder(render_recording(sc, rec, truth, seed=5), tmp_path / "ds", truth)
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "graycal.cli", "calibrate", ds, "--noise", "fixed", "--camera-model", "pinhole-radial", "--out", out],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "graycal.cli",
+            "calibrate",
+            ds,
+            "--noise",
+            "fixed",
+            "--camera-model",
+            "pinhole-radial",
+            "--out",
+            out,
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
-    assert sorted(p.name for p in out.iterdir() if p.is_file()) == ["calibration.json", "camchain-imucam.yaml", "imu.yaml", "report.html"]
+    assert sorted(p.name for p in out.iterdir() if p.is_file()) == [
+        "calibration.json",
+        "camchain-imucam.yaml",
+        "imu.yaml",
+        "report.html",
+    ]
     d = json.loads((out / "calibration.json").read_text())
     cam = d["cameras"]["cam0"]
     assert d["diagnostics"]["corners"] == {"cam0": "detected"}

@@ -19,17 +19,39 @@ def test_calibrate_from_an_initial_guess_writes_calibration_json(tmp_path):
     rec, truth = simulate(REFERENCE.replace(duration_s=12.0), seed=4)
     ds = write_asl_folder(rec, tmp_path / "ds", truth)
     c = truth.cameras["cam0"]
-    guess = Calibration({"cam0": c.replace(intrinsics=c.intrinsics * [1.03, 1, 1], timeshift_cam_imu_s=0.11, line_delay_s=0.0)}, ImuCalibration())
+    guess = Calibration(
+        {"cam0": c.replace(intrinsics=c.intrinsics * [1.03, 1, 1], timeshift_cam_imu_s=0.11, line_delay_s=0.0)},
+        ImuCalibration(),
+    )
     write_calibration(tmp_path / "init.json", guess)
     before = (tmp_path / "init.json").read_text()
     out = tmp_path / "out"
-    r = _run("calibrate", ds, "--initial", tmp_path / "init.json", "--noise", "fixed", "--accel-noise-density", 0.1,
-             "--gyro-noise-density", 1.745e-3, "--no-refine", "--out", out)
+    r = _run(
+        "calibrate",
+        ds,
+        "--initial",
+        tmp_path / "init.json",
+        "--noise",
+        "fixed",
+        "--accel-noise-density",
+        0.1,
+        "--gyro-noise-density",
+        1.745e-3,
+        "--no-refine",
+        "--out",
+        out,
+    )
     assert r.returncode == 0, r.stderr
     d = json.loads((out / "calibration.json").read_text())
     from graycal.data.kalibr_yaml import read_camchain, read_imu_yaml
 
-    assert abs(read_camchain(out / "camchain-imucam.yaml")["cam0"].timeshift_cam_imu_s - d["cameras"]["cam0"]["timeshift_cam_imu_s"]) < 1e-15
+    assert (
+        abs(
+            read_camchain(out / "camchain-imucam.yaml")["cam0"].timeshift_cam_imu_s
+            - d["cameras"]["cam0"]["timeshift_cam_imu_s"]
+        )
+        < 1e-15
+    )
     assert read_imu_yaml(out / "imu.yaml")[0].accel_noise_density == 0.1
     assert d["format"] == "graycal.calibration/1"
     cam = d["cameras"]["cam0"]
@@ -50,20 +72,64 @@ def test_calibrate_bad_input_is_one_line_and_exit_2(tmp_path):
     short = write_asl_folder(rec_s, tmp_path / "short", truth_s)  # 1 s: too few target frames
     (tmp_path / "bad.json").write_text("{not json")
     cases = [
-        (["calibrate", tmp_path / "nope", "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine"], "dataset not found"),
+        (
+            ["calibrate", tmp_path / "nope", "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine"],
+            "dataset not found",
+        ),
         (["calibrate", ds, "--initial", tmp_path / "bad.json", "--noise", "fixed", "--no-refine"], "not valid JSON"),
-        (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine", "--camera", "cam3"], "no camera 'cam3'"),
-        (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine", "--fix", "focus"], "unknown parameter"),
-        (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--gyro-noise-density", "-1", "--no-refine"], "must be a positive finite number"),
-        (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--accel-noise-density", "inf", "--no-refine"], "--accel-noise-density"),
+        (
+            ["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine", "--camera", "cam3"],
+            "no camera 'cam3'",
+        ),
+        (
+            ["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--no-refine", "--fix", "focus"],
+            "unknown parameter",
+        ),
+        (
+            [
+                "calibrate",
+                ds,
+                "--initial",
+                ds / "truth.json",
+                "--noise",
+                "fixed",
+                "--gyro-noise-density",
+                "-1",
+                "--no-refine",
+            ],
+            "must be a positive finite number",
+        ),
+        (
+            [
+                "calibrate",
+                ds,
+                "--initial",
+                ds / "truth.json",
+                "--noise",
+                "fixed",
+                "--accel-noise-density",
+                "inf",
+                "--no-refine",
+            ],
+            "--accel-noise-density",
+        ),
         (["calibrate", ds, "--outt", "x"], "No such option: --outt"),
         (["calibrate"], "Missing argument"),
         (["calibrate", ds, "--jobs", "two"], "Invalid value for '--jobs'"),
         (["calibrate", ds, "--noise", "guess"], "--noise: must be one of identify, identify-filter, fixed"),
-        (["calibrate", ds, "--noise", "fixed", "--no-refine", "--camera-model", "pinhole-fancy"], "unknown camera model"),
+        (
+            ["calibrate", ds, "--noise", "fixed", "--no-refine", "--camera-model", "pinhole-fancy"],
+            "unknown camera model",
+        ),
         (["calibrate", short, "--noise", "fixed", "--no-refine"], "target corners"),
-        (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--robust-loss", "tukey"], "must be one of linear, huber"),
-        (["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--knots-per-second", "80"], "more than half the IMU rate"),
+        (
+            ["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--robust-loss", "tukey"],
+            "must be one of linear, huber",
+        ),
+        (
+            ["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--knots-per-second", "80"],
+            "more than half the IMU rate",
+        ),
     ]
     for args, message in cases:
         out = tmp_path / "out"
@@ -93,11 +159,27 @@ def test_a_failed_self_check_writes_everything_and_exits_3(tmp_path):
     rec, truth = simulate(REFERENCE.replace(duration_s=10.0), seed=6)
     ds = write_asl_folder(rec, tmp_path / "ds", truth)
     out = tmp_path / "out"
-    r = _run("calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--gyro-noise-density", 1.05e-2, "--out", out)
+    r = _run(
+        "calibrate",
+        ds,
+        "--initial",
+        ds / "truth.json",
+        "--noise",
+        "fixed",
+        "--gyro-noise-density",
+        1.05e-2,
+        "--out",
+        out,
+    )
     assert r.returncode == 3, r.stderr
     fails = [ln for ln in r.stderr.splitlines() if ln.startswith("self-check failed:")]
     assert fails and any("gyro residuals" in ln for ln in fails), r.stderr
-    assert sorted(p.name for p in out.iterdir() if p.is_file()) == ["calibration.json", "camchain-imucam.yaml", "imu.yaml", "report.html"]
+    assert sorted(p.name for p in out.iterdir() if p.is_file()) == [
+        "calibration.json",
+        "camchain-imucam.yaml",
+        "imu.yaml",
+        "report.html",
+    ]
     d = json.loads((out / "calibration.json").read_text())
     assert d["diagnostics"]["self_check"]["passed"] is False
     assert "Self-check: FAILED" in (out / "report.html").read_text()

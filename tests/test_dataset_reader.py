@@ -41,15 +41,43 @@ def test_reads_a_corners_only_dataset_without_images(dataset):
     "mutate, file, message",
     [
         (lambda d: (d / "mav0/imu0/data.csv").unlink(), "mav0/imu0/data.csv", "file not found"),
-        (lambda d: _edit_line(d / "mav0/imu0/data.csv", 1, lambda s: s.replace("w_RS_S_x", "gx")), "mav0/imu0/data.csv", "unexpected header"),
-        (lambda d: _edit_line(d / "mav0/imu0/data.csv", 7, lambda s: s.replace(",", ",abc,", 1).replace(",abc,", ",x", 1)), "mav0/imu0/data.csv", "line 7"),
-        (lambda d: _edit_line(d / "mav0/imu0/data.csv", 9, lambda s: ",".join(s.split(",")[:3] + ["nan"] + s.split(",")[4:])), "mav0/imu0/data.csv", "not finite"),
-        (lambda d: _edit_line(d / "mav0/imu0/data.csv", 5, lambda s: s.rsplit(",", 1)[0]), "mav0/imu0/data.csv", "expected 7 fields"),
+        (
+            lambda d: _edit_line(d / "mav0/imu0/data.csv", 1, lambda s: s.replace("w_RS_S_x", "gx")),
+            "mav0/imu0/data.csv",
+            "unexpected header",
+        ),
+        (
+            lambda d: _edit_line(
+                d / "mav0/imu0/data.csv", 7, lambda s: s.replace(",", ",abc,", 1).replace(",abc,", ",x", 1)
+            ),
+            "mav0/imu0/data.csv",
+            "line 7",
+        ),
+        (
+            lambda d: _edit_line(
+                d / "mav0/imu0/data.csv", 9, lambda s: ",".join(s.split(",")[:3] + ["nan"] + s.split(",")[4:])
+            ),
+            "mav0/imu0/data.csv",
+            "not finite",
+        ),
+        (
+            lambda d: _edit_line(d / "mav0/imu0/data.csv", 5, lambda s: s.rsplit(",", 1)[0]),
+            "mav0/imu0/data.csv",
+            "expected 7 fields",
+        ),
         (lambda d: _swap_lines(d / "mav0/imu0/data.csv", 10, 11), "mav0/imu0/data.csv", "unsorted timestamps"),
         (lambda d: _dup_line(d / "mav0/cam0/data.csv", 4), "mav0/cam0/data.csv", "duplicate frame timestamps"),
-        (lambda d: _edit_line(d / "mav0/cam0/corners.csv", 3, lambda s: "123," + s.split(",", 1)[1]), "mav0/cam0/corners.csv", "is not a frame"),
+        (
+            lambda d: _edit_line(d / "mav0/cam0/corners.csv", 3, lambda s: "123," + s.split(",", 1)[1]),
+            "mav0/cam0/corners.csv",
+            "is not a frame",
+        ),
         (lambda d: shutil.rmtree(d / "mav0"), "copy", "no mav0"),
-        (lambda d: (d / "target.yaml").write_text("target_type: checkerboard\ntargetRows: 4\n"), "target.yaml", "missing key"),
+        (
+            lambda d: (d / "target.yaml").write_text("target_type: checkerboard\ntargetRows: 4\n"),
+            "target.yaml",
+            "missing key",
+        ),
         (lambda d: (d / "mav0/cam0/sensor.yaml").write_text("resolution: [1280]\n"), "sensor.yaml", "resolution"),
     ],
 )
@@ -94,7 +122,16 @@ def test_cli_turns_bad_input_into_one_line_and_exit_2(copy, tmp_path):
 
     out = tmp_path / "sim"
     r = subprocess.run(
-        [sys.executable, "-m", "graycal.cli", "simulate", "--out", str(out), "--scenario", str(tmp_path / "missing.yaml")],
+        [
+            sys.executable,
+            "-m",
+            "graycal.cli",
+            "simulate",
+            "--out",
+            str(out),
+            "--scenario",
+            str(tmp_path / "missing.yaml"),
+        ],
         capture_output=True,
         text=True,
     )

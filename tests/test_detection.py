@@ -28,8 +28,12 @@ def _views(target, n, seed, roll_sigma=0.7):
     R0 = np.eye(3) if target.face_z_sign < 0 else np.diag([1.0, -1.0, -1.0])
     for _ in range(n):
         R = R0 @ so3.exp(rng.normal(0.0, 1.0, 3) * np.array([0.35, 0.35, roll_sigma]))
-        c = np.array([w / 2, h / 2, 0.0]) + R @ np.array([rng.normal(0, 0.1), rng.normal(0, 0.1), -rng.uniform(0.6, 1.0)])
-        img = renderer.render(lambda t: (np.repeat(R[None], t.size, 0), np.repeat(c[None], t.size, 0)), 0.0, 0.0, 0.0, rng)
+        c = np.array([w / 2, h / 2, 0.0]) + R @ np.array(
+            [rng.normal(0, 0.1), rng.normal(0, 0.1), -rng.uniform(0.6, 1.0)]
+        )
+        img = renderer.render(
+            lambda t: (np.repeat(R[None], t.size, 0), np.repeat(c[None], t.size, 0)), 0.0, 0.0, 0.0, rng
+        )
         uv, valid = CAM.project((p_W - c) @ R)
         inside = valid & (uv[:, 0] > 3) & (uv[:, 0] < RES[0] - 4) & (uv[:, 1] > 3) & (uv[:, 1] < RES[1] - 4)
         yield img, uv, inside
@@ -110,10 +114,10 @@ def test_rendered_rolling_shutter_sequence_detected_and_cached(tmp_path):
     """simulate --render -> images on disk -> detection (2 processes) recovers the simulated
     corners; a second run reads the cache; touching an image invalidates it."""
     from graycal.data.asl_folder import write_asl_folder
-    from graycal.data.corner_cache import ensure_corners
     from graycal.data.readers import read_dataset
     from graycal.sim.scenario import REFERENCE
     from graycal.sim.simulate import render_recording, simulate
+    from graycal.targets.corner_cache import ensure_corners
 
     sc = REFERENCE.replace(
         duration_s=1.2,

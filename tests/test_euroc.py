@@ -7,17 +7,49 @@ import pytest
 import yaml
 
 from graycal.data.corner_files import read_corner_folder
+from graycal.estimate.batch.refine import VCE_GROUPS
 from graycal.estimate.pipeline import CalibrateOptions, calibrate
-from graycal.estimate.refine import VCE_GROUPS
 from graycal.geometry import so3
 
 # EuRoC's published camera-IMU calibration (sensor.yaml T_BS of cam0 / cam1 = T_imu_cam); their
 # composition reproduces config.yaml's T_cam0_cam1 to 1e-9
 T_IMU_CAM = {
-    "cam0": [0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975, 0.999557249008, 0.0149672133247, 0.025715529948, -0.064676986768,
-             -0.0257744366974, 0.00375618835797, 0.999660727178, 0.00981073058949, 0, 0, 0, 1],
-    "cam1": [0.0125552670891, -0.999755099723, 0.0182237714554, -0.0198435579556, 0.999598781151, 0.0130119051815, 0.0251588363115, 0.0453689425024,
-             -0.0253898008918, 0.0179005838253, 0.999517347078, 0.00786212447038, 0, 0, 0, 1],
+    "cam0": [
+        0.0148655429818,
+        -0.999880929698,
+        0.00414029679422,
+        -0.0216401454975,
+        0.999557249008,
+        0.0149672133247,
+        0.025715529948,
+        -0.064676986768,
+        -0.0257744366974,
+        0.00375618835797,
+        0.999660727178,
+        0.00981073058949,
+        0,
+        0,
+        0,
+        1,
+    ],
+    "cam1": [
+        0.0125552670891,
+        -0.999755099723,
+        0.0182237714554,
+        -0.0198435579556,
+        0.999598781151,
+        0.0130119051815,
+        0.0251588363115,
+        0.0453689425024,
+        -0.0253898008918,
+        0.0179005838253,
+        0.999517347078,
+        0.00786212447038,
+        0,
+        0,
+        0,
+        1,
+    ],
 }
 
 
@@ -34,7 +66,11 @@ def test_default_pipeline_closes_the_loop_on_the_real_stereo_rig(shared_data):
     np.testing.assert_allclose(np.linalg.inv(T_pub["cam0"]) @ T_pub["cam1"], T01, atol=1e-8)
     T = {}
     for cam in ("cam0", "cam1"):
-        cal, _ = calibrate(rec, CalibrateOptions(camera=cam, fixed=("line_delay_s",), variance_components=VCE_GROUPS), camera_model="pinhole-radtan")
+        cal, _ = calibrate(
+            rec,
+            CalibrateOptions(camera=cam, fixed=("line_delay_s",), variance_components=VCE_GROUPS),
+            camera_model="pinhole-radtan",
+        )
         c, d = cal.cameras[cam], cal.diagnostics
         T[cam] = c.T_C_I
         assert d["self_check"]["passed"], d["self_check"]
@@ -52,4 +88,7 @@ def test_default_pipeline_closes_the_loop_on_the_real_stereo_rig(shared_data):
         rot, trans = _rot_trans(np.linalg.inv(T_pub[cam]) @ np.linalg.inv(c.T_C_I))
         assert rot < 0.8 and trans < 15.0, (cam, rot, trans)
     rot, trans = _rot_trans(np.linalg.inv(T["cam0"]) @ T01 @ T["cam1"])
-    assert rot < 0.1 and trans < 3.0, (rot, trans)  # measured 0.043 deg, 2.6 mm (the goal is 2 mm: docs/results/euroc-default-pipeline.md)
+    assert rot < 0.1 and trans < 3.0, (
+        rot,
+        trans,
+    )  # measured 0.043 deg, 2.6 mm (the goal is 2 mm: docs/results/euroc-default-pipeline.md)

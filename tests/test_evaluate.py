@@ -61,9 +61,11 @@ def test_noise_study_counts_a_diverged_setting_and_keeps_the_run():
         e = {k: (nan if div else err) for k in ("rotation_deg", "translation_mm", "timeshift_ms", "focal_px")}
         return {**e, "diverged": 1.0 if div else 0.0}
 
-    values = [{"identified": run(1.0), "fixed 0.2/0.2": run(2.0), "fixed 0.001/0.001": run(9.0)},
-              {"identified": run(3.0), "fixed 0.2/0.2": run(4.0), "fixed 0.001/0.001": run(0.0, div=True)},
-              {"identified": run(2.0), "fixed 0.2/0.2": run(6.0), "fixed 0.001/0.001": run(7.0)}]
+    values = [
+        {"identified": run(1.0), "fixed 0.2/0.2": run(2.0), "fixed 0.001/0.001": run(9.0)},
+        {"identified": run(3.0), "fixed 0.2/0.2": run(4.0), "fixed 0.001/0.001": run(0.0, div=True)},
+        {"identified": run(2.0), "fixed 0.2/0.2": run(6.0), "fixed 0.001/0.001": run(7.0)},
+    ]
     rows = {r["setting"]: r for r in studies.summarize_noise_study(values)}
     assert rows["fixed 0.001/0.001"]["diverged"] == "1/3" and rows["identified"]["diverged"] == "0/3"
     assert rows["fixed 0.001/0.001"]["translation_mm mean"] == 8.0 and rows["identified"]["translation_mm mean"] == 2.0
@@ -127,7 +129,18 @@ def test_prediction_error_ranks_truth_before_a_perturbed_calibration(tmp_path):
 
 
 def test_loop_closing_on_the_real_recording_split_in_two(tmp_path, shared_data):
-    r = _cli("evaluate", "loop-closing", "--dataset", shared_data / "euroc-imu-april", "--runs", 2, "--jobs", 2, "--out", tmp_path / "lc")
+    r = _cli(
+        "evaluate",
+        "loop-closing",
+        "--dataset",
+        shared_data / "euroc-imu-april",
+        "--runs",
+        2,
+        "--jobs",
+        2,
+        "--out",
+        tmp_path / "lc",
+    )
     assert r.returncode == 0, r.stderr
     with open(tmp_path / "lc" / "rotation_deg.csv") as f:
         rot = [[float(v) for k, v in row.items() if k.startswith("cam1")] for row in csv.DictReader(f)]

@@ -18,7 +18,9 @@ from graycal.models.imu import (
 v3 = arrays(np.float64, 3, elements=st.floats(-5, 5))
 
 
-@given(v3, arrays(np.float64, 3, elements=st.floats(0.5, 1.5)), arrays(np.float64, 3, elements=st.floats(-0.1, 0.1)), v3)
+@given(
+    v3, arrays(np.float64, 3, elements=st.floats(0.5, 1.5)), arrays(np.float64, 3, elements=st.floats(-0.1, 0.1)), v3
+)
 @settings(max_examples=200, deadline=None)
 def test_correct_inverts_distort(x, s, m, b):
     y = distort_triad(x, s, m, b)

@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from graycal.errors import InsufficientDataError
-from graycal.estimate.initialize import InitOptions, initialize
+from graycal.estimate.init.initialize import InitOptions, initialize
 from graycal.geometry import so3
 from graycal.sim.scenario import scenario_from_dict
 from graycal.sim.simulate import simulate
@@ -16,7 +16,9 @@ def test_random_rotation_and_time_delay_are_found(seed):
     rng = np.random.default_rng(seed)
     euler = Rotation.random(random_state=seed).as_euler("xyz", degrees=True)
     dt = float(rng.uniform(-0.3, 0.3))
-    sc = scenario_from_dict({"duration_s": 30.0, "extrinsics": {"rotation_euler_xyz_deg": euler.tolist(), "timeshift_cam_imu_s": dt}})
+    sc = scenario_from_dict(
+        {"duration_s": 30.0, "extrinsics": {"rotation_euler_xyz_deg": euler.tolist(), "timeshift_cam_imu_s": dt}}
+    )
     rec, truth = simulate(sc, seed=seed)
     res = initialize(rec, "cam0", "pinhole-radial")
     c, t = res.calibration.cameras["cam0"], truth.cameras["cam0"]
@@ -81,10 +83,17 @@ def test_a_given_initial_guess_is_checked_against_the_data():
 
     rec, truth = simulate(scenario_from_dict({"duration_s": 15.0}), seed=4)
     c = truth.cameras["cam0"]
-    wrong = c.replace(T_C_I=make_transform(c.R_C_I @ so3.exp(np.array([0.0, 0.0, 0.6])), c.t_C_I), timeshift_cam_imu_s=0.0)
-    cal, _ = calibrate(rec, CalibrateOptions(noise=truth.noise, refine=False), initial=Calibration({"cam0": wrong}, ImuCalibration()))
+    wrong = c.replace(
+        T_C_I=make_transform(c.R_C_I @ so3.exp(np.array([0.0, 0.0, 0.6])), c.t_C_I), timeshift_cam_imu_s=0.0
+    )
+    cal, _ = calibrate(
+        rec, CalibrateOptions(noise=truth.noise, refine=False), initial=Calibration({"cam0": wrong}, ImuCalibration())
+    )
     w = " ".join(cal.diagnostics["warnings"])
-    assert "rotation differs from the data's by 34 deg" in w and "--initial time delay 0.0 ms explains the gyro worse than the data's 99." in w
+    assert (
+        "rotation differs from the data's by 34 deg" in w
+        and "--initial time delay 0.0 ms explains the gyro worse than the data's 99." in w
+    )
     assert cal.diagnostics["initialisation"]["from"] == "--initial"
 
 
@@ -104,7 +113,9 @@ def test_gentle_quasi_periodic_motion_from_the_family_is_initialised(seed):
     assert np.rad2deg(np.linalg.norm(so3.boxminus(c.R_C_I, t.R_C_I))) < 3.0
     assert abs(c.timeshift_cam_imu_s - t.timeshift_cam_imu_s) < (3e-3 if gs else 20e-3)
     best = res.delay_candidates[0]
-    assert all(c["residual"] > 1.5 * best["residual"] for c in res.delay_candidates[1:])  # other minima clearly worse: no ambiguity
+    assert all(
+        c["residual"] > 1.5 * best["residual"] for c in res.delay_candidates[1:]
+    )  # other minima clearly worse: no ambiguity
     assert abs(best["timeshift_s"] - t.timeshift_cam_imu_s) < (3e-3 if gs else 20e-3)
     assert not any("two time delays" in w for w in res.warnings)
 
@@ -113,11 +124,19 @@ def test_strictly_periodic_motion_reports_both_delays():
     """Every axis at 1.25 Hz: the motion repeats every 0.8 s, so the delay is undetermined
     between the truth and the truth plus or minus one period - both values are named (the
     half-period shift, which a mirrored rotation would fit, is not a candidate)."""
-    sc = scenario_from_dict({"duration_s": 20.0, "camera": {"line_delay_s": 0.0}, "extrinsics": {"timeshift_cam_imu_s": 0.1},
-                             "motion": {"rotation_frequency_hz": [1.25, 1.25, 1.25], "translation_amplitude_m": [0.0, 0.0, 0.0]}})
+    sc = scenario_from_dict(
+        {
+            "duration_s": 20.0,
+            "camera": {"line_delay_s": 0.0},
+            "extrinsics": {"timeshift_cam_imu_s": 0.1},
+            "motion": {"rotation_frequency_hz": [1.25, 1.25, 1.25], "translation_amplitude_m": [0.0, 0.0, 0.0]},
+        }
+    )
     rec, truth = simulate(sc, seed=1)
     res = initialize(rec, "cam0", "pinhole-radial", options=InitOptions(fixed=("line_delay_s",)))
     w = [x for x in res.warnings if "two time delays" in x]
     assert w, res.warnings
     found = sorted(round(c["timeshift_s"], 2) for c in res.delay_candidates[:2])
-    assert 0.1 in found and (-0.7 in found or 0.9 in found), res.delay_candidates  # the truth and the truth +- one period
+    assert 0.1 in found and (-0.7 in found or 0.9 in found), (
+        res.delay_candidates
+    )  # the truth and the truth +- one period

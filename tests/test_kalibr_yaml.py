@@ -15,7 +15,17 @@ def test_camchain_and_imu_yaml_round_trip_with_kalibr_field_names(tmp_path):
     write_imu_yaml(tmp_path / "imu.yaml", truth.noise, 100.0)
     text = (tmp_path / "camchain-imucam.yaml").read_text()
     d = yaml.safe_load(text)
-    assert set(d["cam0"]) >= {"camera_model", "intrinsics", "distortion_model", "distortion_coeffs", "resolution", "T_cam_imu", "timeshift_cam_imu", "line_delay", "rostopic"}
+    assert set(d["cam0"]) >= {
+        "camera_model",
+        "intrinsics",
+        "distortion_model",
+        "distortion_coeffs",
+        "resolution",
+        "T_cam_imu",
+        "timeshift_cam_imu",
+        "line_delay",
+        "rostopic",
+    }
     assert "T_cn_cnm1" in d["cam1"] and "T_cn_cnm1" not in d["cam0"]
     assert all(isinstance(v, float) for v in d["cam0"]["intrinsics"])  # 700.0, not 700
     assert "700.0" in text and d["cam0"]["intrinsics"] == [700.0, 700.0, 640.0, 480.0]
@@ -30,11 +40,16 @@ def test_camchain_and_imu_yaml_round_trip_with_kalibr_field_names(tmp_path):
     np.testing.assert_array_equal(b0.T_C_I, c0.T_C_I)
     assert b0.timeshift_cam_imu_s == c0.timeshift_cam_imu_s and b0.line_delay_s == c0.line_delay_s
     noise, rate = read_imu_yaml(tmp_path / "imu.yaml")
-    assert noise == NoiseParams(truth.noise.accel_noise_density, truth.noise.gyro_noise_density, 0.0, 0.0) and rate == 100.0
+    assert (
+        noise == NoiseParams(truth.noise.accel_noise_density, truth.noise.gyro_noise_density, 0.0, 0.0)
+        and rate == 100.0
+    )
 
 
 def test_wrong_kalibr_files_are_named(tmp_path):
-    (tmp_path / "c.yaml").write_text("cam0:\n  camera_model: omni\n  intrinsics: [1, 2, 3, 4, 5]\n  distortion_model: radtan\n  distortion_coeffs: [0, 0, 0, 0]\n  resolution: [640, 480]\n")
+    (tmp_path / "c.yaml").write_text(
+        "cam0:\n  camera_model: omni\n  intrinsics: [1, 2, 3, 4, 5]\n  distortion_model: radtan\n  distortion_coeffs: [0, 0, 0, 0]\n  resolution: [640, 480]\n"
+    )
     with pytest.raises(InputError, match="not supported"):
         read_camchain(tmp_path / "c.yaml")
     (tmp_path / "i.yaml").write_text("gyroscope_noise_density: 0.001\n")

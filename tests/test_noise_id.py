@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from graycal.errors import EstimationError
-from graycal.estimate.calib_filter import FilterOptions, run_calibration_filter
+from graycal.estimate.filter.calib_filter import FilterOptions, run_calibration_filter
 from graycal.estimate.noise_id import NoiseIdOptions, _quadratic, _stencil, curvature_std, identify_noise
 from graycal.models.params import NoiseParams
 from graycal.sim.scenario import scenario_from_dict

@@ -13,12 +13,15 @@ import pytest
 from graycal.data.asl_folder import write_asl_folder
 from graycal.data.readers import ReaderOptions, read_dataset
 from graycal.data.rosbag import write_rosbag
-from graycal.errors import DatasetError, InputError
+from graycal.errors import DatasetError
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import render_recording, simulate
 
-SMALL = REFERENCE.replace(duration_s=1.0, camera=dc.replace(REFERENCE.camera, resolution=(320, 240), intrinsics=(175.0, 160.0, 120.0)),
-                          render=dc.replace(REFERENCE.render, supersample=1, texture_m_per_px=0.002))
+SMALL = REFERENCE.replace(
+    duration_s=1.0,
+    camera=dc.replace(REFERENCE.camera, resolution=(320, 240), intrinsics=(175.0, 160.0, 120.0)),
+    render=dc.replace(REFERENCE.render, supersample=1, texture_m_per_px=0.002),
+)
 
 
 @pytest.fixture(scope="module")
@@ -79,9 +82,15 @@ def test_phone_video_with_gcsv_and_plain_csv(tmp_path, rendered):
     w.release()
     t = rec.imu.t_s - rec.imu.t_s[0]
     gcsv = tmp_path / "clip.gcsv"
-    rows = [f"{ti * 1e3:.3f},{g[0] / 0.001:.6f},{g[1] / 0.001:.6f},{g[2] / 0.001:.6f},{a[0] / 9.80665 / 0.0005:.6f},{a[1] / 9.80665 / 0.0005:.6f},{a[2] / 9.80665 / 0.0005:.6f}"
-            for ti, g, a in zip(t, rec.imu.gyro_rad_s, rec.imu.accel_m_s2)]
-    gcsv.write_text("GYROFLOW IMU LOG\nversion,1.3\nid,test\norientation,XYZ\ntscale,0.001\ngscale,0.001\nascale,0.0005\nt,gx,gy,gz,ax,ay,az\n" + "\n".join(rows) + "\n")
+    rows = [
+        f"{ti * 1e3:.3f},{g[0] / 0.001:.6f},{g[1] / 0.001:.6f},{g[2] / 0.001:.6f},{a[0] / 9.80665 / 0.0005:.6f},{a[1] / 9.80665 / 0.0005:.6f},{a[2] / 9.80665 / 0.0005:.6f}"
+        for ti, g, a in zip(t, rec.imu.gyro_rad_s, rec.imu.accel_m_s2)
+    ]
+    gcsv.write_text(
+        "GYROFLOW IMU LOG\nversion,1.3\nid,test\norientation,XYZ\ntscale,0.001\ngscale,0.001\nascale,0.0005\nt,gx,gy,gz,ax,ay,az\n"
+        + "\n".join(rows)
+        + "\n"
+    )
     r = read_dataset(video, options=ReaderOptions(imu_file=str(gcsv)))
     c = r.cameras["cam0"]
     assert c.n_frames == cam.n_frames and c.resolution == (320, 240)
@@ -90,8 +99,14 @@ def test_phone_video_with_gcsv_and_plain_csv(tmp_path, rendered):
     np.testing.assert_allclose(r.imu.accel_m_s2, rec.imu.accel_m_s2, atol=1e-5)
     assert np.abs(c.images.read(5).astype(int) - cam.images.read(5)).mean() < 3  # MJPG is lossy
     plain = tmp_path / "imu.csv"
-    plain.write_text("t,gx,gy,gz,ax,ay,az\n" + "\n".join(f"{ti * 1e3:.3f},{g[0] * 57.29577951308232:.8f},{g[1] * 57.29577951308232:.8f},{g[2] * 57.29577951308232:.8f},{a[0]},{a[1]},{a[2]}"
-                                                          for ti, g, a in zip(t, rec.imu.gyro_rad_s, rec.imu.accel_m_s2)) + "\n")
+    plain.write_text(
+        "t,gx,gy,gz,ax,ay,az\n"
+        + "\n".join(
+            f"{ti * 1e3:.3f},{g[0] * 57.29577951308232:.8f},{g[1] * 57.29577951308232:.8f},{g[2] * 57.29577951308232:.8f},{a[0]},{a[1]},{a[2]}"
+            for ti, g, a in zip(t, rec.imu.gyro_rad_s, rec.imu.accel_m_s2)
+        )
+        + "\n"
+    )
     r2 = read_dataset(video, options=ReaderOptions(imu_file=str(plain), imu_time_unit="ms", gyro_unit="deg/s"))
     np.testing.assert_allclose(r2.imu.gyro_rad_s, rec.imu.gyro_rad_s, atol=1e-7)
     bad = tmp_path / "dup.csv"
@@ -128,14 +143,20 @@ def test_cli_bad_inputs_name_the_file_exit_2_and_write_nothing(tmp_path, rendere
     shutil.copytree(ds, shifted)
     csv = shifted / "mav0" / "imu0" / "data.csv"
     lines = csv.read_text().splitlines()
-    csv.write_text("\n".join([lines[0]] + [str(int(l.split(",")[0]) + 10**12) + "," + l.split(",", 1)[1] for l in lines[1:]]) + "\n")
+    csv.write_text(
+        "\n".join([lines[0]] + [str(int(l.split(",")[0]) + 10**12) + "," + l.split(",", 1)[1] for l in lines[1:]])
+        + "\n"
+    )
     cases = [
         ([broken], f"{first.name}: cannot decode the image"),
         ([cut], "cut.bag: cannot read"),
         ([bag, "--imu-topic", "/nope"], "no sensor_msgs/Imu topic '/nope'"),
         ([ds, "--target", wrong_target], "aprilgrid target is missing key(s) tagSpacing"),
         ([shifted], "do not overlap"),
-        ([bag, "--target", ds / "target.yaml"], "target corners"),  # detected (the corner cache goes into --out), then too short: the cache goes too
+        (
+            [bag, "--target", ds / "target.yaml"],
+            "target corners",
+        ),  # detected (the corner cache goes into --out), then too short: the cache goes too
     ]
     for args, message in cases:
         out = tmp_path / "out"

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from graycal.estimate.calib_filter import FilterOptions, run_calibration_filter
-from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
 from graycal.errors import InputError
-from graycal.estimate.refine import _Problem, knots_for_rate
+from graycal.estimate.batch.refine import _Problem, knots_for_rate
+from graycal.estimate.filter.calib_filter import FilterOptions, run_calibration_filter
+from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
 from tests.test_calib_filter import error_ratios, perturbed_start
@@ -29,7 +29,9 @@ def test_refinement_is_consistent_and_every_parameter_within_3_sigma(refined):
     d = cal.diagnostics
     assert d["stages"] == ["filter", "refinement"]
     assert 0.97 < d["refine_chi2_per_dof"] < 1.03  # whitened residuals: model and noise agree with the data
-    assert 0.45 < d["refine_imu_chi2_per_sample"] < 0.7  # 1 minus the share the spline absorbs (50 knots/s, 100-Hz IMU: 0.57)
+    assert (
+        0.45 < d["refine_imu_chi2_per_sample"] < 0.7
+    )  # 1 minus the share the spline absorbs (50 knots/s, 100-Hz IMU: 0.57)
     assert d["reprojection_rms_px"] < 1.05
     for name, r in error_ratios(cal, truth).items():
         assert np.all(r < 3.0), (name, r)
@@ -42,7 +44,14 @@ def test_refinement_is_consistent_and_every_parameter_within_3_sigma(refined):
 
 def test_refinement_jacobian_matches_central_differences():
     rec, truth = simulate(REFERENCE.replace(duration_s=4.0), seed=2)
-    filt = run_calibration_filter(rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(fixed=("principal_point",), keep_S=False))
+    filt = run_calibration_filter(
+        rec,
+        "cam0",
+        truth.cameras["cam0"],
+        truth.imu,
+        truth.noise,
+        FilterOptions(fixed=("principal_point",), keep_S=False),
+    )
     prob = _Problem(rec, "cam0", filt, truth.noise, None, 20.0)
     rng = np.random.default_rng(0)
     z = rng.normal(0.0, 1e-5, prob.n_motion + prob.nc)
@@ -58,7 +67,9 @@ def test_refinement_jacobian_matches_central_differences():
 
 def test_knot_density_defaults_to_half_the_imu_rate_and_is_bounded_by_it():
     rec, truth = simulate(REFERENCE.replace(duration_s=3.0), seed=2)
-    filt = run_calibration_filter(rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(keep_S=False))
+    filt = run_calibration_filter(
+        rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(keep_S=False)
+    )
     assert _Problem(rec, "cam0", filt, truth.noise, None, None).knots_per_second == 50.0  # 100-Hz IMU
     assert knots_for_rate(800.0) == 100.0
     with pytest.raises(InputError, match="more than half the IMU rate"):

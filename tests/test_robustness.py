@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from graycal.data.recording import CornerObservations
+from graycal.estimate.batch.refine import VCE_GROUPS
 from graycal.estimate.pipeline import CalibrateOptions, calibrate
-from graycal.estimate.refine import VCE_GROUPS
 from graycal.evaluate.errors import calibration_errors
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate

@@ -8,7 +8,9 @@ from graycal.models.rolling_shutter import row_time_s, solve_row_times
 def test_row_time_follows_the_convention():
     # image stamped 2.0 s (camera clock), shift 0.1 s, row 480 at 41.8 us/row
     assert row_time_s(2.0, 480.0, 0.1, 41.8e-6) == pytest.approx(2.0 + 0.1 + 480 * 41.8e-6)
-    np.testing.assert_allclose(row_time_s(np.array([0.0, 1.0]), np.array([0.0, 960.0]), -0.05, 1e-5), [-0.05, 1.0 - 0.05 + 960 * 1e-5])
+    np.testing.assert_allclose(
+        row_time_s(np.array([0.0, 1.0]), np.array([0.0, 960.0]), -0.05, 1e-5), [-0.05, 1.0 - 0.05 + 960 * 1e-5]
+    )
 
 
 def test_fixed_point_of_a_point_moving_down_the_image():

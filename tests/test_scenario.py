@@ -42,7 +42,19 @@ def test_cli_simulate_writes_a_dataset_that_reads_back(tmp_path):
     f.write_text("duration_s: 4\n")
     out = tmp_path / "ds"
     r = subprocess.run(
-        [sys.executable, "-m", "graycal.cli", "simulate", "--out", str(out), "--scenario", str(f), "--seed", "3", "--stereo"],
+        [
+            sys.executable,
+            "-m",
+            "graycal.cli",
+            "simulate",
+            "--out",
+            str(out),
+            "--scenario",
+            str(f),
+            "--seed",
+            "3",
+            "--stereo",
+        ],
         capture_output=True,
         text=True,
     )
@@ -54,7 +66,9 @@ def test_cli_simulate_writes_a_dataset_that_reads_back(tmp_path):
     assert (out / "truth.json").exists() and (out / "target.yaml").exists()
     # a second run into the same folder is refused, and leaves it untouched
     before = sorted(p.name for p in out.rglob("*"))
-    r2 = subprocess.run([sys.executable, "-m", "graycal.cli", "simulate", "--out", str(out)], capture_output=True, text=True)
+    r2 = subprocess.run(
+        [sys.executable, "-m", "graycal.cli", "simulate", "--out", str(out)], capture_output=True, text=True
+    )
     assert r2.returncode == 2 and "not empty" in r2.stderr
     assert sorted(p.name for p in out.rglob("*")) == before
     assert np.all(np.diff(rec.cameras["cam0"].t_s) > 0)

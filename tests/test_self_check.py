@@ -8,29 +8,67 @@ import pytest
 from graycal.estimate.self_check import SelfCheckOptions, self_check
 from graycal.geometry import make_transform, so3
 from graycal.models.imu import TriadIntrinsics
-from graycal.models.params import Calibration, CameraCalibration, CameraStd, ImuCalibration, ImuStd, NoiseParams, TriadStd
+from graycal.models.params import (
+    Calibration,
+    CameraCalibration,
+    CameraStd,
+    ImuCalibration,
+    ImuStd,
+    NoiseParams,
+    TriadStd,
+)
 
 
 def _result(**diag_changes) -> Calibration:
     R = so3.exp(np.array([0.3, -1.2, 2.0]))
-    cam = CameraCalibration("pinhole-radtan", (752, 480), np.array([458.0, 457.0, 367.0, 248.0]), np.array([-0.28, 0.07, 0.0, 0.0]),
-                            make_transform(R, np.array([0.06, -0.01, 0.0])), 0.0104, 0.0)
+    cam = CameraCalibration(
+        "pinhole-radtan",
+        (752, 480),
+        np.array([458.0, 457.0, 367.0, 248.0]),
+        np.array([-0.28, 0.07, 0.0, 0.0]),
+        make_transform(R, np.array([0.06, -0.01, 0.0])),
+        0.0104,
+        0.0,
+    )
     std = CameraStd(np.full(4, 0.1), np.full(4, 1e-4), None, np.full(3, 2e-4), np.full(3, 5e-4), 1e-5)
     triad = TriadStd(np.full(3, 3e-4), np.full(3, 3e-4), np.full(3, 1e-3))
-    imu = ImuCalibration(TriadIntrinsics(np.array([1.002, 0.998, 1.001]), np.array([0.004, -0.01, 0.0]), np.zeros(3)),
-                         TriadIntrinsics(np.array([1.1, 1.0998, 1.1003]), np.array([0.03, 0.0302, 0.0299]), np.zeros(3)))
+    imu = ImuCalibration(
+        TriadIntrinsics(np.array([1.002, 0.998, 1.001]), np.array([0.004, -0.01, 0.0]), np.zeros(3)),
+        TriadIntrinsics(np.array([1.1, 1.0998, 1.1003]), np.array([0.03, 0.0302, 0.0299]), np.zeros(3)),
+    )
     diag = {
         "refine_groups": {"corners": {"chi2": 1.0}, "gyro": {"chi2": 0.99}, "accel": {"chi2": 1.01}},
-        "nis_mean": 0.9, "reprojection_rms_px": 0.3, "refine_frame_whiteness": 0.5,
-        "filter_estimate": {"cameras": {"cam0": {"T_cam_imu": make_transform(R @ so3.exp(np.array([1e-4, 0, 0])), np.array([0.061, -0.01, 0.0])).tolist(),
-                                                 "timeshift_cam_imu_s": 0.0105, "std": {"rotation_rad": [3e-4] * 3, "translation_m": [1e-3] * 3,
-                                                                                       "timeshift_cam_imu_s": 2e-5}}}},
-        "initialisation": {"time_search_s": 1.0, "timeshift_cam_imu_s": 0.0101,
-                           "delay_candidates": [{"timeshift_s": 0.0101, "residual": 0.004}, {"timeshift_s": 0.41, "residual": 0.03}]},
+        "nis_mean": 0.9,
+        "reprojection_rms_px": 0.3,
+        "refine_frame_whiteness": 0.5,
+        "filter_estimate": {
+            "cameras": {
+                "cam0": {
+                    "T_cam_imu": make_transform(
+                        R @ so3.exp(np.array([1e-4, 0, 0])), np.array([0.061, -0.01, 0.0])
+                    ).tolist(),
+                    "timeshift_cam_imu_s": 0.0105,
+                    "std": {"rotation_rad": [3e-4] * 3, "translation_m": [1e-3] * 3, "timeshift_cam_imu_s": 2e-5},
+                }
+            }
+        },
+        "initialisation": {
+            "time_search_s": 1.0,
+            "timeshift_cam_imu_s": 0.0101,
+            "delay_candidates": [{"timeshift_s": 0.0101, "residual": 0.004}, {"timeshift_s": 0.41, "residual": 0.03}],
+        },
         "noise_at_bound": [],
     }
     diag.update(diag_changes)
-    return Calibration({"cam0": cam}, imu, NoiseParams(0.003, 1.9e-4, pixel_noise_std_px=0.3), {"cam0": std}, ImuStd(triad, triad), {}, diag)
+    return Calibration(
+        {"cam0": cam},
+        imu,
+        NoiseParams(0.003, 1.9e-4, pixel_noise_std_px=0.3),
+        {"cam0": std},
+        ImuStd(triad, triad),
+        {},
+        diag,
+    )
 
 
 def test_a_plausible_consistent_result_passes():
@@ -53,24 +91,64 @@ def _far_filter(rot_deg=0.0, trans_m=0.0, dt_s=0.0):
 
 CASES = [
     ("gyro scale", lambda: _with_imu(_result(), "gyroscope", scale=[0.63, 0.83, 1.0]), "gyro scale factors"),
-    ("accel misalignment", lambda: _with_imu(_result(), "accelerometer", misalignment=[0.03, 0.09, 0.03]), "accelerometer misalignment"),
-    ("gyro density", lambda: dc.replace(_result(), noise=NoiseParams(0.003, 0.2, pixel_noise_std_px=0.3)), "gyro noise density"),
-    ("accel density", lambda: dc.replace(_result(), noise=NoiseParams(3.0, 1.9e-4, pixel_noise_std_px=0.3)), "accelerometer noise density"),
-    ("pixel noise", lambda: dc.replace(_result(), noise=NoiseParams(0.003, 1.9e-4, pixel_noise_std_px=8.0)), "corner noise"),
+    (
+        "accel misalignment",
+        lambda: _with_imu(_result(), "accelerometer", misalignment=[0.03, 0.09, 0.03]),
+        "accelerometer misalignment",
+    ),
+    (
+        "gyro density",
+        lambda: dc.replace(_result(), noise=NoiseParams(0.003, 0.2, pixel_noise_std_px=0.3)),
+        "gyro noise density",
+    ),
+    (
+        "accel density",
+        lambda: dc.replace(_result(), noise=NoiseParams(3.0, 1.9e-4, pixel_noise_std_px=0.3)),
+        "accelerometer noise density",
+    ),
+    (
+        "pixel noise",
+        lambda: dc.replace(_result(), noise=NoiseParams(0.003, 1.9e-4, pixel_noise_std_px=8.0)),
+        "corner noise",
+    ),
     ("noise at bound", lambda: _result(noise_at_bound=["gyro_noise_density"]), "at its bound"),
-    ("group chi2", lambda: _result(refine_groups={"corners": {"chi2": 1.0}, "gyro": {"chi2": 0.016}, "accel": {"chi2": 1.0}}), "gyro residuals"),
+    (
+        "group chi2",
+        lambda: _result(refine_groups={"corners": {"chi2": 1.0}, "gyro": {"chi2": 0.016}, "accel": {"chi2": 1.0}}),
+        "gyro residuals",
+    ),
     ("filter NIS", lambda: _result(nis_mean=53.0), "NIS"),
     ("reprojection", lambda: _result(reprojection_rms_px=1.6e119), "reprojection RMS"),
     ("whiteness", lambda: _result(refine_frame_whiteness=40.0), "correlated within frames"),
     ("stage rotation", lambda: _result(filter_estimate=_far_filter(rot_deg=5.0)), "disagree on the rotation"),
     ("stage translation", lambda: _result(filter_estimate=_far_filter(trans_m=0.2)), "disagree on the translation"),
     ("stage delay", lambda: _result(filter_estimate=_far_filter(dt_s=0.05)), "disagree on the time delay"),
-    ("check filter failed as well", lambda: _result(filter_estimate=_far_filter(trans_m=0.2), filter_check_error="covariance is not positive definite"),
-     "disagree on the translation"),
-    ("delay at edge", lambda: _result(initialisation={"time_search_s": 1.0, "timeshift_cam_imu_s": -0.995, "delay_candidates": []}), "edge of the search range"),
-    ("delay ambiguous", lambda: _result(initialisation={"time_search_s": 1.0, "timeshift_cam_imu_s": 0.01,
-                                                        "delay_candidates": [{"timeshift_s": 0.01, "residual": 0.01}, {"timeshift_s": -0.15, "residual": 0.0105}]}),
-     "two time delays"),
+    (
+        "check filter failed as well",
+        lambda: _result(
+            filter_estimate=_far_filter(trans_m=0.2), filter_check_error="covariance is not positive definite"
+        ),
+        "disagree on the translation",
+    ),
+    (
+        "delay at edge",
+        lambda: _result(initialisation={"time_search_s": 1.0, "timeshift_cam_imu_s": -0.995, "delay_candidates": []}),
+        "edge of the search range",
+    ),
+    (
+        "delay ambiguous",
+        lambda: _result(
+            initialisation={
+                "time_search_s": 1.0,
+                "timeshift_cam_imu_s": 0.01,
+                "delay_candidates": [
+                    {"timeshift_s": 0.01, "residual": 0.01},
+                    {"timeshift_s": -0.15, "residual": 0.0105},
+                ],
+            }
+        ),
+        "two time delays",
+    ),
 ]
 
 
@@ -97,5 +175,7 @@ def test_bounds_are_overridable_for_odd_sensors():
 
 
 def test_a_true_scale_at_the_bound_is_not_a_failure_but_one_beyond_it_by_3_sigma_is():
-    assert self_check(_with_imu(_result(), "accelerometer", scale=[1.1008, 1.1, 1.1]), "cam0").passed  # 2.7 sigma past 1.1
+    assert self_check(
+        _with_imu(_result(), "accelerometer", scale=[1.1008, 1.1, 1.1]), "cam0"
+    ).passed  # 2.7 sigma past 1.1
     assert not self_check(_with_imu(_result(), "accelerometer", scale=[1.1012, 1.1, 1.1]), "cam0").passed  # 4 sigma

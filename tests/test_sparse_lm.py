@@ -5,7 +5,7 @@ import pytest
 from scipy import sparse
 from scipy.optimize import least_squares
 
-from graycal.estimate.sparse_lm import BandedBorderFactor, levenberg_marquardt, robust_cost, robust_weights
+from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt, robust_cost, robust_weights
 
 
 def _problem(n_outliers: int):
@@ -27,7 +27,9 @@ def _problem(n_outliers: int):
         rows = np.arange(1200)
         grp = np.repeat(np.arange(40), 30)
         data = np.concatenate([e.ravel(), (-a[:, None] * t * e).ravel(), np.ones(1200)]) / 0.01
-        return sparse.csr_matrix((data, (np.tile(rows, 3), np.concatenate([grp, 40 + grp, np.full(1200, 80)]))), shape=(1200, 81))
+        return sparse.csr_matrix(
+            (data, (np.tile(rows, 3), np.concatenate([grp, 40 + grp, np.full(1200, 80)]))), shape=(1200, 81)
+        )
 
     z0 = np.concatenate([np.full(40, 2.0), np.full(40, 1.0), [0.0]])
     return fun, jac, z0
@@ -38,7 +40,9 @@ def test_reaches_scipys_minimum_and_information(loss, n_outliers):
     fun, jac, z0 = _problem(n_outliers)
     ours = levenberg_marquardt(fun, jac, z0, max_iterations=50, ftol=1e-12, loss=loss, f_scale=3.0)
     with np.errstate(over="ignore", invalid="ignore"):  # scipy's trial steps overflow the exponential too
-        ref = least_squares(fun, z0, jac=jac, loss=loss, f_scale=3.0, method="trf", x_scale="jac", ftol=1e-14, xtol=1e-14, gtol=1e-14)
+        ref = least_squares(
+            fun, z0, jac=jac, loss=loss, f_scale=3.0, method="trf", x_scale="jac", ftol=1e-14, xtol=1e-14, gtol=1e-14
+        )
     assert ours.converged
     assert ours.cost == pytest.approx(ref.cost, rel=1e-8)
     assert np.allclose(ours.x, ref.x, atol=1e-6)

@@ -1,16 +1,18 @@
 import numpy as np
 import pytest
 
-from graycal.estimate.calib_state import CALIBRATION_BLOCKS, build_layout, values_from_calibration
-from graycal.estimate.state import Block, SigmaPoints, StateLayout, dir_boxminus, dir_boxplus, dir_from_vector
 from graycal.errors import InputError
+from graycal.estimate.state.calibration_blocks import CALIBRATION_BLOCKS, build_layout, values_from_calibration
+from graycal.estimate.state.layout import Block, SigmaPoints, StateLayout, dir_boxminus, dir_boxplus, dir_from_vector
 from graycal.geometry import so3
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import truth_from_scenario
 
 
 def _layout():
-    return StateLayout((Block("p", "vec", 3), Block("R", "rot"), Block("g", "dir"), Block("k", "vec", 1)), {"f": np.array([7.0])})
+    return StateLayout(
+        (Block("p", "vec", 3), Block("R", "rot"), Block("g", "dir"), Block("k", "vec", 1)), {"f": np.array([7.0])}
+    )
 
 
 def test_offsets_and_sizes_are_declared_once():
@@ -25,7 +27,14 @@ def test_offsets_and_sizes_are_declared_once():
 def test_boxplus_boxminus_round_trip_over_every_kind():
     rng = np.random.default_rng(0)
     L = _layout()
-    x = L.pack({"p": rng.normal(size=3), "R": so3.exp(rng.normal(size=3)), "g": dir_from_vector(rng.normal(size=3)), "k": [1.0]})
+    x = L.pack(
+        {
+            "p": rng.normal(size=3),
+            "R": so3.exp(rng.normal(size=3)),
+            "g": dir_from_vector(rng.normal(size=3)),
+            "k": [1.0],
+        }
+    )
     d = 0.3 * rng.normal(size=(20, L.tangent_size))
     X = L.boxplus(x[None], d)
     np.testing.assert_allclose(L.boxminus(X, x[None]), d, atol=1e-10)
@@ -64,13 +73,21 @@ def test_weighted_mean_of_rotations_is_iterated():
 def test_calibration_layout_holds_fixed_blocks_by_name():
     truth = truth_from_scenario(REFERENCE)
     values = values_from_calibration(truth.cameras["cam0"], truth.imu)
-    values.update(p_W_I=np.zeros(3), v_W_I=np.zeros(3), a_W_I=np.zeros(3), j_W_I=np.zeros(3), R_W_I=np.eye(3),
-                  omega_I=np.zeros(3), alpha_I=np.zeros(3), zeta_I=np.zeros(3))
+    values.update(
+        p_W_I=np.zeros(3),
+        v_W_I=np.zeros(3),
+        a_W_I=np.zeros(3),
+        j_W_I=np.zeros(3),
+        R_W_I=np.eye(3),
+        omega_I=np.zeros(3),
+        alpha_I=np.zeros(3),
+        zeta_I=np.zeros(3),
+    )
     L = build_layout("pinhole-radial", values, ("principal_point", "line_delay_s"))
     assert "principal_point" not in L and "line_delay_s" not in L
     x = L.pack(values)
     np.testing.assert_allclose(L.get(x, "principal_point"), [640, 480])
     assert L.tangent_size == 24 + 3 + 3 + 1 + 1 + 2 + 18 + 2
     assert set(CALIBRATION_BLOCKS) - {"principal_point", "line_delay_s"} <= set(L.names())
-    with pytest.raises(InputError, match="unknown parameter block"):
+    with pytest.raises(InputError, match=r"fixed: unknown parameter\(s\) principal_pont"):
         build_layout("pinhole-radial", values, ("principal_pont",))

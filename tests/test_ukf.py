@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from graycal.estimate import ukf
-from graycal.estimate.state import Block, StateLayout
+from graycal.estimate.filter import ukf
+from graycal.estimate.state.layout import Block, StateLayout
 from graycal.geometry import so3
 
 
@@ -78,9 +78,13 @@ def test_rotation_state_stays_on_the_manifold_over_a_long_run():
     for k in range(5000):
         omega = np.array([0.3, -0.2, 0.5]) * np.sin(0.01 * k)
         R_true = R_true @ so3.exp(omega * 0.01)
-        x, P = ukf.predict(layout, x, P, lambda X: layout.boxplus(X, np.broadcast_to(omega * 0.01, (X.shape[0], 3))), Q, w)
+        x, P = ukf.predict(
+            layout, x, P, lambda X: layout.boxplus(X, np.broadcast_to(omega * 0.01, (X.shape[0], 3))), Q, w
+        )
         z = (refs @ R_true).reshape(-1) + rng.normal(0, 0.03, 6)  # R^T r in the body frame
-        x, P, _ = ukf.update(layout, x, P, z, lambda sp: np.einsum("kj,nji->nki", refs, sp.get("R")).reshape(-1, 6), Rm, w)
+        x, P, _ = ukf.update(
+            layout, x, P, z, lambda sp: np.einsum("kj,nji->nki", refs, sp.get("R")).reshape(-1, 6), Rm, w
+        )
     R_est = layout.get(x, "R")
     assert np.abs(R_est.T @ R_est - np.eye(3)).max() < 1e-10
     assert abs(np.linalg.det(R_est) - 1.0) < 1e-10
@@ -120,6 +124,10 @@ def test_iterated_update_moves_toward_the_exact_posterior_of_an_informative_meas
     wts = np.exp(lw - lw.max())
     exact = (S * wts[:, None]).sum(0) / wts.sum()
     w = ukf.UkfWeights.make(3)
-    err = [np.linalg.norm(ukf.update(layout, x0, P0, z, lambda sp: h(sp.storage()), R, w, iterations=k, reads=np.arange(3))[0] - exact)
-           for k in (1, 2, 3)]
+    err = [
+        np.linalg.norm(
+            ukf.update(layout, x0, P0, z, lambda sp: h(sp.storage()), R, w, iterations=k, reads=np.arange(3))[0] - exact
+        )
+        for k in (1, 2, 3)
+    ]
     assert err[1] < 0.5 * err[0] and err[2] < 0.5 * err[0], err

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy import sparse
 
+from graycal.estimate.batch.variance_components import group_traces, group_variances
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
-from graycal.estimate.variance_components import group_traces, group_variances
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
 from tests.test_calib_filter import perturbed_start
@@ -15,8 +15,15 @@ def _toy(rng, sigmas=(0.3, 2.0), n=(4000, 1500), n_x=600, n_b=700):
     """Two groups of linear observations of ``x`` with noise ``sigmas``: the first sees the
     ``n_x`` shared variables, the second those and ``n_b`` variables of its own (as the IMU
     samples alone see the spline between frames), so its redundancy is far below its size."""
-    A1 = sparse.hstack([sparse.random(n[0], n_x, density=0.02, random_state=rng) + sparse.eye(n[0], n_x), sparse.csr_matrix((n[0], n_b))]).tocsr()
-    own = sparse.csr_matrix((np.ones(2 * n_b), (rng.integers(0, n[1], 2 * n_b), np.tile(np.arange(n_b), 2))), shape=(n[1], n_b))
+    A1 = sparse.hstack(
+        [
+            sparse.random(n[0], n_x, density=0.02, random_state=rng) + sparse.eye(n[0], n_x),
+            sparse.csr_matrix((n[0], n_b)),
+        ]
+    ).tocsr()
+    own = sparse.csr_matrix(
+        (np.ones(2 * n_b), (rng.integers(0, n[1], 2 * n_b), np.tile(np.arange(n_b), 2))), shape=(n[1], n_b)
+    )
     A2 = sparse.hstack([sparse.random(n[1], n_x, density=0.02, random_state=rng), own + sparse.eye(n[1], n_b)]).tocsr()
     x = rng.normal(size=n_x + n_b)
     y1 = A1 @ x + rng.normal(0, sigmas[0], n[0])
@@ -71,7 +78,9 @@ def test_refinement_identifies_imu_and_corner_noise_from_a_start_3x_off():
     start = perturbed_start(truth, np.random.default_rng(7))
     n = truth.noise
     wrong = type(n)(n.accel_noise_density * 3, n.gyro_noise_density / 3, pixel_noise_std_px=2.0)
-    cal, _ = calibrate_from_initial(rec, start, CalibrateOptions(noise=wrong, variance_components=("corners", "gyro", "accel")))
+    cal, _ = calibrate_from_initial(
+        rec, start, CalibrateOptions(noise=wrong, variance_components=("corners", "gyro", "accel"))
+    )
     d = cal.diagnostics
     assert d["noise_mode"].startswith("variance components")
     assert abs(cal.noise.accel_noise_density / n.accel_noise_density - 1) < 0.05

@@ -9,7 +9,9 @@ from graycal.sim.simulate import simulate
 
 def test_wrong_pixel_noise_and_outliers_are_reported():
     rec, truth = simulate(REFERENCE.replace(duration_s=8.0), seed=3)
-    cal, _ = calibrate_from_initial(rec, truth, CalibrateOptions(noise=dc.replace(truth.noise, pixel_noise_std_px=4.0), refine=False))
+    cal, _ = calibrate_from_initial(
+        rec, truth, CalibrateOptions(noise=dc.replace(truth.noise, pixel_noise_std_px=4.0), refine=False)
+    )
     w = " ".join(cal.diagnostics["warnings"])
     assert "more precise than --pixel-noise 4 px" in w
     cal, _ = calibrate_from_initial(rec, truth, CalibrateOptions(noise=truth.noise, refine=False))
@@ -20,7 +22,9 @@ def test_pixel_noise_identified_with_the_imu_densities():
     sc = REFERENCE.replace(duration_s=10.0, camera=dc.replace(REFERENCE.camera, pixel_noise_std_px=0.3))
     rec, truth = simulate(sc, seed=4)
     start = dc.replace(truth.noise, pixel_noise_std_px=1.0)
-    cal, _ = calibrate_from_initial(rec, truth, CalibrateOptions(noise=start, identify_noise=True, identify_pixel_noise=True, jobs=2, refine=False))
+    cal, _ = calibrate_from_initial(
+        rec, truth, CalibrateOptions(noise=start, identify_noise=True, identify_pixel_noise=True, jobs=2, refine=False)
+    )
     assert abs(cal.noise.pixel_noise_std_px / 0.3 - 1) < 0.1, cal.noise
     assert cal.noise_std["pixel_noise_std_px"] > 0
     assert not any("precise" in w for w in cal.diagnostics["warnings"])

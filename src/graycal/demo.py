@@ -46,8 +46,8 @@ def run_demo(out: Path, seed: int, console: Console, progress_factory=None) -> C
 
     from graycal.data.asl_folder import write_asl_folder
     from graycal.data.calibration_json import write_calibration
+    from graycal.estimate.batch.refine import VCE_GROUPS
     from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
-    from graycal.estimate.refine import VCE_GROUPS
     from graycal.report.summary import print_self_check, print_summary
     from graycal.sim.scenario import REFERENCE
     from graycal.sim.simulate import simulate
@@ -59,9 +59,17 @@ def run_demo(out: Path, seed: int, console: Console, progress_factory=None) -> C
     write_asl_folder(rec, dataset, truth, overwrite=True)
     guess = perturbed_guess(truth, seed)
     write_calibration(out / "initial.json", guess)
-    console.print(f"simulated the reference scenario (60 s, seed {seed}) into {dataset} in {time.perf_counter() - t0:.1f} s")
-    console.print("calibrating from a perturbed start; the filter starts from noise densities 3x off, the refinement re-estimates them")
-    start = replace(truth.noise, accel_noise_density=truth.noise.accel_noise_density * 3, gyro_noise_density=truth.noise.gyro_noise_density * 3)
+    console.print(
+        f"simulated the reference scenario (60 s, seed {seed}) into {dataset} in {time.perf_counter() - t0:.1f} s"
+    )
+    console.print(
+        "calibrating from a perturbed start; the filter starts from noise densities 3x off, the refinement re-estimates them"
+    )
+    start = replace(
+        truth.noise,
+        accel_noise_density=truth.noise.accel_noise_density * 3,
+        gyro_noise_density=truth.noise.gyro_noise_density * 3,
+    )
     opts = CalibrateOptions(noise=start, variance_components=VCE_GROUPS)
     if progress_factory is None:
         cal, result = calibrate_from_initial(rec, guess, opts)
@@ -71,5 +79,7 @@ def run_demo(out: Path, seed: int, console: Console, progress_factory=None) -> C
     written = write_outputs(out, cal, [CameraRun("cam0", cal, result, "given")], rec, truth)
     print_self_check(console, cal)
     print_summary(console, cal, truth)
-    console.print(f"wrote {', '.join(written)} to {out} (truth in {dataset / 'truth.json'}); total {time.perf_counter() - t0:.1f} s")
+    console.print(
+        f"wrote {', '.join(written)} to {out} (truth in {dataset / 'truth.json'}); total {time.perf_counter() - t0:.1f} s"
+    )
     return cal

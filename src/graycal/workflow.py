@@ -17,8 +17,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from graycal.data.recording import Recording
-from graycal.errors import InputError
-from graycal.estimate.calib_filter import FilterResult
+from graycal.estimate.filter.calib_filter import FilterResult
 from graycal.estimate.pipeline import CalibrateOptions, calibrate
 from graycal.models.params import Calibration
 
@@ -33,16 +32,20 @@ class CameraRun:
     corners: str  # given | cached | detected
 
 
-def detect_all(rec: Recording, cameras: list[str], jobs: int, progress: ProgressFactory, cache_root: Path | None) -> tuple[Recording, dict, list[str]]:
+def detect_all(
+    rec: Recording, cameras: list[str], jobs: int, progress: ProgressFactory, cache_root: Path | None
+) -> tuple[Recording, dict, list[str]]:
     """Corners for every camera (detected in images when needed, cached)."""
-    from graycal.data.corner_cache import ensure_corners
+    from graycal.targets.corner_cache import ensure_corners
 
     how, warnings = {}, []
     for cam in cameras:
         stream = rec.cameras[cam]
         cache_dir = None if stream.folder else (cache_root / cam if cache_root is not None else None)
         needs = stream.corners is None
-        rec, how[cam], w = ensure_corners(rec, cam, rec.target, jobs, progress(f"detecting the target in {cam}") if needs else None, cache_dir)
+        rec, how[cam], w = ensure_corners(
+            rec, cam, rec.target, jobs, progress(f"detecting the target in {cam}") if needs else None, cache_dir
+        )
         warnings += w
     return rec, how, warnings
 
@@ -57,17 +60,25 @@ def merge(runs: list[CameraRun]) -> Calibration:
         diag["per_camera"] = {r.camera: r.calibration.diagnostics for r in runs}
         diag["warnings"] = [f"{r.camera}: {w}" for r in runs for w in r.calibration.diagnostics.get("warnings", [])]
         checks = {r.camera: r.calibration.diagnostics.get("self_check", {"passed": True, "reasons": []}) for r in runs}
-        diag["self_check"] = {"passed": all(c["passed"] for c in checks.values()),
-                              "reasons": [f"{cam}: {reason}" for cam, c in checks.items() for reason in c["reasons"]]}
+        diag["self_check"] = {
+            "passed": all(c["passed"] for c in checks.values()),
+            "reasons": [f"{cam}: {reason}" for cam, c in checks.items() for reason in c["reasons"]],
+        }
     return Calibration(cameras, first.imu, first.noise, camera_std, first.imu_std, first.noise_std, diag)
 
 
-def run_calibrate(rec: Recording, cameras: list[str], options: CalibrateOptions, initial: Calibration | None, camera_model: str | None,
-                  progress: ProgressFactory, cache_root: Path | None = None) -> tuple[Calibration, list[CameraRun], list[str], Recording]:
+def run_calibrate(
+    rec: Recording,
+    cameras: list[str],
+    options: CalibrateOptions,
+    initial: Calibration | None,
+    camera_model: str | None,
+    progress: ProgressFactory,
+    cache_root: Path | None = None,
+) -> tuple[Calibration, list[CameraRun], list[str], Recording]:
     """Calibrate each camera; also returns the recording with its corners (for the report)."""
     for cam in cameras:
-        if cam not in rec.cameras:
-            raise InputError("--camera", f"no camera {cam!r} in {rec.source} (has {', '.join(rec.cameras)})")
+        rec.camera(cam)
     rec, how, warnings = detect_all(rec, cameras, options.jobs, progress, cache_root)
     runs = []
     for cam in cameras:
@@ -79,7 +90,9 @@ def run_calibrate(rec: Recording, cameras: list[str], options: CalibrateOptions,
     return merged, runs, warnings, rec
 
 
-def write_outputs(out: Path, cal: Calibration, runs: list[CameraRun], rec: Recording, truth: Calibration | None = None) -> list[str]:
+def write_outputs(
+    out: Path, cal: Calibration, runs: list[CameraRun], rec: Recording, truth: Calibration | None = None
+) -> list[str]:
     """All four files, each written to a temporary name first; returns the file names."""
     from graycal.data.calibration_json import write_calibration
     from graycal.data.kalibr_yaml import write_camchain, write_imu_yaml

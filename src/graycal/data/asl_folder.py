@@ -1,4 +1,4 @@
-"""The ASL/EuRoC dataset folder of DESIGN.md §3: reader and writer.
+"""The ASL/EuRoC dataset folder of docs/conventions.md: reader and writer.
 
 ```
 DATASET/
@@ -22,9 +22,9 @@ import numpy as np
 import yaml
 
 from graycal.data.calibration_json import write_calibration
-from graycal.data.kalibr_yaml import model_from_kalibr
 from graycal.data.csv_table import atomic_output_dir, check_strictly_increasing, read_csv_columns, write_csv
 from graycal.data.images import ImageFiles
+from graycal.data.kalibr_yaml import model_from_kalibr
 from graycal.data.recording import CameraStream, CornerObservations, ImuSamples, Recording, seconds_since
 from graycal.errors import DatasetError
 from graycal.models.params import Calibration
@@ -73,8 +73,11 @@ def _read_sensor_yaml(path: Path) -> tuple[tuple[int, int] | None, str | None]:
         from graycal.models.camera import CAMERA_MODELS
 
         if model not in CAMERA_MODELS:
-            raise DatasetError(path, f"camera_model {model!r} is not one graycal knows ({', '.join(CAMERA_MODELS)}); "
-                                     "fix it or remove the key")
+            raise DatasetError(
+                path,
+                f"camera_model {model!r} is not one graycal knows ({', '.join(CAMERA_MODELS)}); "
+                "fix it or remove the key",
+            )
     return res, model
 
 
@@ -101,7 +104,10 @@ def write_corners_csv(path: Path, t_ns: np.ndarray, c: CornerObservations) -> No
     write_csv(
         path,
         ",".join(CORNERS_HEADER),
-        ([int(t), int(i), *map(float, uv), *map(float, p)] for t, i, uv, p in zip(stamps, c.corner_id, c.uv_px, c.p_W_m)),
+        (
+            [int(t), int(i), *map(float, uv), *map(float, p)]
+            for t, i, uv, p in zip(stamps, c.corner_id, c.uv_px, c.p_W_m)
+        ),
     )
 
 
@@ -140,7 +146,9 @@ def read_asl_folder(dataset: str | Path, target_file: str | Path | None = None) 
     t_ns, gyro, accel = read_imu_csv(mav0 / "imu0" / "data.csv")
     t0 = int(t_ns[0])
     imu = ImuSamples(seconds_since(t_ns, t0), gyro, accel)
-    cam_dirs = sorted((p for p in mav0.iterdir() if p.is_dir() and re.fullmatch(r"cam\d+", p.name)), key=lambda p: int(p.name[3:]))
+    cam_dirs = sorted(
+        (p for p in mav0.iterdir() if p.is_dir() and re.fullmatch(r"cam\d+", p.name)), key=lambda p: int(p.name[3:])
+    )
     if not cam_dirs:
         raise DatasetError(mav0, "no camera folders (mav0/cam0, ...)")
     cameras = {}
@@ -156,7 +164,9 @@ def read_asl_folder(dataset: str | Path, target_file: str | Path | None = None) 
     return Recording(t0_ns=t0, imu=imu, cameras=cameras, target=target, source=str(root))
 
 
-def write_asl_folder(rec: Recording, out_dir: str | Path, truth: Calibration | None = None, overwrite: bool = False, progress=None) -> Path:
+def write_asl_folder(
+    rec: Recording, out_dir: str | Path, truth: Calibration | None = None, overwrite: bool = False, progress=None
+) -> Path:
     """Write ``rec`` (and ``truth.json``) atomically as a dataset folder; returns the folder."""
     with atomic_output_dir(out_dir, overwrite) as tmp:
         imu_dir = tmp / "mav0" / "imu0"
@@ -165,14 +175,23 @@ def write_asl_folder(rec: Recording, out_dir: str | Path, truth: Calibration | N
         write_csv(
             imu_dir / "data.csv",
             "#" + ",".join(IMU_HEADER),
-            ([int(t), *map(float, g), *map(float, a)] for t, g, a in zip(t_imu, rec.imu.gyro_rad_s, rec.imu.accel_m_s2)),
+            (
+                [int(t), *map(float, g), *map(float, a)]
+                for t, g, a in zip(t_imu, rec.imu.gyro_rad_s, rec.imu.accel_m_s2)
+            ),
         )
-        (imu_dir / "sensor.yaml").write_text(yaml.safe_dump({"sensor_type": "imu", "rate_hz": round(rec.imu.rate_hz, 6)}))
+        (imu_dir / "sensor.yaml").write_text(
+            yaml.safe_dump({"sensor_type": "imu", "rate_hz": round(rec.imu.rate_hz, 6)})
+        )
         for name, cam in rec.cameras.items():
             cdir = tmp / "mav0" / name
             (cdir / "data").mkdir(parents=True)
             t_cam = rec.to_ns(cam.t_s)
-            names = [Path(cam.images.name(k)).name for k in range(cam.n_frames)] if isinstance(cam.images, ImageFiles) else [f"{t}.png" for t in t_cam]
+            names = (
+                [Path(cam.images.name(k)).name for k in range(cam.n_frames)]
+                if isinstance(cam.images, ImageFiles)
+                else [f"{t}.png" for t in t_cam]
+            )
             write_csv(cdir / "data.csv", "#" + ",".join(CAM_HEADER), ([int(t), f] for t, f in zip(t_cam, names)))
             if cam.images is not None and not isinstance(cam.images, ImageFiles):
                 for k, f in enumerate(names):

@@ -1,4 +1,4 @@
-"""``calibration.json`` (``"format": "graycal.calibration/1"``, DESIGN.md §3): writer and reader.
+"""``calibration.json`` (``"format": "graycal.calibration/1"``, docs/conventions.md): writer and reader.
 
 The same schema serves results, the simulator's ``truth.json`` and ``--initial`` guesses. The
 reader is strict about types and lenient about absence: a missing IMU entry takes its neutral
@@ -18,13 +18,13 @@ from graycal.errors import InputError
 from graycal.models.camera import camera_model_class
 from graycal.models.imu import TriadIntrinsics
 from graycal.models.params import (
+    STANDARD_GRAVITY_M_S2,
     Calibration,
     CameraCalibration,
     CameraStd,
     ImuCalibration,
     ImuStd,
     NoiseParams,
-    STANDARD_GRAVITY_M_S2,
     TriadStd,
 )
 
@@ -181,14 +181,18 @@ def calibration_from_dict(d: dict, source: str | Path = "calibration.json") -> C
         T = _get(c, "T_cam_imu", w, source, (4, 4), np.eye(4))
         R = np.asarray(T, dtype=float)[:3, :3]
         if np.max(np.abs(R.T @ R - np.eye(3))) > 1e-3 or np.linalg.det(R) < 0:
-            raise InputError(source, f"{w}.T_cam_imu: its upper-left 3x3 block is not a rotation (R^T R != I or det < 0)")
+            raise InputError(
+                source, f"{w}.T_cam_imu: its upper-left 3x3 block is not a rotation (R^T R != I or det < 0)"
+            )
         if not np.allclose(np.asarray(T, dtype=float)[3], [0, 0, 0, 1]):
             raise InputError(source, f"{w}.T_cam_imu: its last row must be [0, 0, 0, 1]")
         cameras[name] = CameraCalibration(
             camera_model=model,
             resolution=(int(res[0]), int(res[1])),
             intrinsics=_get(c, "intrinsics", w, source, (len(cls.intrinsic_names),), required=True),
-            distortion=_get(c, "distortion", w, source, (len(cls.distortion_names),), np.zeros(len(cls.distortion_names))),
+            distortion=_get(
+                c, "distortion", w, source, (len(cls.distortion_names),), np.zeros(len(cls.distortion_names))
+            ),
             T_C_I=T,
             timeshift_cam_imu_s=_get(c, "timeshift_cam_imu_s", w, source, None, 0.0),
             line_delay_s=_get(c, "line_delay_s", w, source, None, 0.0),
@@ -208,23 +212,31 @@ def calibration_from_dict(d: dict, source: str | Path = "calibration.json") -> C
     imu = ImuCalibration(
         accelerometer=_triad(_mapping(imu_d, "accelerometer", "imu.", source), "imu.accelerometer", source),
         gyroscope=_triad(_mapping(imu_d, "gyroscope", "imu.", source), "imu.gyroscope", source),
-        gravity_in_target=_get(imu_d, "gravity_in_target", "imu", source, (3,), np.array([0.0, 0.0, STANDARD_GRAVITY_M_S2])),
+        gravity_in_target=_get(
+            imu_d, "gravity_in_target", "imu", source, (3,), np.array([0.0, 0.0, STANDARD_GRAVITY_M_S2])
+        ),
     )
     noise = None
     noise_d = _mapping(imu_d, "noise", "imu.", source)
     if noise_d:
         defaults = NoiseParams()
-        noise = NoiseParams(**{f: _get(noise_d, key, "imu.noise", source, None, getattr(defaults, f)) for f, key in NOISE_KEYS.items()})
+        noise = NoiseParams(
+            **{f: _get(noise_d, key, "imu.noise", source, None, getattr(defaults, f)) for f, key in NOISE_KEYS.items()}
+        )
     imu_std, noise_std = None, {}
     std_d = _mapping(imu_d, "std", "imu.", source)
     if std_d:
         imu_std = ImuStd(
-            accelerometer=_triad_std(_mapping(std_d, "accelerometer", "imu.std.", source), "imu.std.accelerometer", source),
+            accelerometer=_triad_std(
+                _mapping(std_d, "accelerometer", "imu.std.", source), "imu.std.accelerometer", source
+            ),
             gyroscope=_triad_std(_mapping(std_d, "gyroscope", "imu.std.", source), "imu.std.gyroscope", source),
             gravity_in_target=_get(std_d, "gravity_in_target", "imu.std", source, (3,), nullable=True),
         )
         ns = _mapping(std_d, "noise", "imu.std.", source)
-        noise_std = {f: _get(ns, key, "imu.std.noise", source) for f, key in NOISE_KEYS.items() if ns.get(key) is not None}
+        noise_std = {
+            f: _get(ns, key, "imu.std.noise", source) for f, key in NOISE_KEYS.items() if ns.get(key) is not None
+        }
     diagnostics = d.get("diagnostics", {}) or {}
     if not isinstance(diagnostics, dict):
         raise InputError(source, "diagnostics must be a mapping")

@@ -23,7 +23,20 @@ from graycal.errors import DatasetError
 from graycal.targets import AprilGrid
 
 IMU_HEADER = ("ts", "wx", "wy", "wz", "ax", "ay", "az")
-CORNER_HEADER = ("ts", "tag_rows", "tag_cols", "tag_size", "tag_spacing", "kp_x", "kp_y", "p_x", "p_y", "p_z", "tag_id", "corner_idx")
+CORNER_HEADER = (
+    "ts",
+    "tag_rows",
+    "tag_cols",
+    "tag_size",
+    "tag_spacing",
+    "kp_x",
+    "kp_y",
+    "p_x",
+    "p_y",
+    "p_z",
+    "tag_id",
+    "corner_idx",
+)
 
 
 def is_corner_folder(path: Path) -> bool:
@@ -57,7 +70,13 @@ def _config_aprilgrid(path: Path, ct: dict) -> AprilGrid:
     missing = [k for k in keys if k not in ct]
     if missing:
         raise DatasetError(path, f"calib_target is missing {', '.join(missing)}")
-    d = {"target_type": "aprilgrid", "tagRows": ct["tag_rows"], "tagCols": ct["tag_cols"], "tagSize": ct["tag_size"], "tagSpacing": ct["tag_spacing"]}
+    d = {
+        "target_type": "aprilgrid",
+        "tagRows": ct["tag_rows"],
+        "tagCols": ct["tag_cols"],
+        "tagSize": ct["tag_size"],
+        "tagSpacing": ct["tag_spacing"],
+    }
     return target_from_dict(d, f"{path} (calib_target)")
 
 
@@ -83,7 +102,9 @@ def read_corner_folder(dataset: str | Path) -> Recording:
     if isinstance(ct, dict) and ct.get("target_type") == "aprilgrid":
         target = _config_aprilgrid(root / "config.yaml", ct)
     cameras = {}
-    cam_dirs = sorted((p for p in root.iterdir() if p.is_dir() and re.fullmatch(r"cam\d+", p.name)), key=lambda p: int(p.name[3:]))
+    cam_dirs = sorted(
+        (p for p in root.iterdir() if p.is_dir() and re.fullmatch(r"cam\d+", p.name)), key=lambda p: int(p.name[3:])
+    )
     for d in cam_dirs:
         files = sorted(d.glob("*.csv"), key=lambda p: int(p.stem) if p.stem.isdigit() else -1)
         bad = [p for p in files if not p.stem.isdigit()]
@@ -103,8 +124,10 @@ def read_corner_folder(dataset: str | Path) -> Recording:
             cid.append(4 * tag + corner)
             uv.append(np.stack([kx, ky], -1))
             pw.append(np.stack([px, py, pz], -1))
-        cat = (lambda a, shape: np.concatenate(a) if a else np.zeros(shape))  # noqa: E731
-        corners = CornerObservations.from_frame_index(stamps.size, cat(fi, (0,)).astype(int), cat(cid, (0,)).astype(int), cat(uv, (0, 2)), cat(pw, (0, 3)))
+        cat = lambda a, shape: np.concatenate(a) if a else np.zeros(shape)  # noqa: E731
+        corners = CornerObservations.from_frame_index(
+            stamps.size, cat(fi, (0,)).astype(int), cat(cid, (0,)).astype(int), cat(uv, (0, 2)), cat(pw, (0, 3))
+        )
         res = None
         cfg = config.get(d.name) if isinstance(config, dict) else None
         if isinstance(cfg, dict) and isinstance(cfg.get("resolution"), list):

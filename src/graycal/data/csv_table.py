@@ -61,7 +61,9 @@ def read_csv_columns(path: Path, header: tuple[str, ...], kinds: str) -> list[np
             if kind == "f" and not math.isfinite(value):
                 raise DatasetError(path, f"line {lineno}: {header[j]} is {cell} (not finite)")
             if kind == "i" and not -(2**63) <= value < 2**63:
-                raise DatasetError(path, f"line {lineno}: {header[j]} {cell} does not fit a 64-bit integer (nanoseconds?)")
+                raise DatasetError(
+                    path, f"line {lineno}: {header[j]} {cell} does not fit a 64-bit integer (nanoseconds?)"
+                )
             cols[j].append(value)
     out: list = []
     for col, kind in zip(cols, kinds):
@@ -91,7 +93,9 @@ def write_csv(path: Path, header: str, rows: Iterator[list]) -> None:
     with open(path, "w", newline="\n") as f:
         f.write(header + "\n")
         for row in rows:
-            f.write(",".join(c if isinstance(c, str) else format_float(c) if isinstance(c, float) else str(c) for c in row))
+            f.write(
+                ",".join(c if isinstance(c, str) else format_float(c) if isinstance(c, float) else str(c) for c in row)
+            )
             f.write("\n")
 
 

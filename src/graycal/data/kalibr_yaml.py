@@ -106,12 +106,19 @@ def read_camchain(path: str | Path) -> dict[str, CameraCalibration]:
     for name, b in d.items():
         if not isinstance(b, dict):
             raise InputError(path, f"{name} must be a mapping")
-        missing = [k for k in ("camera_model", "intrinsics", "distortion_model", "distortion_coeffs", "resolution") if k not in b]
+        missing = [
+            k
+            for k in ("camera_model", "intrinsics", "distortion_model", "distortion_coeffs", "resolution")
+            if k not in b
+        ]
         if missing:
             raise InputError(path, f"{name} is missing {', '.join(missing)}")
         model = model_from_kalibr(b["camera_model"], b["distortion_model"])
         if model is None:
-            raise InputError(path, f"{name}: {b['camera_model']}/{b['distortion_model']} is not supported (pinhole with radtan or equidistant)")
+            raise InputError(
+                path,
+                f"{name}: {b['camera_model']}/{b['distortion_model']} is not supported (pinhole with radtan or equidistant)",
+            )
         try:
             cams[name] = CameraCalibration(
                 camera_model=model,

@@ -3,7 +3,7 @@
 - **Frames**: decoded with OpenCV (FFmpeg inside the wheel). Frame times come from the
   container (``CAP_PROP_POS_MSEC`` of each frame) or from a frame-timestamp CSV
   (``timestamp_ns`` per line in frame order, optional header). Stamps are taken to refer to the
-  first image row (DESIGN.md); a stamp at the middle or last row shifts the estimated time
+  first image row (docs/conventions.md); a stamp at the middle or last row shifts the estimated time
   delay by ``rows/2`` or ``rows`` times the line delay, which the calibration then absorbs.
 - **IMU**: gyroflow's GCSV (``GYROFLOW IMU LOG``, ``key,value`` header lines with ``tscale``
   [s per tick], ``gscale`` [rad/s per unit], ``ascale`` [g per unit], then ``t,gx,gy,gz,ax,ay,az``)
@@ -108,7 +108,9 @@ def _numeric_rows(path: Path, lines: list[str], first_line_no: int, ncols: int) 
     return a
 
 
-def read_imu_log(path: str | Path, time_unit: str = "s", gyro_unit: str = "rad/s", accel_unit: str = "m/s2") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def read_imu_log(
+    path: str | Path, time_unit: str = "s", gyro_unit: str = "rad/s", accel_unit: str = "m/s2"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``t_ns, gyro_rad_s, accel_m_s2`` from a GCSV or a plain ``t,gx,gy,gz,ax,ay,az`` CSV."""
     path = Path(path)
     try:
@@ -128,14 +130,20 @@ def read_imu_log(path: str | Path, time_unit: str = "s", gyro_unit: str = "rad/s
         if i == len(lines):
             raise DatasetError(path, "GCSV has no 't,gx,gy,gz,...' column header")
         try:
-            tscale, gscale, ascale = (float(meta.get(k, d)) for k, d in (("tscale", 1.0), ("gscale", 1.0), ("ascale", 1.0)))
+            tscale, gscale, ascale = (
+                float(meta.get(k, d)) for k, d in (("tscale", 1.0), ("gscale", 1.0), ("ascale", 1.0))
+            )
         except ValueError:
             raise DatasetError(path, "tscale, gscale and ascale must be numbers") from None
         a = _numeric_rows(path, lines[i + 1 :], i + 2, 7)
         t_ns = np.round(a[:, 0] * tscale * 1e9).astype(np.int64)
         gyro, accel = a[:, 1:4] * gscale, a[:, 4:7] * ascale * G
     else:
-        for name, val, table in (("time unit", time_unit, TIME_UNITS), ("gyro unit", gyro_unit, GYRO_UNITS), ("accel unit", accel_unit, ACCEL_UNITS)):
+        for name, val, table in (
+            ("time unit", time_unit, TIME_UNITS),
+            ("gyro unit", gyro_unit, GYRO_UNITS),
+            ("accel unit", accel_unit, ACCEL_UNITS),
+        ):
             if val not in table:
                 raise DatasetError(path, f"{name} must be one of {', '.join(table)}, got {val!r}")
         has_header = not lines[0].strip()[:1].lstrip("-").replace(".", "").isdigit()
@@ -147,7 +155,9 @@ def read_imu_log(path: str | Path, time_unit: str = "s", gyro_unit: str = "rad/s
     d = np.diff(t_ns)
     if np.any(d <= 0):
         i = int(np.flatnonzero(d <= 0)[0])
-        raise DatasetError(path, f"timestamps not strictly increasing at sample {i + 2} ({'duplicate' if d[i] == 0 else 'going back'})")
+        raise DatasetError(
+            path, f"timestamps not strictly increasing at sample {i + 2} ({'duplicate' if d[i] == 0 else 'going back'})"
+        )
     return t_ns, gyro, accel
 
 
@@ -166,8 +176,15 @@ def read_frame_times(path: Path, n_frames: int) -> np.ndarray:
     return t
 
 
-def read_phone_recording(video: str | Path, imu_file: str | Path, target_file: str | Path | None = None, frame_times: str | Path | None = None,
-                         time_unit: str = "s", gyro_unit: str = "rad/s", accel_unit: str = "m/s2") -> Recording:
+def read_phone_recording(
+    video: str | Path,
+    imu_file: str | Path,
+    target_file: str | Path | None = None,
+    frame_times: str | Path | None = None,
+    time_unit: str = "s",
+    gyro_unit: str = "rad/s",
+    accel_unit: str = "m/s2",
+) -> Recording:
     video = Path(video)
     if not video.is_file():
         raise DatasetError(video, "video file not found")

@@ -24,7 +24,9 @@ class ReaderOptions:
     accel_unit: str = "m/s2"
 
 
-def read_dataset(path: str | Path, target_file: str | Path | None = None, options: ReaderOptions = ReaderOptions()) -> Recording:
+def read_dataset(
+    path: str | Path, target_file: str | Path | None = None, options: ReaderOptions = ReaderOptions()
+) -> Recording:
     """ASL/EuRoC folder (``mav0/``), per-frame corner files (``imu0.csv`` + ``camN/<ts>.csv``),
     a ROS1/ROS2 bag, or a video file with ``options.imu_file``. A camera whose resolution the
     format does not state gets it from its first decodable image."""
@@ -55,17 +57,32 @@ def _read_any(path: str | Path, target_file: str | Path | None, options: ReaderO
     if not p.exists():
         raise DatasetError(p, "dataset not found")
     if is_rosbag(p):
-        return read_rosbag(p, target_file, list(options.camera_topics) if options.camera_topics else None, options.imu_topic)
+        return read_rosbag(
+            p, target_file, list(options.camera_topics) if options.camera_topics else None, options.imu_topic
+        )
     if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES:
         if options.imu_file is None:
-            raise DatasetError(p, "a video needs its IMU log: pass --imu FILE (gyroflow GCSV or t,gx,gy,gz,ax,ay,az CSV)")
+            raise DatasetError(
+                p, "a video needs its IMU log: pass --imu FILE (gyroflow GCSV or t,gx,gy,gz,ax,ay,az CSV)"
+            )
         from graycal.data.phone import read_phone_recording
 
-        return read_phone_recording(p, options.imu_file, target_file, options.frame_times, options.imu_time_unit, options.gyro_unit, options.accel_unit)
+        return read_phone_recording(
+            p,
+            options.imu_file,
+            target_file,
+            options.frame_times,
+            options.imu_time_unit,
+            options.gyro_unit,
+            options.accel_unit,
+        )
     if not p.is_dir():
         raise DatasetError(p, "not a dataset: expected a folder (mav0/ or corner files), a ROS bag, or a video file")
     if (p / "mav0").is_dir():
         return read_asl_folder(p, target_file)
     if is_corner_folder(p):
         return read_corner_folder(p)
-    raise DatasetError(p, "not a dataset folder: expected mav0/ (ASL/EuRoC), a ROS2 bag (metadata.yaml), or imu0.csv with cam0/<ts>.csv corner files")
+    raise DatasetError(
+        p,
+        "not a dataset folder: expected mav0/ (ASL/EuRoC), a ROS2 bag (metadata.yaml), or imu0.csv with cam0/<ts>.csv corner files",
+    )

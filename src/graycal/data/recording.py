@@ -99,7 +99,9 @@ class CornerObservations:
     def select(self, keep: np.ndarray) -> CornerObservations:
         """The same frames with only the corners where ``keep`` (M,) is true."""
         keep = np.asarray(keep, dtype=bool)
-        return CornerObservations.from_frame_index(self.n_frames, self.frame_index()[keep], self.corner_id[keep], self.uv_px[keep], self.p_W_m[keep])
+        return CornerObservations.from_frame_index(
+            self.n_frames, self.frame_index()[keep], self.corner_id[keep], self.uv_px[keep], self.p_W_m[keep]
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,7 +121,9 @@ class CameraStream:
         if self.images is not None and len(self.images) != self.t_s.shape[0]:
             raise DatasetError(None, f"{self.name}: images ({len(self.images)}) != frames ({self.t_s.shape[0]})")
         if self.corners is not None and self.corners.n_frames != self.t_s.shape[0]:
-            raise DatasetError(None, f"{self.name}: corner frames ({self.corners.n_frames}) != frames ({self.t_s.shape[0]})")
+            raise DatasetError(
+                None, f"{self.name}: corner frames ({self.corners.n_frames}) != frames ({self.t_s.shape[0]})"
+            )
 
     @property
     def n_frames(self) -> int:
@@ -147,12 +151,27 @@ class Recording:
             corners = None
             if c.corners is not None:
                 o = c.corners
-                rows = np.concatenate([np.arange(o.offsets[k], o.offsets[k + 1]) for k in keep]) if keep.size else np.zeros(0, int)
+                rows = (
+                    np.concatenate([np.arange(o.offsets[k], o.offsets[k + 1]) for k in keep])
+                    if keep.size
+                    else np.zeros(0, int)
+                )
                 fi = np.repeat(np.arange(keep.size), o.counts()[keep])
-                corners = CornerObservations.from_frame_index(keep.size, fi, o.corner_id[rows], o.uv_px[rows], o.p_W_m[rows])
+                corners = CornerObservations.from_frame_index(
+                    keep.size, fi, o.corner_id[rows], o.uv_px[rows], o.p_W_m[rows]
+                )
             images = c.images.subset(keep) if c.images is not None else None
             cams[name] = CameraStream(name, c.t_s[keep], images, corners, c.resolution, c.camera_model, c.folder)
         return Recording(self.t0_ns, imu, cams, self.target, self.source)
+
+    def camera(self, name: str) -> CameraStream:
+        """The stream ``name`` (:class:`InputError` naming the ``camera`` parameter if absent)."""
+        if name not in self.cameras:
+            from graycal.errors import InputError
+
+            where = f" in {self.source}" if self.source else " in the recording"
+            raise InputError("camera", f"no camera {name!r}{where} (has {', '.join(self.cameras) or 'none'})")
+        return self.cameras[name]
 
     def to_ns(self, t_s) -> np.ndarray:
         """Seconds since t0 -> int64 nanoseconds (rounded to the nearest ns)."""

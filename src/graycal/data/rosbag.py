@@ -49,10 +49,20 @@ def _decode(msg, msgtype: str, where: str) -> np.ndarray:
         if enc in ("bgr8", "rgb8", "bgra8", "rgba8"):
             ch = 4 if enc.endswith("a8") else 3
             img = data.reshape(h, int(msg.step))[:, : w * ch].reshape(h, w, ch)
-            code = {"bgr8": cv2.COLOR_BGR2GRAY, "rgb8": cv2.COLOR_RGB2GRAY, "bgra8": cv2.COLOR_BGRA2GRAY, "rgba8": cv2.COLOR_RGBA2GRAY}[enc]
+            code = {
+                "bgr8": cv2.COLOR_BGR2GRAY,
+                "rgb8": cv2.COLOR_RGB2GRAY,
+                "bgra8": cv2.COLOR_BGRA2GRAY,
+                "rgba8": cv2.COLOR_RGBA2GRAY,
+            }[enc]
             return cv2.cvtColor(img, code)
         if enc.startswith("bayer_") and enc.endswith("8"):
-            code = {"rggb": cv2.COLOR_BayerBG2GRAY, "bggr": cv2.COLOR_BayerRG2GRAY, "gbrg": cv2.COLOR_BayerGR2GRAY, "grbg": cv2.COLOR_BayerGB2GRAY}[enc[6:10]]
+            code = {
+                "rggb": cv2.COLOR_BayerBG2GRAY,
+                "bggr": cv2.COLOR_BayerRG2GRAY,
+                "gbrg": cv2.COLOR_BayerGR2GRAY,
+                "grbg": cv2.COLOR_BayerGB2GRAY,
+            }[enc[6:10]]
             return cv2.cvtColor(data.reshape(h, int(msg.step))[:, :w].copy(), code)
     except (ValueError, KeyError):
         raise DatasetError(where, f"image data does not match its encoding {msg.encoding!r} ({w}x{h})") from None
@@ -66,7 +76,10 @@ def _open(path: Path):
         reader = AnyReader([path], default_typestore=_typestore())
         reader.open()
     except Exception as e:  # rosbags raises its own reader errors for damaged bags
-        raise DatasetError(path, f"cannot read the bag ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'truncated or damaged'})") from None
+        raise DatasetError(
+            path,
+            f"cannot read the bag ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'truncated or damaged'})",
+        ) from None
     return reader
 
 
@@ -105,7 +118,9 @@ class BagImages(ImageSource):
         except StopIteration:
             raise DatasetError(self.path, f"{self.topic}: frame {k} missing (bag changed while reading?)") from None
         except Exception as e:
-            raise DatasetError(self.path, f"cannot read frame {k} of {self.topic} ({type(e).__name__}); truncated bag?") from None
+            raise DatasetError(
+                self.path, f"cannot read frame {k} of {self.topic} ({type(e).__name__}); truncated bag?"
+            ) from None
         self._next += 1
         return _decode(self._reader.deserialize(raw, conn.msgtype), conn.msgtype, f"{self.path}:{self.topic}[{k}]")
 
@@ -116,7 +131,9 @@ class BagImages(ImageSource):
         import hashlib
 
         st = self.path.stat() if self.path.is_file() else next(iter(sorted(self.path.glob("*"))), self.path).stat()
-        return hashlib.sha1(f"{self.path.name}:{self.topic}:{st.st_size}:{st.st_mtime_ns}:{self.stamps_ns.size}".encode()).hexdigest()
+        return hashlib.sha1(
+            f"{self.path.name}:{self.topic}:{st.st_size}:{st.st_mtime_ns}:{self.stamps_ns.size}".encode()
+        ).hexdigest()
 
 
 def is_rosbag(path: Path) -> bool:
@@ -124,7 +141,12 @@ def is_rosbag(path: Path) -> bool:
     return (p.is_file() and p.suffix in (".bag", ".mcap", ".db3")) or (p.is_dir() and (p / "metadata.yaml").exists())
 
 
-def read_rosbag(path: str | Path, target_file: str | Path | None = None, camera_topics: list[str] | None = None, imu_topic: str | None = None) -> Recording:
+def read_rosbag(
+    path: str | Path,
+    target_file: str | Path | None = None,
+    camera_topics: list[str] | None = None,
+    imu_topic: str | None = None,
+) -> Recording:
     path = Path(path)
     if not path.exists():
         raise DatasetError(path, "bag not found")
@@ -137,7 +159,10 @@ def read_rosbag(path: str | Path, target_file: str | Path | None = None, camera_
         imu_topics = sorted(t for t, m in by_topic.items() if m == IMU_TYPE)
         if imu_topic is None:
             if len(imu_topics) != 1:
-                raise DatasetError(path, f"{'no' if not imu_topics else 'several'} sensor_msgs/Imu topics ({', '.join(imu_topics) or listing}): choose one with --imu-topic")
+                raise DatasetError(
+                    path,
+                    f"{'no' if not imu_topics else 'several'} sensor_msgs/Imu topics ({', '.join(imu_topics) or listing}): choose one with --imu-topic",
+                )
             imu_topic = imu_topics[0]
         elif by_topic.get(imu_topic) != IMU_TYPE:
             raise DatasetError(path, f"no sensor_msgs/Imu topic {imu_topic!r} (topics: {listing})")
@@ -165,7 +190,9 @@ def read_rosbag(path: str | Path, target_file: str | Path | None = None, camera_
         d = np.diff(np.asarray(s, np.int64))
         if d.size and np.any(d <= 0):
             i = int(np.flatnonzero(d <= 0)[0])
-            raise DatasetError(path, f"{t}: header stamps not strictly increasing at message {i + 1} ({s[i]} then {s[i + 1]})")
+            raise DatasetError(
+                path, f"{t}: header stamps not strictly increasing at message {i + 1} ({s[i]} then {s[i + 1]})"
+            )
     t_imu = np.asarray(stamps[imu_topic], np.int64)
     if t_imu.size < 2:
         raise DatasetError(path, f"{imu_topic}: needs at least 2 IMU messages, has {t_imu.size}")
@@ -187,8 +214,14 @@ def read_rosbag(path: str | Path, target_file: str | Path | None = None, camera_
     return Recording(t0, imu, cameras, target, str(path))
 
 
-def write_rosbag(rec: Recording, path: str | Path, ros_version: int = 1, camera_topic: str = "/{cam}/image_raw", imu_topic: str = "/imu0",
-                 compressed: bool = False) -> Path:
+def write_rosbag(
+    rec: Recording,
+    path: str | Path,
+    ros_version: int = 1,
+    camera_topic: str = "/{cam}/image_raw",
+    imu_topic: str = "/imu0",
+    compressed: bool = False,
+) -> Path:
     """Write ``rec``'s IMU and images (``mono8`` Image messages, or PNG CompressedImage
     messages with ``compressed``) as a ROS1 or ROS2 bag."""
     from rosbags.typesys import Stores, get_typestore
@@ -214,9 +247,15 @@ def write_rosbag(rec: Recording, path: str | Path, ros_version: int = 1, camera_
     Vec, Quat = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
     msgs = []
     for ns, w, a in zip(rec.to_ns(rec.imu.t_s), rec.imu.gyro_rad_s, rec.imu.accel_m_s2):
-        m = T["sensor_msgs/msg/Imu"](header=header(int(ns), "imu"), orientation=Quat(x=0.0, y=0.0, z=0.0, w=1.0), orientation_covariance=np.full(9, -1.0),
-                                     angular_velocity=Vec(x=float(w[0]), y=float(w[1]), z=float(w[2])), angular_velocity_covariance=np.zeros(9),
-                                     linear_acceleration=Vec(x=float(a[0]), y=float(a[1]), z=float(a[2])), linear_acceleration_covariance=np.zeros(9))
+        m = T["sensor_msgs/msg/Imu"](
+            header=header(int(ns), "imu"),
+            orientation=Quat(x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=np.full(9, -1.0),
+            angular_velocity=Vec(x=float(w[0]), y=float(w[1]), z=float(w[2])),
+            angular_velocity_covariance=np.zeros(9),
+            linear_acceleration=Vec(x=float(a[0]), y=float(a[1]), z=float(a[2])),
+            linear_acceleration_covariance=np.zeros(9),
+        )
         msgs.append((int(ns), imu_topic, "sensor_msgs/msg/Imu", m))
     for name, cam in rec.cameras.items():
         if cam.images is None:
@@ -228,7 +267,15 @@ def write_rosbag(rec: Recording, path: str | Path, ros_version: int = 1, camera_
                 m = T["sensor_msgs/msg/CompressedImage"](header=header(int(ns), name), format="png", data=png)
                 msgs.append((int(ns), camera_topic.format(cam=name), "sensor_msgs/msg/CompressedImage", m))
                 continue
-            m = T["sensor_msgs/msg/Image"](header=header(int(ns), name), height=img.shape[0], width=img.shape[1], encoding="mono8", is_bigendian=0, step=img.shape[1], data=img.reshape(-1))
+            m = T["sensor_msgs/msg/Image"](
+                header=header(int(ns), name),
+                height=img.shape[0],
+                width=img.shape[1],
+                encoding="mono8",
+                is_bigendian=0,
+                step=img.shape[1],
+                data=img.reshape(-1),
+            )
             msgs.append((int(ns), camera_topic.format(cam=name), "sensor_msgs/msg/Image", m))
     msgs.sort(key=lambda x: x[0])
     with writer:

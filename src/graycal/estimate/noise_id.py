@@ -34,7 +34,7 @@ import numpy as np
 
 from graycal.data.recording import Recording
 from graycal.errors import EstimationError
-from graycal.estimate.calib_filter import FilterOptions, FilterResult, run_calibration_filter
+from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, run_calibration_filter
 from graycal.models.params import CameraCalibration, ImuCalibration, NoiseParams
 
 PARAMETERS = ("accel_noise_density", "gyro_noise_density")
@@ -204,8 +204,12 @@ def identify_noise(
     # fork shares the recording with the workers for free; elsewhere it is pickled once each
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
     H_fit = None  # Hessian of the last two-sided stencil fit, for the 1-sigma
-    with ProcessPoolExecutor(max_workers=min(jobs, len(stencil)), mp_context=ctx, initializer=_init_worker,
-                             initargs=(rec, camera, initial, imu_initial, fopts)) as pool:
+    with ProcessPoolExecutor(
+        max_workers=min(jobs, len(stencil)),
+        mp_context=ctx,
+        initializer=_init_worker,
+        initargs=(rec, camera, initial, imu_initial, fopts),
+    ) as pool:
         for it in range(1, options.max_iterations + 1):
             pts = np.clip(u + stencil, lo, hi)
             jobs_ = [(_with(start, names, p), _with_motion(fopts, names, p)) for p in pts]
@@ -224,7 +228,11 @@ def identify_noise(
             except np.linalg.LinAlgError:
                 curv = max(float(np.abs(np.diag(H)).max()), float(np.linalg.norm(g)) / options.trust_log, 1e-12)
                 step = -g / curv
-            step = np.where(side < 0, np.maximum(step, h), np.where(side > 0, np.minimum(step, -h), step)) if np.any(side) else step
+            step = (
+                np.where(side < 0, np.maximum(step, h), np.where(side > 0, np.minimum(step, -h), step))
+                if np.any(side)
+                else step
+            )
             n = np.linalg.norm(step)
             if n > options.trust_log:
                 step *= options.trust_log / n
@@ -241,4 +249,15 @@ def identify_noise(
     evaluations.append(({n: float(np.exp(v)) for n, v in zip(names, u)}, J_final))
     std = curvature_std(names, u, H_fit)
     at_bound = tuple(n for n, v, a, b in zip(names, u, lo, hi) if v <= a + 1e-9 or v >= b - 1e-9)
-    return NoiseIdResult(noise, final_options.motion, std, tuple(evaluations), J_final, it, converged, at_bound, final, time.perf_counter() - t0)
+    return NoiseIdResult(
+        noise,
+        final_options.motion,
+        std,
+        tuple(evaluations),
+        J_final,
+        it,
+        converged,
+        at_bound,
+        final,
+        time.perf_counter() - t0,
+    )

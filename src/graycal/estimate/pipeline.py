@@ -15,15 +15,21 @@ import numpy as np
 
 from graycal.data.recording import Recording
 from graycal.errors import GraycalError, InputError
-from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
-from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas, prior_sigma_vector, values_from_calibration
+from graycal.estimate.batch.refine import RefineOptions, refine
+from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.noise_id import MOTION, PARAMETERS, NoiseIdOptions, identify_noise
-from graycal.estimate.refine import RefineOptions, refine
 from graycal.estimate.self_check import SelfCheckOptions, self_check
+from graycal.estimate.state.calibration_blocks import (
+    CALIBRATION_BLOCKS,
+    DEFAULT_FIXED,
+    PriorSigmas,
+    check_fixed_names,
+    prior_sigma_vector,
+    values_from_calibration,
+)
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
 
 # Blocks a camera model holds fixed unless the user says otherwise (--fix replaces these).
-DEFAULT_FIXED = {"pinhole-radial": ("principal_point",)}
 
 
 @dataclass(frozen=True)
@@ -32,7 +38,9 @@ class CalibrateOptions:
     fixed: tuple[str, ...] | None = None  # None: the camera model's default
     noise: NoiseParams = field(default_factory=NoiseParams)  # fixed values, or the start of identification
     identify_noise: bool = False  # filter-likelihood identification of the IMU densities before the filter run
-    variance_components: tuple[str, ...] = ()  # noise groups ("corners", "gyro", "accel") the refinement re-estimates from its residuals (VCE)
+    variance_components: tuple[
+        str, ...
+    ] = ()  # noise groups ("corners", "gyro", "accel") the refinement re-estimates from its residuals (VCE)
     refine: bool = True  # batch refinement after the filter (estimate/refine.py)
     jobs: int = 0  # processes for noise identification (0: all cores)
     identify_motion: bool = False  # also identify the motion prior's densities (nuisance)
@@ -55,10 +63,15 @@ def checked_corners(rec: Recording, camera: str, resolution: tuple[int, int] | N
         return rec, []
     span = float(np.max(np.ptp(obs.p_W_m[:, :2], axis=0)))
     if span > 10.0:
-        raise InputError(f"{rec.source} ({camera} corners)", f"the target's points span {span:.3g} along the board: "
-                                                              "object points must be in metres (these look like mm)")
+        raise InputError(
+            f"{rec.source} ({camera} corners)",
+            f"the target's points span {span:.3g} along the board: "
+            "object points must be in metres (these look like mm)",
+        )
     if float(np.max(np.abs(obs.p_W_m[:, 2]))) > 1e-6 * max(span, 1e-3):
-        raise InputError(f"{rec.source} ({camera} corners)", "object points are not on the plane z = 0 of the target frame")
+        raise InputError(
+            f"{rec.source} ({camera} corners)", "object points are not on the plane z = 0 of the target frame"
+        )
     warnings = []
     if resolution is not None:
         w, h = resolution
@@ -73,20 +86,13 @@ def checked_corners(rec: Recording, camera: str, resolution: tuple[int, int] | N
     return rec, warnings
 
 
-def select_initial_camera(initial: Calibration, camera: str, source: str = "--initial") -> CameraCalibration:
+def select_initial_camera(initial: Calibration, camera: str, source: str = "initial") -> CameraCalibration:
     """The starting guess for ``camera``: its own entry, or the only one there is."""
     if camera in initial.cameras:
         return initial.cameras[camera]
     if len(initial.cameras) == 1:
         return next(iter(initial.cameras.values()))
     raise InputError(source, f"has no entry for camera {camera!r} (has {', '.join(initial.cameras)})")
-
-
-def check_fixed_names(fixed: tuple[str, ...]) -> None:
-    """Every name a calibration block (InputError naming ``--fix`` otherwise)."""
-    unknown = sorted(set(fixed) - set(CALIBRATION_BLOCKS))
-    if unknown:
-        raise InputError("--fix", f"unknown parameter(s) {', '.join(unknown)}; known: {', '.join(CALIBRATION_BLOCKS)}")
 
 
 def fixed_blocks(camera_model: str, fixed: tuple[str, ...] | None) -> tuple[str, ...]:
@@ -105,12 +111,14 @@ def calibrate(
 ) -> tuple[Calibration, FilterResult]:
     """The whole pipeline: initialise from the data (or check ``initial`` against it), then
     noise identification / filter / refinement as in :func:`calibrate_from_initial`."""
-    from graycal.estimate.initialize import InitOptions, initialize
+    from graycal.estimate.init.initialize import InitOptions, initialize
 
-    stream = rec.cameras.get(options.camera)
-    if stream is None:
-        raise InputError("--camera", f"no camera {options.camera!r} in {rec.source} (has {', '.join(rec.cameras)})")
-    model = camera_model or (initial.cameras[options.camera].camera_model if initial is not None and options.camera in initial.cameras else None)
+    stream = rec.camera(options.camera)
+    model = camera_model or (
+        initial.cameras[options.camera].camera_model
+        if initial is not None and options.camera in initial.cameras
+        else None
+    )
     model = model or stream.camera_model or "pinhole-radtan"
     t0 = time.perf_counter()
     rec, corner_warnings = checked_corners(rec, options.camera, stream.resolution)
@@ -157,39 +165,55 @@ def initial_guess_warnings(given: CameraCalibration, data: CameraCalibration, in
     out = []
     ang = float(np.rad2deg(np.linalg.norm(so3.boxminus(given.R_C_I, data.R_C_I))))
     if ang > 10.0:
-        out.append(f"--initial rotation differs from the data's by {ang:.0f} deg; the data suggest the rotation vector "
-                   f"{np.round(np.rad2deg(so3.log(data.R_C_I)), 1).tolist()} deg")
+        out.append(
+            f"--initial rotation differs from the data's by {ang:.0f} deg; the data suggest the rotation vector "
+            f"{np.round(np.rad2deg(so3.log(data.R_C_I)), 1).tolist()} deg"
+        )
     best = init.delay_candidates[0]["residual"] if init.delay_candidates else float("nan")
     at_given = init.delay_residual_at(given.timeshift_cam_imu_s)
     ddt = abs(given.timeshift_cam_imu_s - data.timeshift_cam_imu_s)
     if ddt > 0.05 and at_given > 1.5 * best:
-        out.append(f"--initial time delay {given.timeshift_cam_imu_s * 1e3:.1f} ms explains the gyro worse than the data's "
-                   f"{data.timeshift_cam_imu_s * 1e3:.1f} ms (residual {at_given:.3g} vs {best:.3g})")
+        out.append(
+            f"--initial time delay {given.timeshift_cam_imu_s * 1e3:.1f} ms explains the gyro worse than the data's "
+            f"{data.timeshift_cam_imu_s * 1e3:.1f} ms (residual {at_given:.3g} vs {best:.3g})"
+        )
     return out
 
 
-def result_warnings(result: FilterResult, noise_diag: dict, pixel_noise_px: float, nis_warning: bool = True) -> list[str]:
+def result_warnings(
+    result: FilterResult, noise_diag: dict, pixel_noise_px: float, nis_warning: bool = True
+) -> list[str]:
     """Plain-words warnings about a filter run: many outliers, a noise density at its bound,
     corners much more or less precise than the assumed pixel noise (``nis_warning``; not when
     the refinement identified the corner noise, whose 1-sigma values are then the final ones)."""
     out = []
     n_all = result.n_corners_used + result.n_corners_gated
     if n_all and result.n_corners_gated > 0.02 * n_all:
-        out.append(f"{100.0 * result.n_corners_gated / n_all:.1f} % of the corners were rejected as outliers; check the detections and the target file")
+        out.append(
+            f"{100.0 * result.n_corners_gated / n_all:.1f} % of the corners were rejected as outliers; check the detections and the target file"
+        )
     for name in noise_diag.get("noise_at_bound", []):
-        out.append(f"the noise criterion's minimum is at the search bound for {name}: that density is not identified by this recording")
+        out.append(
+            f"the noise criterion's minimum is at the search bound for {name}: that density is not identified by this recording"
+        )
     for name in noise_diag.get("noise_without_sigma", []):
         if name not in noise_diag.get("noise_at_bound", []):
-            out.append(f"the noise criterion's curvature at the optimum is not positive definite: no 1-sigma for {name} (the search may have stopped early)")
+            out.append(
+                f"the noise criterion's curvature at the optimum is not positive definite: no 1-sigma for {name} (the search may have stopped early)"
+            )
     ratio = result.nis_mean_per_dof
     if nis_warning and np.isfinite(ratio) and not (0.3 < ratio < 3.0):
         est = pixel_noise_px * float(np.sqrt(ratio))
-        out.append(f"camera NIS per degree of freedom is {ratio:.2f}: the corners look {'more' if ratio < 1 else 'less'} precise than "
-                   f"--pixel-noise {pixel_noise_px:g} px (about {est:.2g} px); the 1-sigma values are {'pessimistic' if ratio < 1 else 'optimistic'}")
+        out.append(
+            f"camera NIS per degree of freedom is {ratio:.2f}: the corners look {'more' if ratio < 1 else 'less'} precise than "
+            f"--pixel-noise {pixel_noise_px:g} px (about {est:.2g} px); the 1-sigma values are {'pessimistic' if ratio < 1 else 'optimistic'}"
+        )
     return out
 
 
-def refinement_prior(result: FilterResult, cam0: CameraCalibration, initial: Calibration, priors: PriorSigmas) -> tuple[dict, np.ndarray]:
+def refinement_prior(
+    result: FilterResult, cam0: CameraCalibration, initial: Calibration, priors: PriorSigmas
+) -> tuple[dict, np.ndarray]:
     """The filter's own prior on the calibration blocks: starting values and tangent 1-sigma
     (none on the gravity direction, which the filter initialises from the data)."""
     values = values_from_calibration(cam0, initial.imu)
@@ -202,8 +226,18 @@ def refinement_prior(result: FilterResult, cam0: CameraCalibration, initial: Cal
 
 def _filter_estimate_record(cal: Calibration) -> dict:
     """A filter run's camera estimates and their extrinsic 1-sigma, for the diagnostics."""
-    return {"cameras": {k: {"intrinsics": v.intrinsics.tolist(), "T_cam_imu": v.T_C_I.tolist(), "timeshift_cam_imu_s": v.timeshift_cam_imu_s,
-                            "line_delay_s": v.line_delay_s, "std": _camera_std_record(cal.camera_std.get(k))} for k, v in cal.cameras.items()}}
+    return {
+        "cameras": {
+            k: {
+                "intrinsics": v.intrinsics.tolist(),
+                "T_cam_imu": v.T_C_I.tolist(),
+                "timeshift_cam_imu_s": v.timeshift_cam_imu_s,
+                "line_delay_s": v.line_delay_s,
+                "std": _camera_std_record(cal.camera_std.get(k)),
+            }
+            for k, v in cal.cameras.items()
+        }
+    }
 
 
 def _camera_std_record(s) -> dict | None:
@@ -211,13 +245,19 @@ def _camera_std_record(s) -> dict | None:
     if s is None:
         return None
     as_list = lambda a: None if a is None else np.asarray(a, dtype=float).tolist()  # noqa: E731
-    return {"rotation_rad": as_list(s.rotation_rad), "translation_m": as_list(s.translation_m), "timeshift_cam_imu_s": s.timeshift_cam_imu_s}
+    return {
+        "rotation_rad": as_list(s.rotation_rad),
+        "translation_m": as_list(s.translation_m),
+        "timeshift_cam_imu_s": s.timeshift_cam_imu_s,
+    }
 
 
 def noise_record(noise: NoiseParams, std: dict) -> dict:
     """The three densities and their 1-sigma (None where there is none), for the diagnostics."""
     keys = ("accel_noise_density", "gyro_noise_density", "pixel_noise_std_px")
-    return {k: float(getattr(noise, k)) for k in keys} | {f"{k}_std": (float(std[k]) if k in std else None) for k in keys}
+    return {k: float(getattr(noise, k)) for k in keys} | {
+        f"{k}_std": (float(std[k]) if k in std else None) for k in keys
+    }
 
 
 def calibrate_from_initial(
@@ -240,50 +280,125 @@ def _noise_mode(identify_noise: bool, groups: set[str]) -> str:
     return f"variance components of {', '.join(sorted(groups))}"
 
 
-def _filter_at_identified_weights(rec, options: CalibrateOptions, cam0, initial: Calibration, fopts: FilterOptions, rr) -> tuple[Calibration | None, dict]:
+def _filter_at_identified_weights(
+    rec, options: CalibrateOptions, cam0, initial: Calibration, fopts: FilterOptions, rr
+) -> tuple[Calibration | None, dict]:
     """The independent estimate the self-check compares the refinement with: the filter again,
     from the same start, at the weights the refinement identified (its noise densities and the
     motion densities of its trajectory). Returns ``(calibration or None, diagnostics)``."""
-    motion = MotionPrior(*(float(np.clip(q, 1.0, 1e5)) for q in (rr.motion.snap_density, rr.motion.angular_snap_density)))
+    motion = MotionPrior(
+        *(float(np.clip(q, 1.0, 1e5)) for q in (rr.motion.snap_density, rr.motion.angular_snap_density))
+    )
     try:
-        cal = run_calibration_filter(rec, options.camera, cam0, initial.imu, rr.noise, replace(fopts, motion=motion)).calibration
+        cal = run_calibration_filter(
+            rec, options.camera, cam0, initial.imu, rr.noise, replace(fopts, motion=motion)
+        ).calibration
     except GraycalError as e:
         return None, {"filter_check_error": str(e)}
-    return cal, {"noise": "variance components", "motion": {"snap_density": motion.snap_density, "angular_snap_density": motion.angular_snap_density}}
+    return cal, {
+        "noise": "variance components",
+        "motion": {"snap_density": motion.snap_density, "angular_snap_density": motion.angular_snap_density},
+    }
 
 
-def _calibrate_from_initial(rec: Recording, initial: Calibration, options: CalibrateOptions,
-                            progress: Callable[[int, int], None] | None) -> tuple[Calibration, FilterResult]:
+def _identify_noise_stage(
+    rec: Recording, options: CalibrateOptions, cam0, initial: Calibration, fopts: FilterOptions, progress
+):
+    """The filter-likelihood noise identification (``identify_noise``): the filter run at the
+    identified densities, their 1-sigma, the options with the identified motion prior, the
+    diagnostics record and the runtime."""
+    params = (
+        PARAMETERS
+        + (("pixel_noise_std_px",) if options.identify_pixel_noise else ())
+        + (MOTION if options.identify_motion else ())
+    )
+    nid = identify_noise(
+        rec,
+        options.camera,
+        cam0,
+        initial.imu,
+        options.noise,
+        fopts,
+        NoiseIdOptions(parameters=params, jobs=options.jobs),
+        progress,
+    )
+    result = nid.filter_result
+    noise_std = {k: v for k, v in nid.std.items() if k not in MOTION and np.isfinite(v)}
+    options = replace(options, motion=nid.motion)
+    extra = {
+        "noise_mode": "identified",
+        "noise_criterion": nid.criterion,
+        "noise_iterations": nid.iterations,
+        "noise_converged": nid.converged,
+        "noise_at_bound": list(nid.at_bound),
+        "noise_without_sigma": [k for k, v in nid.std.items() if k not in MOTION and not np.isfinite(v)],
+        "noise_evaluations": [dict(theta, criterion=J) for theta, J in nid.evaluations],
+        "motion_prior_identified": {
+            "snap_density": nid.motion.snap_density,
+            "angular_snap_density": nid.motion.angular_snap_density,
+        }
+        if options.identify_motion
+        else None,
+    }
+    return result, noise_std, options, extra, nid.runtime_s
+
+
+def _refinement_record(
+    rr, cal: Calibration, options: CalibrateOptions, noise_std: dict, check_cal, check_info: dict
+) -> dict:
+    """Diagnostics of the refinement ``rr`` started from the filter's ``cal`` (the filter's own
+    estimate and noise kept beside it; ``check_cal``: the filter re-run at the identified weights)."""
+    return dict(
+        filter_estimate=_filter_estimate_record(cal),
+        filter_check_estimate=None if check_cal is None else _filter_estimate_record(check_cal) | check_info,
+        refine_cost=rr.cost,
+        refine_chi2_per_dof=2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
+        refine_iterations=rr.iterations,
+        refine_status=rr.message,
+        refine_loss=options.refine_options.loss,
+        reprojection_rms_px=rr.reprojection_rms_px,
+        refine_variables=rr.n_variables,
+        refine_residuals=rr.n_residuals,
+        refine_imu_chi2_per_sample=rr.imu_chi2_per_sample,
+        refine_gyro_chi2_per_axis=rr.gyro_chi2_per_axis,
+        refine_accel_chi2_per_axis=rr.accel_chi2_per_axis,
+        refine_knots_per_second=rr.knots_per_second,
+        refine_groups={k: {"n": g.n, "redundancy": g.redundancy, "chi2": g.chi2} for k, g in (rr.groups or {}).items()},
+        refine_frame_whiteness=rr.frame_whiteness,
+        refine_reweightings=rr.reweightings,
+        refine_corners_rejected=rr.corners_rejected,
+        refine_corners=rr.n_corners,
+        noise_variance_components=noise_record(rr.noise, rr.noise_std) if rr.noise_std else None,
+        noise_filter=noise_record(cal.noise, noise_std),
+    )
+
+
+def _calibrate_from_initial(
+    rec: Recording, initial: Calibration, options: CalibrateOptions, progress: Callable[[int, int], None] | None
+) -> tuple[Calibration, FilterResult]:
     """:func:`calibrate_from_initial` without the self-check (the caller adds it last)."""
     cam0 = select_initial_camera(initial, options.camera)
-    stream = rec.cameras.get(options.camera)
-    if stream is None:
-        raise InputError("--camera", f"no camera {options.camera!r} in {rec.source} (has {', '.join(rec.cameras)})")
+    stream = rec.camera(options.camera)
     if stream.resolution is not None and tuple(stream.resolution) != tuple(cam0.resolution):
-        raise InputError("--initial", f"resolution {list(cam0.resolution)} differs from the recording's {list(stream.resolution)}")
+        raise InputError(
+            "initial", f"resolution {list(cam0.resolution)} differs from the recording's {list(stream.resolution)}"
+        )
     fixed = fixed_blocks(cam0.camera_model, options.fixed)
-    fopts = FilterOptions(fixed=fixed, motion=options.motion, priors=options.priors, keep_S=False, camera_iterations=options.camera_iterations)
+    fopts = FilterOptions(
+        fixed=fixed,
+        motion=options.motion,
+        priors=options.priors,
+        keep_S=False,
+        camera_iterations=options.camera_iterations,
+    )
     timings = {}
     noise_std: dict = {}
     extra: dict = {"noise_mode": "fixed"}
     t0 = time.perf_counter()
     if options.identify_noise:
-        params = PARAMETERS + (("pixel_noise_std_px",) if options.identify_pixel_noise else ()) + (MOTION if options.identify_motion else ())
-        nid = identify_noise(rec, options.camera, cam0, initial.imu, options.noise, fopts, NoiseIdOptions(parameters=params, jobs=options.jobs), progress)
-        result = nid.filter_result
-        noise_std = {k: v for k, v in nid.std.items() if k not in MOTION and np.isfinite(v)}
-        options = replace(options, motion=nid.motion)
-        timings["noise_identification_s"] = nid.runtime_s
-        extra = {
-            "noise_mode": "identified",
-            "noise_criterion": nid.criterion,
-            "noise_iterations": nid.iterations,
-            "noise_converged": nid.converged,
-            "noise_at_bound": list(nid.at_bound),
-            "noise_without_sigma": [k for k, v in nid.std.items() if k not in MOTION and not np.isfinite(v)],
-            "noise_evaluations": [dict(theta, criterion=J) for theta, J in nid.evaluations],
-            "motion_prior_identified": {"snap_density": nid.motion.snap_density, "angular_snap_density": nid.motion.angular_snap_density} if options.identify_motion else None,
-        }
+        result, noise_std, options, extra, timings["noise_identification_s"] = _identify_noise_stage(
+            rec, options, cam0, initial, fopts, progress
+        )
     else:
         result = run_calibration_filter(rec, options.camera, cam0, initial.imu, options.noise, fopts, progress)
     timings["filter_s"] = result.runtime_s
@@ -294,8 +409,16 @@ def _calibrate_from_initial(rec: Recording, initial: Calibration, options: Calib
     stages = (["noise_identification"] if options.identify_noise else []) + ["filter"]
     if options.refine:
         ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
-        rr = refine(rec, options.camera, result, cal.noise, cam0, ropts, options.motion,
-                    prior=refinement_prior(result, cam0, initial, options.priors))
+        rr = refine(
+            rec,
+            options.camera,
+            result,
+            cal.noise,
+            cam0,
+            ropts,
+            options.motion,
+            prior=refinement_prior(result, cam0, initial, options.priors),
+        )
         timings["refinement_s"] = rr.runtime_s
         stages.append("refinement")
         check_cal, check_info = None, {}
@@ -305,24 +428,20 @@ def _calibrate_from_initial(rec: Recording, initial: Calibration, options: Calib
             if check_cal is None:
                 diag.update(check_info)
             timings["filter_check_s"] = time.perf_counter() - t_check
-        diag.update(
-            filter_estimate=_filter_estimate_record(cal),
-            filter_check_estimate=None if check_cal is None else _filter_estimate_record(check_cal) | check_info,
-            refine_cost=rr.cost, refine_chi2_per_dof=2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
-            refine_iterations=rr.iterations, refine_status=rr.message, refine_loss=options.refine_options.loss,
-            reprojection_rms_px=rr.reprojection_rms_px, refine_variables=rr.n_variables, refine_residuals=rr.n_residuals,
-            refine_imu_chi2_per_sample=rr.imu_chi2_per_sample, refine_gyro_chi2_per_axis=rr.gyro_chi2_per_axis,
-            refine_accel_chi2_per_axis=rr.accel_chi2_per_axis, refine_knots_per_second=rr.knots_per_second,
-            refine_groups={k: {"n": g.n, "redundancy": g.redundancy, "chi2": g.chi2} for k, g in (rr.groups or {}).items()},
-            refine_frame_whiteness=rr.frame_whiteness, refine_reweightings=rr.reweightings, refine_corners_rejected=rr.corners_rejected, refine_corners=rr.n_corners,
-            noise_variance_components=noise_record(rr.noise, rr.noise_std) if rr.noise_std else None,
-            noise_filter=noise_record(cal.noise, noise_std),
-        )
+        diag.update(_refinement_record(rr, cal, options, noise_std, check_cal, check_info))
         cal = rr.calibration
         if rr.noise_std:  # the final weights are the refinement's own (variance components)
             final_noise, noise_std = rr.noise, dict(rr.noise_std)
             diag["noise_mode"] = _noise_mode(options.identify_noise, set(options.variance_components))
-    diag.update(stages=stages, camera=options.camera, source=rec.source, timings_s=timings, total_runtime_s=time.perf_counter() - t0)
+    diag.update(
+        stages=stages,
+        camera=options.camera,
+        source=rec.source,
+        timings_s=timings,
+        total_runtime_s=time.perf_counter() - t0,
+    )
     corners_identified = "pixel_noise_std_px" in noise_std  # the refinement's corner weight replaced the filter's
-    diag["warnings"] = list(diag.get("warnings", [])) + result_warnings(result, extra, options.noise.pixel_noise_std_px, nis_warning=not corners_identified)
+    diag["warnings"] = list(diag.get("warnings", [])) + result_warnings(
+        result, extra, options.noise.pixel_noise_std_px, nis_warning=not corners_identified
+    )
     return Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, diag), result

@@ -81,11 +81,21 @@ def _imu_reasons(cal: Calibration, o: SelfCheckOptions) -> list[str]:
         triad = getattr(cal.imu, attr)
         std = getattr(stds, attr) if stds is not None else None
         s, m = np.asarray(triad.scale, dtype=float), np.asarray(triad.misalignment, dtype=float)
-        ss = np.nan_to_num(np.asarray(std.scale, dtype=float), nan=0.0) if std is not None and std.scale is not None else np.zeros(3)
-        sm = np.nan_to_num(np.asarray(std.misalignment, dtype=float), nan=0.0) if std is not None and std.misalignment is not None else np.zeros(3)
+        ss = (
+            np.nan_to_num(np.asarray(std.scale, dtype=float), nan=0.0)
+            if std is not None and std.scale is not None
+            else np.zeros(3)
+        )
+        sm = (
+            np.nan_to_num(np.asarray(std.misalignment, dtype=float), nan=0.0)
+            if std is not None and std.misalignment is not None
+            else np.zeros(3)
+        )
         if np.any((s < lo - 3 * ss) | (s > hi + 3 * ss)) or not np.all(np.isfinite(s)):
-            out.append(f"{name} scale factors {np.round(s, 3).tolist()} outside [{lo:g}, {hi:g}]: not a plausible MEMS {name} "
-                       "(a wrong time delay, rotation or noise weight usually causes this)")
+            out.append(
+                f"{name} scale factors {np.round(s, 3).tolist()} outside [{lo:g}, {hi:g}]: not a plausible MEMS {name} "
+                "(a wrong time delay, rotation or noise weight usually causes this)"
+            )
         if np.any(np.abs(m) > o.max_misalignment + 3 * sm) or not np.all(np.isfinite(m)):
             out.append(f"{name} misalignment {np.round(m, 3).tolist()} beyond +-{o.max_misalignment:g}")
     return out
@@ -96,12 +106,16 @@ def _noise_reasons(cal: Calibration, d: dict, o: SelfCheckOptions) -> list[str]:
     n = cal.noise
     if n is None:
         return out
-    for label, v, (lo, hi), unit in (("accelerometer noise density", n.accel_noise_density, o.accel_density_range, "m/s^2/sqrt(Hz)"),
-                                     ("gyro noise density", n.gyro_noise_density, o.gyro_density_range, "rad/s/sqrt(Hz)")):
+    for label, v, (lo, hi), unit in (
+        ("accelerometer noise density", n.accel_noise_density, o.accel_density_range, "m/s^2/sqrt(Hz)"),
+        ("gyro noise density", n.gyro_noise_density, o.gyro_density_range, "rad/s/sqrt(Hz)"),
+    ):
         if not (lo <= v <= hi):
             out.append(f"{label} {v:.3g} {unit} outside the MEMS range [{lo:g}, {hi:g}]")
     if not (n.pixel_noise_std_px <= o.max_pixel_noise_px):
-        out.append(f"corner noise {n.pixel_noise_std_px:.3g} px above {o.max_pixel_noise_px:g} px: the model does not explain the corners")
+        out.append(
+            f"corner noise {n.pixel_noise_std_px:.3g} px above {o.max_pixel_noise_px:g} px: the model does not explain the corners"
+        )
     for name in d.get("noise_at_bound", []) or []:
         out.append(f"the noise search ended at its bound for {name}")
     return out
@@ -112,7 +126,9 @@ def _residual_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
     lo, hi = o.chi2_range
     for name, g in (d.get("refine_groups") or {}).items():
         if not (lo <= g["chi2"] <= hi):
-            out.append(f"refinement {name} residuals have chi2 per redundancy {g['chi2']:.3g} outside [{lo:g}, {hi:g}]: their noise weights do not fit")
+            out.append(
+                f"refinement {name} residuals have chi2 per redundancy {g['chi2']:.3g} outside [{lo:g}, {hi:g}]: their noise weights do not fit"
+            )
     nis = d.get("nis_mean")
     if nis is not None and np.isfinite(nis) and nis > o.max_nis_per_dof:
         out.append(f"filter camera NIS per degree of freedom {nis:.3g} above {o.max_nis_per_dof:g}")
@@ -121,8 +137,10 @@ def _residual_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
         out.append(f"reprojection RMS {rms:.3g} px above {o.max_reprojection_rms_px:g} px")
     w = d.get("refine_frame_whiteness")
     if w is not None and not (w <= o.max_frame_whiteness):
-        out.append(f"corner residuals are correlated within frames (whiteness {w:.3g}, expected ~1, limit {o.max_frame_whiteness:g}): "
-                   "a per-frame offset the model does not explain (time delay, rotation, lens or a wrong corner order)")
+        out.append(
+            f"corner residuals are correlated within frames (whiteness {w:.3g}, expected ~1, limit {o.max_frame_whiteness:g}): "
+            "a per-frame offset the model does not explain (time delay, rotation, lens or a wrong corner order)"
+        )
     return out
 
 
@@ -138,11 +156,33 @@ def _stage_gaps(cal: Calibration, camera: str, fe: dict | None, o: SelfCheckOpti
     Tf = np.asarray(fe["T_cam_imu"], dtype=float)
     out = []
     checks = (
-        ("rotation", float(np.linalg.norm(so3.boxminus(Tf[:3, :3], c.R_C_I))), std.rotation_rad, fs.get("rotation_rad"),
-         np.deg2rad(o.stage_floor_rotation_deg), np.rad2deg, "deg"),
-        ("translation", float(np.linalg.norm(Tf[:3, 3] - c.t_C_I)), std.translation_m, fs.get("translation_m"), o.stage_floor_translation_m, lambda x: 1e3 * x, "mm"),
-        ("time delay", abs(float(fe["timeshift_cam_imu_s"]) - c.timeshift_cam_imu_s), std.timeshift_cam_imu_s, fs.get("timeshift_cam_imu_s"),
-         o.stage_floor_timeshift_s, lambda x: 1e3 * x, "ms"),
+        (
+            "rotation",
+            float(np.linalg.norm(so3.boxminus(Tf[:3, :3], c.R_C_I))),
+            std.rotation_rad,
+            fs.get("rotation_rad"),
+            np.deg2rad(o.stage_floor_rotation_deg),
+            np.rad2deg,
+            "deg",
+        ),
+        (
+            "translation",
+            float(np.linalg.norm(Tf[:3, 3] - c.t_C_I)),
+            std.translation_m,
+            fs.get("translation_m"),
+            o.stage_floor_translation_m,
+            lambda x: 1e3 * x,
+            "mm",
+        ),
+        (
+            "time delay",
+            abs(float(fe["timeshift_cam_imu_s"]) - c.timeshift_cam_imu_s),
+            std.timeshift_cam_imu_s,
+            fs.get("timeshift_cam_imu_s"),
+            o.stage_floor_timeshift_s,
+            lambda x: 1e3 * x,
+            "ms",
+        ),
     )
     for name, diff, sigma, sigma_f, floor, show, unit in checks:
         if sigma is None:
@@ -152,7 +192,9 @@ def _stage_gaps(cal: Calibration, camera: str, fe: dict | None, o: SelfCheckOpti
             s2 += float(np.sum(np.nan_to_num(np.atleast_1d(np.asarray(sigma_f, dtype=float))) ** 2))
         s = float(np.sqrt(s2))
         if diff > floor and s > 0 and diff > o.max_stage_sigmas * s:
-            out.append(f"filter and refinement disagree on the {name} by {show(diff):.3g} {unit} ({diff / s:.0f} sigma): one of them did not converge")
+            out.append(
+                f"filter and refinement disagree on the {name} by {show(diff):.3g} {unit} ({diff / s:.0f} sigma): one of them did not converge"
+            )
     return out
 
 
@@ -175,17 +217,26 @@ def _delay_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
     bound = init.get("time_search_s")
     dt = init.get("timeshift_cam_imu_s")
     if bound is not None and dt is not None and abs(dt) > bound - o.delay_edge_margin_s:
-        out.append(f"the initial time delay {dt * 1e3:.0f} ms is at the edge of the search range (+-{bound * 1e3:.0f} ms)")
+        out.append(
+            f"the initial time delay {dt * 1e3:.0f} ms is at the edge of the search range (+-{bound * 1e3:.0f} ms)"
+        )
     cands = init.get("delay_candidates") or []
     if len(cands) >= 2 and cands[1]["residual"] < o.ambiguous_delay_ratio * cands[0]["residual"]:
-        out.append(f"two time delays explain the gyro almost equally well ({cands[0]['timeshift_s'] * 1e3:.1f} ms and "
-                   f"{cands[1]['timeshift_s'] * 1e3:.1f} ms): the motion is too periodic to tell them apart")
+        out.append(
+            f"two time delays explain the gyro almost equally well ({cands[0]['timeshift_s'] * 1e3:.1f} ms and "
+            f"{cands[1]['timeshift_s'] * 1e3:.1f} ms): the motion is too periodic to tell them apart"
+        )
     return out
 
 
 def self_check(cal: Calibration, camera: str, options: SelfCheckOptions = SelfCheckOptions()) -> SelfCheck:
     """All checks of the module docstring on one camera-IMU result."""
     d = cal.diagnostics
-    reasons = (_imu_reasons(cal, options) + _noise_reasons(cal, d, options) + _residual_reasons(d, options)
-               + _stage_reasons(cal, camera, d, options) + _delay_reasons(d, options))
+    reasons = (
+        _imu_reasons(cal, options)
+        + _noise_reasons(cal, d, options)
+        + _residual_reasons(d, options)
+        + _stage_reasons(cal, camera, d, options)
+        + _delay_reasons(d, options)
+    )
     return SelfCheck(not reasons, tuple(reasons))

@@ -33,7 +33,12 @@ def calibration_errors(cal, truth, camera: str = "cam0") -> dict[str, tuple[floa
     for sensor, short in (("gyroscope", "gyro"), ("accelerometer", "accel")):
         for part in ("scale", "misalignment", "bias"):
             sd = None if cal.imu_std is None else getattr(getattr(cal.imu_std, sensor), part)
-            put(f"{short}_{part}", getattr(getattr(truth.imu, sensor), part), getattr(getattr(cal.imu, sensor), part), sd)
+            put(
+                f"{short}_{part}",
+                getattr(getattr(truth.imu, sensor), part),
+                getattr(getattr(cal.imu, sensor), part),
+                sd,
+            )
     if cal.noise is not None and truth.noise is not None:
         for k in ("accel_noise_density", "gyro_noise_density"):
             sd = cal.noise_std.get(k)

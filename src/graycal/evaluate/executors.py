@@ -37,8 +37,13 @@ def _guarded(fn: Callable, task: tuple) -> TaskOutcome:
         return TaskOutcome(task, False, None, f"{type(e).__name__}: {e}{where}")
 
 
-def run_tasks(fn: Callable, tasks: Sequence[tuple], jobs: int = 0, scheduler: str | None = None,
-              progress: Callable[[int, int], None] | None = None) -> list[TaskOutcome]:
+def run_tasks(
+    fn: Callable,
+    tasks: Sequence[tuple],
+    jobs: int = 0,
+    scheduler: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[TaskOutcome]:
     """``[fn(*t) for t in tasks]`` in parallel, as outcomes in task order."""
     n = len(tasks)
     out: list = [None] * n
@@ -46,13 +51,14 @@ def run_tasks(fn: Callable, tasks: Sequence[tuple], jobs: int = 0, scheduler: st
         progress(0, n)
     if scheduler:
         try:
-            from distributed import Client, as_completed as dask_completed
+            from distributed import Client
+            from distributed import as_completed as dask_completed
         except ImportError:
-            raise InputError("--scheduler", "needs the [cluster] extra: pip install 'graycal[cluster]'") from None
+            raise InputError("scheduler", "needs the [cluster] extra: pip install 'graycal[cluster]'") from None
         try:
             client = Client(scheduler, timeout=10)
         except (OSError, TimeoutError) as e:
-            raise InputError("--scheduler", f"cannot reach the Dask scheduler {scheduler} ({e})") from None
+            raise InputError("scheduler", f"cannot reach the Dask scheduler {scheduler} ({e})") from None
         try:
             futures = [client.submit(_guarded, fn, t, pure=False) for t in tasks]
             index = {f.key: i for i, f in enumerate(futures)}

@@ -39,11 +39,23 @@ def failures_table(outcomes) -> list[dict]:
     return [{"task": repr(o.task[1:]), "error": o.error} for o in outcomes if not o.ok]
 
 
-def write_evaluation(out: Path, title: str, header: str, tables: dict[str, list[dict]], outcomes, plots: dict[str, bytes] | None = None, overwrite: bool = True) -> Path:
+def write_evaluation(
+    out: Path,
+    title: str,
+    header: str,
+    tables: dict[str, list[dict]],
+    outcomes,
+    plots: dict[str, bytes] | None = None,
+    overwrite: bool = True,
+) -> Path:
     """``out/summary.md`` with every table, one CSV per table, the PNGs, and failed runs listed."""
     failed = failures_table(outcomes)
     with atomic_output_dir(out, overwrite) as tmp:
-        md = [f"# {title}\n", header + "\n", f"Runs: {len(outcomes)} ({len(outcomes) - len(failed)} succeeded, {len(failed)} failed).\n"]
+        md = [
+            f"# {title}\n",
+            header + "\n",
+            f"Runs: {len(outcomes)} ({len(outcomes) - len(failed)} succeeded, {len(failed)} failed).\n",
+        ]
         for name, rows in tables.items():
             md += [f"## {name}\n", markdown_table(rows)]
             (tmp / f"{name.replace(' ', '_')}.csv").write_text(csv_text(rows))

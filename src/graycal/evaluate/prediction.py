@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graycal.estimate.calib_filter import FilterOptions, run_calibration_filter
-from graycal.estimate.calib_state import CALIBRATION_BLOCKS
+from graycal.estimate.filter.calib_filter import FilterOptions, run_calibration_filter
+from graycal.estimate.state.calibration_blocks import CALIBRATION_BLOCKS
 from graycal.models.params import Calibration, NoiseParams
 
 
@@ -31,16 +31,31 @@ class PredictionResult:
     diverged: bool
 
 
-def prediction_error(rec, camera: str, label: str, cal: Calibration, noise: NoiseParams, diverged_px: float = 1000.0) -> PredictionResult:
+def prediction_error(
+    rec, camera: str, label: str, cal: Calibration, noise: NoiseParams, diverged_px: float = 1000.0
+) -> PredictionResult:
     cam = cal.cameras[camera] if camera in cal.cameras else next(iter(cal.cameras.values()))
     with np.errstate(all="ignore"):
-        r = run_calibration_filter(rec, camera, cam, cal.imu, noise, FilterOptions(fixed=CALIBRATION_BLOCKS, keep_S=False, gate_probability=None))
+        r = run_calibration_filter(
+            rec,
+            camera,
+            cam,
+            cal.imu,
+            noise,
+            FilterOptions(fixed=CALIBRATION_BLOCKS, keep_S=False, gate_probability=None),
+        )
         inn = [x.innovation for x in r.records if x.innovation.size]
-        per = np.array([np.sqrt(np.mean(v ** 2)) for v in inn])
+        per = np.array([np.sqrt(np.mean(v**2)) for v in inn])
         rmse = float(np.sqrt(np.mean(np.concatenate(inn) ** 2))) if inn else float("nan")
     diverged = not np.isfinite(rmse) or rmse > diverged_px
-    return PredictionResult(label, rmse, float(np.nanmedian(per)) if per.size else float("nan"),
-                            np.array([x.t_s for x in r.records if x.innovation.size]), per, diverged)
+    return PredictionResult(
+        label,
+        rmse,
+        float(np.nanmedian(per)) if per.size else float("nan"),
+        np.array([x.t_s for x in r.records if x.innovation.size]),
+        per,
+        diverged,
+    )
 
 
 def prediction_plot(results: list[PredictionResult]) -> bytes:
@@ -72,13 +87,20 @@ def load_calibration_file(path, camera: str) -> Calibration:
     return read_calibration(p)
 
 
-def perturbed(cal: Calibration, camera: str, rot_deg: float = 0.5, trans_m: float = 0.005, dt_s: float = 0.002, seed: int = 0) -> Calibration:
+def perturbed(
+    cal: Calibration, camera: str, rot_deg: float = 0.5, trans_m: float = 0.005, dt_s: float = 0.002, seed: int = 0
+) -> Calibration:
     """The calibration with its extrinsics off by about ``rot_deg``, ``trans_m`` and ``dt_s``."""
     from graycal.geometry import make_transform, so3
 
     rng = np.random.default_rng(seed)
     c = cal.cameras[camera]
     d = rng.normal(0, 1, 3)
-    c2 = c.replace(T_C_I=make_transform(c.R_C_I @ so3.exp(d / np.linalg.norm(d) * np.deg2rad(rot_deg)), c.t_C_I + rng.normal(0, trans_m / np.sqrt(3), 3)),
-                   timeshift_cam_imu_s=c.timeshift_cam_imu_s + dt_s)
+    c2 = c.replace(
+        T_C_I=make_transform(
+            c.R_C_I @ so3.exp(d / np.linalg.norm(d) * np.deg2rad(rot_deg)),
+            c.t_C_I + rng.normal(0, trans_m / np.sqrt(3), 3),
+        ),
+        timeshift_cam_imu_s=c.timeshift_cam_imu_s + dt_s,
+    )
     return dc.replace(cal, cameras={**cal.cameras, camera: c2})

@@ -47,7 +47,11 @@ def random_extrinsics(scenario, seed: int):
 
     rng = np.random.default_rng((104729, seed))
     euler = Rotation.random(random_state=rng).as_euler("xyz", degrees=True)
-    ext = dc.replace(scenario.extrinsics, rotation_euler_xyz_deg=tuple(float(a) for a in euler), timeshift_cam_imu_s=float(rng.uniform(-0.3, 0.3)))
+    ext = dc.replace(
+        scenario.extrinsics,
+        rotation_euler_xyz_deg=tuple(float(a) for a in euler),
+        timeshift_cam_imu_s=float(rng.uniform(-0.3, 0.3)),
+    )
     return dc.replace(scenario, extrinsics=ext)
 
 
@@ -61,20 +65,36 @@ def montecarlo_run(scenario, seed: int, identify: bool = True, from_data: bool =
     if from_data:
         scenario = random_extrinsics(scenario, seed)
     rec, truth = simulate(scenario, seed=seed)
-    start = dc.replace(truth.noise, accel_noise_density=truth.noise.accel_noise_density / 3, gyro_noise_density=truth.noise.gyro_noise_density * 3) if identify else truth.noise
+    start = (
+        dc.replace(
+            truth.noise,
+            accel_noise_density=truth.noise.accel_noise_density / 3,
+            gyro_noise_density=truth.noise.gyro_noise_density * 3,
+        )
+        if identify
+        else truth.noise
+    )
     out: dict = {}
     if from_data:
         from graycal.estimate.pipeline import CalibrateOptions, calibrate
 
         tc = truth.cameras["cam0"]
-        cal, result = calibrate(rec, CalibrateOptions(camera="cam0", noise=start, identify_noise=identify, jobs=1), None, tc.camera_model)
+        cal, result = calibrate(
+            rec, CalibrateOptions(camera="cam0", noise=start, identify_noise=identify, jobs=1), None, tc.camera_model
+        )
         ini = cal.diagnostics["initialisation"]
         R0 = np.asarray(ini["T_cam_imu"])[:3, :3]
-        out["initial"] = {"rotation_error_deg": float(np.rad2deg(np.linalg.norm(so3.boxminus(R0, tc.R_C_I)))),
-                          "timeshift_error_ms": float((ini["timeshift_cam_imu_s"] - tc.timeshift_cam_imu_s) * 1e3)}
+        out["initial"] = {
+            "rotation_error_deg": float(np.rad2deg(np.linalg.norm(so3.boxminus(R0, tc.R_C_I)))),
+            "timeshift_error_ms": float((ini["timeshift_cam_imu_s"] - tc.timeshift_cam_imu_s) * 1e3),
+        }
     else:
         cal, result = _calibrate(rec, truth, seed, "cam0", start, identify)
-    out.update(errors=calibration_errors(cal, truth), nis=result.nis_mean_per_dof, runtime_s=cal.diagnostics.get("total_runtime_s"))
+    out.update(
+        errors=calibration_errors(cal, truth),
+        nis=result.nis_mean_per_dof,
+        runtime_s=cal.diagnostics.get("total_runtime_s"),
+    )
     return out
 
 
@@ -83,7 +103,15 @@ def summarize_initialisation(values: list[dict]) -> list[dict]:
     rows = []
     for key, bound in (("rotation_error_deg", 2.0), ("timeshift_error_ms", 5.0)):
         e = np.abs([v["initial"][key] for v in values])
-        rows.append({"initial error": key, "mean": float(e.mean()), "max": float(e.max()), "bound": bound, "runs within bound": f"{int(np.sum(e < bound))}/{e.size}"})
+        rows.append(
+            {
+                "initial error": key,
+                "mean": float(e.mean()),
+                "max": float(e.max()),
+                "bound": bound,
+                "runs within bound": f"{int(np.sum(e < bound))}/{e.size}",
+            }
+        )
     return rows
 
 
@@ -96,11 +124,19 @@ def summarize_montecarlo(values: list[dict]) -> list[dict]:
         has_sd = np.isfinite(sd) & (sd > 0)
         z = err[has_sd] / sd[has_sd]
         same_truth = bool(np.all(a[:, 0] == a[0, 0]))
-        rows.append({"parameter": n, "truth": a[0, 0] if same_truth else float("nan"), "mean": a[:, 1].mean(),
-                     "std": a[:, 1].std(ddof=1) if len(a) > 1 else 0.0, "mean_error": float(err.mean()), "rms_error": float(np.sqrt(np.mean(err**2))),
-                     "mean_sigma": sd[has_sd].mean() if has_sd.any() else float("nan"),
-                     "mean_z2": float(np.mean(z ** 2)) if z.size else float("nan"),
-                     "within_3sigma": float(np.mean(np.abs(z) <= 3)) if z.size else float("nan")})
+        rows.append(
+            {
+                "parameter": n,
+                "truth": a[0, 0] if same_truth else float("nan"),
+                "mean": a[:, 1].mean(),
+                "std": a[:, 1].std(ddof=1) if len(a) > 1 else 0.0,
+                "mean_error": float(err.mean()),
+                "rms_error": float(np.sqrt(np.mean(err**2))),
+                "mean_sigma": sd[has_sd].mean() if has_sd.any() else float("nan"),
+                "mean_z2": float(np.mean(z**2)) if z.size else float("nan"),
+                "within_3sigma": float(np.mean(np.abs(z) <= 3)) if z.size else float("nan"),
+            }
+        )
     return rows
 
 
@@ -110,13 +146,18 @@ def noise_study_run(scenario, seed: int) -> dict:
 
     rng = np.random.default_rng((7919, seed))
     accel, gyro_deg = rng.uniform(0.001, 0.2, 2)
-    sc = dc.replace(scenario, imu=dc.replace(scenario.imu, accel_noise_density=float(accel), gyro_noise_density=float(gyro_deg) * DEG))
+    sc = dc.replace(
+        scenario,
+        imu=dc.replace(scenario.imu, accel_noise_density=float(accel), gyro_noise_density=float(gyro_deg) * DEG),
+    )
     rec, truth = simulate(sc, seed=seed)
     px = truth.noise.pixel_noise_std_px
     out = {"accel_noise_density": float(accel), "gyro_noise_density_deg": float(gyro_deg)}
-    for label, noise, identify in (("identified", NoiseParams(0.05, 0.05 * DEG, pixel_noise_std_px=px), True),
-                                   ("fixed 0.2/0.2", NoiseParams(0.2, 0.2 * DEG, pixel_noise_std_px=px), False),
-                                   ("fixed 0.001/0.001", NoiseParams(0.001, 0.001 * DEG, pixel_noise_std_px=px), False)):
+    for label, noise, identify in (
+        ("identified", NoiseParams(0.05, 0.05 * DEG, pixel_noise_std_px=px), True),
+        ("fixed 0.2/0.2", NoiseParams(0.2, 0.2 * DEG, pixel_noise_std_px=px), False),
+        ("fixed 0.001/0.001", NoiseParams(0.001, 0.001 * DEG, pixel_noise_std_px=px), False),
+    ):
         try:
             cal, _ = _calibrate(rec, truth, seed, "cam0", noise, identify)
             out[label] = {**headline_errors(cal, truth), "diverged": 0.0}
@@ -153,7 +194,9 @@ def stereo_run(scenario, seed: int, identify: bool = False) -> dict:
     return out
 
 
-def loop_errors(T_C0_I: list[np.ndarray], T_C1_I: list[np.ndarray], T_C0_C1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def loop_errors(
+    T_C0_I: list[np.ndarray], T_C1_I: list[np.ndarray], T_C0_C1: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """N x M rotation [deg] and translation [mm] errors of ``T_I_C0 T_C0_C1 T_C1_I``."""
     from graycal.geometry import so3
 
@@ -167,12 +210,20 @@ def loop_errors(T_C0_I: list[np.ndarray], T_C1_I: list[np.ndarray], T_C0_C1: np.
     return rot, tra
 
 
-def dataset_part_run(dataset: str, part: int, n_parts: int, camera_model: str, fixed: tuple[str, ...], motion_density: float,
-                     accel_noise_density: float, gyro_noise_density: float) -> dict:
+def dataset_part_run(
+    dataset: str,
+    part: int,
+    n_parts: int,
+    camera_model: str,
+    fixed: tuple[str, ...],
+    motion_density: float,
+    accel_noise_density: float,
+    gyro_noise_density: float,
+) -> dict:
     """cam0-IMU and cam1-IMU calibrated from the data alone on part ``part`` of ``n_parts``
     equal time slices of a real two-camera recording (fixed noise): their ``T_C_I``."""
     from graycal.data.readers import read_dataset
-    from graycal.estimate.calib_filter import MotionPrior
+    from graycal.estimate.filter.calib_filter import MotionPrior
     from graycal.estimate.pipeline import CalibrateOptions, calibrate
     from graycal.models.params import NoiseParams
 
@@ -182,20 +233,31 @@ def dataset_part_run(dataset: str, part: int, n_parts: int, camera_model: str, f
     part_rec = rec.window(t0 + part * step, t0 + (part + 1) * step)
     out = {}
     for cam in ("cam0", "cam1"):
-        opts = CalibrateOptions(camera=cam, fixed=fixed or None, noise=NoiseParams(accel_noise_density, gyro_noise_density),
-                                motion=MotionPrior(motion_density, motion_density), jobs=1)
+        opts = CalibrateOptions(
+            camera=cam,
+            fixed=fixed or None,
+            noise=NoiseParams(accel_noise_density, gyro_noise_density),
+            motion=MotionPrior(motion_density, motion_density),
+            jobs=1,
+        )
         cal, _ = calibrate(part_rec, opts, None, camera_model)
         out[cam] = cal.cameras[cam].T_C_I.tolist()
     return out
 
 
-def verdict(errors: dict, self_check_passed: bool, z_max: float = 3.5, rotation_max_deg: float = 1.0, delay_max_ms: float = 5.0) -> tuple[str, str, float]:
+def verdict(
+    errors: dict, self_check_passed: bool, z_max: float = 3.5, rotation_max_deg: float = 1.0, delay_max_ms: float = 5.0
+) -> tuple[str, str, float]:
     """``("right" | "flagged" | "silently wrong", worst parameter, its |error| / sigma)``: right when
     every parameter with a 1-sigma is within ``z_max`` of the truth, the rotation error below
     ``rotation_max_deg`` and the delay error below ``delay_max_ms``; else flagged if the
     self-check failed, silently wrong if it passed. (A right run can still be flagged: a false
     alarm, counted by the caller.)"""
-    z = {n: abs(e[1] - e[0]) / e[2] for n, e in errors.items() if np.isfinite(e[2]) and e[2] > 0 and not n.endswith("noise_density")}
+    z = {
+        n: abs(e[1] - e[0]) / e[2]
+        for n, e in errors.items()
+        if np.isfinite(e[2]) and e[2] > 0 and not n.endswith("noise_density")
+    }
     worst = max(z, key=z.get) if z else ""
     rot = float(np.linalg.norm([errors[f"rotation_deg[{i}]"][1] for i in range(3)]))
     dt = abs(errors["timeshift_ms"][1] - errors["timeshift_ms"][0])
@@ -212,8 +274,8 @@ def family_run(family: str, seed: int, identify: bool = False) -> dict:
     first with ``identify``). Records the errors, the self-check and the verdict; an input or estimation
     error raised by the pipeline is a refusal, which counts as flagged."""
     from graycal.errors import GraycalError
+    from graycal.estimate.batch.refine import VCE_GROUPS
     from graycal.estimate.pipeline import CalibrateOptions, calibrate
-    from graycal.estimate.refine import VCE_GROUPS
     from graycal.geometry import so3
     from graycal.sim.families import describe, draw_scenario
     from graycal.sim.simulate import simulate
@@ -221,28 +283,57 @@ def family_run(family: str, seed: int, identify: bool = False) -> dict:
     sc = draw_scenario(family, seed)
     rec, truth = simulate(sc, seed=seed)
     tc = truth.cameras["cam0"]
-    fixed = ("line_delay_s",) + (("principal_point",) if tc.camera_model == "pinhole-radial" else ()) if tc.line_delay_s == 0 else None
+    fixed = (
+        ("line_delay_s",) + (("principal_point",) if tc.camera_model == "pinhole-radial" else ())
+        if tc.line_delay_s == 0
+        else None
+    )
     out: dict = {"seed": seed, "scenario": describe(sc)}
     try:
-        cal, _ = calibrate(rec, CalibrateOptions(camera="cam0", fixed=fixed, identify_noise=identify, variance_components=VCE_GROUPS, jobs=1), None, tc.camera_model)
+        cal, _ = calibrate(
+            rec,
+            CalibrateOptions(
+                camera="cam0", fixed=fixed, identify_noise=identify, variance_components=VCE_GROUPS, jobs=1
+            ),
+            None,
+            tc.camera_model,
+        )
     except GraycalError as e:
-        return out | {"verdict": "flagged", "reasons": [f"refused: {e}"], "worst": "", "worst_z": float("nan"), "rotation_error_deg": float("nan"),
-                      "initial_rotation_error_deg": float("nan"), "initial_timeshift_error_ms": float("nan"),
-                      "timeshift_error_ms": float("nan"), "accel_density_ratio": float("nan"), "gyro_density_ratio": float("nan"), "runtime_s": float("nan")}
+        return out | {
+            "verdict": "flagged",
+            "reasons": [f"refused: {e}"],
+            "worst": "",
+            "worst_z": float("nan"),
+            "rotation_error_deg": float("nan"),
+            "initial_rotation_error_deg": float("nan"),
+            "initial_timeshift_error_ms": float("nan"),
+            "timeshift_error_ms": float("nan"),
+            "accel_density_ratio": float("nan"),
+            "gyro_density_ratio": float("nan"),
+            "runtime_s": float("nan"),
+        }
     d = cal.diagnostics
     check = d["self_check"]
     errors = calibration_errors(cal, truth)
     v, worst, z = verdict(errors, check["passed"])
     c = cal.cameras["cam0"]
     ini = d["initialisation"]
-    out["initial_rotation_error_deg"] = float(np.rad2deg(np.linalg.norm(so3.boxminus(np.asarray(ini["T_cam_imu"])[:3, :3], tc.R_C_I))))
+    out["initial_rotation_error_deg"] = float(
+        np.rad2deg(np.linalg.norm(so3.boxminus(np.asarray(ini["T_cam_imu"])[:3, :3], tc.R_C_I)))
+    )
     out["initial_timeshift_error_ms"] = float((ini["timeshift_cam_imu_s"] - tc.timeshift_cam_imu_s) * 1e3)
-    return out | {"verdict": v, "reasons": check["reasons"], "worst": worst, "worst_z": z, "errors": errors,
-                  "rotation_error_deg": float(np.rad2deg(np.linalg.norm(so3.boxminus(c.R_C_I, tc.R_C_I)))),
-                  "timeshift_error_ms": float((c.timeshift_cam_imu_s - tc.timeshift_cam_imu_s) * 1e3),
-                  "accel_density_ratio": cal.noise.accel_noise_density / truth.noise.accel_noise_density,
-                  "gyro_density_ratio": cal.noise.gyro_noise_density / truth.noise.gyro_noise_density,
-                  "runtime_s": d.get("total_runtime_s")}
+    return out | {
+        "verdict": v,
+        "reasons": check["reasons"],
+        "worst": worst,
+        "worst_z": z,
+        "errors": errors,
+        "rotation_error_deg": float(np.rad2deg(np.linalg.norm(so3.boxminus(c.R_C_I, tc.R_C_I)))),
+        "timeshift_error_ms": float((c.timeshift_cam_imu_s - tc.timeshift_cam_imu_s) * 1e3),
+        "accel_density_ratio": cal.noise.accel_noise_density / truth.noise.accel_noise_density,
+        "gyro_density_ratio": cal.noise.gyro_noise_density / truth.noise.gyro_noise_density,
+        "runtime_s": d.get("total_runtime_s"),
+    }
 
 
 def summarize_family(values: list[dict]) -> list[dict]:
@@ -250,5 +341,12 @@ def summarize_family(values: list[dict]) -> list[dict]:
     n = len(values)
     count = lambda v: sum(1 for x in values if x["verdict"] == v)  # noqa: E731
     false_alarms = sum(1 for x in values if x["verdict"] == "right" and x["reasons"])
-    return [{"runs": n, "right": count("right"), "flagged": count("flagged"), "silently wrong": count("silently wrong"),
-             "right but flagged (false alarm)": false_alarms}]
+    return [
+        {
+            "runs": n,
+            "right": count("right"),
+            "flagged": count("flagged"),
+            "silently wrong": count("silently wrong"),
+            "right but flagged (false alarm)": false_alarms,
+        }
+    ]

@@ -1,7 +1,7 @@
 """SO(3): hat/vee, exponential and logarithm maps, right Jacobian, boxplus/boxminus.
 
 Every function is vectorised over leading axes: a rotation vector has shape ``(..., 3)``, a
-rotation matrix ``(..., 3, 3)``. Perturbations are on the right (DESIGN.md):
+rotation matrix ``(..., 3, 3)``. Perturbations are on the right (docs/conventions.md):
 
     R ⊞ δ = R @ Exp(δ),        R1 ⊟ R0 = Log(R0.T @ R1),
 

@@ -6,7 +6,7 @@ For each triad, ``S = diag(s)`` and the unit upper-triangular misalignment
          [0, 1,  m3],
          [0, 0,  1 ]]
 
-map the true quantity in the IMU frame to the measurement (DESIGN.md):
+map the true quantity in the IMU frame to the measurement (docs/conventions.md):
 
     omega_meas = S_g M_g omega_I + b_g + n_g
     accel_meas = S_a M_a R_W_I.T (a_W - g_W) + b_a + n_a

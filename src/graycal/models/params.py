@@ -1,6 +1,6 @@
 """Parameter records: one camera-IMU calibration, the IMU's intrinsics, the noise densities.
 
-These are the values graycal estimates and writes to ``calibration.json`` (DESIGN.md §3); the
+These are the values graycal estimates and writes to ``calibration.json`` (docs/conventions.md); the
 simulator's ``truth.json`` uses the same records. All SI units; ``T_C_I`` maps IMU points into
 the camera (Kalibr's ``T_cam_imu``); ``timeshift_cam_imu_s`` has ``t_imu = t_cam + shift``.
 """

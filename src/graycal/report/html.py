@@ -55,10 +55,16 @@ def residuals_of(result, stream) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _table(cal, truth, camera) -> str:
-    if truth is not None and (camera not in truth.cameras or truth.cameras[camera].camera_model != cal.cameras[camera].camera_model):
+    if truth is not None and (
+        camera not in truth.cameras or truth.cameras[camera].camera_model != cal.cameras[camera].camera_model
+    ):
         truth = None  # another lens model than the truth's: its parameters are not comparable one by one
     rows = parameter_table(cal, truth, camera)
-    head = "<tr><th>parameter</th><th>estimate</th><th>1σ</th>" + ("<th>truth</th><th>error/σ</th>" if truth is not None else "") + "</tr>"
+    head = (
+        "<tr><th>parameter</th><th>estimate</th><th>1σ</th>"
+        + ("<th>truth</th><th>error/σ</th>" if truth is not None else "")
+        + "</tr>"
+    )
     body = []
     for name, est, sd, tr in rows:
         cells = [html.escape(name), _fmt(est), _fmt(sd)]
@@ -81,7 +87,11 @@ def _noise_table(cal) -> str:
         return ""
     d = cal.diagnostics
     nf = d.get("noise_filter") if d.get("noise_variance_components") else None
-    head = "<tr><th>density</th><th>value</th><th>1σ</th>" + ("<th>filter ran with</th><th>its 1σ</th>" if nf else "") + "</tr>"
+    head = (
+        "<tr><th>density</th><th>value</th><th>1σ</th>"
+        + ("<th>filter ran with</th><th>its 1σ</th>" if nf else "")
+        + "</tr>"
+    )
     rows = []
     for k in ("accel_noise_density", "gyro_noise_density", "pixel_noise_std_px"):
         v = getattr(cal.noise, k, None)
@@ -107,36 +117,79 @@ def _self_check(d: dict) -> str:
 def render_report(cal, runs, rec, truth=None) -> str:
     """The whole page as a string."""
     d = cal.diagnostics
-    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>graycal report</title><style>{_CSS}</style></head><body>",
-             "<h1>graycal calibration report</h1>",
-             f"<p class='meta'>{html.escape(str(rec.source))} · {len(rec.imu)} IMU samples at {rec.imu.rate_hz:.0f} Hz · "
-             f"cameras {', '.join(r.camera for r in runs)} · generated {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}</p>"]
+    parts = [
+        f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>graycal report</title><style>{_CSS}</style></head><body>",
+        "<h1>graycal calibration report</h1>",
+        f"<p class='meta'>{html.escape(str(rec.source))} · {len(rec.imu)} IMU samples at {rec.imu.rate_hz:.0f} Hz · "
+        f"cameras {', '.join(r.camera for r in runs)} · generated {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}</p>",
+    ]
     parts.append(_self_check(d))
     warnings = list(d.get("warnings", []))
     if warnings:
         parts.append("<h2>Warnings</h2>" + "".join(f"<div class='warn'>{html.escape(w)}</div>" for w in warnings))
     parts.append("<h2>Noise</h2>" + _noise_table(cal))
-    parts.append(_img(plots.noise_criterion(d.get("noise_evaluations") or [], {k: getattr(cal.noise, k) for k in ("accel_noise_density", "gyro_noise_density")} if cal.noise else {}),
-                      "Maximum-likelihood criterion of the IMU noise densities"))
+    parts.append(
+        _img(
+            plots.noise_criterion(
+                d.get("noise_evaluations") or [],
+                {k: getattr(cal.noise, k) for k in ("accel_noise_density", "gyro_noise_density")} if cal.noise else {},
+            ),
+            "Maximum-likelihood criterion of the IMU noise densities",
+        )
+    )
     for run in runs:
         cam = run.camera
         rd = run.calibration.diagnostics
         stream = rec.cameras[cam]
         parts.append(f"<h2>{html.escape(cam)} - IMU</h2>")
         timings = rd.get("timings_s", {})
-        parts.append("<p class='meta'>" + " · ".join(
-            [f"corners {html.escape(run.corners)}", f"{run.result.n_frames_used} frames, {run.result.n_corners_used} corners used, {run.result.n_corners_gated} gated",
-             f"reprojection rms {run.result.reprojection_rms_px():.3f} px", f"NIS/dof {run.result.nis_mean_per_dof:.2f}"]
-            + [f"{k.replace('_s', '')} {v:.1f} s" for k, v in timings.items()]) + "</p>")
+        parts.append(
+            "<p class='meta'>"
+            + " · ".join(
+                [
+                    f"corners {html.escape(run.corners)}",
+                    f"{run.result.n_frames_used} frames, {run.result.n_corners_used} corners used, {run.result.n_corners_gated} gated",
+                    f"reprojection rms {run.result.reprojection_rms_px():.3f} px",
+                    f"NIS/dof {run.result.nis_mean_per_dof:.2f}",
+                ]
+                + [f"{k.replace('_s', '')} {v:.1f} s" for k, v in timings.items()]
+            )
+            + "</p>"
+        )
         parts.append(_table(run.calibration, truth, cam))
-        parts.append(_img(plots.convergence(run.result.history), "Estimates over time with ±3σ (minus the final estimate)"))
+        parts.append(
+            _img(plots.convergence(run.result.history), "Estimates over time with ±3σ (minus the final estimate)")
+        )
         r, uv = residuals_of(run.result, stream)
-        parts.append(_img(plots.reprojection(r, uv, stream.resolution or run.calibration.cameras[cam].resolution), "Reprojection residuals"))
+        parts.append(
+            _img(
+                plots.reprojection(r, uv, stream.resolution or run.calibration.cameras[cam].resolution),
+                "Reprojection residuals",
+            )
+        )
         imu = run.result.imu_records
-        parts.append(_img(plots.imu_residuals(np.array([x.t_s for x in imu]), np.array([x.nis for x in imu]), imu[0].dof if imu else 6), "IMU residuals"))
+        parts.append(
+            _img(
+                plots.imu_residuals(
+                    np.array([x.t_s for x in imu]), np.array([x.nis for x in imu]), imu[0].dof if imu else 6
+                ),
+                "IMU residuals",
+            )
+        )
         init = rd.get("initialisation", {})
-        parts.append(_img(plots.time_delay_correlation(init.get("correlation_lag_s"), init.get("correlation"), init.get("timeshift_cam_imu_s", 0.0)),
-                          "Time delay from the angular-speed correlation"))
-        parts.append(_img(plots.excitation(rec.imu.gyro_rad_s, rec.imu.accel_m_s2, init.get("rotation_rms_deg")), "Excitation per axis"))
+        parts.append(
+            _img(
+                plots.time_delay_correlation(
+                    init.get("correlation_lag_s"), init.get("correlation"), init.get("timeshift_cam_imu_s", 0.0)
+                ),
+                "Time delay from the angular-speed correlation",
+            )
+        )
+        parts.append(
+            _img(
+                plots.excitation(rec.imu.gyro_rad_s, rec.imu.accel_m_s2, init.get("rotation_rms_deg")),
+                "Excitation per axis",
+            )
+        )
     parts.append("</body></html>")
     return "\n".join(p for p in parts if p)

@@ -61,7 +61,7 @@ def convergence(history, truth_values: dict | None = None) -> bytes | None:
         if lim and lim > 0:
             a.set_ylim(-lim, lim)
         a.tick_params(labelsize=7)
-    for a in ax.ravel()[len(names):]:
+    for a in ax.ravel()[len(names) :]:
         a.axis("off")
     return figure_png(plt, fig)
 
@@ -74,7 +74,18 @@ def reprojection(residual_px: np.ndarray, uv_px: np.ndarray, resolution) -> byte
     a = ax[0, 0]
     sc = a.scatter(uv_px[:, 0], uv_px[:, 1], c=uv_px[:, 1], s=2, cmap="viridis")
     step = max(1, uv_px.shape[0] // 3000)
-    a.quiver(uv_px[::step, 0], uv_px[::step, 1], residual_px[::step, 0], -residual_px[::step, 1], angles="xy", scale_units="xy", scale=1 / 20, width=0.002, color="k", alpha=0.5)
+    a.quiver(
+        uv_px[::step, 0],
+        uv_px[::step, 1],
+        residual_px[::step, 0],
+        -residual_px[::step, 1],
+        angles="xy",
+        scale_units="xy",
+        scale=1 / 20,
+        width=0.002,
+        color="k",
+        alpha=0.5,
+    )
     if resolution:
         a.set_xlim(0, resolution[0])
         a.set_ylim(resolution[1], 0)
@@ -82,7 +93,10 @@ def reprojection(residual_px: np.ndarray, uv_px: np.ndarray, resolution) -> byte
     fig.colorbar(sc, ax=a, label="row [px]")
     norm = np.linalg.norm(residual_px, axis=1)
     ax[0, 1].hist(residual_px.ravel(), bins=80, color="tab:blue", alpha=0.8)
-    ax[0, 1].set_title(f"residual per coordinate [px]: rms {np.sqrt(np.mean(residual_px ** 2)):.3f}, median |r| {np.median(norm):.3f}", fontsize=8)
+    ax[0, 1].set_title(
+        f"residual per coordinate [px]: rms {np.sqrt(np.mean(residual_px**2)):.3f}, median |r| {np.median(norm):.3f}",
+        fontsize=8,
+    )
     return figure_png(plt, fig)
 
 
@@ -145,9 +159,15 @@ def time_delay_correlation(lag_s, corr, chosen_s) -> bytes | None:
 def excitation(gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray, rotation_rms_deg) -> bytes:
     """Per-axis excitation: gyro rms, accelerometer std, rotation about the camera axes."""
     plt, fig, ax = new_figure(1, 3, (10, 2.6))
-    for a, vals, title in ((ax[0, 0], np.sqrt(np.mean(gyro_rad_s ** 2, axis=0)), "gyro rms [rad/s] (IMU axes)"),
-                           (ax[0, 1], np.std(accel_m_s2, axis=0), "accel std [m/s^2] (IMU axes)"),
-                           (ax[0, 2], np.asarray(rotation_rms_deg, float) if rotation_rms_deg is not None else np.zeros(3), "rotation rms [deg] (camera axes)")):
+    for a, vals, title in (
+        (ax[0, 0], np.sqrt(np.mean(gyro_rad_s**2, axis=0)), "gyro rms [rad/s] (IMU axes)"),
+        (ax[0, 1], np.std(accel_m_s2, axis=0), "accel std [m/s^2] (IMU axes)"),
+        (
+            ax[0, 2],
+            np.asarray(rotation_rms_deg, float) if rotation_rms_deg is not None else np.zeros(3),
+            "rotation rms [deg] (camera axes)",
+        ),
+    ):
         a.bar(["x", "y", "z"], vals, color=["tab:red", "tab:green", "tab:blue"])
         a.set_title(title, fontsize=8)
     return figure_png(plt, fig)

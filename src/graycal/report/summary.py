@@ -9,7 +9,9 @@ from rich.table import Table
 from graycal.models.params import Calibration
 
 
-def parameter_table(cal: Calibration, truth: Calibration | None = None, camera: str = "cam0") -> list[tuple[str, np.ndarray, np.ndarray | None, np.ndarray | None]]:
+def parameter_table(
+    cal: Calibration, truth: Calibration | None = None, camera: str = "cam0"
+) -> list[tuple[str, np.ndarray, np.ndarray | None, np.ndarray | None]]:
     """Rows ``(name, estimate, 1-sigma, truth)`` in display units (deg, mm, ms, us, px)."""
     from graycal.geometry import matrix_to_euler_xyz_deg
 
@@ -18,15 +20,32 @@ def parameter_table(cal: Calibration, truth: Calibration | None = None, camera: 
     t = truth.cameras[camera] if truth is not None and camera in truth.cameras else None
     deg = 180.0 / np.pi
     rows = [
-        ("R_C_I euler xyz [deg]", matrix_to_euler_xyz_deg(c.R_C_I), None if s is None else s.rotation_rad * deg,
-         None if t is None else matrix_to_euler_xyz_deg(t.R_C_I)),
-        ("t_C_I [mm]", c.t_C_I * 1e3, None if s is None else s.translation_m * 1e3, None if t is None else t.t_C_I * 1e3),
-        ("timeshift [ms]", np.array([c.timeshift_cam_imu_s * 1e3]), None if s is None else np.array([s.timeshift_cam_imu_s]) * 1e3,
-         None if t is None else np.array([t.timeshift_cam_imu_s * 1e3])),
+        (
+            "R_C_I euler xyz [deg]",
+            matrix_to_euler_xyz_deg(c.R_C_I),
+            None if s is None else s.rotation_rad * deg,
+            None if t is None else matrix_to_euler_xyz_deg(t.R_C_I),
+        ),
+        (
+            "t_C_I [mm]",
+            c.t_C_I * 1e3,
+            None if s is None else s.translation_m * 1e3,
+            None if t is None else t.t_C_I * 1e3,
+        ),
+        (
+            "timeshift [ms]",
+            np.array([c.timeshift_cam_imu_s * 1e3]),
+            None if s is None else np.array([s.timeshift_cam_imu_s]) * 1e3,
+            None if t is None else np.array([t.timeshift_cam_imu_s * 1e3]),
+        ),
         ("intrinsics [px]", c.intrinsics, None if s is None else s.intrinsics, None if t is None else t.intrinsics),
         ("distortion", c.distortion, None if s is None else s.distortion, None if t is None else t.distortion),
-        ("line delay [us]", np.array([c.line_delay_s * 1e6]), None if s is None else np.array([s.line_delay_s]) * 1e6,
-         None if t is None else np.array([t.line_delay_s * 1e6])),
+        (
+            "line delay [us]",
+            np.array([c.line_delay_s * 1e6]),
+            None if s is None else np.array([s.line_delay_s]) * 1e6,
+            None if t is None else np.array([t.line_delay_s * 1e6]),
+        ),
     ]
     for sensor, label in (("gyroscope", "gyro"), ("accelerometer", "accel")):
         for part in ("scale", "misalignment", "bias"):
@@ -35,7 +54,14 @@ def parameter_table(cal: Calibration, truth: Calibration | None = None, camera: 
             tr = None if truth is None else getattr(getattr(truth.imu, sensor), part)
             rows.append((f"{label} {part}", est, sd, tr))
     gs = None if cal.imu_std is None else cal.imu_std.gravity_in_target
-    rows.append(("gravity in target [m/s^2]", cal.imu.gravity_in_target, gs, None if truth is None else truth.imu.gravity_in_target))
+    rows.append(
+        (
+            "gravity in target [m/s^2]",
+            cal.imu.gravity_in_target,
+            gs,
+            None if truth is None else truth.imu.gravity_in_target,
+        )
+    )
     return rows
 
 
@@ -52,7 +78,9 @@ def print_self_check(console: Console, cal: Calibration) -> None:
     if check is None:
         return
     if check["passed"]:
-        console.print("[green]self-check passed[/green]: the result explains its data and is plausible for a camera and a MEMS IMU")
+        console.print(
+            "[green]self-check passed[/green]: the result explains its data and is plausible for a camera and a MEMS IMU"
+        )
         return
     console.print("[bold red]self-check FAILED[/bold red] - do not use this calibration without looking at the report:")
     for reason in check["reasons"]:
@@ -79,7 +107,7 @@ def print_summary(console: Console, cal: Calibration, truth: Calibration | None 
         else:
             labels = [""] if est.size == 1 else ["x", "y", "z"]
         for i, lab in enumerate(labels):
-            pick = (lambda a: None if a is None else np.atleast_1d(a)[i])  # noqa: E731
+            pick = lambda a: None if a is None else np.atleast_1d(a)[i]  # noqa: E731
             row = [f"{name} {lab}".strip() if i == 0 or not lab else f"  {lab}", _fmt(pick(est), 6), _fmt(pick(sd), 2)]
             if truth is not None:
                 ratio = None
@@ -93,7 +121,10 @@ def print_summary(console: Console, cal: Calibration, truth: Calibration | None 
         n = cal.noise
         mode = cal.diagnostics.get("noise_mode", "fixed")
         parts = []
-        for field, label, unit in (("accel_noise_density", "accel", "m/s^2/sqrt(Hz)"), ("gyro_noise_density", "gyro", "rad/s/sqrt(Hz)")):
+        for field, label, unit in (
+            ("accel_noise_density", "accel", "m/s^2/sqrt(Hz)"),
+            ("gyro_noise_density", "gyro", "rad/s/sqrt(Hz)"),
+        ):
             text = f"{label} {getattr(n, field):.4g}"
             if field in cal.noise_std:
                 text += f" +- {cal.noise_std[field]:.2g}"
@@ -103,15 +134,19 @@ def print_summary(console: Console, cal: Calibration, truth: Calibration | None 
         console.print(f"noise ({mode}): " + ", ".join(parts) + f"; pixel {n.pixel_noise_std_px:.3g} px")
         nf = cal.diagnostics.get("noise_filter")
         if cal.diagnostics.get("noise_variance_components") and nf:
-            console.print(f"  the filter ran with accel {nf['accel_noise_density']:.4g}, gyro {nf['gyro_noise_density']:.4g}, "
-                          f"pixel {nf['pixel_noise_std_px']:.3g} px ({mode})")
+            console.print(
+                f"  the filter ran with accel {nf['accel_noise_density']:.4g}, gyro {nf['gyro_noise_density']:.4g}, "
+                f"pixel {nf['pixel_noise_std_px']:.3g} px ({mode})"
+            )
     d = cal.diagnostics
     if d.get("timings_s"):
         console.print("stages: " + ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in d["timings_s"].items()))
     if "refine_chi2_per_dof" in d:
         groups = ", ".join(f"{k} {g['chi2']:.3f}" for k, g in (d.get("refine_groups") or {}).items())
-        console.print(f"refinement: chi2 per redundancy {groups}; {d['refine_iterations']} iterations in {d.get('refine_reweightings', 0) + 1} "
-                      f"solves, {d.get('refine_corners_rejected', 0)} outlying corners dropped ({d['refine_status']})")
+        console.print(
+            f"refinement: chi2 per redundancy {groups}; {d['refine_iterations']} iterations in {d.get('refine_reweightings', 0) + 1} "
+            f"solves, {d.get('refine_corners_rejected', 0)} outlying corners dropped ({d['refine_status']})"
+        )
     if d:
         console.print(
             f"frames {d.get('frames_used')}, corners {d.get('corners_used')} ({d.get('corners_gated')} gated), "

@@ -23,7 +23,15 @@ import math
 
 import numpy as np
 
-from graycal.sim.scenario import REFERENCE, CameraScenario, ExtrinsicsScenario, ImuScenario, MotionScenario, Scenario, TriadScenario
+from graycal.sim.scenario import (
+    REFERENCE,
+    CameraScenario,
+    ExtrinsicsScenario,
+    ImuScenario,
+    MotionScenario,
+    Scenario,
+    TriadScenario,
+)
 
 FAMILIES = ("reference", "gentle", "vigorous")
 _RESOLUTIONS = ((640, 480), (752, 480), (1280, 720))
@@ -47,28 +55,47 @@ def _camera(rng: np.random.Generator) -> CameraScenario:
     line_delay = float(rng.uniform(0.015, 0.03) / h) if rolling else 0.0
     noise = float(rng.uniform(0.3, 1.0))
     if rng.integers(2):
-        return CameraScenario("pinhole-radial", (w, h), (f, w / 2.0, h / 2.0), tuple(rng.uniform(-0.15, 0.15, 2)), line_delay, noise)
-    intr = (f, f * float(rng.uniform(0.995, 1.005)), w / 2.0 + float(rng.normal(0, 5)), h / 2.0 + float(rng.normal(0, 5)))
-    dist = (float(rng.uniform(-0.3, 0.1)), float(rng.uniform(-0.05, 0.1)), float(rng.normal(0, 5e-4)), float(rng.normal(0, 5e-4)))
+        return CameraScenario(
+            "pinhole-radial", (w, h), (f, w / 2.0, h / 2.0), tuple(rng.uniform(-0.15, 0.15, 2)), line_delay, noise
+        )
+    intr = (
+        f,
+        f * float(rng.uniform(0.995, 1.005)),
+        w / 2.0 + float(rng.normal(0, 5)),
+        h / 2.0 + float(rng.normal(0, 5)),
+    )
+    dist = (
+        float(rng.uniform(-0.3, 0.1)),
+        float(rng.uniform(-0.05, 0.1)),
+        float(rng.normal(0, 5e-4)),
+        float(rng.normal(0, 5e-4)),
+    )
     return CameraScenario("pinhole-radtan", (w, h), intr, dist, line_delay, noise)
 
 
 def _triad(rng: np.random.Generator, bias: float) -> TriadScenario:
-    return TriadScenario(tuple(1.0 + rng.uniform(-0.03, 0.03, 3)), tuple(rng.uniform(-0.01, 0.01, 3)), tuple(rng.uniform(-bias, bias, 3)))
+    return TriadScenario(
+        tuple(1.0 + rng.uniform(-0.03, 0.03, 3)), tuple(rng.uniform(-0.01, 0.01, 3)), tuple(rng.uniform(-bias, bias, 3))
+    )
 
 
 def _motion(rng: np.random.Generator, family: str) -> MotionScenario:
     (a1, a2), (t_lo, t_hi) = _AMPLITUDES[family]
     sign = lambda n: rng.choice([-1.0, 1.0], n)  # noqa: E731
     return MotionScenario(
-        distance_m=float(rng.uniform(0.7, 1.0)), tracking_gain=0.85,
-        rotation_amplitude_deg=tuple(a1 * sign(3)), rotation_frequency_hz=tuple(rng.uniform(0.2, 0.7, 3)),
+        distance_m=float(rng.uniform(0.7, 1.0)),
+        tracking_gain=0.85,
+        rotation_amplitude_deg=tuple(a1 * sign(3)),
+        rotation_frequency_hz=tuple(rng.uniform(0.2, 0.7, 3)),
         rotation_phase_rad=tuple(rng.uniform(0, 2 * math.pi, 3)),
-        translation_amplitude_m=tuple(rng.uniform(t_lo, t_hi, 3)), translation_frequency_hz=tuple(rng.uniform(0.2, 0.7, 3)),
+        translation_amplitude_m=tuple(rng.uniform(t_lo, t_hi, 3)),
+        translation_frequency_hz=tuple(rng.uniform(0.2, 0.7, 3)),
         translation_phase_rad=tuple(rng.uniform(0, 2 * math.pi, 3)),
-        rotation_amplitude2_deg=tuple(a2 * sign(3)), rotation_frequency2_hz=tuple(rng.uniform(0.2, 0.7, 3)),
+        rotation_amplitude2_deg=tuple(a2 * sign(3)),
+        rotation_frequency2_hz=tuple(rng.uniform(0.2, 0.7, 3)),
         rotation_phase2_rad=tuple(rng.uniform(0, 2 * math.pi, 3)),
-        translation_amplitude2_m=tuple(0.5 * rng.uniform(t_lo, t_hi, 3)), translation_frequency2_hz=tuple(rng.uniform(0.2, 0.7, 3)),
+        translation_amplitude2_m=tuple(0.5 * rng.uniform(t_lo, t_hi, 3)),
+        translation_frequency2_hz=tuple(rng.uniform(0.2, 0.7, 3)),
         translation_phase2_rad=tuple(rng.uniform(0, 2 * math.pi, 3)),
     )
 
@@ -79,19 +106,39 @@ def draw_scenario(family: str, seed: int) -> Scenario:
         raise ValueError(f"unknown scenario family {family!r} ({', '.join(FAMILIES)})")
     rng = _rng(family, seed)
     if family == "reference":
-        ext = dc.replace(REFERENCE.extrinsics, rotation_euler_xyz_deg=_random_rotation_euler_deg(rng), timeshift_cam_imu_s=float(rng.uniform(-0.3, 0.3)))
+        ext = dc.replace(
+            REFERENCE.extrinsics,
+            rotation_euler_xyz_deg=_random_rotation_euler_deg(rng),
+            timeshift_cam_imu_s=float(rng.uniform(-0.3, 0.3)),
+        )
         return dc.replace(REFERENCE, name=f"reference-{seed}", extrinsics=ext)
-    ext = ExtrinsicsScenario(_random_rotation_euler_deg(rng), tuple(rng.uniform(-0.08, 0.08, 3)), float(rng.uniform(-0.3, 0.3)))
+    ext = ExtrinsicsScenario(
+        _random_rotation_euler_deg(rng), tuple(rng.uniform(-0.08, 0.08, 3)), float(rng.uniform(-0.3, 0.3))
+    )
     gravity = [(0.0, 9.80665, 0.0), (0.0, -9.80665, 0.0), (0.0, 0.0, -9.80665)][rng.integers(3)]
-    imu = ImuScenario(rate_hz=float(rng.choice([100.0, 200.0])), accel_noise_density=float(np.exp(rng.uniform(np.log(0.01), np.log(0.1)))),
-                      gyro_noise_density=float(np.exp(rng.uniform(np.log(2e-4), np.log(2e-3)))),
-                      accelerometer=_triad(rng, 0.2), gyroscope=_triad(rng, 0.02), gravity_in_target=gravity)
-    return Scenario(name=f"{family}-{seed}", duration_s=float(rng.uniform(40.0, 60.0)), camera_rate_hz=float(rng.choice([20.0, 25.0, 30.0])),
-                    camera=_camera(rng), extrinsics=ext, imu=imu, motion=_motion(rng, family))
+    imu = ImuScenario(
+        rate_hz=float(rng.choice([100.0, 200.0])),
+        accel_noise_density=float(np.exp(rng.uniform(np.log(0.01), np.log(0.1)))),
+        gyro_noise_density=float(np.exp(rng.uniform(np.log(2e-4), np.log(2e-3)))),
+        accelerometer=_triad(rng, 0.2),
+        gyroscope=_triad(rng, 0.02),
+        gravity_in_target=gravity,
+    )
+    return Scenario(
+        name=f"{family}-{seed}",
+        duration_s=float(rng.uniform(40.0, 60.0)),
+        camera_rate_hz=float(rng.choice([20.0, 25.0, 30.0])),
+        camera=_camera(rng),
+        extrinsics=ext,
+        imu=imu,
+        motion=_motion(rng, family),
+    )
 
 
 def describe(sc: Scenario) -> str:
     """One line: IMU / camera rates, model, shutter, delay, motion amplitude, duration."""
     shutter = "RS" if sc.camera.line_delay_s > 0 else "GS"
-    return (f"{sc.imu.rate_hz:.0f}/{sc.camera_rate_hz:.0f} Hz, {sc.camera.camera_model} {sc.camera.resolution[0]}x{sc.camera.resolution[1]}, {shutter}, "
-            f"delay {sc.extrinsics.timeshift_cam_imu_s * 1e3:+.0f} ms, rotation +-{max(abs(a) for a in sc.motion.rotation_amplitude_deg):.0f} deg, {sc.duration_s:.0f} s")
+    return (
+        f"{sc.imu.rate_hz:.0f}/{sc.camera_rate_hz:.0f} Hz, {sc.camera.camera_model} {sc.camera.resolution[0]}x{sc.camera.resolution[1]}, {shutter}, "
+        f"delay {sc.extrinsics.timeshift_cam_imu_s * 1e3:+.0f} ms, rotation +-{max(abs(a) for a in sc.motion.rotation_amplitude_deg):.0f} deg, {sc.duration_s:.0f} s"
+    )

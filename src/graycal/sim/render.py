@@ -5,7 +5,7 @@ Every sample of the image is traced back to the target plane at the time of its 
 - a sub-pixel sample at pixel coordinates ``(u, v)`` (pixel centres at integers; ``s x s``
   samples per pixel at offsets ``(k + 1/2) / s - 1/2``) has the unit ray ``r_C = unproject(u, v)``
   of the lens model (distortion included), computed once per camera;
-- its row is read at the IMU-clock time ``t = t_cam + timeshift + v * line_delay`` (DESIGN.md
+- its row is read at the IMU-clock time ``t = t_cam + timeshift + v * line_delay`` (docs/conventions.md
   §2; ``v`` is the sample's own continuous row), where the camera has orientation ``R_W_C(t)``
   and centre ``c_W(t)``;
 - the ray meets the plane ``z_W = 0`` at ``x_W = c_W + λ R_W_C r_C`` with
@@ -22,16 +22,15 @@ both use the same row-time model.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
-
-import hashlib
 
 import cv2
 import numpy as np
 
+from graycal._numba import HAVE_NUMBA, njit
 from graycal.data.images import ImageSource
-from graycal.estimate.kernels import HAVE_NUMBA, njit
 from graycal.models.camera.base import CameraModel
 from graycal.targets.texture import Texture
 
@@ -68,7 +67,9 @@ def _plane_hits_numba(R_W_C, c_W, rays_C, x0, y0, m, out_col, out_row):  # pragm
                 out_row[i, j] = -10.0
 
 
-def plane_hits(R_W_C: np.ndarray, c_W: np.ndarray, rays_C: np.ndarray, texture: Texture) -> tuple[np.ndarray, np.ndarray]:
+def plane_hits(
+    R_W_C: np.ndarray, c_W: np.ndarray, rays_C: np.ndarray, texture: Texture
+) -> tuple[np.ndarray, np.ndarray]:
     """Padded-texture coordinates (column, row; float32) where each sample's ray meets ``z = 0``
     (one pose per sample row; ``-10`` off the plane's visible side; NaN rays give NaN). The
     numba kernel and this numpy twin agree (tests)."""
@@ -116,7 +117,13 @@ def sample_rays(model: CameraModel, u: np.ndarray, v: np.ndarray, step: int = 8)
 class RollingShutterRenderer:
     """Renders frames of one camera; the per-sample rays are computed once at construction."""
 
-    def __init__(self, model: CameraModel, resolution: tuple[int, int], texture: Texture, options: RenderOptions = RenderOptions()):
+    def __init__(
+        self,
+        model: CameraModel,
+        resolution: tuple[int, int],
+        texture: Texture,
+        options: RenderOptions = RenderOptions(),
+    ):
         self.model, self.texture, self.options = model, texture, options
         self.width, self.height = int(resolution[0]), int(resolution[1])
         s = int(options.supersample)
@@ -133,12 +140,30 @@ class RollingShutterRenderer:
             col = np.empty(self.rays_C.shape[:2], np.float32)
             row = np.empty_like(col)
             tx = self.texture
-            _plane_hits_numba(np.ascontiguousarray(R_W_C), np.ascontiguousarray(c_W), self.rays_C, tx.x0_m, tx.y0_m, tx.m_per_px, col, row)
+            _plane_hits_numba(
+                np.ascontiguousarray(R_W_C),
+                np.ascontiguousarray(c_W),
+                self.rays_C,
+                tx.x0_m,
+                tx.y0_m,
+                tx.m_per_px,
+                col,
+                row,
+            )
         else:
             col, row = plane_hits(R_W_C, c_W, self.rays_C, self.texture)
-        return cv2.remap(self._page, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=float(self.options.background))
+        return cv2.remap(
+            self._page,
+            col,
+            row,
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=float(self.options.background),
+        )
 
-    def render(self, pose_W_C: PoseFn, t_cam_s: float, timeshift_s: float, line_delay_s: float, rng: np.random.Generator) -> np.ndarray:
+    def render(
+        self, pose_W_C: PoseFn, t_cam_s: float, timeshift_s: float, line_delay_s: float, rng: np.random.Generator
+    ) -> np.ndarray:
         """One 8-bit frame stamped ``t_cam_s`` (camera clock, row 0)."""
         o, s = self.options, int(self.options.supersample)
         t_rows = t_cam_s + timeshift_s + self.v_s * line_delay_s
@@ -160,10 +185,22 @@ class RollingShutterRenderer:
 class RenderedImages(ImageSource):
     """A simulated camera's frames, rendered when read (deterministic per frame and seed)."""
 
-    def __init__(self, renderer: RollingShutterRenderer, pose_W_C: PoseFn, t_cam_s: np.ndarray, timeshift_s: float, line_delay_s: float, seed_key: tuple[int, ...]):
+    def __init__(
+        self,
+        renderer: RollingShutterRenderer,
+        pose_W_C: PoseFn,
+        t_cam_s: np.ndarray,
+        timeshift_s: float,
+        line_delay_s: float,
+        seed_key: tuple[int, ...],
+    ):
         self.renderer, self.pose_W_C = renderer, pose_W_C
         self.t_cam_s = np.asarray(t_cam_s, dtype=float)
-        self.timeshift_s, self.line_delay_s, self.seed_key = float(timeshift_s), float(line_delay_s), tuple(int(x) for x in seed_key)
+        self.timeshift_s, self.line_delay_s, self.seed_key = (
+            float(timeshift_s),
+            float(line_delay_s),
+            tuple(int(x) for x in seed_key),
+        )
 
     def __len__(self) -> int:
         return int(self.t_cam_s.size)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import yaml
 
-from graycal.errors import ScenarioError
+from graycal.errors import InputError, ScenarioError
 
 DEG = math.pi / 180.0
 
@@ -203,12 +203,24 @@ def _validate(sc: Scenario, source) -> None:
         (sc.camera.line_delay_s >= 0, "camera.line_delay_s must be >= 0"),
         (sc.camera.pixel_noise_std_px >= 0, "camera.pixel_noise_std_px must be >= 0"),
         (sc.imu.accel_noise_density >= 0 and sc.imu.gyro_noise_density >= 0, "noise densities must be >= 0"),
-        (sc.target.rows >= 2 and sc.target.cols >= 2 and sc.target.spacing_m > 0, "target needs rows, cols >= 2 and spacing_m > 0"),
+        (
+            sc.target.rows >= 2 and sc.target.cols >= 2 and sc.target.spacing_m > 0,
+            "target needs rows, cols >= 2 and spacing_m > 0",
+        ),
         (sc.motion.distance_m > 0, "motion.distance_m must be positive"),
-        (sc.target.kind in ("checkerboard", "aprilgrid", "charuco"), "target.kind must be checkerboard, aprilgrid or charuco"),
-        (sc.target.tag_spacing >= 0 and 0 < sc.target.marker_ratio < 1, "target.tag_spacing must be >= 0 and target.marker_ratio in (0, 1)"),
+        (
+            sc.target.kind in ("checkerboard", "aprilgrid", "charuco"),
+            "target.kind must be checkerboard, aprilgrid or charuco",
+        ),
+        (
+            sc.target.tag_spacing >= 0 and 0 < sc.target.marker_ratio < 1,
+            "target.tag_spacing must be >= 0 and target.marker_ratio in (0, 1)",
+        ),
         (1 <= sc.render.supersample <= 8, "render.supersample must be 1..8"),
-        (sc.render.noise_std_dn >= 0 and sc.render.blur_sigma_px >= 0 and sc.render.exposure_s >= 0, "render noise, blur and exposure must be >= 0"),
+        (
+            sc.render.noise_std_dn >= 0 and sc.render.blur_sigma_px >= 0 and sc.render.exposure_s >= 0,
+            "render noise, blur and exposure must be >= 0",
+        ),
         (sc.render.texture_m_per_px > 0, "render.texture_m_per_px must be positive"),
         (min(sc.imu.accelerometer.scale + sc.imu.gyroscope.scale) > 0, "IMU scales must be positive"),
     ]
@@ -220,7 +232,7 @@ def _validate(sc: Scenario, source) -> None:
     for cam, key in ((sc.camera, "camera"), (sc.stereo.camera, "stereo.camera")):
         try:
             cls = camera_model_class(cam.camera_model)
-        except Exception:
+        except InputError:
             raise ScenarioError(source, f"{key}.camera_model {cam.camera_model!r} is not a known model") from None
         if len(cam.intrinsics) != len(cls.intrinsic_names) or len(cam.distortion) != len(cls.distortion_names):
             raise ScenarioError(

@@ -187,13 +187,24 @@ def render_recording(sc: Scenario, rec: Recording, truth: Calibration, seed: int
     from graycal.targets.texture import target_texture
 
     r = sc.render
-    options = RenderOptions(supersample=r.supersample, noise_std_dn=r.noise_std_dn, blur_sigma_px=r.blur_sigma_px, exposure_s=r.exposure_s)
+    options = RenderOptions(
+        supersample=r.supersample, noise_std_dn=r.noise_std_dn, blur_sigma_px=r.blur_sigma_px, exposure_s=r.exposure_s
+    )
     texture = target_texture(rec.target, r.texture_m_per_px)
     traj = trajectory_of(sc, truth)
     cameras = {}
     for i, (name, stream) in enumerate(rec.cameras.items()):
         cam = truth.cameras[name]
-        renderer = RollingShutterRenderer(make_camera(cam.camera_model, cam.intrinsics, cam.distortion), cam.resolution, texture, options)
-        images = RenderedImages(renderer, camera_pose_fn(traj, cam.R_C_I, cam.t_C_I), stream.t_s, cam.timeshift_cam_imu_s, cam.line_delay_s, (seed, i))
+        renderer = RollingShutterRenderer(
+            make_camera(cam.camera_model, cam.intrinsics, cam.distortion), cam.resolution, texture, options
+        )
+        images = RenderedImages(
+            renderer,
+            camera_pose_fn(traj, cam.R_C_I, cam.t_C_I),
+            stream.t_s,
+            cam.timeshift_cam_imu_s,
+            cam.line_delay_s,
+            (seed, i),
+        )
         cameras[name] = CameraStream(name, stream.t_s, images, None, stream.resolution, stream.camera_model)
     return Recording(rec.t0_ns, rec.imu, cameras, rec.target, rec.source + ":rendered")

@@ -126,7 +126,12 @@ class _FrameDetector:
         edge = _edge_px(quad)
         reach = float(np.clip(0.1 * edge, 1.5, 3.0))
         margin = reach + 2.0
-        if not ((quad[:, 0] > margin) & (quad[:, 0] < self.w - 1 - margin) & (quad[:, 1] > margin) & (quad[:, 1] < self.h - 1 - margin)).all():
+        if not (
+            (quad[:, 0] > margin)
+            & (quad[:, 0] < self.w - 1 - margin)
+            & (quad[:, 1] > margin)
+            & (quad[:, 1] < self.h - 1 - margin)
+        ).all():
             return np.full((4, 2), np.nan)
         lines = []
         for a in range(4):
@@ -216,7 +221,9 @@ class _FrameDetector:
         return out
 
 
-def detect_aprilgrid(t: AprilGrid, gray: np.ndarray, options: AprilGridDetectOptions = AprilGridDetectOptions()) -> tuple[np.ndarray, np.ndarray]:
+def detect_aprilgrid(
+    t: AprilGrid, gray: np.ndarray, options: AprilGridDetectOptions = AprilGridDetectOptions()
+) -> tuple[np.ndarray, np.ndarray]:
     """Corner ids (``4 tag + k``, Kalibr order) and refined pixels, sorted by id."""
     found = _FrameDetector(t, gray, options).run()
     ids, uv = [], []

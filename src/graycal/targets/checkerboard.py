@@ -31,7 +31,9 @@ import numpy as np
 
 from graycal.targets.target import Checkerboard
 
-SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE  # ACCURACY (4x slower) is redundant before cornerSubPix
+SB_FLAGS = (
+    cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE
+)  # ACCURACY (4x slower) is redundant before cornerSubPix
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 40, 0.001)
 
 
@@ -40,7 +42,9 @@ def _mean_at(gray: np.ndarray, uv: np.ndarray, half: int) -> float:
     return float(patch.mean())
 
 
-def orient_checkerboard(t: Checkerboard, gray: np.ndarray, uv: np.ndarray, min_contrast: float = 8.0) -> np.ndarray | None:
+def orient_checkerboard(
+    t: Checkerboard, gray: np.ndarray, uv: np.ndarray, min_contrast: float = 8.0
+) -> np.ndarray | None:
     """Corner pixels ``(rows * cols, 2)`` reordered into our ids (see module docstring), or None
     when the half turn cannot be told in this image (the two square colours differ by less
     than ``min_contrast`` grey levels): the frame is then dropped rather than mislabelled.
@@ -79,5 +83,9 @@ def detect_checkerboard(t: Checkerboard, gray: np.ndarray) -> tuple[np.ndarray, 
     grid = uv.reshape(t.rows, t.cols, 2)
     square_px = float(np.median(np.linalg.norm(np.diff(grid, axis=1), axis=2)))
     half = int(np.clip(0.25 * square_px, 2, 11))
-    uv = cv2.cornerSubPix(gray, uv.astype(np.float32).reshape(-1, 1, 2), (half, half), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2).astype(float)
+    uv = (
+        cv2.cornerSubPix(gray, uv.astype(np.float32).reshape(-1, 1, 2), (half, half), (-1, -1), _SUBPIX_CRITERIA)
+        .reshape(-1, 2)
+        .astype(float)
+    )
     return np.arange(t.rows * t.cols, dtype=np.int64), uv

@@ -72,8 +72,11 @@ def probe_target(target: Target, source: ImageSource, n_probe: int = 12, min_fra
         probed[int(k)] = detect_corners(target, source.read(int(k)))
         if probed[int(k)][0].size:
             return probed
-    raise InsufficientDataError(source.name(0), f"the target ({describe_target(target)}) is in none of {n_probe} frames spread over the "
-                                                "recording: check that --target / target.yaml describes the board in the images")
+    raise InsufficientDataError(
+        source.name(0),
+        f"the target ({describe_target(target)}) is in none of {n_probe} frames spread over the "
+        "recording: check that --target / target.yaml describes the board in the images",
+    )
 
 
 def describe_target(target: Target) -> str:
@@ -84,7 +87,9 @@ def describe_target(target: Target) -> str:
     return f"charuco {target.squares_x}x{target.squares_y} squares"
 
 
-def detect_stream(target: Target, source: ImageSource, jobs: int = 0, progress: Progress | None = None, chunk: int = 16) -> CornerObservations:
+def detect_stream(
+    target: Target, source: ImageSource, jobs: int = 0, progress: Progress | None = None, chunk: int = 16
+) -> CornerObservations:
     """Detect ``target`` in every image of ``source`` (``jobs`` processes, 0 = all cores)."""
     n = len(source)
     jobs = default_jobs() if jobs <= 0 else jobs
@@ -135,4 +140,6 @@ def detect_stream(target: Target, source: ImageSource, jobs: int = 0, progress: 
         cid.append(ids)
         uv.append(pix)
         pw.append(np.array([lookup[int(i)] for i in ids]).reshape(-1, 3))
-    return CornerObservations.from_frame_index(n, np.concatenate(frame), np.concatenate(cid), np.concatenate(uv), np.concatenate(pw))
+    return CornerObservations.from_frame_index(
+        n, np.concatenate(frame), np.concatenate(cid), np.concatenate(uv), np.concatenate(pw)
+    )

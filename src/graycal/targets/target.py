@@ -20,9 +20,8 @@ looks along ``-z``. The simulator places its camera on the face side.
 
 from __future__ import annotations
 
-import math
-
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -77,13 +76,26 @@ class AprilGrid:
         return 4 * tag + k, pts
 
     def size_m(self) -> tuple[float, float]:
-        return (self.tag_cols - 1) * self.pitch_m + self.tag_size_m, (self.tag_rows - 1) * self.pitch_m + self.tag_size_m
+        return (self.tag_cols - 1) * self.pitch_m + self.tag_size_m, (
+            self.tag_rows - 1
+        ) * self.pitch_m + self.tag_size_m
 
 
 CHARUCO_DICTIONARIES = (
-    "DICT_4X4_50", "DICT_4X4_100", "DICT_4X4_250", "DICT_4X4_1000", "DICT_5X5_50", "DICT_5X5_100",
-    "DICT_5X5_250", "DICT_5X5_1000", "DICT_6X6_50", "DICT_6X6_100", "DICT_6X6_250", "DICT_6X6_1000",
-    "DICT_ARUCO_ORIGINAL", "DICT_APRILTAG_36h11",
+    "DICT_4X4_50",
+    "DICT_4X4_100",
+    "DICT_4X4_250",
+    "DICT_4X4_1000",
+    "DICT_5X5_50",
+    "DICT_5X5_100",
+    "DICT_5X5_250",
+    "DICT_5X5_1000",
+    "DICT_6X6_50",
+    "DICT_6X6_100",
+    "DICT_6X6_250",
+    "DICT_6X6_1000",
+    "DICT_ARUCO_ORIGINAL",
+    "DICT_APRILTAG_36h11",
 )
 
 
@@ -151,9 +163,14 @@ def target_from_dict(d: dict, source: str | Path = "target") -> Target:
     if min(ints) < 2 or ints != [d[k] for k in need[:2]]:
         raise InputError(source, f"{need[0]} and {need[1]} must be integers >= 2")
     if max(ints) > MAX_BOARD_CELLS:
-        raise InputError(source, f"{need[0]} x {need[1]} = {ints[0]} x {ints[1]}: more than {MAX_BOARD_CELLS} along a side is not a printable board")
+        raise InputError(
+            source,
+            f"{need[0]} x {need[1]} = {ints[0]} x {ints[1]}: more than {MAX_BOARD_CELLS} along a side is not a printable board",
+        )
     if not all(math.isfinite(v) for v in floats) or max(floats) > 10.0:
-        raise InputError(source, f"sizes {', '.join(need[2:])} must be finite and in metres (at most 10 m), got {floats}")
+        raise InputError(
+            source, f"sizes {', '.join(need[2:])} must be finite and in metres (at most 10 m), got {floats}"
+        )
     if kind == "checkerboard":
         if min(floats) <= 0:
             raise InputError(source, "rowSpacingMeters and colSpacingMeters must be positive")

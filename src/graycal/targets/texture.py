@@ -74,7 +74,9 @@ def aprilgrid_texture(t: AprilGrid, m_per_px: float) -> Texture:
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
     p, s = t.pitch_m, t.tag_size_m
     n = t.tag_rows * t.tag_cols
-    cells = np.stack([np.fliplr(cv2.aruco.generateImageMarker(dictionary, k, 10, borderBits=2) > 127) for k in range(n)])
+    cells = np.stack(
+        [np.fliplr(cv2.aruco.generateImageMarker(dictionary, k, 10, borderBits=2) > 127) for k in range(n)]
+    )
 
     def white(x, y):
         c, r = np.floor(x / p).astype(int), np.floor(y / p).astype(int)
@@ -94,7 +96,9 @@ def charuco_board(t: Charuco):
 
 def charuco_texture(t: Charuco, m_per_px: float) -> Texture:
     n = max(1, int(round(t.square_size_m / m_per_px)))  # whole pixels per square: exact scale
-    page = charuco_board(t).generateImage((t.squares_x * n + 2 * n, t.squares_y * n + 2 * n), marginSize=n, borderBits=1)
+    page = charuco_board(t).generateImage(
+        (t.squares_x * n + 2 * n, t.squares_y * n + 2 * n), marginSize=n, borderBits=1
+    )
     m = t.square_size_m / n
     return Texture(page.astype(np.float32) / 255.0, -n * m, -n * m, m)
 

@@ -1,6 +1,6 @@
 """Camera models behind one interface (:class:`CameraModel`) and a name registry.
 
-Registry names follow Kalibr where it has one (DESIGN.md):
+Registry names follow Kalibr where it has one (docs/conventions.md):
 ``pinhole-radial``, ``pinhole-radtan``, ``pinhole-equi``.
 """
 
@@ -12,9 +12,7 @@ from graycal.models.camera.pinhole_equi import PinholeEqui
 from graycal.models.camera.pinhole_radial import PinholeRadial
 from graycal.models.camera.pinhole_radtan import PinholeRadtan
 
-CAMERA_MODELS: dict[str, type[CameraModel]] = {
-    cls.name: cls for cls in (PinholeRadial, PinholeRadtan, PinholeEqui)
-}
+CAMERA_MODELS: dict[str, type[CameraModel]] = {cls.name: cls for cls in (PinholeRadial, PinholeRadtan, PinholeEqui)}
 
 
 def camera_model_class(name: str) -> type[CameraModel]:
@@ -22,9 +20,7 @@ def camera_model_class(name: str) -> type[CameraModel]:
     try:
         return CAMERA_MODELS[name]
     except KeyError:
-        raise InputError(
-            "--camera-model", f"unknown camera model {name!r}; known: {', '.join(CAMERA_MODELS)}"
-        ) from None
+        raise InputError("camera_model", f"unknown camera model {name!r}; known: {', '.join(CAMERA_MODELS)}") from None
 
 
 def make_camera(name: str, intrinsics, distortion) -> CameraModel:
@@ -32,4 +28,12 @@ def make_camera(name: str, intrinsics, distortion) -> CameraModel:
     return camera_model_class(name)(intrinsics, distortion)
 
 
-__all__ = ["CAMERA_MODELS", "CameraModel", "PinholeEqui", "PinholeRadial", "PinholeRadtan", "camera_model_class", "make_camera"]
+__all__ = [
+    "CAMERA_MODELS",
+    "CameraModel",
+    "PinholeEqui",
+    "PinholeRadial",
+    "PinholeRadtan",
+    "camera_model_class",
+    "make_camera",
+]

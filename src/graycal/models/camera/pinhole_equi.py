@@ -44,9 +44,7 @@ class PinholeEqui(CameraModel):
     @classmethod
     def _pinhole_param_jacobian(cls, m):
         zero, one = np.zeros_like(m[..., 0]), np.ones_like(m[..., 0])
-        return np.stack(
-            [np.stack([m[..., 0], zero, one, zero], -1), np.stack([zero, m[..., 1], zero, one], -1)], -2
-        )
+        return np.stack([np.stack([m[..., 0], zero, one, zero], -1), np.stack([zero, m[..., 1], zero, one], -1)], -2)
 
     @classmethod
     def _distort(cls, dist, p_C, jacobians, validity=True):
@@ -67,7 +65,11 @@ class PinholeEqui(CameraModel):
         Zs = np.where(on_axis & (np.abs(Z) > 0), Z, 1.0)
         scale = np.where(on_axis, 1.0 / Zs, td / rs)
         m = np.stack([scale * X, scale * Y], axis=-1)
-        valid = (~on_axis | (Z > 0)) & (theta < np.pi) & monotone_up_to(theta_slope, dist, theta * theta) if validity else None
+        valid = (
+            (~on_axis | (Z > 0)) & (theta < np.pi) & monotone_up_to(theta_slope, dist, theta * theta)
+            if validity
+            else None
+        )
         if not jacobians:
             return m, valid
         rho2 = r * r + Z * Z

@@ -124,6 +124,4 @@ class PinholeRadtan(BrownDistortionModel):
     @classmethod
     def _pinhole_param_jacobian(cls, m):
         zero, one = np.zeros_like(m[..., 0]), np.ones_like(m[..., 0])
-        return np.stack(
-            [np.stack([m[..., 0], zero, one, zero], -1), np.stack([zero, m[..., 1], zero, one], -1)], -2
-        )
+        return np.stack([np.stack([m[..., 0], zero, one, zero], -1), np.stack([zero, m[..., 1], zero, one], -1)], -2)

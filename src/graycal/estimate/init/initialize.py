@@ -36,9 +36,9 @@ from scipy.signal import savgol_filter
 
 from graycal.data.recording import Recording
 from graycal.errors import InputError, InsufficientDataError
-from graycal.estimate.calib_state import PriorSigmas
-from graycal.estimate.imu_track import ImuTrack
-from graycal.estimate.motion_init import pnp_from_rays
+from graycal.estimate.filter.imu_track import ImuTrack
+from graycal.estimate.filter.motion_init import pnp_from_rays
+from graycal.estimate.state.calibration_blocks import DEFAULT_FIXED, PriorSigmas
 from graycal.geometry import make_transform, so3
 from graycal.models.camera import camera_model_class, make_camera
 from graycal.models.imu import TriadIntrinsics
@@ -53,7 +53,9 @@ class InitOptions:
     max_frames: int = 40  # frames given to calibrateCamera
     min_corners: int = 8
     time_search_s: float = 1.0  # ± range of the time-delay search
-    ambiguous_delay_ratio: float = 1.15  # a second delay candidate whose gyro residual is within this factor is reported
+    ambiguous_delay_ratio: float = (
+        1.15  # a second delay candidate whose gyro residual is within this factor is reported
+    )
     min_rotation_rms_deg: float = 5.0
     refine_window_s: float = 15.0  # a short filter run over the start refines the guess (0: off)
     # conservative noise for that run (the upper end of MEMS IMUs: too large is safe)
@@ -98,7 +100,9 @@ def _intrinsics(model_name, resolution, obj, img, max_frames):
     if model_name == "pinhole-equi":
         o4 = [x.reshape(-1, 1, 3).astype(np.float64) for x in o]
         p4 = [x.astype(np.float64) for x in p]
-        rms, K, D, _, _ = cv2.fisheye.calibrate(o4, p4, (w, h), K0, np.zeros(4), flags=cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW)
+        rms, K, D, _, _ = cv2.fisheye.calibrate(
+            o4, p4, (w, h), K0, np.zeros(4), flags=cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+        )
         intr = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
         return intr, D.reshape(-1), np.r_[0.02 * intr[:2], 5.0, 5.0], np.full(4, 0.02), float(rms)
     flags = cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_K3
@@ -112,11 +116,13 @@ def _intrinsics(model_name, resolution, obj, img, max_frames):
         return np.array([K[0, 0], K[0, 2], K[1, 2]]), dist[:2], np.array([s[0], 0.0, 0.0]), s[4:6], float(rms)
     if cls.name == "pinhole-radtan":
         return np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]]), dist[:4], s[:4], s[4:8], float(rms)
-    raise InputError("--camera-model", f"initialisation does not support {model_name}")
+    raise InputError("camera_model", f"initialisation does not support {model_name}")
 
 
 def _uniform(t, y, grid):
-    return np.stack([np.interp(grid, t, y[:, i]) for i in range(y.shape[1])], -1) if y.ndim == 2 else np.interp(grid, t, y)
+    return (
+        np.stack([np.interp(grid, t, y[:, i]) for i in range(y.shape[1])], -1) if y.ndim == 2 else np.interp(grid, t, y)
+    )
 
 
 def check_imu_units(rec: Recording) -> None:
@@ -128,13 +134,21 @@ def check_imu_units(rec: Recording) -> None:
     a = float(np.median(np.linalg.norm(rec.imu.accel_m_s2, axis=1)))
     w = float(np.median(np.linalg.norm(rec.imu.gyro_rad_s, axis=1)))
     if 5.0 < w < 25.0 and a < 5.0:
-        raise InputError(src, f"the gyro columns look like accelerations (median |gyro| {w:.2f}, median |accel| {a:.2f}): "
-                              "gyro and accelerometer columns swapped?")
+        raise InputError(
+            src,
+            f"the gyro columns look like accelerations (median |gyro| {w:.2f}, median |accel| {a:.2f}): "
+            "gyro and accelerometer columns swapped?",
+        )
     if 0.5 < a < 2.5:
-        raise InputError(src, f"the accelerometer looks like it is in g (median |accel| {a:.2f}, expected about 9.8 m/s^2): "
-                              "give m/s^2 (--accel-unit g for a plain CSV log)")
+        raise InputError(
+            src,
+            f"the accelerometer looks like it is in g (median |accel| {a:.2f}, expected about 9.8 m/s^2): "
+            "give m/s^2 (--accel-unit g for a plain CSV log)",
+        )
     if not 3.0 < a < 100.0:
-        raise InputError(src, f"median |accel| is {a:.3g}, not gravity plus motion (3-100 m/s^2): wrong unit or columns")
+        raise InputError(
+            src, f"median |accel| is {a:.3g}, not gravity plus motion (3-100 m/s^2): wrong unit or columns"
+        )
 
 
 def _pose_jumps(R_WC: np.ndarray, t_k: np.ndarray, min_jump_deg: float = 60.0, max_run: int = 10) -> np.ndarray:
@@ -185,7 +199,9 @@ def _parabola_vertex(x: np.ndarray, y: np.ndarray, i: int) -> float:
     return float(x[i] + 0.5 * (x[1] - x[0]) * (a - c) / den) if den > 0 else float(x[i])
 
 
-def _delay_candidates(lags: np.ndarray, resid: np.ndarray, corr: np.ndarray, fit, max_candidates: int = 4, min_separation_s: float = 0.03) -> list[dict]:
+def _delay_candidates(
+    lags: np.ndarray, resid: np.ndarray, corr: np.ndarray, fit, max_candidates: int = 4, min_separation_s: float = 0.03
+) -> list[dict]:
     """Local minima of the 3-D gyro-model residual ``mse(τ)`` (``y_g(t_w + τ) = G ω_C + b`` fitted
     at every lag), each refined by a parabola, best first, at least ``min_separation_s`` apart.
     Unlike the speed correlation this uses the direction of the rotation, so a quasi-periodic
@@ -220,17 +236,26 @@ def _rotation_and_gyro(G: np.ndarray, b_g: np.ndarray, w_C: np.ndarray, y_g: np.
     D = np.diag(np.sign(np.diag(U)))
     U, Q = U @ D, D @ Q
     if np.linalg.det(Q) < 0:
-        raise InsufficientDataError(camera, "the gyro's rotations are a mirror image of the camera's: check the IMU axes "
-                                    "(a swapped or negated gyro axis)")
+        raise InsufficientDataError(
+            camera,
+            "the gyro's rotations are a mirror image of the camera's: check the IMU axes "
+            "(a swapped or negated gyro axis)",
+        )
     s_g = np.diag(U).copy()
     m_g = np.array([U[0, 1] / U[0, 0], U[0, 2] / U[0, 0], U[1, 2] / U[1, 1]])
     scale = float(np.median(s_g))
     if 40.0 < scale < 80.0:
-        raise InputError(f"{camera} / IMU", f"the gyro's rates are {scale:.0f}x the camera's rotation rates: the gyro looks like deg/s "
-                                            "(give rad/s; --gyro-unit deg/s for a plain CSV log)")
+        raise InputError(
+            f"{camera} / IMU",
+            f"the gyro's rates are {scale:.0f}x the camera's rotation rates: the gyro looks like deg/s "
+            "(give rad/s; --gyro-unit deg/s for a plain CSV log)",
+        )
     if not 0.2 < scale < 5.0:
-        raise InputError(f"{camera} / IMU", f"the gyro's rates are {scale:.3g}x the camera's rotation rates: wrong gyro unit, axes or "
-                                            "camera-IMU pairing")
+        raise InputError(
+            f"{camera} / IMU",
+            f"the gyro's rates are {scale:.3g}x the camera's rotation rates: wrong gyro unit, axes or "
+            "camera-IMU pairing",
+        )
     if np.all(np.abs(s_g - 1.0) < 0.2) and np.all(np.abs(m_g) < 0.1):
         return Q.T, TriadIntrinsics(s_g, m_g, b_g), "linear"
     wc, yc = w_C - w_C.mean(0), y_g - y_g.mean(0)
@@ -240,7 +265,9 @@ def _rotation_and_gyro(G: np.ndarray, b_g: np.ndarray, w_C: np.ndarray, y_g: np.
     return R_I_C.T, TriadIntrinsics(np.ones(3), np.zeros(3), bias), "procrustes"
 
 
-def _time_delay(imu: ImuTrack, t_w: np.ndarray, w_C: np.ndarray, camera: str, options: InitOptions, warnings: list[str]):
+def _time_delay(
+    imu: ImuTrack, t_w: np.ndarray, w_C: np.ndarray, camera: str, options: InitOptions, warnings: list[str]
+):
     """Step 3 of :func:`initialize`: the speed correlation, the 3-D gyro-model residual at every
     lag and its ranked minima (appends the ambiguity / search-edge warnings). Returns
     ``(lags, correlation, residual, candidates, fit)``, ``fit(τ) -> (G, b, mse)``."""
@@ -266,15 +293,19 @@ def _time_delay(imu: ImuTrack, t_w: np.ndarray, w_C: np.ndarray, camera: str, op
     candidates = _delay_candidates(lags, resid, corr, fit)
     best = candidates[0]
     if len(candidates) > 1 and candidates[1]["residual"] < options.ambiguous_delay_ratio * best["residual"]:
-        warnings.append(f"two time delays explain the gyro almost equally well: {best['timeshift_s'] * 1e3:.1f} ms and "
-                        f"{candidates[1]['timeshift_s'] * 1e3:.1f} ms (residuals {best['residual']:.3g} and {candidates[1]['residual']:.3g}); "
-                        "the motion is too periodic - move with irregular, sharper turns or give --initial")
+        warnings.append(
+            f"two time delays explain the gyro almost equally well: {best['timeshift_s'] * 1e3:.1f} ms and "
+            f"{candidates[1]['timeshift_s'] * 1e3:.1f} ms (residuals {best['residual']:.3g} and {candidates[1]['residual']:.3g}); "
+            "the motion is too periodic - move with irregular, sharper turns or give --initial"
+        )
     if abs(best["timeshift_s"]) > options.time_search_s - 0.02:
         warnings.append(f"time delay at the edge of the search range (+-{options.time_search_s} s); widen it")
     return lags, corr, resid, candidates, fit
 
 
-def _gravity_and_lever_arm(imu: ImuTrack, t_k, R_WC, p_WC, dt_f, tau: float, R_C_I, gyro: TriadIntrinsics, warnings: list[str]):
+def _gravity_and_lever_arm(
+    imu: ImuTrack, t_k, R_WC, p_WC, dt_f, tau: float, R_C_I, gyro: TriadIntrinsics, warnings: list[str]
+):
     """Step 5 of :func:`initialize`: with PnP accelerations and the accelerometer at face value,
     ``a_W_C - R_W_I y_a = g_W + R̈_W_I t_I_C`` is linear in ``(g_W, t_I_C)``. Returns
     ``(g_W, t_C_I, translation prior 1-sigma, gravity-direction prior 1-sigma)``; the lever arm
@@ -301,7 +332,9 @@ def _gravity_and_lever_arm(imu: ImuTrack, t_k, R_WC, p_WC, dt_f, tau: float, R_C
     g = sol[:3] / np.linalg.norm(sol[:3]) * STANDARD_GRAVITY_M_S2
     t_sig = float(np.sqrt(np.max(np.diag(cov)[3:])))
     if t_sig > 0.03:
-        warnings.append(f"the camera-IMU translation is not observable from the initial data (1-sigma {t_sig * 1e3:.0f} mm): starting from zero with a 100-mm prior")
+        warnings.append(
+            f"the camera-IMU translation is not observable from the initial data (1-sigma {t_sig * 1e3:.0f} mm): starting from zero with a 100-mm prior"
+        )
         t_C_I, trans_prior = np.zeros(3), 0.1
     else:
         t_C_I, trans_prior = -R_C_I @ sol[3:], max(0.01, 3 * t_sig)
@@ -309,29 +342,10 @@ def _gravity_and_lever_arm(imu: ImuTrack, t_k, R_WC, p_WC, dt_f, tau: float, R_C
     return g, t_C_I, trans_prior, g_sig
 
 
-def initialize(rec: Recording, camera: str, camera_model: str, resolution: tuple[int, int] | None = None, options: InitOptions = InitOptions()) -> InitResult:
-    """Starting calibration of ``camera`` and the IMU from the recording alone."""
-    if camera not in rec.cameras:
-        raise InputError("--camera", f"no camera {camera!r} in {rec.source} (has {', '.join(rec.cameras)})")
-    stream = rec.cameras[camera]
-    if stream.corners is None:
-        raise InsufficientDataError(camera, "no corner detections")
-    resolution = resolution or stream.resolution
-    if resolution is None:
-        raise InputError(camera, "image resolution unknown: no image of this camera decodes and the dataset does not state it "
-                                 "(mav0/camN/sensor.yaml in an ASL folder, camN: resolution in config.yaml beside corner files)")
-    check_imu_units(rec)
-    warnings: list[str] = []
-    obs = stream.corners
-    frames = [k for k in range(stream.n_frames) if obs.counts()[k] >= options.min_corners]
-    if len(frames) < MIN_TARGET_FRAMES:
-        raise InsufficientDataError(camera, f"only {len(frames)} frames see >= {options.min_corners} target corners (need {MIN_TARGET_FRAMES})")
-    obj = [obs.frame(k)[2] for k in frames]
-    img = [obs.frame(k)[1] for k in frames]
-    intr, dist, intr_std, dist_std, rms = _intrinsics(camera_model, resolution, obj, img, options.max_frames)
-    cam_model = make_camera(camera_model, intr, dist)
-
-    # ---- PnP poses (all corners unprojected in one call)
+def _target_poses(stream, cam_model, frames: list[int], obj: list, img: list, camera: str, warnings: list[str]):
+    """Camera poses in W by PnP on the undistorted rays (all corners unprojected in one call):
+    ``R_WC (n, 3, 3)``, ``p_WC (n, 3)`` and their stamps; a pose that jumps against both
+    neighbours (mislabelled corners) is left out with a warning."""
     R_WC, p_WC, t_k = [], [], []
     rays, ok = cam_model.unproject(np.concatenate(img))
     splits = np.cumsum([len(u) for u in img])[:-1]
@@ -344,11 +358,49 @@ def initialize(rec: Recording, camera: str, camera_model: str, resolution: tuple
     R_WC, p_WC, t_k = np.array(R_WC), np.array(p_WC), np.array(t_k)
     jumps = _pose_jumps(R_WC, t_k)
     if jumps.any():
-        warnings.append(f"{int(jumps.sum())} frame(s) of {camera} have a target pose that jumps against both neighbours "
-                        "(a mislabelled corner order?); left out of the initialisation")
+        warnings.append(
+            f"{int(jumps.sum())} frame(s) of {camera} have a target pose that jumps against both neighbours "
+            "(a mislabelled corner order?); left out of the initialisation"
+        )
         R_WC, p_WC, t_k = R_WC[~jumps], p_WC[~jumps], t_k[~jumps]
     if t_k.size < MIN_TARGET_FRAMES:
         raise InsufficientDataError(camera, f"target poses could be computed in only {t_k.size} frames")
+    return R_WC, p_WC, t_k
+
+
+def initialize(
+    rec: Recording,
+    camera: str,
+    camera_model: str,
+    resolution: tuple[int, int] | None = None,
+    options: InitOptions = InitOptions(),
+) -> InitResult:
+    """Starting calibration of ``camera`` and the IMU from the recording alone."""
+    rec.camera(camera)
+    stream = rec.cameras[camera]
+    if stream.corners is None:
+        raise InsufficientDataError(camera, "no corner detections")
+    resolution = resolution or stream.resolution
+    if resolution is None:
+        raise InputError(
+            camera,
+            "image resolution unknown: no image of this camera decodes and the dataset does not state it "
+            "(mav0/camN/sensor.yaml in an ASL folder, camN: resolution in config.yaml beside corner files)",
+        )
+    check_imu_units(rec)
+    warnings: list[str] = []
+    obs = stream.corners
+    frames = [k for k in range(stream.n_frames) if obs.counts()[k] >= options.min_corners]
+    if len(frames) < MIN_TARGET_FRAMES:
+        raise InsufficientDataError(
+            camera, f"only {len(frames)} frames see >= {options.min_corners} target corners (need {MIN_TARGET_FRAMES})"
+        )
+    obj = [obs.frame(k)[2] for k in frames]
+    img = [obs.frame(k)[1] for k in frames]
+    intr, dist, intr_std, dist_std, rms = _intrinsics(camera_model, resolution, obj, img, options.max_frames)
+    cam_model = make_camera(camera_model, intr, dist)
+
+    R_WC, p_WC, t_k = _target_poses(stream, cam_model, frames, obj, img, camera, warnings)
     # camera body rates between consecutive pose frames (only close pairs)
     dt_f = np.diff(t_k)
     close = dt_f < 2.5 * np.median(dt_f)
@@ -395,20 +447,34 @@ def initialize(rec: Recording, camera: str, camera_model: str, resolution: tuple
     # the short filter run exists to split mid-exposure time into time delay and line delay;
     # with the line delay held (global shutter) the correlation's estimate is the delay itself
     if options.refine_window_s > 0 and "line_delay_s" not in options.fixed:
-        cal = _refine_on_window(rec, camera, cal, priors, options)
-    return InitResult(cal, priors, tuple(warnings), lags, corr, rot_rms, rms, int(t_k.size), resid, tuple(candidates), rotation_fit,
-                      options.time_search_s)
+        cal = _refine_on_window(rec, camera, cal, priors, options, warnings)
+    return InitResult(
+        cal,
+        priors,
+        tuple(warnings),
+        lags,
+        corr,
+        rot_rms,
+        rms,
+        int(t_k.size),
+        resid,
+        tuple(candidates),
+        rotation_fit,
+        options.time_search_s,
+    )
 
 
-def _refine_on_window(rec: Recording, camera: str, cal: Calibration, priors: PriorSigmas, options: InitOptions) -> Calibration:
+def _refine_on_window(
+    rec: Recording, camera: str, cal: Calibration, priors: PriorSigmas, options: InitOptions, warnings: list[str]
+) -> Calibration:
     """Run the calibration filter over the first seconds from the linear guess and keep its
     estimate as the starting point (the main run starts again with the wide priors).
 
     The angular-speed correlation aligns the camera's *mid-exposure* times with the gyro: with
     a rolling shutter the time delay it finds is ``dt + (rows/2) ℓ``, 20 ms off for the
-    reference camera; the filter separates dt from the line delay ℓ within seconds."""
-    from graycal.estimate.calib_filter import FilterOptions, MotionPrior, run_calibration_filter
-    from graycal.estimate.pipeline import DEFAULT_FIXED
+    reference camera; the filter separates dt from the line delay ℓ within seconds. If that short
+    run fails (too few frames in the window, divergence) the linear guess stays, with a warning."""
+    from graycal.estimate.filter.calib_filter import FilterOptions, MotionPrior, run_calibration_filter
     from graycal.models.params import NoiseParams
 
     stream = rec.cameras[camera]
@@ -417,8 +483,16 @@ def _refine_on_window(rec: Recording, camera: str, cal: Calibration, priors: Pri
     cam = cal.cameras[camera]
     noise = NoiseParams(options.refine_accel_noise_density, options.refine_gyro_noise_density)
     try:
-        fopts = FilterOptions(fixed=DEFAULT_FIXED.get(cam.camera_model, ()) + options.fixed, priors=priors, keep_S=False, motion=MotionPrior(options.refine_snap_density, options.refine_snap_density))
+        fopts = FilterOptions(
+            fixed=DEFAULT_FIXED.get(cam.camera_model, ()) + options.fixed,
+            priors=priors,
+            keep_S=False,
+            motion=MotionPrior(options.refine_snap_density, options.refine_snap_density),
+        )
         res = run_calibration_filter(sub, camera, cam, cal.imu, noise, fopts)
-    except Exception:  # noqa: BLE001 - a failed refinement keeps the linear guess
+    except Exception as e:  # noqa: BLE001 - any failure of the short run: the linear guess is still a start (warned)
+        warnings.append(
+            f"the short filter run on the first {options.refine_window_s:g} s failed ({e}); starting from the linear guess"
+        )
         return cal
     return Calibration(res.calibration.cameras, res.calibration.imu)

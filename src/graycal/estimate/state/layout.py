@@ -130,7 +130,9 @@ class StateLayout:
         if name in self.fixed:
             v = np.asarray(self.fixed[name], dtype=float)
             return np.broadcast_to(v, X.shape[:-1] + v.shape)
-        raise KeyError(f"state has no block {name!r} (blocks: {', '.join(self.names())}; fixed: {', '.join(self.fixed)})")
+        raise KeyError(
+            f"state has no block {name!r} (blocks: {', '.join(self.names())}; fixed: {', '.join(self.fixed)})"
+        )
 
     def pack(self, values: dict) -> np.ndarray:
         """Storage vector from a dict of block values (rot/dir as 3x3 matrices)."""
@@ -238,4 +240,3 @@ class SigmaPoints:
     def storage(self) -> np.ndarray:
         """All sigma points as full storage rows (for generic models)."""
         return self.layout.boxplus(self.x[None, :], self.D)
-

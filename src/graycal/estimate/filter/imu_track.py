@@ -54,4 +54,6 @@ class ImuTrack:
         t = np.asarray(t, dtype=float)
         k = np.clip(np.searchsorted(self.t_s, t, side="right") - 1, 0, self.t_s.size - 2)
         a = ((t - self.t_s[k]) / (self.t_s[k + 1] - self.t_s[k]))[..., None]
-        return self.gyro[k] + (self.gyro[k + 1] - self.gyro[k]) * a, self.accel[k] + (self.accel[k + 1] - self.accel[k]) * a
+        return self.gyro[k] + (self.gyro[k + 1] - self.gyro[k]) * a, self.accel[k] + (
+            self.accel[k + 1] - self.accel[k]
+        ) * a

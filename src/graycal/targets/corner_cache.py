@@ -1,6 +1,6 @@
 """Corners for a camera stream: the user's own ``corners.csv``, our cache, or a fresh detection.
 
-The cache is ``corners.csv`` (DESIGN.md's format) written next to the images
+The cache is ``corners.csv`` (docs/detection.md's format) written next to the images
 (``mav0/camN/corners.csv``) with a small ``corners.graycal.json`` beside it that holds the key
 ``sha1(images' names, sizes, mtimes | target | detector version)``. The rules:
 
@@ -35,7 +35,10 @@ CACHE_META = "corners.graycal.json"
 
 
 def cache_key(stream: CameraStream, target: Target) -> str:
-    payload = json.dumps({"images": stream.images.fingerprint(), "target": target_to_kalibr_dict(target), "detector": DETECTOR_VERSION}, sort_keys=True)
+    payload = json.dumps(
+        {"images": stream.images.fingerprint(), "target": target_to_kalibr_dict(target), "detector": DETECTOR_VERSION},
+        sort_keys=True,
+    )
     return hashlib.sha1(payload.encode()).hexdigest()
 
 
@@ -73,7 +76,10 @@ def ensure_corners(
         raise DatasetError(stream.folder, "none of the images named in data.csv exist")
     corners = detect_stream(target, stream.images, jobs, progress)
     if int(corners.counts().sum()) == 0:
-        raise InsufficientDataError(stream.folder or rec.source, f"the {target.kind} target was not found in any of {stream.n_frames} images of {camera}")
+        raise InsufficientDataError(
+            stream.folder or rec.source,
+            f"the {target.kind} target was not found in any of {stream.n_frames} images of {camera}",
+        )
     warnings = []
     if folder is not None:
         try:
@@ -84,7 +90,9 @@ def ensure_corners(
             os.replace(tmp_csv, folder / CACHE_CSV)
             os.replace(tmp_meta, meta)
         except OSError as e:
-            warnings.append(f"could not cache the corners in {folder} ({e.strerror}); they will be detected again next time")
+            warnings.append(
+                f"could not cache the corners in {folder} ({e.strerror}); they will be detected again next time"
+            )
     n_seen = int(np.count_nonzero(corners.counts()))
     if n_seen < 0.5 * stream.n_frames:
         warnings.append(f"the target was found in only {n_seen} of {stream.n_frames} images of {camera}")

@@ -49,7 +49,9 @@ class GroupVariance:
         return float(np.sqrt(self.chi2))
 
 
-def group_traces(J: sparse.spmatrix, groups: dict[str, np.ndarray], solve, n_probes: int = 64, seed: int = 0) -> dict[str, float]:
+def group_traces(
+    J: sparse.spmatrix, groups: dict[str, np.ndarray], solve, n_probes: int = 64, seed: int = 0
+) -> dict[str, float]:
     """``tr(H⁻¹ J_kᵀ J_k)`` per group by Hutchinson's estimator; ``solve(Z)`` applies ``H⁻¹`` to
     the columns of ``Z``; ``groups`` maps names to row indices of ``J``."""
     J = sparse.csr_matrix(J)
@@ -63,8 +65,9 @@ def group_traces(J: sparse.spmatrix, groups: dict[str, np.ndarray], solve, n_pro
     return out
 
 
-def group_variances(f: np.ndarray, J: sparse.spmatrix, groups: dict[str, np.ndarray], solve, n_probes: int = 64,
-                    seed: int = 0) -> dict[str, GroupVariance]:
+def group_variances(
+    f: np.ndarray, J: sparse.spmatrix, groups: dict[str, np.ndarray], solve, n_probes: int = 64, seed: int = 0
+) -> dict[str, GroupVariance]:
     """Variance factor of every group at a least-squares solution (module docstring): ``f``
     the whitened residuals, ``J`` their Jacobian, ``solve`` applies ``(Jᵀ J)⁻¹``."""
     traces = group_traces(J, groups, solve, n_probes, seed)

@@ -17,25 +17,108 @@ from dataclasses import dataclass
 import numpy as np
 
 from graycal.errors import InputError
-from graycal.estimate.state import Block, StateLayout, dir_from_vector
+from graycal.estimate.state.layout import Block, StateLayout, dir_from_vector
 from graycal.models.camera import camera_model_class
 from graycal.models.imu import TriadIntrinsics
 from graycal.models.params import Calibration, CameraCalibration, CameraStd, ImuCalibration, ImuStd, TriadStd
 
 MOTION_BLOCKS = ("p_W_I", "v_W_I", "a_W_I", "j_W_I", "R_W_I", "omega_I", "alpha_I", "zeta_I")
+MOTION_PRIORS = (
+    "position_m",
+    "velocity_m_s",
+    "acceleration_m_s2",
+    "jerk_m_s3",
+    "attitude_rad",
+    "rate_rad_s",
+    "angular_accel_rad_s2",
+    "angular_jerk_rad_s3",
+)
 TRIAD_PARTS = ("scale", "misalignment", "bias")
-CALIBRATION_BLOCKS = (
+
+
+@dataclass(frozen=True)
+class CalibrationBlock:
+    """One row of the calibration-block table.
+
+    ``size``: tangent size, an int or ``"focal"`` / ``"distortion"`` (from the camera model);
+    ``prior``: the :class:`PriorSigmas` field of its starting 1-sigma (times ``|value|`` when
+    ``relative``); ``read_by``: the measurement model that reads it (``"camera"`` or ``"imu"``);
+    ``per_camera``: one per camera (the others are the IMU's and the target's);
+    ``moves_row_time``: it shifts the time a corner is seen at (``t_cam + Δt + v·ℓ``);
+    ``fixed_for``: camera models that hold it fixed by default."""
+
+    name: str
+    kind: str  # "vec", "rot" (SO(3), 3-D tangent) or "dir" (S², 2-D tangent)
+    size: int | str
+    prior: str
+    read_by: str
+    per_camera: bool
+    relative: bool = False
+    moves_row_time: bool = False
+    fixed_for: tuple[str, ...] = ()
+
+
+def _triad_rows(sensor: str, bias_prior: str) -> tuple[CalibrationBlock, ...]:
+    return tuple(
+        CalibrationBlock(f"{sensor}_{p}", "vec", 3, prior, "imu", False)
+        for p, prior in zip(TRIAD_PARTS, (f"{sensor}_scale", f"{sensor}_misalignment", bias_prior))
+    )
+
+
+# The table: the state layout, the priors, the measurement read lists, the ``fixed`` check,
+# the refinement's camera/time columns and the kernels' argument order all derive from it.
+BLOCK_TABLE: tuple[CalibrationBlock, ...] = (
+    CalibrationBlock("R_C_I", "rot", 3, "rotation_rad", "camera", True),
+    CalibrationBlock("t_C_I", "vec", 3, "translation_m", "camera", True),
+    CalibrationBlock("timeshift_cam_imu_s", "vec", 1, "timeshift_s", "camera", True, moves_row_time=True),
+    CalibrationBlock("focal", "vec", "focal", "focal_rel", "camera", True, relative=True),
+    CalibrationBlock("principal_point", "vec", 2, "principal_point_px", "camera", True, fixed_for=("pinhole-radial",)),
+    CalibrationBlock("distortion", "vec", "distortion", "distortion", "camera", True),
+    CalibrationBlock("line_delay_s", "vec", 1, "line_delay_s", "camera", True, moves_row_time=True),
+    *_triad_rows("gyro", "gyro_bias_rad_s"),
+    *_triad_rows("accel", "accel_bias_m_s2"),
+    CalibrationBlock("gravity_dir", "dir", 2, "gravity_rad", "imu", False),
+)
+BLOCKS_BY_NAME = {b.name: b for b in BLOCK_TABLE}
+CALIBRATION_BLOCKS = tuple(b.name for b in BLOCK_TABLE)
+CAMERA_BLOCKS = tuple(b.name for b in BLOCK_TABLE if b.per_camera)
+TIME_BLOCKS = tuple(b.name for b in BLOCK_TABLE if b.moves_row_time)
+DEFAULT_FIXED = {
+    m: tuple(b.name for b in BLOCK_TABLE if m in b.fixed_for) for m in {m for b in BLOCK_TABLE for m in b.fixed_for}
+}
+# What each measurement model reads, in the argument order of the compiled kernels
+# (``kernels.imu_step``, ``kernels.camera_predict``); checked against the table at import, so
+# a new block read by a measurement fails here until the kernel takes it too.
+IMU_READS = ("R_W_I", "omega_I", "a_W_I", "gravity_dir", *(f"{s}_{p}" for s in ("gyro", "accel") for p in TRIAD_PARTS))
+CAMERA_READS = MOTION_BLOCKS + (
     "R_C_I",
     "t_C_I",
     "timeshift_cam_imu_s",
+    "line_delay_s",
     "focal",
     "principal_point",
     "distortion",
-    "line_delay_s",
-    *(f"gyro_{p}" for p in TRIAD_PARTS),
-    *(f"accel_{p}" for p in TRIAD_PARTS),
-    "gravity_dir",
 )
+for _reads, _who in ((IMU_READS, "imu"), (CAMERA_READS, "camera")):
+    if set(_reads) - set(MOTION_BLOCKS) != {b.name for b in BLOCK_TABLE if b.read_by == _who}:
+        raise AssertionError(f"{_who} read list out of step with BLOCK_TABLE")
+
+
+def check_fixed_names(fixed: tuple[str, ...]) -> None:
+    """Every name a calibration block (:class:`InputError` naming ``fixed`` otherwise)."""
+    unknown = sorted(set(fixed) - set(CALIBRATION_BLOCKS))
+    if unknown:
+        raise InputError("fixed", f"unknown parameter(s) {', '.join(unknown)}; known: {', '.join(CALIBRATION_BLOCKS)}")
+
+
+def block_size(block: CalibrationBlock, camera_model: str) -> int:
+    """Tangent size of ``block`` for ``camera_model``."""
+    if isinstance(block.size, int):
+        return block.size
+    cls = camera_model_class(camera_model)
+    return len(cls.intrinsic_names) - 2 if block.size == "focal" else len(cls.distortion_names)
+
+
 DEG = np.pi / 180.0
 
 
@@ -70,32 +153,9 @@ class PriorSigmas:
 
 def build_layout(camera_model: str, values: dict, fixed: tuple[str, ...] = ()) -> StateLayout:
     """Layout of the calibration filter for ``camera_model``; ``fixed`` names held blocks."""
-    cls = camera_model_class(camera_model)
-    unknown = sorted(set(fixed) - set(CALIBRATION_BLOCKS))
-    if unknown:
-        raise InputError("--fix", f"unknown parameter block(s) {', '.join(unknown)}; known: {', '.join(CALIBRATION_BLOCKS)}")
-    n_focal = len(cls.intrinsic_names) - 2
-    sizes = {
-        "p_W_I": ("vec", 3),
-        "v_W_I": ("vec", 3),
-        "a_W_I": ("vec", 3),
-        "j_W_I": ("vec", 3),
-        "R_W_I": ("rot", 3),
-        "omega_I": ("vec", 3),
-        "alpha_I": ("vec", 3),
-        "zeta_I": ("vec", 3),
-        "R_C_I": ("rot", 3),
-        "t_C_I": ("vec", 3),
-        "timeshift_cam_imu_s": ("vec", 1),
-        "focal": ("vec", n_focal),
-        "principal_point": ("vec", 2),
-        "distortion": ("vec", len(cls.distortion_names)),
-        "line_delay_s": ("vec", 1),
-        "gravity_dir": ("dir", 2),
-    }
-    for sensor in ("gyro", "accel"):
-        for p in TRIAD_PARTS:
-            sizes[f"{sensor}_{p}"] = ("vec", 3)
+    check_fixed_names(tuple(fixed))
+    sizes = {n: ("rot" if n == "R_W_I" else "vec", 3) for n in MOTION_BLOCKS}
+    sizes |= {b.name: (b.kind, block_size(b, camera_model)) for b in BLOCK_TABLE}
     blocks = tuple(Block(n, *sizes[n]) for n in MOTION_BLOCKS + CALIBRATION_BLOCKS if n not in fixed)
     return StateLayout(blocks, {n: np.asarray(values[n], dtype=float) for n in fixed})
 
@@ -121,30 +181,8 @@ def values_from_calibration(cam: CameraCalibration, imu: ImuCalibration) -> dict
 
 def prior_sigma_vector(layout: StateLayout, values: dict, s: PriorSigmas) -> np.ndarray:
     """Tangent-space 1-sigma of the starting guess (motion entries: PnP noise only)."""
-    per = {
-        "p_W_I": s.position_m,
-        "v_W_I": s.velocity_m_s,
-        "a_W_I": s.acceleration_m_s2,
-        "j_W_I": s.jerk_m_s3,
-        "R_W_I": s.attitude_rad,
-        "omega_I": s.rate_rad_s,
-        "alpha_I": s.angular_accel_rad_s2,
-        "zeta_I": s.angular_jerk_rad_s3,
-        "R_C_I": s.rotation_rad,
-        "t_C_I": s.translation_m,
-        "timeshift_cam_imu_s": s.timeshift_s,
-        "focal": s.focal_rel * np.abs(values["focal"]),
-        "principal_point": s.principal_point_px,
-        "distortion": s.distortion,
-        "line_delay_s": s.line_delay_s,
-        "gyro_scale": s.gyro_scale,
-        "gyro_misalignment": s.gyro_misalignment,
-        "gyro_bias": s.gyro_bias_rad_s,
-        "accel_scale": s.accel_scale,
-        "accel_misalignment": s.accel_misalignment,
-        "accel_bias": s.accel_bias_m_s2,
-        "gravity_dir": s.gravity_rad,
-    }
+    per = {n: getattr(s, f) for n, f in zip(MOTION_BLOCKS, MOTION_PRIORS)}
+    per |= {b.name: getattr(s, b.prior) * (np.abs(values[b.name]) if b.relative else 1.0) for b in BLOCK_TABLE}
     out = np.zeros(layout.tangent_size)
     for b in layout.blocks:
         out[layout.tangent_slice(b.name)] = per[b.name]

@@ -70,10 +70,14 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from graycal.data.recording import CameraStream, Recording
-from graycal.errors import EstimationError, InputError, InsufficientDataError
-from graycal.estimate import kernels, ukf
-from graycal.estimate.calib_state import (
+from graycal.errors import EstimationError, InsufficientDataError
+from graycal.estimate.filter import kernels, ukf
+from graycal.estimate.filter.imu_track import ImuTrack
+from graycal.estimate.filter.motion_init import MIN_CORNERS, initial_motion
+from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
+    CAMERA_READS,
+    IMU_READS,
     MOTION_BLOCKS,
     PriorSigmas,
     build_layout,
@@ -81,9 +85,7 @@ from graycal.estimate.calib_state import (
     prior_sigma_vector,
     values_from_calibration,
 )
-from graycal.estimate.imu_track import ImuTrack
-from graycal.estimate.motion_init import MIN_CORNERS, initial_motion
-from graycal.estimate.state import SigmaPoints, StateLayout
+from graycal.estimate.state.layout import SigmaPoints, StateLayout
 from graycal.geometry import so3
 from graycal.models.camera import camera_model_class
 from graycal.models.imu import discretise_density, distort_triad
@@ -108,7 +110,9 @@ class FilterOptions:
     kappa: float = 0.0
     keep_S: bool = True  # keep each frame's innovation covariance in its record
     camera_iterations: int = 1  # passes of the iterated camera update (ukf.update), 1 = plain UKF
-    frame_reference: float = 1.0  # row a frame is processed at, as a fraction of the height: 0 first, 0.5 middle, 1 last
+    frame_reference: float = (
+        1.0  # row a frame is processed at, as a fraction of the height: 0 first, 0.5 middle, 1 last
+    )
     use_kernels: bool = True  # compiled IMU-rate kernels when numba is there (same results)
     priors: PriorSigmas = field(default_factory=PriorSigmas)
     motion: MotionPrior = field(default_factory=MotionPrior)
@@ -171,7 +175,15 @@ ORDER = 4  # states per motion chain: value and three derivatives
 class CalibrationModel:
     """Motion, IMU and camera models of one camera-IMU pair (module docstring)."""
 
-    def __init__(self, layout: StateLayout, imu_rate_hz: float, camera_model: str, gravity_m_s2: float, noise: NoiseParams, motion: MotionPrior):
+    def __init__(
+        self,
+        layout: StateLayout,
+        imu_rate_hz: float,
+        camera_model: str,
+        gravity_m_s2: float,
+        noise: NoiseParams,
+        motion: MotionPrior,
+    ):
         self.layout = layout
         self.cam_cls = camera_model_class(camera_model)
         self.g = gravity_m_s2
@@ -181,12 +193,16 @@ class CalibrationModel:
         self.s_trans = [L.storage_slice(n) for n in MOTION_BLOCKS[:ORDER]]
         self.s_rot = [L.storage_slice(n) for n in MOTION_BLOCKS[ORDER:]]
         self.n_motion = 6 * ORDER
-        assert L.tangent_slice("p_W_I").start == 0 and L.tangent_slice(MOTION_BLOCKS[-1]).stop == self.n_motion, "motion blocks lead the layout"
+        assert L.tangent_slice("p_W_I").start == 0 and L.tangent_slice(MOTION_BLOCKS[-1]).stop == self.n_motion, (
+            "motion blocks lead the layout"
+        )
         sg = discretise_density(noise.gyro_noise_density, imu_rate_hz)
         sa = discretise_density(noise.accel_noise_density, imu_rate_hz)
         self.R_imu = np.diag([sg * sg] * 3 + [sa * sa] * 3)
         self.bias_rw = [
-            (L.tangent_slice(n), rw * rw) for n, rw in (("gyro_bias", noise.gyro_random_walk), ("accel_bias", noise.accel_random_walk)) if rw > 0 and n in L
+            (L.tangent_slice(n), rw * rw)
+            for n, rw in (("gyro_bias", noise.gyro_random_walk), ("accel_bias", noise.accel_random_walk))
+            if rw > 0 and n in L
         ]
 
     # ------------------------------------------------------------------------- motion
@@ -197,7 +213,9 @@ class CalibrationModel:
         n = ORDER
         x = x.copy()
         # T: chain transition x_i+ = sum_k dt^k/k! x_(i+k); w: weights of (ω, α, ζ) in φ
-        Q_tr, Q_rot, T, w = kernels.chain_constants(dt, self.motion.snap_density**2, self.motion.angular_snap_density**2)
+        Q_tr, Q_rot, T, w = kernels.chain_constants(
+            dt, self.motion.snap_density**2, self.motion.angular_snap_density**2
+        )
         tr = np.stack([x[s] for s in self.s_trans])  # (n, 3)
         tr = T @ tr
         for s, v in zip(self.s_trans, tr):
@@ -231,8 +249,8 @@ class CalibrationModel:
     def gravity(self, sp: SigmaPoints) -> np.ndarray:
         return self.g * sp.get("gravity_dir")[..., :, 2]
 
-    IMU_READS = ("R_W_I", "omega_I", "a_W_I", "gravity_dir") + tuple(f"{s}_{k}" for s in ("gyro", "accel") for k in ("scale", "misalignment", "bias"))
-    CAMERA_READS = MOTION_BLOCKS + ("R_C_I", "t_C_I", "timeshift_cam_imu_s", "line_delay_s", "focal", "principal_point", "distortion")
+    IMU_READS = IMU_READS  # the blocks each measurement reads, from the block table
+    CAMERA_READS = CAMERA_READS
 
     def imu(self, sp: SigmaPoints) -> np.ndarray:
         """Predicted ``[y_g, y_a]`` (n, 6)."""
@@ -251,8 +269,10 @@ class CalibrationModel:
         phi = sp.get("omega_I")[:, None, :] * d + sp.get("alpha_I")[:, None, :] * d2 + sp.get("zeta_I")[:, None, :] * d3
         R_rows = sp.get("R_W_I")[:, None] @ so3.exp(phi)
         p = (
-            sp.get("p_W_I")[:, None, :] + sp.get("v_W_I")[:, None, :] * d
-            + sp.get("a_W_I")[:, None, :] * d2 + sp.get("j_W_I")[:, None, :] * d3
+            sp.get("p_W_I")[:, None, :]
+            + sp.get("v_W_I")[:, None, :] * d
+            + sp.get("a_W_I")[:, None, :] * d2
+            + sp.get("j_W_I")[:, None, :] * d3
         )
         p_I = np.einsum("nmji,nmj->nmi", R_rows, p_W[None] - p)
         p_C = np.einsum("nij,nmj->nmi", sp.get("R_C_I"), p_I) + sp.get("t_C_I")[:, None, :]
@@ -349,8 +369,25 @@ class _ImuKernel:
         Q_tr, Q_rot, T, wts = self.constants(max(dt, 0.0))
         w = self.w
         return kernels.imu_step(
-            self.xa, P, dt, Q_tr, Q_rot, T, wts, self.rw_t, self.rw_q, z, self.model.R_imu, w.wm, w.wc, w.c,
-            self.reads, self.q_s, self.q_pos, self.model.g, *self.blk,
+            self.xa,
+            P,
+            dt,
+            Q_tr,
+            Q_rot,
+            T,
+            wts,
+            self.rw_t,
+            self.rw_q,
+            z,
+            self.model.R_imu,
+            w.wm,
+            w.wc,
+            w.c,
+            self.reads,
+            self.q_s,
+            self.q_pos,
+            self.model.g,
+            *self.blk,
         )
 
 
@@ -434,11 +471,109 @@ def run_calibration_filter(
         return _run(rec, camera, initial, imu_initial, noise, options, progress)
 
 
-def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterResult:
-    t_start = time.perf_counter()
-    if camera not in rec.cameras:
-        raise InputError("--camera", f"no camera {camera!r} in the recording (has {', '.join(rec.cameras)})")
-    stream: CameraStream = rec.cameras[camera]
+class _Stepper:
+    """The filter's two paths behind one interface: the compiled IMU-rate kernels
+    (``_ImuKernel``) when numba is there, else the plain-numpy twin (``CalibrationModel`` +
+    ``ukf.update``). The current state is ``self.x``. Every method returns the new ``P``: the
+    compiled path updates ``P`` (and the storage behind ``self.x``) in place and returns the
+    same array, the numpy path returns new arrays; callers always use what is returned."""
+
+    def __init__(
+        self,
+        layout: StateLayout,
+        model: CalibrationModel,
+        w_imu: ukf.UkfWeights,
+        imu_reads: np.ndarray,
+        x: np.ndarray,
+        compiled: bool,
+    ):
+        self.layout, self.model, self.w_imu, self.imu_reads = layout, model, w_imu, imu_reads
+        self.kern = _ImuKernel(layout, model, w_imu, imu_reads) if compiled else None
+        self.camera_h = self.kern.camera_h(layout) if self.kern is not None else None
+        self.boxplus = self.kern.boxplus if self.kern is not None else None
+        self.set_x(x)
+
+    def set_x(self, x: np.ndarray) -> None:
+        """Take ``x`` as the state (compiled path: copied into the kernel's storage, viewed)."""
+        if self.kern is not None:
+            self.kern.xa[: self.kern.S] = x
+            x = self.kern.xa[: self.kern.S]
+        self.x = x
+
+    def imu(self, P: np.ndarray, dt: float, z: np.ndarray, t_s: float) -> tuple[np.ndarray, ukf.StepRecord]:
+        """Predict by ``dt`` and update with the IMU sample ``z``."""
+        m = self.model
+        if self.kern is not None:
+            try:
+                nis, logdet = self.kern.step(P, dt, z)
+                return P, ukf.StepRecord(t_s, None, _NO_INNOVATION, None, float(nis), float(logdet), 6)
+            except np.linalg.LinAlgError:  # lost definiteness: redo the update the robust way
+                xn, P, r = ukf.update(
+                    self.layout,
+                    np.array(self.x),
+                    P,
+                    z,
+                    m.imu,
+                    m.R_imu,
+                    self.w_imu,
+                    t_s=t_s,
+                    keep_S=False,
+                    reads=self.imu_reads,
+                )
+                self.kern.xa[: self.kern.S] = xn
+                return P, r
+        x, P = m.predict(self.x, P, dt)
+        self.x, P, r = ukf.update(
+            self.layout, x, P, z, m.imu, m.R_imu, self.w_imu, t_s=t_s, keep_S=False, reads=self.imu_reads
+        )
+        return P, r
+
+    def predict(self, P: np.ndarray, dt: float) -> np.ndarray:
+        """Motion step by ``dt``."""
+        if self.kern is not None:
+            self.kern.predict(P, dt)
+            return P
+        self.x, P = self.model.predict(self.x, P, dt)
+        return P
+
+    def projection(self, t_ref: float, t_cam: float, uv: np.ndarray, p_W: np.ndarray):
+        """Measurement function of one frame's corners for ``ukf.update``."""
+        if self.camera_h is not None:
+            return self.camera_h(t_ref, t_cam, uv, p_W)
+        return lambda sp: self.model.project(sp, t_ref, t_cam, uv, p_W)
+
+
+@dataclass
+class _Run:
+    """Everything one filter run sets up before its first step (``_setup``)."""
+
+    stream: CameraStream
+    imu: ImuTrack
+    imu_z: np.ndarray  # (N, 6) [y_g, y_a]
+    gravity_m_s2: float
+    motion: object  # motion_init.InitialMotion
+    layout: StateLayout
+    model: CalibrationModel
+    P: np.ndarray
+    stepper: _Stepper
+    cam_reads: np.ndarray
+    w_cam: ukf.UkfWeights
+    gate: float | None
+    R_px: float
+    row_ref: float
+
+
+def _setup(
+    rec: Recording,
+    camera: str,
+    initial: CameraCalibration,
+    imu_initial: ImuCalibration,
+    noise: NoiseParams,
+    options: FilterOptions,
+) -> _Run:
+    """1. motion at the first usable frame (PnP + gyro), 2. state layout and values,
+    3. prior covariance, 4. sigma-point weights, gate and the compiled or numpy stepper."""
+    stream: CameraStream = rec.camera(camera)
     if stream.corners is None:
         raise InsufficientDataError(camera, "no corner detections")
     imu = ImuTrack.from_samples(rec.imu)
@@ -446,113 +581,164 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
     motion = initial_motion(stream, imu, initial, imu_initial)
     imu_guess = ImuCalibration(imu_initial.accelerometer, imu_initial.gyroscope, motion.gravity_W)
     values = values_from_calibration(initial, imu_guess)
-    values.update(R_W_I=motion.R_W_I, p_W_I=motion.p_W_I, v_W_I=motion.v_W_I, a_W_I=motion.a_W_I, j_W_I=np.zeros(3), omega_I=motion.omega_I, alpha_I=np.zeros(3), zeta_I=np.zeros(3))
+    values.update(
+        R_W_I=motion.R_W_I,
+        p_W_I=motion.p_W_I,
+        v_W_I=motion.v_W_I,
+        a_W_I=motion.a_W_I,
+        j_W_I=np.zeros(3),
+        omega_I=motion.omega_I,
+        alpha_I=np.zeros(3),
+        zeta_I=np.zeros(3),
+    )
     layout = build_layout(initial.camera_model, values, options.fixed)
     model = CalibrationModel(layout, rec.imu.rate_hz, initial.camera_model, gravity_m_s2, noise, options.motion)
-    x = layout.pack(values)
     P = _initial_covariance(layout, prior_sigma_vector(layout, values, options.priors), motion)
     imu_reads = layout.tangent_indices(CalibrationModel.IMU_READS)
     cam_reads = layout.tangent_indices(CalibrationModel.CAMERA_READS)
     w_imu = ukf.UkfWeights.make(imu_reads.size, options.alpha, options.beta, options.kappa)
     w_cam = ukf.UkfWeights.make(cam_reads.size, options.alpha, options.beta, options.kappa)
-    res = rec.cameras[camera].resolution or initial.resolution
-    gate = _gate(options.gate_probability, 0.1 * float(max(res)))
-    R_px = noise.pixel_noise_std_px**2
-    row_ref = options.frame_reference * (initial.resolution[1] - 1)
-    cal_names = [n for n in CALIBRATION_BLOCKS if n in layout]
-    hist_t, hist_x, hist_sig, hist_k = [], [], [], []
-    records, imu_records = [], []
-    t_state = motion.t_s
-    n_used = n_corners = n_gated = 0
-    obs = stream.corners
-    j = int(np.searchsorted(imu.t_s, t_state, side="right"))  # next IMU sample
-    imu_z = np.concatenate([rec.imu.gyro_rad_s, rec.imu.accel_m_s2], axis=1)
-    def frame_ref_time(k: int) -> float:
-        """Reference time of frame k (its ``frame_reference`` row) under the current dt and line delay."""
-        dt = float(layout.get(x, "timeshift_cam_imu_s")[0])
-        ld = float(layout.get(x, "line_delay_s")[0])
-        return float(stream.t_s[k] + dt + row_ref * ld)
+    res = stream.resolution or initial.resolution
+    stepper = _Stepper(layout, model, w_imu, imu_reads, layout.pack(values), options.use_kernels and kernels.HAVE_NUMBA)
+    return _Run(
+        stream,
+        imu,
+        np.concatenate([rec.imu.gyro_rad_s, rec.imu.accel_m_s2], axis=1),
+        gravity_m_s2,
+        motion,
+        layout,
+        model,
+        P,
+        stepper,
+        cam_reads,
+        w_cam,
+        _gate(options.gate_probability, 0.1 * float(max(res))),
+        noise.pixel_noise_std_px**2,
+        options.frame_reference * (initial.resolution[1] - 1),
+    )
 
-    kern = _ImuKernel(layout, model, w_imu, imu_reads) if (options.use_kernels and kernels.HAVE_NUMBA) else None
-    if kern is not None:
-        kern.xa[: kern.S] = x
-        x = kern.xa[: kern.S]  # a view: the kernel updates it in place
-    camera_h = kern.camera_h(layout) if kern is not None else None
-    k = motion.frame
-    n_frames = stream.n_frames
+
+@dataclass
+class _Trace:
+    """What the frame loop collects: step records and the per-frame state history."""
+
+    records: list = field(default_factory=list)
+    imu_records: list = field(default_factory=list)
+    t: list = field(default_factory=list)
+    x: list = field(default_factory=list)
+    var: list = field(default_factory=list)
+    frame: list = field(default_factory=list)
+    n_corners: int = 0
+    n_gated: int = 0
+
+
+def _camera_update(
+    run: _Run,
+    P: np.ndarray,
+    uv: np.ndarray,
+    p_W: np.ndarray,
+    t_ref: float,
+    t_cam: float,
+    k: int,
+    options: FilterOptions,
+    trace: _Trace,
+) -> np.ndarray:
+    """UKF update with one frame's corners at the reference time ``t_ref``; a divergence check;
+    the frame's state into ``trace``. Returns the new ``P``."""
+    layout, st = run.layout, run.stepper
+    z = uv.reshape(-1)
+    x, P, r = ukf.update(
+        layout,
+        st.x,
+        P,
+        z,
+        st.projection(t_ref, t_cam, uv, p_W),
+        np.eye(z.size) * run.R_px,
+        run.w_cam,
+        t_s=t_ref,
+        gate=run.gate,
+        keep_S=options.keep_S,
+        reads=run.cam_reads,
+        boxplus=st.boxplus,
+        iterations=options.camera_iterations,
+    )
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))) or (r.dof and r.nis > 1e6 * r.dof):
+        raise EstimationError(f"calibration filter diverged at frame {k} (t = {t_cam:.2f} s)")
+    if len(trace.records) % 50 == 0:
+        x = layout.reorthonormalise(x[None])[0]
+    st.set_x(x)
+    trace.records.append(r)
+    trace.n_corners += r.dof // 2
+    trace.n_gated += r.n_gated // 2
+    trace.t.append(t_ref)
+    trace.frame.append(k)
+    trace.x.append(np.array(st.x))
+    trace.var.append(np.diag(P).copy())
+    return P
+
+
+def _filter_frames(run: _Run, options: FilterOptions, progress) -> tuple[np.ndarray, _Trace]:
+    """The time loop: IMU samples and frames in time order (a frame at its reference row's
+    time under the current time delay and line delay). Returns the final ``P`` and the trace."""
+    layout, st, stream, imu = run.layout, run.stepper, run.stream, run.imu
+    P, trace = run.P, _Trace()
+    t_state = run.motion.t_s
+    j = int(np.searchsorted(imu.t_s, t_state, side="right"))  # next IMU sample
+    k, n_frames = run.motion.frame, stream.n_frames
     while k < n_frames:
-        t_frame = frame_ref_time(k)
+        dt = float(layout.get(st.x, "timeshift_cam_imu_s")[0])
+        ld = float(layout.get(st.x, "line_delay_s")[0])
+        t_frame = float(stream.t_s[k] + dt + run.row_ref * ld)
         if j < imu.t_s.size and imu.t_s[j] <= t_frame:
             dt_step = float(imu.t_s[j]) - t_state
             t_state = max(t_state, float(imu.t_s[j]))
-            if kern is not None:
-                try:
-                    nis, logdet = kern.step(P, dt_step, imu_z[j])
-                    r = ukf.StepRecord(t_state, None, _NO_INNOVATION, None, float(nis), float(logdet), 6)
-                except np.linalg.LinAlgError:  # lost definiteness: redo the update the robust way
-                    xn, P, r = ukf.update(layout, np.array(x), P, imu_z[j], model.imu, model.R_imu, w_imu, t_s=t_state, keep_S=False, reads=imu_reads)
-                    kern.xa[: kern.S] = xn
-            else:
-                x, P = model.predict(x, P, dt_step)
-                x, P, r = ukf.update(layout, x, P, imu_z[j], model.imu, model.R_imu, w_imu, t_s=t_state, keep_S=False, reads=imu_reads)
-            imu_records.append(r)
+            P, r = st.imu(P, dt_step, run.imu_z[j], t_state)
+            trace.imu_records.append(r)
             j += 1
             continue
         if j >= imu.t_s.size:
             break  # frames beyond the IMU's range
-        ids, uv, p_W = obs.frame(k)
-        t_cam = float(stream.t_s[k])
+        _, uv, p_W = stream.corners.frame(k)
         k += 1
         if uv.shape[0] < MIN_CORNERS // 2:
             continue
-        if kern is not None:
-            kern.predict(P, t_frame - t_state)
-        else:
-            x, P = model.predict(x, P, t_frame - t_state)
+        P = st.predict(P, t_frame - t_state)
         t_state = max(t_state, t_frame)
-        t_ref = t_state
-        z = uv.reshape(-1)
-        h = camera_h(t_ref, t_cam, uv, p_W) if camera_h is not None else (lambda sp: model.project(sp, t_ref, t_cam, uv, p_W))
-        x, P, r = ukf.update(
-            layout, x, P, z, h,
-            np.eye(z.size) * R_px, w_cam, t_s=t_ref, gate=gate, keep_S=options.keep_S, reads=cam_reads,
-            boxplus=kern.boxplus if kern is not None else None, iterations=options.camera_iterations,
-        )
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))) or (r.dof and r.nis > 1e6 * r.dof):
-            raise EstimationError(f"calibration filter diverged at frame {k - 1} (t = {t_cam:.2f} s)")
-        if len(records) % 50 == 0:
-            x = layout.reorthonormalise(x[None])[0]
-        if kern is not None:
-            kern.xa[: kern.S] = x
-            x = kern.xa[: kern.S]
-        records.append(r)
-        n_used += 1
-        n_corners += r.dof // 2
-        n_gated += r.n_gated // 2
-        hist_t.append(t_ref)
-        hist_k.append(k - 1)
-        hist_x.append(np.array(x))
-        hist_sig.append(np.diag(P).copy())
+        P = _camera_update(run, P, uv, p_W, t_state, float(stream.t_s[k - 1]), k - 1, options, trace)
         if progress is not None:
             progress(k, n_frames)
+    return P, trace
+
+
+def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterResult:
+    t_start = time.perf_counter()
+    run = _setup(rec, camera, initial, imu_initial, noise, options)
+    P, trace = _filter_frames(run, options, progress)
+    n_used = len(trace.records)
     if n_used < 10:
         raise InsufficientDataError(camera, f"only {n_used} frames with the target could be used")
-    x = np.array(x)
-    cal = calibration_from_state(layout, x, P, initial, gravity_m_s2, camera)
-    X_hist = np.array(hist_x)
-    sig_hist = np.sqrt(np.maximum(np.array(hist_sig), 0.0))
+    layout = run.layout
+    x = np.array(run.stepper.x)
+    cal = calibration_from_state(layout, x, P, initial, run.gravity_m_s2, camera)
+    cal_names = [n for n in CALIBRATION_BLOCKS if n in layout]
+    X_hist = np.array(trace.x)
+    sig_hist = np.sqrt(np.maximum(np.array(trace.var), 0.0))
     history = FilterHistory(
-        np.array(hist_t), {n: _history_values(layout, X_hist, n) for n in cal_names},
+        np.array(trace.t),
+        {n: _history_values(layout, X_hist, n) for n in cal_names},
         {n: sig_hist[:, layout.tangent_slice(n)] for n in cal_names},
-        np.array(hist_k), np.array(layout.get(X_hist, "R_W_I")),
-        np.array(layout.get(X_hist, "p_W_I")), np.array(layout.get(X_hist, "v_W_I")),
+        np.array(trace.frame),
+        np.array(layout.get(X_hist, "R_W_I")),
+        np.array(layout.get(X_hist, "p_W_I")),
+        np.array(layout.get(X_hist, "v_W_I")),
     )
-    res = FilterResult(layout, x, P, cal, tuple(records), tuple(imu_records), history, n_used, n_corners, n_gated, 0.0)
+    records, imu_records = tuple(trace.records), tuple(trace.imu_records)
+    res = FilterResult(layout, x, P, cal, records, imu_records, history, n_used, trace.n_corners, trace.n_gated, 0.0)
     diagnostics = {
         "stage": "filter",
         "frames_used": n_used,
-        "corners_used": n_corners,
-        "corners_gated": n_gated,
+        "corners_used": trace.n_corners,
+        "corners_gated": trace.n_gated,
         "imu_samples_used": len(imu_records),
         "reprojection_rms_px": res.reprojection_rms_px(),
         "nis_mean": res.nis_mean_per_dof,
@@ -560,9 +746,14 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
         "neg_log_likelihood": res.neg_log_likelihood(),
         "converged": True,
         "fixed": list(options.fixed),
-        "motion_prior": {"snap_density": options.motion.snap_density, "angular_snap_density": options.motion.angular_snap_density},
+        "motion_prior": {
+            "snap_density": options.motion.snap_density,
+            "angular_snap_density": options.motion.angular_snap_density,
+        },
     }
     runtime = time.perf_counter() - t_start
     diagnostics["filter_runtime_s"] = runtime
     result_cal = Calibration(cal.cameras, cal.imu, noise, cal.camera_std, cal.imu_std, {}, diagnostics)
-    return FilterResult(layout, x, P, result_cal, tuple(records), tuple(imu_records), history, n_used, n_corners, n_gated, runtime)
+    return FilterResult(
+        layout, x, P, result_cal, records, imu_records, history, n_used, trace.n_corners, trace.n_gated, runtime
+    )

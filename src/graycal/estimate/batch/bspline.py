@@ -82,8 +82,14 @@ class UniformBSpline:
         idx = i[:, None] + np.arange(self.degree + 1)
         return np.einsum("nj,njd->nd", w, c[idx])
 
-    def fit(self, t: np.ndarray, values: np.ndarray, smoothing: float = 1e-6,
-            rate_t: np.ndarray | None = None, rates: np.ndarray | None = None) -> np.ndarray:
+    def fit(
+        self,
+        t: np.ndarray,
+        values: np.ndarray,
+        smoothing: float = 1e-6,
+        rate_t: np.ndarray | None = None,
+        rates: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Control points whose spline passes near ``values (N, D)`` at ``t`` (and, if given,
         whose derivative passes near ``rates`` at ``rate_t``), least squares with a small
         penalty ``smoothing`` on third differences of the control points so that gaps in
@@ -103,7 +109,9 @@ class UniformBSpline:
         stencil = D.toarray()[0, :4]
         rows = np.repeat(np.arange(n - 3), 4)
         cols = (np.arange(n - 3)[:, None] + np.arange(4)).ravel()
-        D = sparse.csr_matrix((np.tile(stencil, n - 3), (rows, cols)), shape=(n - 3, n)) * np.sqrt(smoothing * max(t.size, 1))
+        D = sparse.csr_matrix((np.tile(stencil, n - 3), (rows, cols)), shape=(n - 3, n)) * np.sqrt(
+            smoothing * max(t.size, 1)
+        )
         A = sparse.vstack(A_blocks + [D]).tocsc()
         b = np.vstack(rhs + [np.zeros((n - 3, np.asarray(values).shape[1]))])
         return np.asarray(splu((A.T @ A).tocsc()).solve(np.asarray(A.T @ b)))

@@ -56,7 +56,7 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs, dtrtrs
 
 from graycal.errors import EstimationError
-from graycal.estimate.state import SigmaPoints, StateLayout
+from graycal.estimate.state.layout import SigmaPoints, StateLayout
 
 LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -214,7 +214,15 @@ def update(
                     if not k.any():
                         return x, P, StepRecord(t_s, x, nu[:0], None, 0.0, 0.0, 0, n_gated)
                     keep = k
-                    z, R, dZ, nu, S, Cr, zhat = z[k], R[np.ix_(k, k)], dZ[:, k], nu[k], S[np.ix_(k, k)], Cr[:, k], zhat[k]
+                    z, R, dZ, nu, S, Cr, zhat = (
+                        z[k],
+                        R[np.ix_(k, k)],
+                        dZ[:, k],
+                        nu[k],
+                        S[np.ix_(k, k)],
+                        Cr[:, k],
+                        zhat[k],
+                    )
             At = cho_solve_lower(robust_cholesky(Prr), Cr)  # Prr⁻¹ C_r = Aᵀ (r, m)
         else:
             At = cho_solve_lower(robust_cholesky(Pi), Cr)

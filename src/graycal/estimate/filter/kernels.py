@@ -14,24 +14,9 @@ augmented storage ``xa = [x | fixed blocks]`` so fixed and estimated blocks read
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
-try:  # pragma: no cover - exercised when numba is installed
-    if os.environ.get("GRAYCAL_NO_NUMBA"):
-        raise ImportError
-    from numba import njit
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover
-    HAVE_NUMBA = False
-
-    def njit(*args, **kwargs):
-        def wrap(f):
-            return f
-
-        return wrap if not (args and callable(args[0])) else args[0]
+from graycal._numba import HAVE_NUMBA, njit  # noqa: F401  (HAVE_NUMBA: the callers' switch)
 
 
 @njit(cache=True)
@@ -224,7 +209,30 @@ def _boxplus_all(xa, dx, blk_kind, blk_s, blk_t, blk_n):
 
 
 @njit(cache=True)
-def imu_step(xa, P, dt, Q_tr, Q_rot, T, wts, rw_t, rw_q, z, R_meas, wm, wc, c, reads, q_s, q_pos, g_mag, blk_kind, blk_s, blk_t, blk_n):
+def imu_step(
+    xa,
+    P,
+    dt,
+    Q_tr,
+    Q_rot,
+    T,
+    wts,
+    rw_t,
+    rw_q,
+    z,
+    R_meas,
+    wm,
+    wc,
+    c,
+    reads,
+    q_s,
+    q_pos,
+    g_mag,
+    blk_kind,
+    blk_s,
+    blk_t,
+    blk_n,
+):
     """Predict by ``dt`` then update with the IMU sample ``z = [y_g, y_a]``; returns
     ``(nis, log det S)``. ``q_s``/``q_pos``: storage offset in ``xa`` and position within
     ``reads`` (-1 if fixed) of R_W_I, omega_I, a_W_I, gravity_dir, gyro s/m/b, accel s/m/b."""
@@ -339,7 +347,12 @@ def camera_predict(xa, D, q_s, q_pos, n_focal, n_dist, t_ref, t_cam, uv, p_W):
             de = (t_cam - t_ref) + dt + uv[m, 1] * ld
             d2 = de * de / 2.0
             d3 = de * d2 / 3.0
-            _rodrigues_into(w[0] * de + al[0] * d2 + ze[0] * d3, w[1] * de + al[1] * d2 + ze[1] * d3, w[2] * de + al[2] * d2 + ze[2] * d3, E)
+            _rodrigues_into(
+                w[0] * de + al[0] * d2 + ze[0] * d3,
+                w[1] * de + al[1] * d2 + ze[1] * d3,
+                w[2] * de + al[2] * d2 + ze[2] * d3,
+                E,
+            )
             # q = p_W - p(t), then p_I = Eᵀ Rᵀ q
             q0 = p_W[m, 0] - (p[0] + v[0] * de + a[0] * d2 + j[0] * d3)
             q1 = p_W[m, 1] - (p[1] + v[1] * de + a[1] * d2 + j[1] * d3)

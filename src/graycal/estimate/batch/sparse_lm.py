@@ -115,7 +115,9 @@ class BandedBorderFactor:
 
 class _SparseLU:
     def __init__(self, M: sparse.spmatrix):
-        self.lu = splu(sparse.csc_matrix(M), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+        self.lu = splu(
+            sparse.csc_matrix(M), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)
+        )
 
     def solve(self, g: np.ndarray) -> np.ndarray:
         return self.lu.solve(g)
@@ -135,10 +137,18 @@ def _normal_equations(J: sparse.csr_matrix, f: np.ndarray, loss: str, f_scale: f
     return A, g
 
 
-def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray], jac: Callable[[np.ndarray], sparse.spmatrix], z0: np.ndarray,
-                        max_iterations: int = 20, ftol: float = 1e-6, loss: str = "linear", f_scale: float = 1.0,
-                        lam0: float = 1e-10, banded: tuple[int, int] | None = None,
-                        progress: Callable[[int, float], None] | None = None) -> LMResult:
+def levenberg_marquardt(
+    fun: Callable[[np.ndarray], np.ndarray],
+    jac: Callable[[np.ndarray], sparse.spmatrix],
+    z0: np.ndarray,
+    max_iterations: int = 20,
+    ftol: float = 1e-6,
+    loss: str = "linear",
+    f_scale: float = 1.0,
+    lam0: float = 1e-10,
+    banded: tuple[int, int] | None = None,
+    progress: Callable[[int, float], None] | None = None,
+) -> LMResult:
     """Minimise ``C(z)`` from ``z0`` (module docstring); ``banded = (m, u)``: the first ``m``
     variables' information is banded with half-bandwidth ``u`` (:class:`BandedBorderFactor`);
     ``progress(iteration, cost)`` after each accepted step."""

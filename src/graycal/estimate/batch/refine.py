@@ -55,19 +55,24 @@ from scipy import sparse
 
 from graycal.data.recording import Recording
 from graycal.errors import EstimationError, InputError, InsufficientDataError
-from graycal.estimate.bspline import UniformBSpline
-from graycal.estimate.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
-from graycal.estimate.calib_state import CALIBRATION_BLOCKS, PriorSigmas, calibration_from_state
-from graycal.estimate.sparse_lm import BandedBorderFactor, levenberg_marquardt
-from graycal.estimate.state import StateLayout
-from graycal.estimate.variance_components import group_variances
+from graycal.estimate.batch.bspline import UniformBSpline
+from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
+from graycal.estimate.batch.variance_components import group_variances
+from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
+from graycal.estimate.state.calibration_blocks import (
+    CALIBRATION_BLOCKS,
+    CAMERA_BLOCKS,
+    TIME_BLOCKS,
+    PriorSigmas,
+    calibration_from_state,
+)
+from graycal.estimate.state.layout import StateLayout
 from graycal.geometry import so3
 from graycal.models.camera import camera_model_class
 from graycal.models.imu import discretise_density, distort_triad, misalignment_matrix
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
 
 VCE_GROUPS = ("corners", "gyro", "accel")  # the refinement's noise groups (variance components)
-CAMERA_BLOCKS = ("R_C_I", "t_C_I", "timeshift_cam_imu_s", "focal", "principal_point", "distortion", "line_delay_s")
 _SPLINE_MARGIN_S = 0.1  # spline domain beyond the first / last corner time
 
 
@@ -77,13 +82,21 @@ class RefineOptions:
     f_scale: float = 3.0  # robust loss scale, in sigmas
     max_iterations: int = 20  # Levenberg-Marquardt iterations (each one Jacobian and one sparse factorisation)
     ftol: float = 1e-6  # relative cost decrease that ends the iterations
-    knots_per_second: float | None = None  # trajectory spline knots; None: half the IMU rate, at most 100 (knots_for_rate)
-    variance_components: tuple[str, ...] = VCE_GROUPS  # groups whose noise is re-estimated from the fit's residuals (VCE); () for none
-    outlier_chi2: float = 18.42  # a corner with |residual|²/σ_px² above this is dropped (2-dof chi-square, p = 1e-4); 0 keeps all
+    knots_per_second: float | None = (
+        None  # trajectory spline knots; None: half the IMU rate, at most 100 (knots_for_rate)
+    )
+    variance_components: tuple[str, ...] = (
+        VCE_GROUPS  # groups whose noise is re-estimated from the fit's residuals (VCE); () for none
+    )
+    outlier_chi2: float = (
+        18.42  # a corner with |residual|²/σ_px² above this is dropped (2-dof chi-square, p = 1e-4); 0 keeps all
+    )
     max_reweightings: int = 8  # VCE / outlier-rejection passes, each a warm-started solve
     reweight_tol: float = 0.02  # the passes end when every group's chi2 is within this of 1 and the kept corners settle
     reweight_iterations: int = 2  # Levenberg-Marquardt steps per pass while the weights still move
-    max_weight_step: float = 3.0  # a pass changes a group's sigma by at most this factor (the trajectory must follow first)
+    max_weight_step: float = (
+        3.0  # a pass changes a group's sigma by at most this factor (the trajectory must follow first)
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,8 +143,15 @@ def _triad_matrix(scale, mis) -> np.ndarray:
 class _Problem:
     """The whitened residual vector ``[corners, IMU samples, prior]`` over ``z = [c_r, c_p, δx_cal]``."""
 
-    def __init__(self, rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams,
-                 prior: tuple[dict, np.ndarray] | None, knots_per_second: float | None):
+    def __init__(
+        self,
+        rec: Recording,
+        camera: str,
+        filt: FilterResult,
+        noise: NoiseParams,
+        prior: tuple[dict, np.ndarray] | None,
+        knots_per_second: float | None,
+    ):
         h = filt.history
         if h.frame_index is None or h.frame_index.size < 10:
             raise EstimationError("refinement needs the filter's per-frame motion (at least 10 frames)")
@@ -140,7 +160,7 @@ class _Problem:
         self.x_cal0 = np.concatenate([filt.x[L.storage_slice(b.name)] for b in self.cal_layout.blocks])
         self.nc = self.cal_layout.tangent_size
         self.cam_idx = self.cal_layout.tangent_indices(CAMERA_BLOCKS)
-        self.time_idx = self.cal_layout.tangent_indices(("timeshift_cam_imu_s", "line_delay_s"))
+        self.time_idx = self.cal_layout.tangent_indices(TIME_BLOCKS)
         self.imu_idx = np.setdiff1d(np.arange(self.nc), self.cam_idx)
         # step of the calibration columns' forward differences: 1e-4 of the filter's 1-sigma
         P_cal = filt.P[np.ix_(L.tangent_indices(self.cal_layout.names()), L.tangent_indices(self.cal_layout.names()))]
@@ -175,8 +195,11 @@ class _Problem:
         if knots_per_second is None:
             knots_per_second = knots_for_rate(rate)
         if knots_per_second > 0.5 * rate * (1 + 1e-6):
-            raise InputError("--knots-per-second", f"{knots_per_second:g} is more than half the IMU rate ({rate:.0f} Hz): "
-                             f"the trajectory spline would not be determined between samples; use at most {0.5 * rate:g}")
+            raise InputError(
+                "knots_per_second",
+                f"{knots_per_second:g} is more than half the IMU rate ({rate:.0f} Hz): "
+                f"the trajectory spline would not be determined between samples; use at most {0.5 * rate:g}",
+            )
         self.knots_per_second = float(knots_per_second)
         self.spline = UniformBSpline.covering(t_a, t_b, knots_per_second)
         self.n = self.spline.n_control
@@ -243,7 +266,10 @@ class _Problem:
         for a in range(3):  # ∂ω/∂r by central differences
             e = np.zeros(3)
             e[a] = eps
-            dw = (np.einsum("nij,nj->ni", so3.right_jacobian(r + e), rd) - np.einsum("nij,nj->ni", so3.right_jacobian(r - e), rd)) / (2 * eps)
+            dw = (
+                np.einsum("nij,nj->ni", so3.right_jacobian(r + e), rd)
+                - np.einsum("nij,nj->ni", so3.right_jacobian(r - e), rd)
+            ) / (2 * eps)
             d_r[:, :3, a] = -dw @ Tg.T
         d_rd[:, :3, :] = -np.einsum("ij,njk->nik", Tg, Jr)
         d_r[:, 3:, :] = -np.einsum("ij,njk,nkl->nil", Ta, so3.hat(f), Jr)
@@ -315,8 +341,11 @@ class _Problem:
         the accelerometer's."""
         kept = np.flatnonzero(self.corner_keep > 0)
         imu = self.n_cam + 6 * np.arange(self.t_imu.size)[:, None]
-        return {"corners": (2 * kept[:, None] + np.arange(2)).ravel(), "gyro": (imu + np.arange(3)).ravel(),
-                "accel": (imu + 3 + np.arange(3)).ravel()}
+        return {
+            "corners": (2 * kept[:, None] + np.arange(2)).ravel(),
+            "gyro": (imu + np.arange(3)).ravel(),
+            "accel": (imu + 3 + np.arange(3)).ravel(),
+        }
 
     def camera_residuals(self, c_r, c_p, c: dict, local: bool = False):
         """Whitened corner residuals (2 N,); with ``local`` also their derivatives w.r.t.
@@ -338,7 +367,9 @@ class _Problem:
     def residuals(self, z: np.ndarray) -> np.ndarray:
         c_r, c_p, c = self.split(z)
         x_cal = self.cal_layout.boxplus(self.x_cal0, z[6 * self.n :])
-        return np.concatenate([self.camera_residuals(c_r, c_p, c), self.imu_residuals(c_r, c_p, c), self.prior_residuals(x_cal)])
+        return np.concatenate(
+            [self.camera_residuals(c_r, c_p, c), self.imu_residuals(c_r, c_p, c), self.prior_residuals(x_cal)]
+        )
 
     # ------------------------------------------------------------------ Jacobian
     def _spline_entries(self, row0: int, n_res: int, iw, derivs, col0: int):
@@ -416,17 +447,33 @@ def tight_priors(cal: Calibration, camera: str, factor: float = 3.0) -> PriorSig
 
     f = cal.cameras[camera].intrinsics[0]
     return PriorSigmas(
-        rotation_rad=mx(s.rotation_rad, 1e-4), translation_m=mx(s.translation_m, 1e-3), timeshift_s=mx([s.timeshift_cam_imu_s], 1e-4),
-        focal_rel=mx(s.intrinsics[:1], 0.1) / f, principal_point_px=mx(s.intrinsics[1:], 0.5), distortion=mx(s.distortion, 1e-4),
-        line_delay_s=mx([s.line_delay_s], 1e-7), gyro_scale=mx(i.gyroscope.scale, 1e-4), gyro_misalignment=mx(i.gyroscope.misalignment, 1e-4),
-        gyro_bias_rad_s=mx(i.gyroscope.bias, 1e-4), accel_scale=mx(i.accelerometer.scale, 1e-4), accel_misalignment=mx(i.accelerometer.misalignment, 1e-4),
-        accel_bias_m_s2=mx(i.accelerometer.bias, 1e-3), gravity_rad=mx(i.gravity_in_target, 1e-3) / float(np.linalg.norm(cal.imu.gravity_in_target)),
+        rotation_rad=mx(s.rotation_rad, 1e-4),
+        translation_m=mx(s.translation_m, 1e-3),
+        timeshift_s=mx([s.timeshift_cam_imu_s], 1e-4),
+        focal_rel=mx(s.intrinsics[:1], 0.1) / f,
+        principal_point_px=mx(s.intrinsics[1:], 0.5),
+        distortion=mx(s.distortion, 1e-4),
+        line_delay_s=mx([s.line_delay_s], 1e-7),
+        gyro_scale=mx(i.gyroscope.scale, 1e-4),
+        gyro_misalignment=mx(i.gyroscope.misalignment, 1e-4),
+        gyro_bias_rad_s=mx(i.gyroscope.bias, 1e-4),
+        accel_scale=mx(i.accelerometer.scale, 1e-4),
+        accel_misalignment=mx(i.accelerometer.misalignment, 1e-4),
+        accel_bias_m_s2=mx(i.accelerometer.bias, 1e-3),
+        gravity_rad=mx(i.gravity_in_target, 1e-3) / float(np.linalg.norm(cal.imu.gravity_in_target)),
     )
 
 
-def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, template: CameraCalibration,
-           options: RefineOptions = RefineOptions(), motion: MotionPrior | None = None,
-           prior: tuple[dict, np.ndarray] | None = None) -> RefineResult:
+def refine(
+    rec: Recording,
+    camera: str,
+    filt: FilterResult,
+    noise: NoiseParams,
+    template: CameraCalibration,
+    options: RefineOptions = RefineOptions(),
+    motion: MotionPrior | None = None,
+    prior: tuple[dict, np.ndarray] | None = None,
+) -> RefineResult:
     """Batch refinement started from the filter run ``filt`` (module docstring).
 
     ``prior``: the starting guess's calibration block values and their tangent 1-sigma (the
@@ -436,23 +483,39 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
     """
     t0 = time.perf_counter()
     cal0 = filt.calibration
-    fopts = FilterOptions(fixed=tuple(filt.layout.fixed), keep_S=False, priors=tight_priors(cal0, camera), motion=motion or MotionPrior())
+    fopts = FilterOptions(
+        fixed=tuple(filt.layout.fixed), keep_S=False, priors=tight_priors(cal0, camera), motion=motion or MotionPrior()
+    )
     try:
         filt = run_calibration_filter(rec, camera, cal0.cameras[camera], cal0.imu, noise, fopts)
     except InsufficientDataError as e:  # the data were fine for the first run: its estimate is not
-        raise EstimationError(f"refinement: the filter's estimate does not explain the data ({e}); "
-                              "the filter diverged - check the noise densities") from None
+        raise EstimationError(
+            f"refinement: the filter's estimate does not explain the data ({e}); "
+            "the filter diverged - check the noise densities"
+        ) from None
     prob = _Problem(rec, camera, filt, noise, prior, options.knots_per_second)
-    solve = lambda z0, iters=options.max_iterations: levenberg_marquardt(prob.residuals, prob.jacobian, z0, iters, options.ftol,  # noqa: E731
-                                                                         options.loss, options.f_scale, banded=prob.band)
+    solve = lambda z0, iters=options.max_iterations: levenberg_marquardt(
+        prob.residuals,
+        prob.jacobian,
+        z0,
+        iters,
+        options.ftol,  # noqa: E731
+        options.loss,
+        options.f_scale,
+        banded=prob.band,
+    )
     z0 = np.zeros(prob.n_motion + prob.nc)
-    if options.outlier_chi2 > 0:  # gross outliers (a mislabelled frame) out before the first solve bends the trajectory to them
+    if (
+        options.outlier_chi2 > 0
+    ):  # gross outliers (a mislabelled frame) out before the first solve bends the trajectory to them
         prob.corner_keep = _inliers(prob.corner_chi2(z0) * prob.sigma_px**2, prob.sigma_px, options.outlier_chi2)
     sol = solve(z0)
     sol, factor, groups, passes, iterations = _reweight(prob, sol, solve, options)
     cov_cal = None if factor is None else factor.border_covariance()
     if cov_cal is None or not np.all(np.isfinite(cov_cal)) or np.any(np.diag(cov_cal) <= 0):
-        raise EstimationError("refinement information matrix is not positive definite (a calibration parameter is not observable)")
+        raise EstimationError(
+            "refinement information matrix is not positive definite (a calibration parameter is not observable)"
+        )
     _, _, vals = prob.split(sol.x)
     # assemble a full-layout state to reuse the filter's result writer
     L = filt.layout
@@ -470,15 +533,36 @@ def refine(rec: Recording, camera: str, filt: FilterResult, noise: NoiseParams, 
     # the estimates at the final solution (sigma · √chi2; within reweight_tol of the weights it was solved with)
     estimated = [g for g in _vce_groups(options) if g in groups]
     est = {g: (groups[g].factor if g in estimated else 1.0) for g in VCE_GROUPS}
-    final_noise = replace(noise, accel_noise_density=prob.sigma_a * est["accel"] / np.sqrt(prob.rate),
-                          gyro_noise_density=prob.sigma_g * est["gyro"] / np.sqrt(prob.rate), pixel_noise_std_px=prob.sigma_px * est["corners"])
+    final_noise = replace(
+        noise,
+        accel_noise_density=prob.sigma_a * est["accel"] / np.sqrt(prob.rate),
+        gyro_noise_density=prob.sigma_g * est["gyro"] / np.sqrt(prob.rate),
+        pixel_noise_std_px=prob.sigma_px * est["corners"],
+    )
     names = {"accel": "accel_noise_density", "gyro": "gyro_noise_density", "corners": "pixel_noise_std_px"}
     noise_std = {names[g]: getattr(final_noise, names[g]) * groups[g].relative_std for g in estimated}
     res_cal = Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, {})
-    return RefineResult(res_cal, float(sol.cost), int(f.size), int(sol.x.size), iterations, sol.message,
-                        rms, prob.knots_per_second, float(np.mean(r_imu[:, :3] ** 2)), float(np.mean(r_imu[:, 3:] ** 2)), time.perf_counter() - t0,
-                        final_noise, noise_std, groups, passes, int(np.sum(~kept)), int(kept.size),
-                        prob.frame_whiteness(f[: prob.n_cam]), MotionPrior(*prob.motion_densities(sol.x)))
+    return RefineResult(
+        res_cal,
+        float(sol.cost),
+        int(f.size),
+        int(sol.x.size),
+        iterations,
+        sol.message,
+        rms,
+        prob.knots_per_second,
+        float(np.mean(r_imu[:, :3] ** 2)),
+        float(np.mean(r_imu[:, 3:] ** 2)),
+        time.perf_counter() - t0,
+        final_noise,
+        noise_std,
+        groups,
+        passes,
+        int(np.sum(~kept)),
+        int(kept.size),
+        prob.frame_whiteness(f[: prob.n_cam]),
+        MotionPrior(*prob.motion_densities(sol.x)),
+    )
 
 
 def _information_factor(information, band: tuple[int, int]) -> BandedBorderFactor:
@@ -530,7 +614,10 @@ def _reweight(prob: _Problem, sol, solve, options: RefineOptions):
         except np.linalg.LinAlgError:
             return sol, None, {}, passes, iterations
         groups = group_variances(sol.fun, sol.jacobian, prob.group_rows(), factor.solve)
-        step = {k: float(np.clip(g.factor, 1.0 / options.max_weight_step, options.max_weight_step)) for k, g in groups.items()}
+        step = {
+            k: float(np.clip(g.factor, 1.0 / options.max_weight_step, options.max_weight_step))
+            for k, g in groups.items()
+        }
         sigma_px = prob.sigma_px * step["corners"] if "corners" in vce else prob.sigma_px
         keep = prob.corner_keep
         if options.outlier_chi2 > 0:
@@ -549,6 +636,8 @@ def _reweight(prob: _Problem, sol, solve, options: RefineOptions):
         if "accel" in vce:
             prob.sigma_a *= step["accel"]
         prob.corner_keep = keep
-        sol = solve(sol.x, options.reweight_iterations if passes + 1 < options.max_reweightings else options.max_iterations)
+        sol = solve(
+            sol.x, options.reweight_iterations if passes + 1 < options.max_reweightings else options.max_iterations
+        )
         iterations += sol.iterations
         passes += 1

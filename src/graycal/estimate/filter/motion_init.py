@@ -19,7 +19,7 @@ import numpy as np
 
 from graycal.data.recording import CameraStream
 from graycal.errors import InsufficientDataError
-from graycal.estimate.imu_track import ImuTrack
+from graycal.estimate.filter.imu_track import ImuTrack
 from graycal.models.camera import CameraModel
 from graycal.models.imu import correct_triad
 from graycal.models.params import CameraCalibration, ImuCalibration
@@ -82,7 +82,12 @@ def frame_time_s(t_cam_s: float, cam: CameraCalibration, row: float) -> float:
 
 
 def initial_motion(
-    stream: CameraStream, imu: ImuTrack, cam: CameraCalibration, imu_cal: ImuCalibration, step: int = 3, window_s: float = 1.5
+    stream: CameraStream,
+    imu: ImuTrack,
+    cam: CameraCalibration,
+    imu_cal: ImuCalibration,
+    step: int = 3,
+    window_s: float = 1.5,
 ) -> MotionGuess:
     """Pose, velocity and gravity direction at the first frame with a usable target view."""
     camera = cam.camera()
@@ -106,7 +111,8 @@ def initial_motion(
 
     t_lo, t_hi = imu.t_first, imu.t_last
     frames = [
-        k for k in range(stream.n_frames)
+        k
+        for k in range(stream.n_frames)
         if t_lo <= frame_time_s(stream.t_s[k], cam, 0.0) and frame_time_s(stream.t_s[k], cam, cam.resolution[1]) <= t_hi
     ]
     h = float(np.median(np.diff(stream.t_s))) if stream.n_frames > 1 else 0.0

@@ -1,0 +1,5 @@
+"""``python -m graycal.cli``."""
+
+from graycal.cli import main
+
+main()
