@@ -10,8 +10,8 @@ import argparse
 import time
 from dataclasses import replace
 
-from graycal.demo import perturbed_guess
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
+from graycal.sim.perturb import perturbed_guess
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
 

@@ -26,7 +26,7 @@ ALLOWED = {
     "console": set(),
     "workflow": {"data", "errors", "estimate", "models", "report", "targets"},
     "demo": {"data", "errors", "estimate", "geometry", "models", "report", "sim", "workflow"},
-    "evaluate": {"data", "demo", "errors", "estimate", "geometry", "models", "report", "sim", "targets"},
+    "evaluate": {"data", "errors", "estimate", "geometry", "models", "report", "sim", "targets"},
     "cli": {"console", "data", "demo", "errors", "estimate", "evaluate", "models", "report", "sim", "workflow"},
 }
 # modules a room must not import although the room above allows the package

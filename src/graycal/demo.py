@@ -19,24 +19,6 @@ from graycal.models.params import Calibration
 DEG = np.pi / 180.0
 
 
-def perturbed_guess(truth, seed: int, camera: str = "cam0"):
-    """A starting guess for ``camera`` off by about one prior sigma in each block
-    (deterministic per seed)."""
-    from graycal.geometry import make_transform, so3
-    from graycal.models.params import Calibration, ImuCalibration
-
-    rng = np.random.default_rng(1000 + seed)
-    c = truth.cameras[camera]
-    cam = c.replace(
-        intrinsics=c.intrinsics * np.r_[1.04, np.ones(c.intrinsics.size - 1)],
-        distortion=c.distortion + rng.normal(0, 0.03, c.distortion.size),
-        T_C_I=make_transform(c.R_C_I @ so3.exp(rng.normal(0, 1, 3) * 3 * DEG), c.t_C_I + rng.normal(0, 0.025, 3)),
-        timeshift_cam_imu_s=c.timeshift_cam_imu_s + 0.015,
-        line_delay_s=0.0,
-    )
-    return Calibration({camera: cam}, ImuCalibration())
-
-
 def run_demo(out: Path, seed: int, console: Console, progress_factory=None) -> Calibration:
     """Simulate, calibrate from the perturbed guess with the default noise handling (variance
     components in the refinement, the filter started from densities 3x off), write
@@ -49,6 +31,7 @@ def run_demo(out: Path, seed: int, console: Console, progress_factory=None) -> C
     from graycal.estimate.batch.refine import VCE_GROUPS
     from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
     from graycal.report.summary import print_self_check, print_summary
+    from graycal.sim.perturb import perturbed_guess
     from graycal.sim.scenario import REFERENCE
     from graycal.sim.simulate import simulate
     from graycal.workflow import CameraRun, write_outputs

@@ -242,8 +242,9 @@ def prediction(
     from graycal.data.readers import read_dataset
     from graycal.errors import InputError
     from graycal.evaluate.executors import TaskOutcome
-    from graycal.evaluate.prediction import load_calibration_file, perturbed, prediction_error, prediction_plot
+    from graycal.evaluate.prediction import load_calibration_file, prediction_error, prediction_plot
     from graycal.models.params import NoiseParams
+    from graycal.sim.perturb import perturbed_extrinsics
     from graycal.targets.corner_cache import ensure_corners
 
     rec = read_dataset(dataset, target)
@@ -252,7 +253,7 @@ def prediction(
     rec, _, _ = ensure_corners(rec, camera, rec.target, 0, None, cache)
     truth_file = dataset / "truth.json" if dataset.is_dir() else None
     truth = read_calibration(truth_file) if truth_file is not None and truth_file.exists() else None
-    cands = [("truth", truth), ("perturbed truth", perturbed(truth, camera))] if truth is not None else []
+    cands = [("truth", truth), ("perturbed truth", perturbed_extrinsics(truth, camera))] if truth is not None else []
     cands += [(str(p), load_calibration_file(p, camera)) for p in files]
     if not cands:
         raise InputError(

@@ -6,7 +6,7 @@ import numpy as np
 
 from graycal.geometry import so3
 
-DEG = 180.0 / np.pi
+RAD_TO_DEG = 180.0 / np.pi
 
 
 def calibration_errors(cal, truth, camera: str = "cam0") -> dict[str, tuple[float, float, float]]:
@@ -24,7 +24,7 @@ def calibration_errors(cal, truth, camera: str = "cam0") -> dict[str, tuple[floa
             out[name + suffix] = (float(tr[i]) * scale, float(est[i]) * scale, float(sd[i]) * scale)
 
     rot_err = so3.log(t.R_C_I.T @ c.R_C_I)
-    put("rotation_deg", np.zeros(3), rot_err, None if s is None else s.rotation_rad, DEG)
+    put("rotation_deg", np.zeros(3), rot_err, None if s is None else s.rotation_rad, RAD_TO_DEG)
     put("translation_mm", t.t_C_I, c.t_C_I, None if s is None else s.translation_m, 1e3)
     put("timeshift_ms", t.timeshift_cam_imu_s, c.timeshift_cam_imu_s, None if s is None else s.timeshift_cam_imu_s, 1e3)
     put("intrinsics_px", t.intrinsics, c.intrinsics, None if s is None else s.intrinsics)
@@ -54,7 +54,7 @@ def headline_errors(cal, truth, camera: str = "cam0") -> dict[str, float]:
     |time delay| [ms], |focal| [px]."""
     c, t = cal.cameras[camera], truth.cameras[camera]
     return {
-        "rotation_deg": float(np.linalg.norm(so3.log(t.R_C_I.T @ c.R_C_I)) * DEG),
+        "rotation_deg": float(np.linalg.norm(so3.log(t.R_C_I.T @ c.R_C_I)) * RAD_TO_DEG),
         "translation_mm": float(np.linalg.norm(c.t_C_I - t.t_C_I) * 1e3),
         "timeshift_ms": float(abs(c.timeshift_cam_imu_s - t.timeshift_cam_imu_s) * 1e3),
         "focal_px": float(abs(c.intrinsics[0] - t.intrinsics[0])),

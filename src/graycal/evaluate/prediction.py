@@ -11,7 +11,6 @@ innovations blow up (non-finite, or an RMSE above ``diverged_px``) is marked div
 
 from __future__ import annotations
 
-import dataclasses as dc
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,22 +84,3 @@ def load_calibration_file(path, camera: str) -> Calibration:
         cams = read_camchain(p)
         return Calibration(cams)
     return read_calibration(p)
-
-
-def perturbed(
-    cal: Calibration, camera: str, rot_deg: float = 0.5, trans_m: float = 0.005, dt_s: float = 0.002, seed: int = 0
-) -> Calibration:
-    """The calibration with its extrinsics off by about ``rot_deg``, ``trans_m`` and ``dt_s``."""
-    from graycal.geometry import make_transform, so3
-
-    rng = np.random.default_rng(seed)
-    c = cal.cameras[camera]
-    d = rng.normal(0, 1, 3)
-    c2 = c.replace(
-        T_C_I=make_transform(
-            c.R_C_I @ so3.exp(d / np.linalg.norm(d) * np.deg2rad(rot_deg)),
-            c.t_C_I + rng.normal(0, trans_m / np.sqrt(3), 3),
-        ),
-        timeshift_cam_imu_s=c.timeshift_cam_imu_s + dt_s,
-    )
-    return dc.replace(cal, cameras={**cal.cameras, camera: c2})

@@ -2,7 +2,7 @@
 them) and a summary of the outcomes into table rows.
 
 - Monte Carlo: the scenario with its true noise, a new noise realisation per seed, a perturbed
-  start (``graycal.demo.perturbed_guess``), noise identified from a start 3x off (or given).
+  start (``graycal.sim.perturb.perturbed_guess``), noise identified from a start 3x off (or given).
   Summary per scalar parameter: truth (NaN when it varies per run, as with random
   extrinsics), mean and std of the estimates, mean and rms error, mean reported sigma,
   ``mean((err / sigma)^2)`` (1 for a consistent estimator; averaged over all parameters it is
@@ -31,8 +31,8 @@ DEG = np.pi / 180.0
 
 
 def _calibrate(rec, truth, seed: int, camera: str, noise, identify: bool):
-    from graycal.demo import perturbed_guess
     from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
+    from graycal.sim.perturb import perturbed_guess
 
     guess = perturbed_guess(truth, seed, camera)
     opts = CalibrateOptions(camera=camera, noise=noise, identify_noise=identify, jobs=1)

@@ -90,6 +90,18 @@ def correct_triad(y: np.ndarray, scale, misalignment, bias) -> np.ndarray:
     return np.stack([x1, x2, x3], axis=-1)
 
 
+def specific_force(R_W_I: np.ndarray, a_W: np.ndarray, g_W: np.ndarray) -> np.ndarray:
+    """``f_I = R_W_Iᵀ (a_W − g_W)``: what an ideal accelerometer measures, in I (broadcast)."""
+    return np.einsum("...ji,...j->...i", R_W_I, np.asarray(a_W) - np.asarray(g_W))
+
+
+def imu_measurement(omega_I: np.ndarray, f_I: np.ndarray, gyro: tuple, accel: tuple) -> np.ndarray:
+    """Noise-free ``[y_g, y_a]`` (..., 6): ``distort_triad`` of the body rate and of the
+    specific force with ``gyro`` / ``accel`` = ``(scale, misalignment, bias)``. The one IMU
+    model of the filter and the refinement (``kernels.imu_model`` is its compiled twin)."""
+    return np.concatenate([distort_triad(omega_I, *gyro), distort_triad(f_I, *accel)], axis=-1)
+
+
 def gyro_measurement(omega_I: np.ndarray, gyro: TriadIntrinsics) -> np.ndarray:
     """Noise-free ``omega_meas = S_g M_g omega_I + b_g``."""
     return distort_triad(omega_I, gyro.scale, gyro.misalignment, gyro.bias)
@@ -97,8 +109,7 @@ def gyro_measurement(omega_I: np.ndarray, gyro: TriadIntrinsics) -> np.ndarray:
 
 def accel_measurement(R_W_I: np.ndarray, a_W: np.ndarray, g_W: np.ndarray, accel: TriadIntrinsics) -> np.ndarray:
     """Noise-free ``accel_meas = S_a M_a R_W_I.T (a_W - g_W) + b_a`` (specific force)."""
-    f_I = np.einsum("...ji,...j->...i", R_W_I, np.asarray(a_W) - np.asarray(g_W))
-    return distort_triad(f_I, accel.scale, accel.misalignment, accel.bias)
+    return distort_triad(specific_force(R_W_I, a_W, g_W), accel.scale, accel.misalignment, accel.bias)
 
 
 def discretise_density(density: float, rate_hz: float) -> float:

@@ -32,6 +32,7 @@ import numpy as np
 from graycal._numba import HAVE_NUMBA, njit
 from graycal.data.images import ImageSource
 from graycal.models.camera.base import CameraModel
+from graycal.models.rolling_shutter import row_time_s
 from graycal.targets.texture import Texture
 
 
@@ -166,7 +167,7 @@ class RollingShutterRenderer:
     ) -> np.ndarray:
         """One 8-bit frame stamped ``t_cam_s`` (camera clock, row 0)."""
         o, s = self.options, int(self.options.supersample)
-        t_rows = t_cam_s + timeshift_s + self.v_s * line_delay_s
+        t_rows = row_time_s(t_cam_s, self.v_s, timeshift_s, line_delay_s)
         n_exp = int(o.exposure_samples) if o.exposure_s > 0 else 1
         acc = np.zeros(self.rays_C.shape[:2], np.float32)
         for k in range(n_exp):

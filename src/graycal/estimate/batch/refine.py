@@ -63,14 +63,16 @@ from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
     CAMERA_BLOCKS,
     TIME_BLOCKS,
+    TRIAD_PARTS,
     PriorSigmas,
     calibration_from_state,
 )
 from graycal.estimate.state.layout import StateLayout
 from graycal.geometry import so3
 from graycal.models.camera import camera_model_class
-from graycal.models.imu import discretise_density, distort_triad, misalignment_matrix
+from graycal.models.imu import discretise_density, imu_measurement, misalignment_matrix, specific_force
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
+from graycal.models.rolling_shutter import row_time_s
 
 VCE_GROUPS = ("corners", "gyro", "accel")  # the refinement's noise groups (variance components)
 _SPLINE_MARGIN_S = 0.1  # spline domain beyond the first / last corner time
@@ -214,7 +216,7 @@ class _Problem:
 
     # ------------------------------------------------------------------ set-up
     def _row_times(self, c: dict) -> np.ndarray:
-        return self.t_cam + float(c["timeshift_cam_imu_s"][0]) + self.uv[:, 1] * float(c["line_delay_s"][0])
+        return row_time_s(self.t_cam, self.uv[:, 1], float(c["timeshift_cam_imu_s"][0]), float(c["line_delay_s"][0]))
 
     def _initial_spline(self, h) -> tuple[np.ndarray, np.ndarray]:
         """Control points fitted to the filter's per-frame attitude, position and velocity."""
@@ -252,10 +254,10 @@ class _Problem:
         Jr = so3.right_jacobian(r)
         omega = np.einsum("nij,nj->ni", Jr, rd)
         R = self.R_0 @ so3.exp(r)
-        f = np.einsum("nji,nj->ni", R, pdd - self._gravity(c))
-        g_model = distort_triad(omega, c["gyro_scale"], c["gyro_misalignment"], c["gyro_bias"])
-        a_model = distort_triad(f, c["accel_scale"], c["accel_misalignment"], c["accel_bias"])
-        res = np.concatenate([(self.y_g - g_model) / self.sigma_g, (self.y_a - a_model) / self.sigma_a], axis=1)
+        f = specific_force(R, pdd, self._gravity(c))
+        gyro, accel = (tuple(c[f"{s}_{k}"] for k in TRIAD_PARTS) for s in ("gyro", "accel"))
+        y = imu_measurement(omega, f, gyro, accel)
+        res = np.concatenate([(self.y_g - y[:, :3]) / self.sigma_g, (self.y_a - y[:, 3:]) / self.sigma_a], axis=1)
         if not local:
             return res.reshape(-1)
         Tg = _triad_matrix(c["gyro_scale"], c["gyro_misalignment"]) / self.sigma_g

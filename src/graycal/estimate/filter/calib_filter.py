@@ -79,6 +79,7 @@ from graycal.estimate.state.calibration_blocks import (
     CAMERA_READS,
     IMU_READS,
     MOTION_BLOCKS,
+    TRIAD_PARTS,
     PriorSigmas,
     build_layout,
     calibration_from_state,
@@ -88,8 +89,9 @@ from graycal.estimate.state.calibration_blocks import (
 from graycal.estimate.state.layout import SigmaPoints, StateLayout
 from graycal.geometry import so3
 from graycal.models.camera import camera_model_class
-from graycal.models.imu import discretise_density, distort_triad
+from graycal.models.imu import discretise_density, imu_measurement, specific_force
 from graycal.models.params import Calibration, CameraCalibration, ImuCalibration, NoiseParams
+from graycal.models.rolling_shutter import row_time_s
 
 
 @dataclass(frozen=True)
@@ -254,16 +256,15 @@ class CalibrationModel:
 
     def imu(self, sp: SigmaPoints) -> np.ndarray:
         """Predicted ``[y_g, y_a]`` (n, 6)."""
-        f = np.einsum("nji,nj->ni", sp.get("R_W_I"), sp.get("a_W_I") - self.gravity(sp))
-        y_g = distort_triad(sp.get("omega_I"), *(sp.get(f"gyro_{k}") for k in ("scale", "misalignment", "bias")))
-        y_a = distort_triad(f, *(sp.get(f"accel_{k}") for k in ("scale", "misalignment", "bias")))
-        return np.concatenate([y_g, y_a], axis=-1)
+        f = specific_force(sp.get("R_W_I"), sp.get("a_W_I"), self.gravity(sp))
+        gyro, accel = (tuple(sp.get(f"{s}_{k}") for k in TRIAD_PARTS) for s in ("gyro", "accel"))
+        return imu_measurement(sp.get("omega_I"), f, gyro, accel)
 
     def project(self, sp: SigmaPoints, t_ref: float, t_cam: float, uv_meas: np.ndarray, p_W: np.ndarray) -> np.ndarray:
         """Predicted corners ``(n, 2N)`` of one frame for sigma points at time ``t_ref``."""
         dt = sp.get("timeshift_cam_imu_s")[:, 0]
         ld = sp.get("line_delay_s")[:, 0]
-        delta = (t_cam - t_ref) + dt[:, None] + uv_meas[None, :, 1] * ld[:, None]  # (n, N)
+        delta = row_time_s(t_cam - t_ref, uv_meas[None, :, 1], dt[:, None], ld[:, None])  # (n, N), from t_ref
         d = delta[..., None]
         d2, d3 = d * d / 2.0, d * d * d / 6.0
         phi = sp.get("omega_I")[:, None, :] * d + sp.get("alpha_I")[:, None, :] * d2 + sp.get("zeta_I")[:, None, :] * d3
@@ -286,7 +287,15 @@ class _ImuKernel:
 
     def __init__(self, layout: StateLayout, model: "CalibrationModel", w: ukf.UkfWeights, reads: np.ndarray):
         L = layout
-        assert ORDER == 4 and L.storage_slice("zeta_I").stop == 30, "kernels assume order-4 chains first"
+        assert ORDER == 4 and (
+            L.storage_slice("R_W_I").start,
+            L.storage_slice("omega_I").start,
+            L.storage_slice("zeta_I").stop,
+        ) == (
+            kernels.S_R,
+            kernels.S_OMEGA,
+            kernels.S_END,
+        ), "the kernels index order-4 motion chains at the start of the state"
         fixed = [(n, np.asarray(v, dtype=float).reshape(-1)) for n, v in L.fixed.items()]
         self.S = L.storage_size
         self.xa = np.zeros(self.S + sum(v.size for _, v in fixed))
@@ -688,7 +697,7 @@ def _filter_frames(run: _Run, options: FilterOptions, progress) -> tuple[np.ndar
     while k < n_frames:
         dt = float(layout.get(st.x, "timeshift_cam_imu_s")[0])
         ld = float(layout.get(st.x, "line_delay_s")[0])
-        t_frame = float(stream.t_s[k] + dt + run.row_ref * ld)
+        t_frame = float(row_time_s(stream.t_s[k], run.row_ref, dt, ld))
         if j < imu.t_s.size and imu.t_s[j] <= t_frame:
             dt_step = float(imu.t_s[j]) - t_state
             t_state = max(t_state, float(imu.t_s[j]))

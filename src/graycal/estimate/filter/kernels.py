@@ -18,6 +18,12 @@ import numpy as np
 
 from graycal._numba import HAVE_NUMBA, njit  # noqa: F401  (HAVE_NUMBA: the callers' switch)
 
+# Where the motion blocks sit (MOTION_BLOCKS order, order-4 chains; ``_ImuKernel`` asserts
+# these against the layout). Storage: p 0, v 3, a 6, j 9, R_W_I 12..20 (row-major), omega 21,
+# alpha 24, zeta 27; tangent: the same up to R_W_I 12, then omega 15, alpha 18, zeta 21.
+S_R, S_OMEGA, S_END = 12, 21, 30
+T_R, T_OMEGA, T_END = 12, 15, 24
+
 
 @njit(cache=True)
 def _hat(w):
@@ -32,17 +38,33 @@ def _hat(w):
 
 
 @njit(cache=True)
-def _exp(w):
-    t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    t = np.sqrt(t2)
-    if t < 1e-4:
-        a = 1.0 - t2 / 6.0
-        b = 0.5 - t2 / 24.0
+def _rodrigues_into(f0, f1, f2, E):
+    """E = Exp((f0, f1, f2)) without allocating."""
+    t2 = f0 * f0 + f1 * f1 + f2 * f2
+    if t2 < 1e-8:
+        ca = 1.0 - t2 / 6.0
+        cb = 0.5 - t2 / 24.0
     else:
-        a = np.sin(t) / t
-        b = (1.0 - np.cos(t)) / t2
-    K = _hat(w)
-    return np.eye(3) + a * K + b * (K @ K)
+        th = np.sqrt(t2)
+        ca = np.sin(th) / th
+        cb = (1.0 - np.cos(th)) / t2
+    E[0, 0] = 1.0 - cb * (f1 * f1 + f2 * f2)
+    E[1, 1] = 1.0 - cb * (f0 * f0 + f2 * f2)
+    E[2, 2] = 1.0 - cb * (f0 * f0 + f1 * f1)
+    E[0, 1] = -ca * f2 + cb * f0 * f1
+    E[1, 0] = ca * f2 + cb * f0 * f1
+    E[0, 2] = ca * f1 + cb * f0 * f2
+    E[2, 0] = -ca * f1 + cb * f0 * f2
+    E[1, 2] = -ca * f0 + cb * f1 * f2
+    E[2, 1] = ca * f0 + cb * f1 * f2
+
+
+@njit(cache=True)
+def _exp(w):
+    """``so3.exp`` of one rotation vector (a new matrix)."""
+    E = np.empty((3, 3))
+    _rodrigues_into(w[0], w[1], w[2], E)
+    return E
 
 
 @njit(cache=True)
@@ -57,24 +79,6 @@ def _right_jacobian(w):
         c = (t - np.sin(t)) / (t2 * t)
     K = _hat(w)
     return np.eye(3) - b * K + c * (K @ K)
-
-
-@njit(cache=True)
-def _distort(x, s, m, b):
-    y = np.empty(3)
-    y[0] = s[0] * (x[0] + m[0] * x[1] + m[1] * x[2]) + b[0]
-    y[1] = s[1] * (x[1] + m[2] * x[2]) + b[1]
-    y[2] = s[2] * x[2] + b[2]
-    return y
-
-
-@njit(cache=True)
-def _value3(xa, d, s_off, pos):
-    """A vector block of one sigma point: storage value plus its deviation (if estimated)."""
-    v = xa[s_off : s_off + 3].copy()
-    if pos >= 0:
-        v += d[pos : pos + 3]
-    return v
 
 
 @njit(cache=True)
@@ -109,28 +113,6 @@ def chain_constants(dt, qs2, qr2):
 
 
 @njit(cache=True)
-def _rodrigues_into(f0, f1, f2, E):
-    """E = Exp((f0, f1, f2)) without allocating."""
-    t2 = f0 * f0 + f1 * f1 + f2 * f2
-    if t2 < 1e-8:
-        ca = 1.0 - t2 / 6.0
-        cb = 0.5 - t2 / 24.0
-    else:
-        th = np.sqrt(t2)
-        ca = np.sin(th) / th
-        cb = (1.0 - np.cos(th)) / t2
-    E[0, 0] = 1.0 - cb * (f1 * f1 + f2 * f2)
-    E[1, 1] = 1.0 - cb * (f0 * f0 + f2 * f2)
-    E[2, 2] = 1.0 - cb * (f0 * f0 + f1 * f1)
-    E[0, 1] = -ca * f2 + cb * f0 * f1
-    E[1, 0] = ca * f2 + cb * f0 * f1
-    E[0, 2] = ca * f1 + cb * f0 * f2
-    E[2, 0] = -ca * f1 + cb * f0 * f2
-    E[1, 2] = -ca * f0 + cb * f1 * f2
-    E[2, 1] = ca * f0 + cb * f1 * f2
-
-
-@njit(cache=True)
 def _rot_into(xa, d, s_off, pos, ndim, E, out):
     """out = stored rotation ⊞ deviation (3 or 2 tangent dims), without allocating."""
     for r in range(3):
@@ -148,7 +130,8 @@ def _rot_into(xa, d, s_off, pos, ndim, E, out):
 
 @njit(cache=True)
 def predict(xa, P, dt, Q_tr, Q_rot, T, wts, rw_t, rw_q):
-    """Motion-chain step in place (see calib_filter.CalibrationModel.predict)."""
+    """Motion-chain step of ``xa`` and ``P`` **in place** (returns nothing); the numpy twin is
+    ``calib_filter.CalibrationModel.predict``, which returns new arrays."""
     tr = np.empty((4, 3))
     for i in range(4):
         tr[i] = xa[3 * i : 3 * i + 3]
@@ -157,33 +140,33 @@ def predict(xa, P, dt, Q_tr, Q_rot, T, wts, rw_t, rw_q):
         xa[3 * i : 3 * i + 3] = tr[i]
     rot = np.empty((3, 3))
     for i in range(3):
-        rot[i] = xa[21 + 3 * i : 24 + 3 * i]
+        rot[i] = xa[S_OMEGA + 3 * i : S_OMEGA + 3 + 3 * i]
     phi = wts[0] * rot[0] + wts[1] * rot[1] + wts[2] * rot[2]
-    R = xa[12:21].copy().reshape(3, 3)
-    xa[12:21] = (R @ _exp(phi)).reshape(9)
+    R = xa[S_R:S_OMEGA].copy().reshape(3, 3)
+    xa[S_R:S_OMEGA] = (R @ _exp(phi)).reshape(9)
     rot = np.ascontiguousarray(T[1:, 1:]) @ rot
     for i in range(3):
-        xa[21 + 3 * i : 24 + 3 * i] = rot[i]
-    F = np.eye(24)
+        xa[S_OMEGA + 3 * i : S_OMEGA + 3 + 3 * i] = rot[i]
+    F = np.eye(T_END)
     for i in range(4):
         for j in range(4):
             if T[i, j] != 0.0 and i != j:
                 for a in range(3):
                     F[3 * i + a, 3 * j + a] = T[i, j]
-                    F[12 + 3 * i + a, 12 + 3 * j + a] = T[i, j]
-    F[12:15, 12:15] = _exp(-phi)
+                    F[T_R + 3 * i + a, T_R + 3 * j + a] = T[i, j]
+    F[T_R:T_OMEGA, T_R:T_OMEGA] = _exp(-phi)
     Jr = _right_jacobian(phi)
     for k in range(3):
-        F[12:15, 15 + 3 * k : 18 + 3 * k] = Jr * wts[k]
-    top = np.ascontiguousarray(P[:24, :])
-    P[:24, :] = F @ top
-    left = np.ascontiguousarray(P[:, :24])
-    P[:, :24] = left @ F.T.copy()
+        F[T_R:T_OMEGA, T_OMEGA + 3 * k : T_OMEGA + 3 + 3 * k] = Jr * wts[k]
+    top = np.ascontiguousarray(P[:T_END, :])
+    P[:T_END, :] = F @ top
+    left = np.ascontiguousarray(P[:, :T_END])
+    P[:, :T_END] = left @ F.T.copy()
     for i in range(4):
         for j in range(4):
             for a in range(3):
                 P[3 * i + a, 3 * j + a] += Q_tr[i, j]
-                P[12 + 3 * i + a, 12 + 3 * j + a] += Q_rot[i, j]
+                P[T_R + 3 * i + a, T_R + 3 * j + a] += Q_rot[i, j]
     for k in range(rw_t.size):
         for a in range(3):
             P[rw_t[k] + a, rw_t[k] + a] += rw_q[k] * dt
@@ -206,6 +189,27 @@ def _boxplus_all(xa, dx, blk_kind, blk_s, blk_t, blk_n):
             w[:n] = dx[t : t + n]
             R = xa[s : s + 9].copy().reshape(3, 3) @ _exp(w)
             xa[s : s + 9] = R.reshape(9)
+
+
+@njit(cache=True)
+def imu_model(R, Rg, g_mag, vals, out):
+    """Scalar twin of ``models.imu`` (``gyro_measurement``, ``accel_measurement``) into ``out``
+    (6,): ``y_g = S_g (I + M_g) ω + b_g`` and ``y_a = S_a (I + M_a) R_W_Iᵀ (a_W − g_W)`` with
+    ``g_W = |g| R_g e_z``. ``vals`` rows: ω, a_W, gyro scale, misalignment, bias, accel scale,
+    misalignment, bias (misalignment ``(m_xy, m_xz, m_yz)``, upper triangle)."""
+    g0 = vals[1, 0] - g_mag * Rg[0, 2]
+    g1 = vals[1, 1] - g_mag * Rg[1, 2]
+    g2 = vals[1, 2] - g_mag * Rg[2, 2]
+    f0 = R[0, 0] * g0 + R[1, 0] * g1 + R[2, 0] * g2
+    f1 = R[0, 1] * g0 + R[1, 1] * g1 + R[2, 1] * g2
+    f2 = R[0, 2] * g0 + R[1, 2] * g1 + R[2, 2] * g2
+    w0, w1, w2 = vals[0, 0], vals[0, 1], vals[0, 2]
+    out[0] = vals[2, 0] * (w0 + vals[3, 0] * w1 + vals[3, 1] * w2) + vals[4, 0]
+    out[1] = vals[2, 1] * (w1 + vals[3, 2] * w2) + vals[4, 1]
+    out[2] = vals[2, 2] * w2 + vals[4, 2]
+    out[3] = vals[5, 0] * (f0 + vals[6, 0] * f1 + vals[6, 1] * f2) + vals[7, 0]
+    out[4] = vals[5, 1] * (f1 + vals[6, 2] * f2) + vals[7, 1]
+    out[5] = vals[5, 2] * f2 + vals[7, 2]
 
 
 @njit(cache=True)
@@ -264,19 +268,7 @@ def imu_step(
             so, po = q_s[qi], q_pos[qi]
             for a in range(3):
                 vals[n, a] = xa[so + a] + (d[po + a] if po >= 0 else 0.0)
-        g0 = vals[1, 0] - g_mag * Rg[0, 2]
-        g1 = vals[1, 1] - g_mag * Rg[1, 2]
-        g2 = vals[1, 2] - g_mag * Rg[2, 2]
-        f0 = R[0, 0] * g0 + R[1, 0] * g1 + R[2, 0] * g2
-        f1 = R[0, 1] * g0 + R[1, 1] * g1 + R[2, 1] * g2
-        f2 = R[0, 2] * g0 + R[1, 2] * g1 + R[2, 2] * g2
-        w0, w1, w2 = vals[0, 0], vals[0, 1], vals[0, 2]
-        Z[i, 0] = vals[2, 0] * (w0 + vals[3, 0] * w1 + vals[3, 1] * w2) + vals[4, 0]
-        Z[i, 1] = vals[2, 1] * (w1 + vals[3, 2] * w2) + vals[4, 1]
-        Z[i, 2] = vals[2, 2] * w2 + vals[4, 2]
-        Z[i, 3] = vals[5, 0] * (f0 + vals[6, 0] * f1 + vals[6, 1] * f2) + vals[7, 0]
-        Z[i, 4] = vals[5, 1] * (f1 + vals[6, 2] * f2) + vals[7, 1]
-        Z[i, 5] = vals[5, 2] * f2 + vals[7, 2]
+        imu_model(R, Rg, g_mag, vals, Z[i])
     zhat = wm @ Z
     dZ = Z - zhat
     nu = z - zhat
