@@ -16,6 +16,7 @@ import numpy as np
 from graycal.data.recording import Recording
 from graycal.errors import GraycalError, InputError
 from graycal.estimate.batch.refine import RefineOptions, refine
+from graycal.estimate.diagnostics import NoiseIdDiagnostics, RefinementDiagnostics
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.noise_id import MOTION, PARAMETERS, NoiseIdOptions, identify_noise
 from graycal.estimate.self_check import SelfCheckOptions, self_check
@@ -325,21 +326,20 @@ def _identify_noise_stage(
     result = nid.filter_result
     noise_std = {k: v for k, v in nid.std.items() if k not in MOTION and np.isfinite(v)}
     options = replace(options, motion=nid.motion)
-    extra = {
-        "noise_mode": "identified",
-        "noise_criterion": nid.criterion,
-        "noise_iterations": nid.iterations,
-        "noise_converged": nid.converged,
-        "noise_at_bound": list(nid.at_bound),
-        "noise_without_sigma": [k for k, v in nid.std.items() if k not in MOTION and not np.isfinite(v)],
-        "noise_evaluations": [dict(theta, criterion=J) for theta, J in nid.evaluations],
-        "motion_prior_identified": {
+    extra = NoiseIdDiagnostics(
+        noise_criterion=nid.criterion,
+        noise_iterations=nid.iterations,
+        noise_converged=nid.converged,
+        noise_at_bound=list(nid.at_bound),
+        noise_without_sigma=[k for k, v in nid.std.items() if k not in MOTION and not np.isfinite(v)],
+        noise_evaluations=[dict(theta, criterion=J) for theta, J in nid.evaluations],
+        motion_prior_identified={
             "snap_density": nid.motion.snap_density,
             "angular_snap_density": nid.motion.angular_snap_density,
         }
         if options.identify_motion
         else None,
-    }
+    ).to_json()
     return result, noise_std, options, extra, nid.runtime_s
 
 
@@ -348,7 +348,7 @@ def _refinement_record(
 ) -> dict:
     """Diagnostics of the refinement ``rr`` started from the filter's ``cal`` (the filter's own
     estimate and noise kept beside it; ``check_cal``: the filter re-run at the identified weights)."""
-    return dict(
+    return RefinementDiagnostics(
         filter_estimate=_filter_estimate_record(cal),
         filter_check_estimate=None if check_cal is None else _filter_estimate_record(check_cal) | check_info,
         refine_cost=rr.cost,
@@ -370,7 +370,7 @@ def _refinement_record(
         refine_corners=rr.n_corners,
         noise_variance_components=noise_record(rr.noise, rr.noise_std) if rr.noise_std else None,
         noise_filter=noise_record(cal.noise, noise_std),
-    )
+    ).to_json()
 
 
 def _calibrate_from_initial(

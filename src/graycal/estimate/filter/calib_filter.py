@@ -71,6 +71,7 @@ from threadpoolctl import threadpool_limits
 
 from graycal.data.recording import CameraStream, Recording
 from graycal.errors import EstimationError, InsufficientDataError
+from graycal.estimate.diagnostics import FilterDiagnostics
 from graycal.estimate.filter import kernels, ukf
 from graycal.estimate.filter.imu_track import ImuTrack
 from graycal.estimate.filter.motion_init import MIN_CORNERS, initial_motion
@@ -743,25 +744,23 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
     )
     records, imu_records = tuple(trace.records), tuple(trace.imu_records)
     res = FilterResult(layout, x, P, cal, records, imu_records, history, n_used, trace.n_corners, trace.n_gated, 0.0)
-    diagnostics = {
-        "stage": "filter",
-        "frames_used": n_used,
-        "corners_used": trace.n_corners,
-        "corners_gated": trace.n_gated,
-        "imu_samples_used": len(imu_records),
-        "reprojection_rms_px": res.reprojection_rms_px(),
-        "nis_mean": res.nis_mean_per_dof,
-        "imu_nis_mean": res.imu_nis_mean_per_dof,
-        "neg_log_likelihood": res.neg_log_likelihood(),
-        "converged": True,
-        "fixed": list(options.fixed),
-        "motion_prior": {
+    runtime = time.perf_counter() - t_start
+    diagnostics = FilterDiagnostics(
+        frames_used=n_used,
+        corners_used=trace.n_corners,
+        corners_gated=trace.n_gated,
+        imu_samples_used=len(imu_records),
+        reprojection_rms_px=res.reprojection_rms_px(),
+        nis_mean=res.nis_mean_per_dof,
+        imu_nis_mean=res.imu_nis_mean_per_dof,
+        neg_log_likelihood=res.neg_log_likelihood(),
+        fixed=list(options.fixed),
+        motion_prior={
             "snap_density": options.motion.snap_density,
             "angular_snap_density": options.motion.angular_snap_density,
         },
-    }
-    runtime = time.perf_counter() - t_start
-    diagnostics["filter_runtime_s"] = runtime
+        filter_runtime_s=runtime,
+    ).to_json()
     result_cal = Calibration(cal.cameras, cal.imu, noise, cal.camera_std, cal.imu_std, {}, diagnostics)
     return FilterResult(
         layout, x, P, result_cal, records, imu_records, history, n_used, trace.n_corners, trace.n_gated, runtime

@@ -1,0 +1,88 @@
+"""Typed diagnostics of the estimator's stages: filter, noise identification, refinement.
+
+Each stage returns one frozen record; ``to_json()`` gives the keys ``calibration.json`` carries
+under ``diagnostics`` (the file format is the contract: the report, the self-check and other
+tools read those keys, so the names here do not change without a format change).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+
+def _plain(v):
+    """JSON-ready value: numpy scalars and arrays as Python floats and lists."""
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+@dataclass(frozen=True)
+class _Record:
+    def to_json(self) -> dict:
+        """The record as ``calibration.json``'s ``diagnostics`` keys."""
+        return {f.name: _plain(v) for f, v in zip(fields(self), asdict(self).values())}
+
+
+@dataclass(frozen=True)
+class FilterDiagnostics(_Record):
+    """One calibration-filter run (``run_calibration_filter``)."""
+
+    frames_used: int
+    corners_used: int
+    corners_gated: int  # dropped by the innovation gate
+    imu_samples_used: int
+    reprojection_rms_px: float
+    nis_mean: float  # camera NIS per degree of freedom (1 for consistent weights)
+    imu_nis_mean: float
+    neg_log_likelihood: float
+    fixed: list
+    motion_prior: dict  # snap_density, angular_snap_density
+    filter_runtime_s: float
+    stage: str = "filter"
+    converged: bool = True
+
+
+@dataclass(frozen=True)
+class NoiseIdDiagnostics(_Record):
+    """The filter-likelihood noise identification (``identify_noise``)."""
+
+    noise_criterion: float
+    noise_iterations: int
+    noise_converged: bool
+    noise_at_bound: list  # parameters that ended at a search bound
+    noise_without_sigma: list  # parameters whose curvature gave no 1-sigma
+    noise_evaluations: list  # one dict per criterion evaluation (parameters and criterion)
+    motion_prior_identified: dict | None
+    noise_mode: str = "identified"
+
+
+@dataclass(frozen=True)
+class RefinementDiagnostics(_Record):
+    """The batch refinement (``refine``), beside the filter's own estimate and noise."""
+
+    filter_estimate: dict
+    filter_check_estimate: dict | None  # the filter re-run at the identified weights
+    refine_cost: float
+    refine_chi2_per_dof: float
+    refine_iterations: int
+    refine_status: str
+    refine_loss: str
+    reprojection_rms_px: float
+    refine_variables: int
+    refine_residuals: int
+    refine_imu_chi2_per_sample: float
+    refine_gyro_chi2_per_axis: float
+    refine_accel_chi2_per_axis: float
+    refine_knots_per_second: float
+    refine_groups: dict  # group -> n, redundancy, chi2
+    refine_frame_whiteness: float
+    refine_reweightings: int
+    refine_corners_rejected: int
+    refine_corners: int
+    noise_variance_components: dict | None
+    noise_filter: dict

@@ -1,0 +1,47 @@
+"""Typed diagnostics records: their JSON keys are what calibration.json carries."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+
+from graycal.estimate.diagnostics import FilterDiagnostics, NoiseIdDiagnostics, RefinementDiagnostics
+from graycal.estimate.filter.calib_filter import FilterOptions, run_calibration_filter
+from graycal.sim.scenario import REFERENCE
+from graycal.sim.simulate import simulate
+
+
+def test_to_json_gives_plain_values_under_the_field_names():
+    d = FilterDiagnostics(
+        frames_used=np.int64(3), corners_used=60, corners_gated=0, imu_samples_used=300, reprojection_rms_px=np.float64(0.9),
+        nis_mean=1.0, imu_nis_mean=1.1, neg_log_likelihood=-5.0, fixed=["principal_point"],
+        motion_prior={"snap_density": 100.0, "angular_snap_density": 100.0}, filter_runtime_s=0.5,
+    )  # fmt: skip
+    j = d.to_json()
+    assert list(j) == [f.name for f in dataclasses.fields(FilterDiagnostics)]
+    assert type(j["frames_used"]) is int and type(j["reprojection_rms_px"]) is float
+    assert json.loads(json.dumps(j)) == j
+    assert j["stage"] == "filter" and j["converged"] is True
+
+
+def test_filter_run_writes_every_filter_field():
+    rec, truth = simulate(REFERENCE.replace(duration_s=3.0), seed=1)
+    r = run_calibration_filter(
+        rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(fixed=("principal_point",))
+    )
+    d = r.calibration.diagnostics
+    assert {f.name for f in dataclasses.fields(FilterDiagnostics)} <= set(d)
+    assert d["frames_used"] == r.n_frames_used and d["imu_samples_used"] == len(r.imu_records)
+    assert d["filter_runtime_s"] > 0
+
+
+def test_record_field_names_do_not_collide():
+    """The three records fill one diagnostics dict: a shared name would overwrite silently,
+    except the reprojection RMS (the refinement's replaces the filter's on purpose)."""
+    names = [
+        {f.name for f in dataclasses.fields(c)} for c in (FilterDiagnostics, NoiseIdDiagnostics, RefinementDiagnostics)
+    ]
+    assert names[0] & names[1] == set() and names[1] & names[2] == set()
+    assert names[0] & names[2] == {"reprojection_rms_px"}
