@@ -74,3 +74,33 @@ def test_knot_density_defaults_to_half_the_imu_rate_and_is_bounded_by_it():
     assert knots_for_rate(800.0) == 100.0
     with pytest.raises(InputError, match="more than half the IMU rate"):
         _Problem(rec, "cam0", filt, truth.noise, None, 60.0)
+
+
+@pytest.mark.parametrize("family,seed", [("reference", 0), ("gentle", 3)])
+def test_analytic_calibration_columns_match_central_differences(family, seed):
+    """Every calibration column (extrinsics, intrinsics, time delay, line delay, IMU triads,
+    gravity direction) against central differences of the residuals, away from the expansion
+    point (dz of 1e-2 in every tangent, where the manifold blocks' J_r matters)."""
+    from graycal.sim.families import draw_scenario
+
+    sc = draw_scenario(family, seed).replace(duration_s=4.0)
+    rec, truth = simulate(sc, seed=seed)
+    tc = truth.cameras["cam0"]
+    filt = run_calibration_filter(rec, "cam0", tc, truth.imu, truth.noise, FilterOptions(keep_S=False))
+    prob = _Problem(rec, "cam0", filt, truth.noise, None, None)
+    assert "line_delay_s" in prob.cal_layout and "principal_point" in prob.cal_layout
+    rng = np.random.default_rng(1)
+    z = np.r_[
+        rng.normal(0.0, 1e-4, prob.n_motion),
+        1e-2 * rng.choice([-1.0, 1.0], prob.nc) * np.maximum(prob.fd_step * 1e3, 1e-9),
+    ]
+    J = prob.jacobian(z).tocsc()
+    for k in range(prob.nc):
+        col = prob.n_motion + k
+        step = 10 * prob.fd_step[k]
+        e = np.zeros_like(z)
+        e[col] = step
+        num = (prob.residuals(z + e) - prob.residuals(z - e)) / (2 * step)
+        ana = J[:, [col]].toarray().ravel()
+        scale = max(np.max(np.abs(num)), 1e-12)
+        assert np.max(np.abs(ana - num)) < 1e-4 * scale, (prob.cal_layout.names(), k, np.max(np.abs(ana - num)) / scale)

@@ -374,6 +374,106 @@ class _Problem:
         )
 
     # ------------------------------------------------------------------ Jacobian
+    def _tangent_map(self, dz: np.ndarray) -> dict[str, np.ndarray]:
+        """``∂(x_cal0 ⊞ dz)/∂dz`` per manifold block as the right-perturbation Jacobian: the
+        tangent step ``J_r(dz_b)`` (``rot``: 3x3, ``dir``: 3x2) that a change of ``dz_b`` makes
+        at the current value; identity for vector blocks (not listed)."""
+        out = {}
+        for b in self.cal_layout.blocks:
+            if b.kind == "vec":
+                continue
+            d = np.zeros(3)
+            d[: b.tangent] = dz[self.cal_layout.tangent_slice(b.name)]
+            out[b.name] = so3.right_jacobian(d)[:, : b.tangent]
+        return out
+
+    def camera_calibration_columns(self, c_r, c_p, c: dict, dz: np.ndarray, p_I: np.ndarray) -> np.ndarray:
+        """``∂res_cam/∂dz_cal`` (N, 2, nc), analytic. With ``p_C = R_C_I p_I + t_C_I``:
+        ``∂/∂δR_C_I = J_p (-R_C_I [p_I]×)``, ``∂/∂t_C_I = J_p``, the intrinsics' columns are the
+        model's ``J_params``; the row time ``t_j = t_cam + Δt + v ℓ`` moves ``p_I`` by
+        ``dp_I/dt = -ω × p_I - R(t_j)ᵀ ṗ(t_j)`` (``ω = J_r(r) ṙ``), so ``∂/∂Δt = J_p R_C_I dp_I/dt``
+        and ``∂/∂ℓ = v ∂/∂Δt``. All whitened like the residuals."""
+        L, N = self.cal_layout, p_I.shape[0]
+        out = np.zeros((N, 2, self.nc))
+        p_C = p_I @ c["R_C_I"].T + c["t_C_I"]
+        params = np.concatenate([c["focal"], c["principal_point"], c["distortion"]])
+        _, _, J_p, J_par = self.cam_cls.project_params(params, p_C, jacobians=True, validity=False)
+        w = (self.corner_keep / self.sigma_px)[:, None, None]
+        J_p, J_par = J_p * w, J_par * w
+        tmap = self._tangent_map(dz)
+        if "R_C_I" in L:
+            out[:, :, L.tangent_slice("R_C_I")] = (
+                -np.einsum("nij,jk,nkl->nil", J_p, c["R_C_I"], so3.hat(p_I)) @ tmap["R_C_I"]
+            )
+        if "t_C_I" in L:
+            out[:, :, L.tangent_slice("t_C_I")] = J_p
+        k = c["focal"].size
+        for name, cols in (
+            ("focal", slice(0, k)),
+            ("principal_point", slice(k, k + 2)),
+            ("distortion", slice(k + 2, None)),
+        ):
+            if name in L:
+                out[:, :, L.tangent_slice(name)] = J_par[:, :, cols]
+        if "timeshift_cam_imu_s" in L or "line_delay_s" in L:
+            i, w1 = self.spline.weights(self._row_times(c), 1)
+            i0, w0 = self.spline.weights(self._row_times(c))
+            r = self.spline.evaluate(c_r, i0, w0)
+            omega = np.einsum("nij,nj->ni", so3.right_jacobian(r), self.spline.evaluate(c_r, i, w1))
+            R = self.R_0 @ so3.exp(r)
+            dp_dt = -np.cross(omega, p_I) - np.einsum("nji,nj->ni", R, self.spline.evaluate(c_p, i, w1))
+            d_t = np.einsum("nij,jk,nk->ni", J_p, c["R_C_I"], dp_dt)
+            if "timeshift_cam_imu_s" in L:
+                out[:, :, L.tangent_slice("timeshift_cam_imu_s")] = d_t[:, :, None]
+            if "line_delay_s" in L:
+                out[:, :, L.tangent_slice("line_delay_s")] = (d_t * self.uv[:, 1:2])[:, :, None]
+        return out
+
+    def imu_calibration_columns(self, c_r, c_p, c: dict, dz: np.ndarray) -> np.ndarray:
+        """``∂res_imu/∂dz_cal`` (M, 6, nc), analytic, for ``y = S (M x) + b`` per triad
+        (``x = ω`` for the gyro, ``f = Rᵀ (p̈ - g)`` for the accelerometer): ``∂y_i/∂s_i =
+        (M x)_i``, ``∂y_0/∂m_0 = s_0 x_1``, ``∂y_0/∂m_1 = s_0 x_2``, ``∂y_1/∂m_2 = s_1 x_2``,
+        ``∂y/∂b = I``, and gravity ``g = |g| R_g e_z`` moves ``f`` by ``-Rᵀ |g| [-R_g e_y, R_g e_x]``
+        per unit of its 2-D tangent. Residuals are ``(y_meas - y) / σ``, hence the signs."""
+        L = self.cal_layout
+        (i0, w0), (i1, w1), (i2, w2) = self.imu_w
+        sp = self.spline
+        r, rd, pdd = sp.evaluate(c_r, i0, w0), sp.evaluate(c_r, i1, w1), sp.evaluate(c_p, i2, w2)
+        R = self.R_0 @ so3.exp(r)
+        xs = {
+            "gyro": np.einsum("nij,nj->ni", so3.right_jacobian(r), rd),
+            "accel": specific_force(R, pdd, self._gravity(c)),
+        }
+        out = np.zeros((r.shape[0], 6, self.nc))
+        for rows, s, sigma in ((slice(0, 3), "gyro", self.sigma_g), (slice(3, 6), "accel", self.sigma_a)):
+            x, scale, m = xs[s], c[f"{s}_scale"], c[f"{s}_misalignment"]
+            o = out[:, rows, :]
+            if f"{s}_scale" in L:
+                Mx = np.stack([x[:, 0] + m[0] * x[:, 1] + m[1] * x[:, 2], x[:, 1] + m[2] * x[:, 2], x[:, 2]], axis=1)
+                j = L.tangent_slice(f"{s}_scale").start
+                for a in range(3):
+                    o[:, a, j + a] = -Mx[:, a] / sigma
+            if f"{s}_misalignment" in L:
+                j = L.tangent_slice(f"{s}_misalignment").start
+                o[:, 0, j] = -scale[0] * x[:, 1] / sigma
+                o[:, 0, j + 1] = -scale[0] * x[:, 2] / sigma
+                o[:, 1, j + 2] = -scale[1] * x[:, 2] / sigma
+            if f"{s}_bias" in L:
+                j = L.tangent_slice(f"{s}_bias").start
+                for a in range(3):
+                    o[:, a, j + a] = -1.0 / sigma
+        if "gravity_dir" in L:
+            Rg = c["gravity_dir"]
+            dg = (
+                self.gravity_m_s2
+                * np.column_stack([-Rg[:, 1], Rg[:, 0]])
+                @ self._tangent_map(dz)["gravity_dir"][:2, :2]
+            )
+            df = -np.einsum("nji,jk->nik", R, dg)  # (M, 3, 2)
+            Ta = _triad_matrix(c["accel_scale"], c["accel_misalignment"]) / self.sigma_a
+            out[:, 3:, L.tangent_slice("gravity_dir")] = -np.einsum("ij,njk->nik", Ta, df)
+        return out
+
     def _spline_entries(self, row0: int, n_res: int, iw, derivs, col0: int):
         """COO entries of ``Σ_q ∂res/∂q(t) · w_q,j`` on control points ``i + j`` (columns
         ``6 (i + j) + col0 + 0..2``; ``col0`` 0 for ``r``, 3 for ``p``).
@@ -398,31 +498,24 @@ class _Problem:
             self._spline_entries(self.n_cam, self.n_imu, self.imu_w[:2], [di_r, di_rd], 0),
             self._spline_entries(self.n_cam, self.n_imu, self.imu_w[2:], [di_pdd], n3),
         ]
-        # calibration columns: forward differences, each on the residual blocks it touches
+        # calibration columns: analytic, each on the residual blocks it touches; the prior's by
+        # forward differences (a handful of rows)
         dz = z[6 * self.n :]
         x_cal = self.cal_layout.boxplus(self.x_cal0, dz)
         base_prior = self.prior_residuals(x_cal)
+        d_cam = self.camera_calibration_columns(c_r, c_p, c, dz, p_I)  # (N, 2, nc)
+        d_imu = self.imu_calibration_columns(c_r, c_p, c, dz)  # (M, 6, nc)
         cal_rows, cal_cols, cal_vals = [], [], []
         for col in range(self.nc):
-            e = dz.copy()
-            e[col] += self.fd_step[col]
-            x_e = self.cal_layout.boxplus(self.x_cal0, e)
-            c_e = self.cal_layout.unpack(x_e)
-            if col in self.time_idx:  # moves the rows' times: the points too
-                d = (self.camera_residuals(c_r, c_p, c_e) - r_cam) / self.fd_step[col]
-                row0 = 0
-            elif col in self.cam_idx:  # extrinsics and intrinsics: the same points, projected anew
-                d = (self.project(p_I, c_e) - r_cam) / self.fd_step[col]
-                row0 = 0
-            else:
-                d = (self.imu_residuals(c_r, c_p, c_e) - r_imu) / self.fd_step[col]
-                row0 = self.n_cam
-            nz = np.flatnonzero(d)
-            cal_rows.append(row0 + nz)
-            cal_cols.append(np.full(nz.size, 6 * self.n + col))
-            cal_vals.append(d[nz])
+            for row0, d in ((0, d_cam[:, :, col].reshape(-1)), (self.n_cam, d_imu[:, :, col].reshape(-1))):
+                nz = np.flatnonzero(d)
+                cal_rows.append(row0 + nz)
+                cal_cols.append(np.full(nz.size, 6 * self.n + col))
+                cal_vals.append(d[nz])
             if self.prior is not None:
-                dp = (self.prior_residuals(x_e) - base_prior) / self.fd_step[col]
+                e = dz.copy()
+                e[col] += self.fd_step[col]
+                dp = (self.prior_residuals(self.cal_layout.boxplus(self.x_cal0, e)) - base_prior) / self.fd_step[col]
                 nz = np.flatnonzero(dp)
                 cal_rows.append(self.n_cam + self.n_imu + nz)
                 cal_cols.append(np.full(nz.size, 6 * self.n + col))
