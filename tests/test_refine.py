@@ -55,7 +55,7 @@ def test_refinement_jacobian_matches_central_differences():
     prob = _Problem(rec, "cam0", filt, truth.noise, None, 20.0)
     rng = np.random.default_rng(0)
     z = rng.normal(0.0, 1e-5, prob.n_motion + prob.nc)
-    J = prob.jacobian(z)
+    J = prob.jacobian(z).tocsr()
     cols = list(rng.choice(prob.n_motion, 12, replace=False)) + list(prob.n_motion + np.arange(prob.nc))
     for col in cols:
         step = 1e-6 if col < prob.n_motion else 10 * prob.fd_step[col - prob.n_motion]
@@ -94,7 +94,7 @@ def test_analytic_calibration_columns_match_central_differences(family, seed):
         rng.normal(0.0, 1e-4, prob.n_motion),
         1e-2 * rng.choice([-1.0, 1.0], prob.nc) * np.maximum(prob.fd_step * 1e3, 1e-9),
     ]
-    J = prob.jacobian(z).tocsc()
+    J = prob.jacobian(z).tocsr().tocsc()
     for k in range(prob.nc):
         col = prob.n_motion + k
         step = 10 * prob.fd_step[k]
@@ -104,3 +104,38 @@ def test_analytic_calibration_columns_match_central_differences(family, seed):
         ana = J[:, [col]].toarray().ravel()
         scale = max(np.max(np.abs(num)), 1e-12)
         assert np.max(np.abs(ana - num)) < 1e-4 * scale, (prob.cal_layout.names(), k, np.max(np.abs(ana - num)) / scale)
+
+
+def test_banded_normal_equations_equal_the_sparse_products():
+    """The block Jacobian's directly assembled ``Jᵀ W J`` and ``Jᵀ W f`` (band + border) against
+    the same products of its sparse matrix, with and without robust weights, and the VCE traces
+    from the group systems against the ones from ``J_k``."""
+    from graycal.estimate.batch.normal_equations import hutchinson_traces
+    from graycal.estimate.batch.sparse_lm import factorise, robust_weights
+    from graycal.estimate.batch.variance_components import group_traces
+
+    rec, truth = simulate(REFERENCE.replace(duration_s=4.0), seed=3)
+    filt = run_calibration_filter(
+        rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(keep_S=False)
+    )
+    prob = _Problem(rec, "cam0", filt, truth.noise, None, None)
+    rng = np.random.default_rng(2)
+    z = rng.normal(0.0, 1e-4, prob.n_motion + prob.nc)
+    BJ = prob.jacobian(z)
+    J = BJ.tocsr()
+    f = prob.residuals(z)
+    for w in (None, robust_weights(f, "cauchy", 3.0)):
+        A, g = BJ.normal_equations(f, w)
+        Wd = np.ones_like(f) if w is None else w
+        A_ref = (J.T @ J.multiply(Wd[:, None])).toarray()
+        np.testing.assert_allclose(A.to_sparse().toarray(), A_ref, rtol=1e-10, atol=1e-9 * np.abs(A_ref).max())
+        np.testing.assert_allclose(g, J.T @ (Wd * f), rtol=1e-10, atol=1e-9 * np.abs(g).max())
+        x = rng.normal(size=A.shape[0])
+        np.testing.assert_allclose(A @ x, A_ref @ x, rtol=1e-9, atol=1e-9 * np.abs(A_ref @ x).max())
+    A, _ = BJ.normal_equations(f)
+    factor = factorise(A.plus_diagonal(np.r_[np.full(A.m, 1e-6), np.zeros(prob.nc)]))
+    ours = hutchinson_traces(BJ.group_systems(f), factor.solve)
+    ref = group_traces(J, prob.group_rows(), factor.solve)
+    assert set(ours) == set(ref) == {"corners", "gyro", "accel"}
+    for k in ours:
+        assert ours[k] == pytest.approx(ref[k], rel=1e-8)

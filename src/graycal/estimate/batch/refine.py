@@ -53,9 +53,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import sparse
 
+from graycal._numba import njit
 from graycal.data.recording import Recording
 from graycal.errors import EstimationError, InputError, InsufficientDataError
 from graycal.estimate.batch.bspline import UniformBSpline
+from graycal.estimate.batch.normal_equations import BlockJacobian, NormalSystem, RowBlocks, hutchinson_traces
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
 from graycal.estimate.batch.variance_components import group_variances
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
@@ -136,6 +138,20 @@ def knots_for_rate(imu_rate_hz: float) -> float:
     and a smooth simulated motion gives the same estimates at 20 and 50 (docs/method.md).
     More than half the IMU rate leaves the spline undetermined between samples."""
     return float(min(round(0.5 * imu_rate_hz, 3), 100.0))
+
+
+@njit(cache=True)
+def _add_motion_columns(Jm, d, w, off):  # pragma: no cover - compiled
+    """``Jm[n, a, 6 j + off + e] += d[n, a, e] w[n, j]`` (a local derivative spread over the
+    spline's control points), in place."""
+    N, R, E = d.shape
+    k1 = w.shape[1]
+    for n in range(N):
+        for a in range(R):
+            for j in range(k1):
+                wj = w[n, j]
+                for e in range(E):
+                    Jm[n, a, 6 * j + off + e] += d[n, a, e] * wj
 
 
 def _triad_matrix(scale, mis) -> np.ndarray:
@@ -288,13 +304,13 @@ class _Problem:
 
     def project(self, p_I: np.ndarray, c: dict, local: bool = False):
         """Whitened corner residuals (2 N,) of the points ``p_I``; with ``local`` also the
-        projection's Jacobian w.r.t. ``p_I`` (N, 2, 3), whitened."""
+        projection's whitened Jacobians w.r.t. ``p_C`` (N, 2, 3) and the model parameters (N, 2, P)."""
         p_C = p_I @ c["R_C_I"].T + c["t_C_I"]
         params = np.concatenate([c["focal"], c["principal_point"], c["distortion"]])
         out = self.cam_cls.project_params(params, p_C, jacobians=local, validity=False)
         w = self.corner_keep / self.sigma_px
         res = ((out[0] - self.uv) * w[:, None]).reshape(-1)
-        return (res, out[2] @ c["R_C_I"] * w[:, None, None]) if local else res
+        return (res, out[2] * w[:, None, None], out[3] * w[:, None, None]) if local else res
 
     def corner_chi2(self, z: np.ndarray) -> np.ndarray:
         """``|uv_model - uv|² / σ_px²`` of every corner, dropped ones included (N,)."""
@@ -351,14 +367,17 @@ class _Problem:
 
     def camera_residuals(self, c_r, c_p, c: dict, local: bool = False):
         """Whitened corner residuals (2 N,); with ``local`` also their derivatives w.r.t.
-        ``r`` and ``p`` at each corner's time, that time's spline weights and the points ``p_I``."""
+        ``r`` and ``p`` at each corner's time, that time's spline weights and the pieces the
+        calibration columns reuse (``p_I``, ``r``, ``R``, ``J_r(r)``, the projection's Jacobians)."""
         p_I, r, R, iw = self.corner_points(c_r, c_p, c)
         if not local:
             return self.project(p_I, c)
-        res, JR = self.project(p_I, c, local=True)
-        d_r = np.einsum("nij,njk,nkl->nil", JR, so3.hat(p_I), so3.right_jacobian(r))
+        res, J_p, J_par = self.project(p_I, c, local=True)
+        JR = J_p @ c["R_C_I"]
+        Jr = so3.right_jacobian(r)
+        d_r = np.einsum("nij,njk,nkl->nil", JR, so3.hat(p_I), Jr)
         d_p = -np.einsum("nij,nkj->nik", JR, R)
-        return res, d_r, d_p, iw, p_I
+        return res, d_r, d_p, iw, {"p_I": p_I, "r": r, "R": R, "Jr": Jr, "J_p": J_p, "JR": JR, "J_par": J_par}
 
     def prior_residuals(self, x_cal: np.ndarray) -> np.ndarray:
         if self.prior is None:
@@ -387,24 +406,18 @@ class _Problem:
             out[b.name] = so3.right_jacobian(d)[:, : b.tangent]
         return out
 
-    def camera_calibration_columns(self, c_r, c_p, c: dict, dz: np.ndarray, p_I: np.ndarray) -> np.ndarray:
+    def camera_calibration_columns(self, c_r, c_p, c: dict, dz: np.ndarray, at: dict) -> np.ndarray:
         """``∂res_cam/∂dz_cal`` (N, 2, nc), analytic. With ``p_C = R_C_I p_I + t_C_I``:
         ``∂/∂δR_C_I = J_p (-R_C_I [p_I]×)``, ``∂/∂t_C_I = J_p``, the intrinsics' columns are the
         model's ``J_params``; the row time ``t_j = t_cam + Δt + v ℓ`` moves ``p_I`` by
         ``dp_I/dt = -ω × p_I - R(t_j)ᵀ ṗ(t_j)`` (``ω = J_r(r) ṙ``), so ``∂/∂Δt = J_p R_C_I dp_I/dt``
         and ``∂/∂ℓ = v ∂/∂Δt``. All whitened like the residuals."""
-        L, N = self.cal_layout, p_I.shape[0]
-        out = np.zeros((N, 2, self.nc))
-        p_C = p_I @ c["R_C_I"].T + c["t_C_I"]
-        params = np.concatenate([c["focal"], c["principal_point"], c["distortion"]])
-        _, _, J_p, J_par = self.cam_cls.project_params(params, p_C, jacobians=True, validity=False)
-        w = (self.corner_keep / self.sigma_px)[:, None, None]
-        J_p, J_par = J_p * w, J_par * w
+        L, p_I, J_p, J_par = self.cal_layout, at["p_I"], at["J_p"], at["J_par"]
+        out = np.zeros((p_I.shape[0], 2, self.nc))
         tmap = self._tangent_map(dz)
-        if "R_C_I" in L:
-            out[:, :, L.tangent_slice("R_C_I")] = (
-                -np.einsum("nij,jk,nkl->nil", J_p, c["R_C_I"], so3.hat(p_I)) @ tmap["R_C_I"]
-            )
+        JR = at["JR"]  # ∂res/∂p_I
+        if "R_C_I" in L:  # J_p R_C_I [p_I]x, row by row: (J_p R_C_I)_a x p_I
+            out[:, :, L.tangent_slice("R_C_I")] = -np.cross(JR, p_I[:, None, :]) @ tmap["R_C_I"]
         if "t_C_I" in L:
             out[:, :, L.tangent_slice("t_C_I")] = J_p
         k = c["focal"].size
@@ -417,12 +430,9 @@ class _Problem:
                 out[:, :, L.tangent_slice(name)] = J_par[:, :, cols]
         if "timeshift_cam_imu_s" in L or "line_delay_s" in L:
             i, w1 = self.spline.weights(self._row_times(c), 1)
-            i0, w0 = self.spline.weights(self._row_times(c))
-            r = self.spline.evaluate(c_r, i0, w0)
-            omega = np.einsum("nij,nj->ni", so3.right_jacobian(r), self.spline.evaluate(c_r, i, w1))
-            R = self.R_0 @ so3.exp(r)
-            dp_dt = -np.cross(omega, p_I) - np.einsum("nji,nj->ni", R, self.spline.evaluate(c_p, i, w1))
-            d_t = np.einsum("nij,jk,nk->ni", J_p, c["R_C_I"], dp_dt)
+            omega = np.einsum("nij,nj->ni", at["Jr"], self.spline.evaluate(c_r, i, w1))
+            dp_dt = -np.cross(omega, p_I) - np.einsum("nji,nj->ni", at["R"], self.spline.evaluate(c_p, i, w1))
+            d_t = np.einsum("nij,nj->ni", JR, dp_dt)
             if "timeshift_cam_imu_s" in L:
                 out[:, :, L.tangent_slice("timeshift_cam_imu_s")] = d_t[:, :, None]
             if "line_delay_s" in L:
@@ -474,57 +484,50 @@ class _Problem:
             out[:, 3:, L.tangent_slice("gravity_dir")] = -np.einsum("ij,njk->nik", Ta, df)
         return out
 
-    def _spline_entries(self, row0: int, n_res: int, iw, derivs, col0: int):
-        """COO entries of ``Σ_q ∂res/∂q(t) · w_q,j`` on control points ``i + j`` (columns
-        ``6 (i + j) + col0 + 0..2``; ``col0`` 0 for ``r``, 3 for ``p``).
-        ``derivs``: list of (N, m, 3) local derivatives, ``iw``: their (i, w) weights."""
+    def _motion_block(self, rot, pos) -> tuple[np.ndarray, np.ndarray]:
+        """Row blocks' motion part: ``Σ_q ∂res/∂q(t) w_q,j`` on control points ``i + j`` as
+        ``(start i (N,), Jm (N, R, 36))`` with columns ``6 j + (0..2: δr, 3..5: δp)``.
+        ``rot``, ``pos``: ``(derivatives, weights)`` of the rotation and position splines, lists
+        of (N, R, 3) local derivatives and of their spline weights ``(i, w)``."""
+        (d_r, iw_r), (d_p, iw_p) = rot, pos
+        i = (iw_r or iw_p)[0][0]
+        N, R = (d_r or d_p)[0].shape[:2]
         k1 = self.spline.degree + 1
-        N, m, _ = derivs[0].shape
-        i = iw[0][0]
-        vals = sum(np.einsum("nad,nj->najd", d, w) for d, (_, w) in zip(derivs, iw))  # (N, m, k1, 3)
-        rows = row0 + (np.arange(N)[:, None] * m + np.arange(m))[:, :, None, None]
-        cols = col0 + 6 * (i[:, None, None, None] + np.arange(k1)[None, None, :, None]) + np.arange(3)
-        shape = (N, m, k1, 3)
-        return np.broadcast_to(rows, shape).ravel(), np.broadcast_to(cols, shape).ravel(), vals.ravel()
+        Jm = np.zeros((N, R, 6 * k1))
+        for derivs, weights, off in ((d_r, iw_r, 0), (d_p, iw_p, 3)):
+            for d, (_, w) in zip(derivs, weights):
+                _add_motion_columns(Jm, np.ascontiguousarray(d), np.ascontiguousarray(w), off)
+        return i, Jm
 
-    def jacobian(self, z: np.ndarray) -> sparse.csr_matrix:
+    def jacobian(self, z: np.ndarray) -> BlockJacobian:
+        """``∂f/∂z`` as row blocks (``normal_equations``): corners, gyro and accelerometer rows,
+        the calibration columns analytic (:meth:`camera_calibration_columns`,
+        :meth:`imu_calibration_columns`), the prior's by forward differences (a handful of rows)."""
         c_r, c_p, c = self.split(z)
-        n3 = 3
-        r_cam, dc_r, dc_p, iw, p_I = self.camera_residuals(c_r, c_p, c, local=True)
-        r_imu, di_r, di_rd, di_pdd = self.imu_residuals(c_r, c_p, c, local=True)
-        parts = [
-            self._spline_entries(0, self.n_cam, [iw], [dc_r], 0),
-            self._spline_entries(0, self.n_cam, [iw], [dc_p], n3),
-            self._spline_entries(self.n_cam, self.n_imu, self.imu_w[:2], [di_r, di_rd], 0),
-            self._spline_entries(self.n_cam, self.n_imu, self.imu_w[2:], [di_pdd], n3),
-        ]
-        # calibration columns: analytic, each on the residual blocks it touches; the prior's by
-        # forward differences (a handful of rows)
+        _, dc_r, dc_p, iw, at = self.camera_residuals(c_r, c_p, c, local=True)
+        _, di_r, di_rd, di_pdd = self.imu_residuals(c_r, c_p, c, local=True)
         dz = z[6 * self.n :]
-        x_cal = self.cal_layout.boxplus(self.x_cal0, dz)
-        base_prior = self.prior_residuals(x_cal)
-        d_cam = self.camera_calibration_columns(c_r, c_p, c, dz, p_I)  # (N, 2, nc)
-        d_imu = self.imu_calibration_columns(c_r, c_p, c, dz)  # (M, 6, nc)
-        cal_rows, cal_cols, cal_vals = [], [], []
-        for col in range(self.nc):
-            for row0, d in ((0, d_cam[:, :, col].reshape(-1)), (self.n_cam, d_imu[:, :, col].reshape(-1))):
-                nz = np.flatnonzero(d)
-                cal_rows.append(row0 + nz)
-                cal_cols.append(np.full(nz.size, 6 * self.n + col))
-                cal_vals.append(d[nz])
-            if self.prior is not None:
+        d_cam = self.camera_calibration_columns(c_r, c_p, c, dz, at)[:, :, self.cam_idx]
+        d_imu = self.imu_calibration_columns(c_r, c_p, c, dz)[:, :, self.imu_idx]
+        i_c, Jm_c = self._motion_block(([dc_r], [iw]), ([dc_p], [iw]))
+        groups = {"corners": [RowBlocks(0, 2, 0, i_c, Jm_c, d_cam, self.cam_idx)]}
+        for name, rows in (("gyro", slice(0, 3)), ("accel", slice(3, 6))):
+            i_m, Jm = self._motion_block(
+                ([di_r[:, rows], di_rd[:, rows]], self.imu_w[:2]), ([di_pdd[:, rows]], self.imu_w[2:])
+            )
+            groups[name] = [
+                RowBlocks(self.n_cam, 6, rows.start, i_m, Jm, np.ascontiguousarray(d_imu[:, rows]), self.imu_idx)
+            ]
+        prior = None
+        if self.prior is not None:
+            base = self.prior_residuals(self.cal_layout.boxplus(self.x_cal0, dz))
+            Jp = np.zeros((self.n_prior, self.nc))
+            for col in range(self.nc):
                 e = dz.copy()
                 e[col] += self.fd_step[col]
-                dp = (self.prior_residuals(self.cal_layout.boxplus(self.x_cal0, e)) - base_prior) / self.fd_step[col]
-                nz = np.flatnonzero(dp)
-                cal_rows.append(self.n_cam + self.n_imu + nz)
-                cal_cols.append(np.full(nz.size, 6 * self.n + col))
-                cal_vals.append(dp[nz])
-        rows = np.concatenate([p[0] for p in parts] + cal_rows)
-        cols = np.concatenate([p[1] for p in parts] + cal_cols)
-        vals = np.concatenate([p[2] for p in parts] + cal_vals)
-        shape = (self.n_cam + self.n_imu + self.n_prior, 6 * self.n + self.nc)
-        return sparse.csr_matrix((vals, (rows, cols)), shape=shape)
+                Jp[:, col] = (self.prior_residuals(self.cal_layout.boxplus(self.x_cal0, e)) - base) / self.fd_step[col]
+            prior = (self.n_cam + self.n_imu, Jp)
+        return BlockJacobian(6 * self.n, self.nc, self.n_cam + self.n_imu + self.n_prior, groups, prior)
 
 
 def tight_priors(cal: Calibration, camera: str, factor: float = 3.0) -> PriorSigmas:
@@ -670,8 +673,10 @@ def _information_factor(information, band: tuple[int, int]) -> BandedBorderFacto
     the calibration border alone, so an unobservable calibration parameter still fails."""
     m = band[0]
     d = information.diagonal()[:m]
-    ridge = sparse.diags(np.r_[np.full(m, 1e-9 * float(np.mean(d))), np.zeros(information.shape[0] - m)])
-    return BandedBorderFactor(information + ridge, *band)
+    ridge = np.r_[np.full(m, 1e-9 * float(np.mean(d))), np.zeros(information.shape[0] - m)]
+    if isinstance(information, NormalSystem):
+        return BandedBorderFactor.from_system(information.plus_diagonal(ridge))
+    return BandedBorderFactor(information + sparse.diags(ridge), *band)
 
 
 def _vce_groups(options: RefineOptions) -> tuple[str, ...]:
@@ -708,7 +713,10 @@ def _reweight(prob: _Problem, sol, solve, options: RefineOptions):
             factor = _information_factor(sol.information, prob.band)
         except np.linalg.LinAlgError:
             return sol, None, {}, passes, iterations
-        groups = group_variances(sol.fun, sol.jacobian, prob.group_rows(), factor.solve)
+        traces = None
+        if isinstance(sol.jacobian, BlockJacobian):
+            traces = hutchinson_traces(sol.jacobian.group_systems(sol.fun), factor.solve)
+        groups = group_variances(sol.fun, sol.jacobian, prob.group_rows(), factor.solve, traces=traces)
         step = {
             k: float(np.clip(g.factor, 1.0 / options.max_weight_step, options.max_weight_step))
             for k, g in groups.items()

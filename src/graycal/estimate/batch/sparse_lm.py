@@ -29,6 +29,8 @@ from scipy import sparse
 from scipy.linalg import cho_factor, cho_solve, cho_solve_banded, cholesky_banded
 from scipy.sparse.linalg import splu
 
+from graycal.estimate.batch.normal_equations import BlockJacobian, NormalSystem
+
 LOSSES = ("linear", "huber", "soft_l1", "cauchy")
 
 
@@ -73,8 +75,8 @@ class LMResult:
     evaluations: int  # residual evaluations
     converged: bool
     message: str
-    information: sparse.csc_matrix  # Jᵀ W J at x
-    jacobian: sparse.csr_matrix | None = None  # J at x (unweighted)
+    information: sparse.csc_matrix | NormalSystem  # Jᵀ W J at x
+    jacobian: sparse.csr_matrix | BlockJacobian | None = None  # J at x (unweighted)
 
 
 class BandedBorderFactor:
@@ -95,11 +97,21 @@ class BandedBorderFactor:
         ab = np.zeros((u + 1, m))
         for k in range(u + 1):
             ab[u - k, k:] = B.diagonal(k)
-        self.m = m
+        self._factor(ab, A[:m, m:].toarray(), A[m:, m:].toarray())
+
+    @classmethod
+    def from_system(cls, A: NormalSystem) -> BandedBorderFactor:
+        """The factor of a :class:`normal_equations.NormalSystem` (already in band storage)."""
+        self = cls.__new__(cls)
+        self._factor(A.ab, A.C, A.D)
+        return self
+
+    def _factor(self, ab: np.ndarray, C: np.ndarray, D: np.ndarray) -> None:
+        self.m = ab.shape[1]
         self.U = cholesky_banded(ab, lower=False)
-        self.C = A[:m, m:].toarray()
+        self.C = C
         self.BiC = cho_solve_banded((self.U, False), self.C)
-        S = A[m:, m:].toarray() - self.C.T @ self.BiC
+        S = D - self.C.T @ self.BiC
         self.S = cho_factor(0.5 * (S + S.T))
 
     def solve(self, g: np.ndarray) -> np.ndarray:
@@ -123,18 +135,33 @@ class _SparseLU:
         return self.lu.solve(g)
 
 
-def factorise(M: sparse.spmatrix, banded: tuple[int, int] | None = None):
-    """A factor of the symmetric ``M`` with ``.solve``: banded-plus-border Cholesky if
-    ``banded = (m, u)`` is given, else a sparse LU with a symmetric fill-reducing ordering."""
+def factorise(M: sparse.spmatrix | NormalSystem, banded: tuple[int, int] | None = None):
+    """A factor of the symmetric ``M`` with ``.solve``: banded-plus-border Cholesky if ``M`` is
+    a :class:`NormalSystem` or ``banded = (m, u)`` is given, else a sparse LU with a symmetric
+    fill-reducing ordering."""
+    if isinstance(M, NormalSystem):
+        return BandedBorderFactor.from_system(M)
     return BandedBorderFactor(M, *banded) if banded is not None else _SparseLU(M)
 
 
-def _normal_equations(J: sparse.csr_matrix, f: np.ndarray, loss: str, f_scale: float):
+def _plus_diagonal(A, d: np.ndarray):
+    return A.plus_diagonal(d) if isinstance(A, NormalSystem) else A + sparse.diags(d)
+
+
+def _normal_equations(J, f: np.ndarray, loss: str, f_scale: float):
+    """``A = Jᵀ W J`` and ``g = Jᵀ W f``; ``J`` sparse, or a :class:`BlockJacobian` that
+    assembles them in band form."""
+    if isinstance(J, BlockJacobian):
+        return J.normal_equations(f, None if loss == "linear" else robust_weights(f, loss, f_scale))
     w = robust_weights(f, loss, f_scale)
     Jw = sparse.diags(np.sqrt(w)) @ J if loss != "linear" else J
     A = (Jw.T @ Jw).tocsc()
     g = J.T @ (w * f)
     return A, g
+
+
+def _as_jacobian(J):
+    return J if isinstance(J, BlockJacobian) else sparse.csr_matrix(J)
 
 
 def levenberg_marquardt(
@@ -160,7 +187,7 @@ def levenberg_marquardt(
         raise ValueError("the residuals at the starting point are not finite")
     lam, nu = lam0, 2.0
     n_jac, n_fun, converged, message = 0, 1, False, "iteration limit reached"
-    J = jac(z).tocsr()
+    J = _as_jacobian(jac(z))
     A, g = _normal_equations(J, f, loss, f_scale)
     n_jac += 1
     while n_jac <= max_iterations:
@@ -168,7 +195,7 @@ def levenberg_marquardt(
         accepted = False
         for _ in range(12):
             try:
-                step = -factorise(A + sparse.diags(lam * d), banded).solve(g)
+                step = -factorise(_plus_diagonal(A, lam * d), banded).solve(g)
             except (RuntimeError, np.linalg.LinAlgError):
                 lam, nu = lam * nu, 2.0 * nu
                 continue
@@ -191,7 +218,7 @@ def levenberg_marquardt(
         lam, nu = lam * max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3), 2.0
         if progress is not None:
             progress(n_jac, cost)
-        J = jac(z).tocsr()
+        J = _as_jacobian(jac(z))
         A, g = _normal_equations(J, f, loss, f_scale)
         n_jac += 1
         if decrease < ftol * cost:

@@ -66,11 +66,19 @@ def group_traces(
 
 
 def group_variances(
-    f: np.ndarray, J: sparse.spmatrix, groups: dict[str, np.ndarray], solve, n_probes: int = 64, seed: int = 0
+    f: np.ndarray,
+    J: sparse.spmatrix | None,
+    groups: dict[str, np.ndarray],
+    solve,
+    n_probes: int = 64,
+    seed: int = 0,
+    traces: dict[str, float] | None = None,
 ) -> dict[str, GroupVariance]:
     """Variance factor of every group at a least-squares solution (module docstring): ``f``
-    the whitened residuals, ``J`` their Jacobian, ``solve`` applies ``(Jᵀ J)⁻¹``."""
-    traces = group_traces(J, groups, solve, n_probes, seed)
+    the whitened residuals, ``J`` their Jacobian, ``solve`` applies ``(Jᵀ J)⁻¹``; ``traces``
+    ``tr(H⁻¹ H_k)`` if the caller has them already (then ``J`` is not used)."""
+    if traces is None:
+        traces = group_traces(J, groups, solve, n_probes, seed)
     out = {}
     for name, rows in groups.items():
         n = int(np.size(rows))

@@ -1,0 +1,254 @@
+"""The refinement's normal equations assembled directly in banded-plus-border form.
+
+The refinement's Jacobian ``J`` (rows: whitened residuals, columns ``z = [motion | calibration]``)
+comes in *row blocks*: block ``k`` of a group has ``R`` rows (2 per corner, 3 per gyro or
+accelerometer sample) that touch 36 motion columns - spline control points ``i_k .. i_k + 5``,
+``(δr, δp)`` each, columns ``6 i_k .. 6 i_k + 35`` - and a few calibration columns ``cols``
+(the camera's for corners, the IMU's for the triads). With ``Jm_k (R, 36)`` and
+``Jc_k (R, |cols|)`` the information and the gradient are
+
+    A = [[B, C], [Cᵀ, D]] = Σ_k J_kᵀ W_k J_k,        g = Σ_k J_kᵀ W_k f_k
+
+with ``B`` banded (half-bandwidth ``u = 35``: a row couples control points at most 5 apart),
+``C = Σ Jm_kᵀ W Jc_k`` (motion x calibration) and ``D = Σ Jc_kᵀ W Jc_k``. ``B`` and ``C`` are
+accumulated by a compiled loop over the rows (``_accumulate``), ``D`` and the calibration
+gradient by one matrix product per group. No sparse matrix is formed: on the 72-s EuRoC
+recording ``J`` has 27 M non-zeros, whose sparse ``JᵀJ`` cost more than the solve.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+
+from graycal._numba import njit
+
+BAND_WIDTH = 36  # motion columns a row touches: 6 control points x (δr, δp)
+
+
+@njit(cache=True)
+def _accumulate(abT, C, g, start, Jm, Jc, cols, f, u):  # pragma: no cover - compiled
+    """``B += Σ Jmᵀ Jm`` into the transposed LAPACK upper band ``abT (m, u + 1)``
+    (``abT[j, u + i - j] = B[i, j]``: a row's 36 x 36 block lands in 36 neighbouring rows),
+    ``C[:, cols] += Σ Jmᵀ Jc`` and ``g_motion += Σ Jmᵀ f``, in place."""
+    K, R, W = Jm.shape
+    nk = Jc.shape[2]
+    for k in range(K):
+        c0 = 6 * start[k]
+        for a in range(R):
+            fa = f[k, a]
+            for p in range(W):
+                vp = Jm[k, a, p]
+                if vp == 0.0:
+                    continue
+                for q in range(p, W):
+                    abT[c0 + q, u + p - q] += vp * Jm[k, a, q]
+                for j in range(nk):
+                    C[c0 + p, cols[j]] += vp * Jc[k, a, j]
+                g[c0 + p] += vp * fa
+
+
+@njit(cache=True)
+def _band_matvec(ab, x, y):  # pragma: no cover - compiled
+    u, m = ab.shape[0] - 1, ab.shape[1]
+    p = x.shape[1]
+    for j in range(m):
+        a = ab[u, j]
+        for c in range(p):
+            y[j, c] += a * x[j, c]
+        for d in range(1, min(u, j) + 1):
+            a = ab[u - d, j]  # B[j - d, j]
+            if a == 0.0:
+                continue
+            i = j - d
+            for c in range(p):
+                y[i, c] += a * x[j, c]
+                y[j, c] += a * x[i, c]
+
+
+def band_matvec(ab: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``B x`` for the symmetric ``B`` in LAPACK upper band storage ``ab (u + 1, m)``
+    (``ab[u + i - j, j] = B[i, j]``); ``x (m,)`` or ``(m, p)``."""
+    xm = np.ascontiguousarray(x.reshape(x.shape[0], -1), dtype=float)
+    y = np.zeros_like(xm)
+    _band_matvec(ab, xm, y)
+    return y.reshape(x.shape)
+
+
+@dataclass(frozen=True, eq=False)
+class NormalSystem:
+    """``A = [[B, C], [Cᵀ, D]]`` with ``B`` in LAPACK upper band storage ``ab (u + 1, m)``."""
+
+    ab: np.ndarray
+    C: np.ndarray  # (m, nc)
+    D: np.ndarray  # (nc, nc)
+
+    @property
+    def m(self) -> int:
+        return self.ab.shape[1]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        n = self.m + self.D.shape[0]
+        return (n, n)
+
+    def diagonal(self) -> np.ndarray:
+        return np.concatenate([self.ab[-1], np.diag(self.D)])
+
+    def plus_diagonal(self, d: np.ndarray) -> NormalSystem:
+        """``A + diag(d)``."""
+        ab = self.ab.copy()
+        ab[-1] += d[: self.m]
+        return NormalSystem(ab, self.C, self.D + np.diag(d[self.m :]))
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        x1, x2 = x[: self.m], x[self.m :]
+        return np.concatenate([band_matvec(self.ab, x1) + self.C @ x2, self.C.T @ x1 + self.D @ x2])
+
+    def __add__(self, other: NormalSystem) -> NormalSystem:
+        return NormalSystem(self.ab + other.ab, self.C + other.C, self.D + other.D)
+
+    def to_sparse(self) -> sparse.csc_matrix:
+        """The full symmetric matrix (tests, small problems)."""
+        u, m = self.ab.shape[0] - 1, self.m
+        B = sparse.diags([self.ab[u - d, d:] for d in range(u + 1)], list(range(u + 1)), shape=(m, m))
+        B = B + sparse.triu(B, 1).T
+        return sparse.bmat(
+            [[B, sparse.csr_matrix(self.C)], [sparse.csr_matrix(self.C.T), sparse.csr_matrix(self.D)]]
+        ).tocsc()
+
+
+@dataclass(frozen=True, eq=False)
+class RowBlocks:
+    """One group's rows of ``J`` in blocks (module docstring): ``start (K,)`` first control
+    point, ``Jm (K, R, 36)``, ``Jc (K, R, |cols|)`` on calibration columns ``cols``. Block
+    ``k``'s rows are ``row0 + stride k + offset + a`` of the residual vector (the gyro and the
+    accelerometer share a sample's 6 rows: stride 6, offsets 0 and 3)."""
+
+    row0: int
+    stride: int
+    offset: int
+    start: np.ndarray
+    Jm: np.ndarray
+    Jc: np.ndarray
+    cols: np.ndarray
+
+    def rows(self) -> np.ndarray:
+        K, R = self.Jm.shape[:2]
+        return (self.row0 + self.stride * np.arange(K)[:, None] + self.offset + np.arange(R)).ravel()
+
+    def take(self, v: np.ndarray) -> np.ndarray:
+        """This group's entries of a residual-length vector, as (K, R)."""
+        K, R = self.Jm.shape[:2]
+        return v[self.row0 : self.row0 + self.stride * K].reshape(K, self.stride)[:, self.offset : self.offset + R]
+
+
+class BlockJacobian:
+    """The refinement's Jacobian as named row blocks plus dense prior rows on the calibration
+    columns; what Levenberg-Marquardt and the variance components need from ``J``."""
+
+    def __init__(
+        self,
+        n_motion: int,
+        nc: int,
+        n_rows: int,
+        groups: dict[str, list[RowBlocks]],
+        prior: tuple[int, np.ndarray] | None,
+    ):
+        self.n_motion, self.nc, self.n_rows = n_motion, nc, n_rows
+        self.groups, self.prior = groups, prior
+        self.shape = (n_rows, n_motion + nc)
+
+    def _system(self, blocks: list[RowBlocks], f: np.ndarray, w: np.ndarray | None) -> tuple[NormalSystem, np.ndarray]:
+        m, nc = self.n_motion, self.nc
+        abT = np.zeros((m, BAND_WIDTH))
+        C = np.zeros((m, nc))
+        D = np.zeros((nc, nc))
+        g = np.zeros(m + nc)
+        for b in blocks:
+            fb = b.take(f)
+            Jm, Jc = b.Jm, b.Jc
+            if w is not None:  # robust loss: rows scaled by √w, the residual by √w too (g = Jᵀ W f)
+                sw = np.sqrt(b.take(w))
+                Jm, Jc, fb = Jm * sw[:, :, None], Jc * sw[:, :, None], fb * sw
+            _accumulate(
+                abT,
+                C,
+                g,
+                b.start.astype(np.int64),
+                np.ascontiguousarray(Jm),
+                np.ascontiguousarray(Jc),
+                b.cols.astype(np.int64),
+                np.ascontiguousarray(fb),
+                BAND_WIDTH - 1,
+            )
+            Jc2 = Jc.reshape(-1, Jc.shape[2])
+            D[np.ix_(b.cols, b.cols)] += Jc2.T @ Jc2
+            g[m + b.cols] += Jc2.T @ fb.reshape(-1)
+        return NormalSystem(np.ascontiguousarray(abT.T), C, D), g
+
+    def normal_equations(self, f: np.ndarray, w: np.ndarray | None = None) -> tuple[NormalSystem, np.ndarray]:
+        """``A = Jᵀ W J`` and ``g = Jᵀ W f`` (``W = diag(w)``, identity for ``w=None``), as the
+        sum of the groups' systems (kept for :meth:`group_systems` when ``W = I``)."""
+        parts = {name: self._system(blocks, f, w) for name, blocks in self.groups.items()}
+        if w is None:
+            self._groups_at = (f, {name: s for name, (s, _) in parts.items()})
+        systems = [s for s, _ in parts.values()]
+        A = NormalSystem(sum(s.ab for s in systems), sum(s.C for s in systems), sum(s.D for s in systems))
+        g = sum(gk for _, gk in parts.values())
+        if self.prior is not None:
+            row0, Jp = self.prior
+            fp = f[row0 : row0 + Jp.shape[0]]
+            if w is not None:
+                s = np.sqrt(w[row0 : row0 + Jp.shape[0]])
+                Jp, fp = Jp * s[:, None], fp * s
+            A = NormalSystem(A.ab, A.C, A.D + Jp.T @ Jp)
+            g[self.n_motion :] += Jp.T @ fp
+        return A, g
+
+    def group_systems(self, f: np.ndarray) -> dict[str, NormalSystem]:
+        """``H_k = J_kᵀ J_k`` of every group (the variance components' traces)."""
+        cached = getattr(self, "_groups_at", None)
+        if cached is not None and cached[0] is f:
+            return cached[1]
+        return {name: self._system(blocks, f, None)[0] for name, blocks in self.groups.items()}
+
+    def tocsr(self) -> sparse.csr_matrix:
+        """The sparse matrix (tests and small problems)."""
+        rows, cols, vals = [], [], []
+        for blocks in self.groups.values():
+            for b in blocks:
+                K, R, W = b.Jm.shape
+                r = b.rows().reshape(K, R)
+                cm = 6 * b.start[:, None] + np.arange(W)
+                rows += [
+                    np.broadcast_to(r[:, :, None], (K, R, W)).ravel(),
+                    np.broadcast_to(r[:, :, None], b.Jc.shape).ravel(),
+                ]
+                cols += [
+                    np.broadcast_to(cm[:, None, :], (K, R, W)).ravel(),
+                    np.broadcast_to(self.n_motion + b.cols, b.Jc.shape).ravel(),
+                ]
+                vals += [b.Jm.ravel(), b.Jc.ravel()]
+        if self.prior is not None:
+            row0, Jp = self.prior
+            rr, cc = np.nonzero(np.ones_like(Jp))
+            rows.append(row0 + rr)
+            cols.append(self.n_motion + cc)
+            vals.append(Jp[rr, cc])
+        J = sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=self.shape)
+        J.eliminate_zeros()
+        return J
+
+
+def hutchinson_traces(systems: dict[str, NormalSystem], solve, n_probes: int = 64, seed: int = 0) -> dict[str, float]:
+    """``tr(H⁻¹ H_k)`` per group by Hutchinson's estimator with Rademacher probes ``Z``:
+    ``(1/p) Σ_j u_jᵀ H_k z_j``, ``u_j = H⁻¹ z_j`` (the same probes as
+    ``variance_components.group_traces``, which forms ``J_k u`` instead)."""
+    n = next(iter(systems.values())).shape[0]
+    rng = np.random.default_rng(seed)
+    Z = rng.choice(np.array([-1.0, 1.0]), size=(n, n_probes))
+    U = np.asarray(solve(Z))
+    return {name: float(np.mean(np.sum(U * (H @ Z), axis=0))) for name, H in systems.items()}
