@@ -106,23 +106,34 @@ def test_analytic_calibration_columns_match_central_differences(family, seed):
         assert np.max(np.abs(ana - num)) < 1e-4 * scale, (prob.cal_layout.names(), k, np.max(np.abs(ana - num)) / scale)
 
 
-def test_banded_normal_equations_equal_the_sparse_products():
+@pytest.mark.parametrize("shutter", ["rolling", "global"])
+def test_banded_normal_equations_equal_the_sparse_products(shutter):
     """The block Jacobian's directly assembled ``Jᵀ W J`` and ``Jᵀ W f`` (band + border) against
     the same products of its sparse matrix, with and without robust weights, and the VCE traces
-    from the group systems against the ones from ``J_k``."""
+    from the group systems against the ones from ``J_k``. With a global shutter (line delay held
+    at 0) a frame's corners share their spline weights and are summed before they are written."""
     from graycal.estimate.batch.normal_equations import hutchinson_traces
     from graycal.estimate.batch.sparse_lm import factorise, robust_weights
     from graycal.estimate.batch.variance_components import group_traces
+    from graycal.sim.scenario import scenario_from_dict
 
-    rec, truth = simulate(REFERENCE.replace(duration_s=4.0), seed=3)
-    filt = run_calibration_filter(
-        rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(keep_S=False)
+    gs = shutter == "global"
+    sc = (
+        scenario_from_dict({"duration_s": 4.0, "camera": {"line_delay_s": 0.0}})
+        if gs
+        else REFERENCE.replace(duration_s=4.0)
     )
+    rec, truth = simulate(sc, seed=3)
+    opts = FilterOptions(keep_S=False, fixed=("line_delay_s",) if gs else ())
+    filt = run_calibration_filter(rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, opts)
     prob = _Problem(rec, "cam0", filt, truth.noise, None, None)
     rng = np.random.default_rng(2)
     z = rng.normal(0.0, 1e-4, prob.n_motion + prob.nc)
     BJ = prob.jacobian(z)
     J = BJ.tocsr()
+    corners = BJ.groups["corners"][0]
+    distinct = len(np.unique(corners.w, axis=0))
+    assert (distinct < corners.w.shape[0] / 5) == gs  # a frame's corners share one time only with a global shutter
     f = prob.residuals(z)
     for w in (None, robust_weights(f, "cauchy", 3.0)):
         A, g = BJ.normal_equations(f, w)

@@ -23,6 +23,8 @@ from scipy import sparse
 from scipy.interpolate import BSpline
 from scipy.sparse.linalg import splu
 
+from graycal._numba import njit
+
 
 @lru_cache(maxsize=8)
 def _segment_polynomials(degree: int) -> np.ndarray:
@@ -33,6 +35,18 @@ def _segment_polynomials(degree: int) -> np.ndarray:
     P = np.array([np.polynomial.polynomial.polyfit(u, N(u + k - j), k) for j in range(k + 1)])
     P.setflags(write=False)
     return P
+
+
+@njit(cache=True)
+def _evaluate(c, i, w, out):  # pragma: no cover - compiled
+    N, k1 = w.shape
+    D = c.shape[1]
+    for n in range(N):
+        for d in range(D):
+            s = 0.0
+            for j in range(k1):
+                s += w[n, j] * c[i[n] + j, d]
+            out[n, d] = s
 
 
 @dataclass(frozen=True)
@@ -78,9 +92,10 @@ class UniformBSpline:
         return i, U @ P.T
 
     def evaluate(self, c: np.ndarray, i: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """``Σ_j w[:, j] c[i + j]`` for control points ``c (n, D)`` -> (N, D)."""
-        idx = i[:, None] + np.arange(self.degree + 1)
-        return np.einsum("nj,njd->nd", w, c[idx])
+        """``Σ_j w[:, j] c[i + j]`` for control points ``c (n, D)`` -> (N, D) (compiled loop)."""
+        out = np.empty((i.shape[0], c.shape[1]))
+        _evaluate(np.ascontiguousarray(c, dtype=float), np.asarray(i, dtype=np.int64), np.ascontiguousarray(w), out)
+        return out
 
     def fit(
         self,

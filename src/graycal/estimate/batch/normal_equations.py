@@ -68,6 +68,61 @@ def _band_matvec(ab, x, y):  # pragma: no cover - compiled
                 y[j, c] += a * x[i, c]
 
 
+@njit(cache=True)
+def _accumulate_spline_rows(abT, C, g, start, w, V, Jc, cols, f, u):  # pragma: no cover - compiled
+    """As ``_accumulate`` for rows whose motion part is one spline evaluation,
+    ``Jm[a, 6 j + e] = w[j] V[a, e]``: per block ``M = Σ_a V_a V_aᵀ``, ``N = Σ_a V_a Jc_a``,
+    ``h = Σ_a V_a f_a`` and ``B[6j + e, 6j' + e'] += w_j w_j' M[e, e']``. Consecutive blocks at
+    the same time (same control points and weights: a global-shutter frame's corners) are
+    summed before they are written."""
+    K, R, E = V.shape
+    k1 = w.shape[1]
+    nk = Jc.shape[2]
+    M = np.zeros((E, E))
+    N = np.zeros((E, nk))
+    h = np.zeros(E)
+    for k in range(K):
+        for a in range(R):
+            for e in range(E):
+                ve = V[k, a, e]
+                if ve == 0.0:
+                    continue
+                for e2 in range(E):
+                    M[e, e2] += ve * V[k, a, e2]
+                for j in range(nk):
+                    N[e, j] += ve * Jc[k, a, j]
+                h[e] += ve * f[k, a]
+        last = k == K - 1
+        if not last and start[k + 1] == start[k]:
+            same = True
+            for j in range(k1):
+                if w[k + 1, j] != w[k, j]:
+                    same = False
+                    break
+            if same:
+                continue  # the next block has the same weights: keep summing
+        c0 = 6 * start[k]
+        for j in range(k1):
+            wj = w[k, j]
+            if wj == 0.0:
+                continue
+            for e in range(E):
+                col_i = 6 * j + e
+                for j2 in range(j, k1):
+                    ww = wj * w[k, j2]
+                    for e2 in range(E):
+                        col_q = 6 * j2 + e2
+                        if col_q < col_i:
+                            continue
+                        abT[c0 + col_q, u + col_i - col_q] += ww * M[e, e2]
+                for jj in range(nk):
+                    C[c0 + col_i, cols[jj]] += wj * N[e, jj]
+                g[c0 + col_i] += wj * h[e]
+        M[:, :] = 0.0
+        N[:, :] = 0.0
+        h[:] = 0.0
+
+
 def band_matvec(ab: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``B x`` for the symmetric ``B`` in LAPACK upper band storage ``ab (u + 1, m)``
     (``ab[u + i - j, j] = B[i, j]``); ``x (m,)`` or ``(m, p)``."""
@@ -120,12 +175,25 @@ class NormalSystem:
         ).tocsc()
 
 
+class _Rows:
+    """Where a group's blocks sit in the residual vector: block ``k``'s rows are
+    ``row0 + stride k + offset + a`` (the gyro and the accelerometer share a sample's 6 rows:
+    stride 6, offsets 0 and 3)."""
+
+    def rows(self) -> np.ndarray:
+        K, R = self.Jc.shape[:2]
+        return (self.row0 + self.stride * np.arange(K)[:, None] + self.offset + np.arange(R)).ravel()
+
+    def take(self, v: np.ndarray) -> np.ndarray:
+        """This group's entries of a residual-length vector, as (K, R)."""
+        K, R = self.Jc.shape[:2]
+        return v[self.row0 : self.row0 + self.stride * K].reshape(K, self.stride)[:, self.offset : self.offset + R]
+
+
 @dataclass(frozen=True, eq=False)
-class RowBlocks:
+class RowBlocks(_Rows):
     """One group's rows of ``J`` in blocks (module docstring): ``start (K,)`` first control
-    point, ``Jm (K, R, 36)``, ``Jc (K, R, |cols|)`` on calibration columns ``cols``. Block
-    ``k``'s rows are ``row0 + stride k + offset + a`` of the residual vector (the gyro and the
-    accelerometer share a sample's 6 rows: stride 6, offsets 0 and 3)."""
+    point, ``Jm (K, R, 36)``, ``Jc (K, R, |cols|)`` on calibration columns ``cols``."""
 
     row0: int
     stride: int
@@ -135,14 +203,28 @@ class RowBlocks:
     Jc: np.ndarray
     cols: np.ndarray
 
-    def rows(self) -> np.ndarray:
-        K, R = self.Jm.shape[:2]
-        return (self.row0 + self.stride * np.arange(K)[:, None] + self.offset + np.arange(R)).ravel()
+    def motion(self) -> np.ndarray:
+        return self.Jm
 
-    def take(self, v: np.ndarray) -> np.ndarray:
-        """This group's entries of a residual-length vector, as (K, R)."""
-        K, R = self.Jm.shape[:2]
-        return v[self.row0 : self.row0 + self.stride * K].reshape(K, self.stride)[:, self.offset : self.offset + R]
+
+@dataclass(frozen=True, eq=False)
+class SplineRowBlocks(_Rows):
+    """Row blocks whose motion part is one spline evaluation (a corner at its row time):
+    ``Jm[k, a, 6 j + e] = w[k, j] V[k, a, e]`` with ``V = [∂res/∂r, ∂res/∂p] (K, R, 6)`` and the
+    spline weights ``w (K, 6)``; ``Jm`` is formed only when asked for (:meth:`motion`)."""
+
+    row0: int
+    stride: int
+    offset: int
+    start: np.ndarray
+    w: np.ndarray
+    V: np.ndarray
+    Jc: np.ndarray
+    cols: np.ndarray
+
+    def motion(self) -> np.ndarray:
+        K, R, E = self.V.shape
+        return np.einsum("kj,kae->kaje", self.w, self.V).reshape(K, R, self.w.shape[1] * E)
 
 
 class BlockJacobian:
@@ -169,10 +251,20 @@ class BlockJacobian:
         g = np.zeros(m + nc)
         for b in blocks:
             fb = b.take(f)
-            Jm, Jc = b.Jm, b.Jc
+            spline = isinstance(b, SplineRowBlocks)
+            Jm, Jc = (b.V if spline else b.Jm), b.Jc
             if w is not None:  # robust loss: rows scaled by √w, the residual by √w too (g = Jᵀ W f)
                 sw = np.sqrt(b.take(w))
                 Jm, Jc, fb = Jm * sw[:, :, None], Jc * sw[:, :, None], fb * sw
+            if spline:
+                _accumulate_spline_rows(
+                    abT, C, g, b.start.astype(np.int64), np.ascontiguousarray(b.w), np.ascontiguousarray(Jm),
+                    np.ascontiguousarray(Jc), b.cols.astype(np.int64), np.ascontiguousarray(fb), BAND_WIDTH - 1,
+                )  # fmt: skip
+                Jc2 = Jc.reshape(-1, Jc.shape[2])
+                D[np.ix_(b.cols, b.cols)] += Jc2.T @ Jc2
+                g[m + b.cols] += Jc2.T @ fb.reshape(-1)
+                continue
             _accumulate(
                 abT,
                 C,
@@ -220,7 +312,8 @@ class BlockJacobian:
         rows, cols, vals = [], [], []
         for blocks in self.groups.values():
             for b in blocks:
-                K, R, W = b.Jm.shape
+                Jm = b.motion()
+                K, R, W = Jm.shape
                 r = b.rows().reshape(K, R)
                 cm = 6 * b.start[:, None] + np.arange(W)
                 rows += [
@@ -231,7 +324,7 @@ class BlockJacobian:
                     np.broadcast_to(cm[:, None, :], (K, R, W)).ravel(),
                     np.broadcast_to(self.n_motion + b.cols, b.Jc.shape).ravel(),
                 ]
-                vals += [b.Jm.ravel(), b.Jc.ravel()]
+                vals += [Jm.ravel(), b.Jc.ravel()]
         if self.prior is not None:
             row0, Jp = self.prior
             rr, cc = np.nonzero(np.ones_like(Jp))

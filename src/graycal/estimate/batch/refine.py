@@ -57,7 +57,13 @@ from graycal._numba import njit
 from graycal.data.recording import Recording
 from graycal.errors import EstimationError, InputError, InsufficientDataError
 from graycal.estimate.batch.bspline import UniformBSpline
-from graycal.estimate.batch.normal_equations import BlockJacobian, NormalSystem, RowBlocks, hutchinson_traces
+from graycal.estimate.batch.normal_equations import (
+    BlockJacobian,
+    NormalSystem,
+    RowBlocks,
+    SplineRowBlocks,
+    hutchinson_traces,
+)
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
 from graycal.estimate.batch.variance_components import group_variances
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
@@ -375,8 +381,8 @@ class _Problem:
         res, J_p, J_par = self.project(p_I, c, local=True)
         JR = J_p @ c["R_C_I"]
         Jr = so3.right_jacobian(r)
-        d_r = np.einsum("nij,njk,nkl->nil", JR, so3.hat(p_I), Jr)
-        d_p = -np.einsum("nij,nkj->nik", JR, R)
+        d_r = np.cross(JR, p_I[:, None, :]) @ Jr  # JR [p_I]x J_r(r): row a of JR [p]x is JR_a x p
+        d_p = -JR @ np.swapaxes(R, 1, 2)
         return res, d_r, d_p, iw, {"p_I": p_I, "r": r, "R": R, "Jr": Jr, "J_p": J_p, "JR": JR, "J_par": J_par}
 
     def prior_residuals(self, x_cal: np.ndarray) -> np.ndarray:
@@ -406,20 +412,32 @@ class _Problem:
             out[b.name] = so3.right_jacobian(d)[:, : b.tangent]
         return out
 
+    def _compact(self, idx: np.ndarray):
+        """``name -> slice`` of a calibration block's columns within the sorted column subset
+        ``idx`` (the camera's or the IMU's; a block's columns are contiguous in it)."""
+
+        def S(name: str) -> slice:
+            sl = self.cal_layout.tangent_slice(name)
+            pos = int(np.searchsorted(idx, sl.start))
+            return slice(pos, pos + sl.stop - sl.start)
+
+        return S
+
     def camera_calibration_columns(self, c_r, c_p, c: dict, dz: np.ndarray, at: dict) -> np.ndarray:
-        """``∂res_cam/∂dz_cal`` (N, 2, nc), analytic. With ``p_C = R_C_I p_I + t_C_I``:
+        """``∂res_cam/∂dz_cal`` on the camera's columns ``cam_idx`` (N, 2, |cam_idx|), analytic. With ``p_C = R_C_I p_I + t_C_I``:
         ``∂/∂δR_C_I = J_p (-R_C_I [p_I]×)``, ``∂/∂t_C_I = J_p``, the intrinsics' columns are the
         model's ``J_params``; the row time ``t_j = t_cam + Δt + v ℓ`` moves ``p_I`` by
         ``dp_I/dt = -ω × p_I - R(t_j)ᵀ ṗ(t_j)`` (``ω = J_r(r) ṙ``), so ``∂/∂Δt = J_p R_C_I dp_I/dt``
         and ``∂/∂ℓ = v ∂/∂Δt``. All whitened like the residuals."""
         L, p_I, J_p, J_par = self.cal_layout, at["p_I"], at["J_p"], at["J_par"]
-        out = np.zeros((p_I.shape[0], 2, self.nc))
+        out = np.zeros((p_I.shape[0], 2, self.cam_idx.size))
+        S = self._compact(self.cam_idx)
         tmap = self._tangent_map(dz)
         JR = at["JR"]  # ∂res/∂p_I
         if "R_C_I" in L:  # J_p R_C_I [p_I]x, row by row: (J_p R_C_I)_a x p_I
-            out[:, :, L.tangent_slice("R_C_I")] = -np.cross(JR, p_I[:, None, :]) @ tmap["R_C_I"]
+            out[:, :, S("R_C_I")] = -np.cross(JR, p_I[:, None, :]) @ tmap["R_C_I"]
         if "t_C_I" in L:
-            out[:, :, L.tangent_slice("t_C_I")] = J_p
+            out[:, :, S("t_C_I")] = J_p
         k = c["focal"].size
         for name, cols in (
             ("focal", slice(0, k)),
@@ -427,20 +445,20 @@ class _Problem:
             ("distortion", slice(k + 2, None)),
         ):
             if name in L:
-                out[:, :, L.tangent_slice(name)] = J_par[:, :, cols]
+                out[:, :, S(name)] = J_par[:, :, cols]
         if "timeshift_cam_imu_s" in L or "line_delay_s" in L:
             i, w1 = self.spline.weights(self._row_times(c), 1)
             omega = np.einsum("nij,nj->ni", at["Jr"], self.spline.evaluate(c_r, i, w1))
             dp_dt = -np.cross(omega, p_I) - np.einsum("nji,nj->ni", at["R"], self.spline.evaluate(c_p, i, w1))
             d_t = np.einsum("nij,nj->ni", JR, dp_dt)
             if "timeshift_cam_imu_s" in L:
-                out[:, :, L.tangent_slice("timeshift_cam_imu_s")] = d_t[:, :, None]
+                out[:, :, S("timeshift_cam_imu_s")] = d_t[:, :, None]
             if "line_delay_s" in L:
-                out[:, :, L.tangent_slice("line_delay_s")] = (d_t * self.uv[:, 1:2])[:, :, None]
+                out[:, :, S("line_delay_s")] = (d_t * self.uv[:, 1:2])[:, :, None]
         return out
 
     def imu_calibration_columns(self, c_r, c_p, c: dict, dz: np.ndarray) -> np.ndarray:
-        """``∂res_imu/∂dz_cal`` (M, 6, nc), analytic, for ``y = S (M x) + b`` per triad
+        """``∂res_imu/∂dz_cal`` on the IMU's columns ``imu_idx`` (M, 6, |imu_idx|), analytic, for ``y = S (M x) + b`` per triad
         (``x = ω`` for the gyro, ``f = Rᵀ (p̈ - g)`` for the accelerometer): ``∂y_i/∂s_i =
         (M x)_i``, ``∂y_0/∂m_0 = s_0 x_1``, ``∂y_0/∂m_1 = s_0 x_2``, ``∂y_1/∂m_2 = s_1 x_2``,
         ``∂y/∂b = I``, and gravity ``g = |g| R_g e_z`` moves ``f`` by ``-Rᵀ |g| [-R_g e_y, R_g e_x]``
@@ -454,22 +472,23 @@ class _Problem:
             "gyro": np.einsum("nij,nj->ni", so3.right_jacobian(r), rd),
             "accel": specific_force(R, pdd, self._gravity(c)),
         }
-        out = np.zeros((r.shape[0], 6, self.nc))
+        out = np.zeros((r.shape[0], 6, self.imu_idx.size))
+        S = self._compact(self.imu_idx)
         for rows, s, sigma in ((slice(0, 3), "gyro", self.sigma_g), (slice(3, 6), "accel", self.sigma_a)):
             x, scale, m = xs[s], c[f"{s}_scale"], c[f"{s}_misalignment"]
             o = out[:, rows, :]
             if f"{s}_scale" in L:
                 Mx = np.stack([x[:, 0] + m[0] * x[:, 1] + m[1] * x[:, 2], x[:, 1] + m[2] * x[:, 2], x[:, 2]], axis=1)
-                j = L.tangent_slice(f"{s}_scale").start
+                j = S(f"{s}_scale").start
                 for a in range(3):
                     o[:, a, j + a] = -Mx[:, a] / sigma
             if f"{s}_misalignment" in L:
-                j = L.tangent_slice(f"{s}_misalignment").start
+                j = S(f"{s}_misalignment").start
                 o[:, 0, j] = -scale[0] * x[:, 1] / sigma
                 o[:, 0, j + 1] = -scale[0] * x[:, 2] / sigma
                 o[:, 1, j + 2] = -scale[1] * x[:, 2] / sigma
             if f"{s}_bias" in L:
-                j = L.tangent_slice(f"{s}_bias").start
+                j = S(f"{s}_bias").start
                 for a in range(3):
                     o[:, a, j + a] = -1.0 / sigma
         if "gravity_dir" in L:
@@ -481,7 +500,7 @@ class _Problem:
             )
             df = -np.einsum("nji,jk->nik", R, dg)  # (M, 3, 2)
             Ta = _triad_matrix(c["accel_scale"], c["accel_misalignment"]) / self.sigma_a
-            out[:, 3:, L.tangent_slice("gravity_dir")] = -np.einsum("ij,njk->nik", Ta, df)
+            out[:, 3:, S("gravity_dir")] = -np.einsum("ij,njk->nik", Ta, df)
         return out
 
     def _motion_block(self, rot, pos) -> tuple[np.ndarray, np.ndarray]:
@@ -507,10 +526,10 @@ class _Problem:
         _, dc_r, dc_p, iw, at = self.camera_residuals(c_r, c_p, c, local=True)
         _, di_r, di_rd, di_pdd = self.imu_residuals(c_r, c_p, c, local=True)
         dz = z[6 * self.n :]
-        d_cam = self.camera_calibration_columns(c_r, c_p, c, dz, at)[:, :, self.cam_idx]
-        d_imu = self.imu_calibration_columns(c_r, c_p, c, dz)[:, :, self.imu_idx]
-        i_c, Jm_c = self._motion_block(([dc_r], [iw]), ([dc_p], [iw]))
-        groups = {"corners": [RowBlocks(0, 2, 0, i_c, Jm_c, d_cam, self.cam_idx)]}
+        d_cam = self.camera_calibration_columns(c_r, c_p, c, dz, at)
+        d_imu = self.imu_calibration_columns(c_r, c_p, c, dz)
+        V = np.concatenate([dc_r, dc_p], axis=2)  # one spline evaluation per corner: Jm = w ⊗ V
+        groups = {"corners": [SplineRowBlocks(0, 2, 0, iw[0], iw[1], V, d_cam, self.cam_idx)]}
         for name, rows in (("gyro", slice(0, 3)), ("accel", slice(3, 6))):
             i_m, Jm = self._motion_block(
                 ([di_r[:, rows], di_rd[:, rows]], self.imu_w[:2]), ([di_pdd[:, rows]], self.imu_w[2:])

@@ -1,0 +1,56 @@
+"""Shared by the benchmark scripts: stage times from a calibration's diagnostics, peak memory."""
+
+from __future__ import annotations
+
+import resource
+import sys
+import time
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far [MB] (Linux reports KB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def report(name: str, wall_s: float, cal=None, goal_s: float | None = None, extra: str = "") -> None:
+    """One line per benchmark: wall time, the stages of ``cal.diagnostics['timings_s']``,
+    peak memory and the goal."""
+    stages = ""
+    if cal is not None:
+        t = cal.diagnostics.get("timings_s", {})
+        stages = ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in t.items())
+    goal = f" (goal <= {goal_s:g} s: {'met' if wall_s <= goal_s else 'NOT met'})" if goal_s else ""
+    print(f"{name}: {wall_s:.1f} s wall{goal}; {stages}; peak memory {peak_rss_mb():.0f} MB{extra}", flush=True)
+
+
+class Timer:
+    def __enter__(self):
+        self.t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        self.s = time.perf_counter() - self.t0
+        return False
+
+
+def default_pipeline(rec, camera: str, camera_model: str, fixed):
+    """Calibrate ``camera`` as ``graycal calibrate`` does by default (no prior, noise from the
+    refinement's variance components)."""
+    from graycal.estimate.batch.refine import VCE_GROUPS
+    from graycal.estimate.pipeline import CalibrateOptions, calibrate
+
+    opts = CalibrateOptions(camera=camera, fixed=fixed, variance_components=VCE_GROUPS, jobs=1)
+    return calibrate(rec, opts, None, camera_model)[0]
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) the numba kernels on a 3-s recording, so a benchmark
+    times the work and not the compiler."""
+    from graycal.sim.scenario import REFERENCE
+    from graycal.sim.simulate import simulate
+
+    rec, truth = simulate(REFERENCE.replace(duration_s=3.0), seed=0)
+    try:
+        default_pipeline(rec, "cam0", "pinhole-radial", None)
+    except Exception as e:  # noqa: BLE001 - a 3-s recording may be refused; the kernels are compiled by then
+        print(f"(warm-up: {type(e).__name__})", file=sys.stderr)
