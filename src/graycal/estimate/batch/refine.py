@@ -33,12 +33,13 @@ Biases are constant over the recording (random walks are not modelled here).
 **Jacobian**: analytic for the spline control points through the local quantities, with
 ``∂f/∂r = [f]× J_r(r)``, ``∂f/∂p̈ = Rᵀ``, ``∂ω/∂ṙ = J_r(r)`` (``∂ω/∂r`` by central differences) and
 ``∂p_I/∂r = [p_I]× J_r(r)``, ``∂p_I/∂p = -Rᵀ`` for ``p_I = Rᵀ (p_W - p)``, each times the spline
-weights; forward differences for the calibration columns (each touching only the residuals
-that depend on it; extrinsics and intrinsics reuse the corner points in the IMU frame).
-Variables are ordered control point by control point, so the motion block of ``Jᵀ J`` is
-banded and the calibration columns form a dense border: solved by Levenberg-Marquardt with a
-banded Cholesky and a Schur complement per step (``sparse_lm``), optionally with a robust loss
-for outlying corners. The calibration covariance is the inverse of that Schur complement at
+weights; the calibration columns analytic too (``camera_calibration_columns``,
+``imu_calibration_columns``; the prior's by forward differences). Variables are ordered
+control point by control point, so the motion block of ``Jᵀ J`` is banded and the calibration
+columns form a dense border; ``Jᵀ J`` and ``Jᵀ f`` are assembled directly in that form from the
+Jacobian's row blocks (``normal_equations``) and solved by Levenberg-Marquardt with a banded
+Cholesky and a Schur complement per step (``sparse_lm``), optionally with a robust loss for
+outlying corners. The calibration covariance is the inverse of that Schur complement at
 the solution - the calibration block of ``(Jᵀ J)⁻¹``, the Gauss-Newton information of the
 whitened problem.
 
