@@ -54,3 +54,20 @@ def warm_up() -> None:
         default_pipeline(rec, "cam0", "pinhole-radial", None)
     except Exception as e:  # noqa: BLE001 - a 3-s recording may be refused; the kernels are compiled by then
         print(f"(warm-up: {type(e).__name__})", file=sys.stderr)
+
+
+def simulated_row(title: str, scenario, goal_s: float) -> None:
+    """A speed-table row on a simulated recording: ``--seed`` from the command line, warm-up,
+    the default pipeline on ``cam0`` from the data alone, one report line."""
+    import argparse
+
+    from graycal.sim.simulate import simulate
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    warm_up()
+    rec, truth = simulate(scenario, seed=args.seed)
+    with Timer() as t:
+        cal = default_pipeline(rec, "cam0", truth.cameras["cam0"].camera_model, None)
+    report(title, t.s, cal, goal_s=goal_s)
