@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from graycal.data.images import ImageSource
-from graycal.errors import DatasetError
+from graycal.errors import DatasetError, InputError
 
 
 def seconds_since(t_ns, t0_ns: int) -> np.ndarray:
@@ -167,8 +167,6 @@ class Recording:
     def camera(self, name: str) -> CameraStream:
         """The stream ``name`` (:class:`InputError` naming the ``camera`` parameter if absent)."""
         if name not in self.cameras:
-            from graycal.errors import InputError
-
             where = f" in {self.source}" if self.source else " in the recording"
             raise InputError("camera", f"no camera {name!r}{where} (has {', '.join(self.cameras) or 'none'})")
         return self.cameras[name]

@@ -50,7 +50,7 @@ class TriadIntrinsics:
 
     def matrix(self) -> np.ndarray:
         """``S @ M``."""
-        return np.diag(self.scale) @ misalignment_matrix(self.misalignment)
+        return triad_matrix(self.scale, self.misalignment)
 
 
 def misalignment_matrix(m: np.ndarray) -> np.ndarray:
@@ -62,6 +62,11 @@ def misalignment_matrix(m: np.ndarray) -> np.ndarray:
     M[..., 0, 2] = m[..., 1]
     M[..., 1, 2] = m[..., 2]
     return M
+
+
+def triad_matrix(scale, misalignment) -> np.ndarray:
+    """``S M`` of one triad: ``y = S M x + b``."""
+    return np.diag(np.asarray(scale, dtype=float)) @ misalignment_matrix(misalignment)
 
 
 def distort_triad(x: np.ndarray, scale, misalignment, bias) -> np.ndarray:

@@ -18,12 +18,15 @@ recording ``J`` has 27 M non-zeros, whose sparse ``JᵀJ`` cost more than the so
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
+from functools import reduce
 
 import numpy as np
 from scipy import sparse
 
 from graycal._numba import njit
+from graycal.estimate.batch.variance_components import rademacher_probes
 
 BAND_WIDTH = 36  # motion columns a row touches: 6 control points x (δr, δp)
 
@@ -256,26 +259,12 @@ class BlockJacobian:
             if w is not None:  # robust loss: rows scaled by √w, the residual by √w too (g = Jᵀ W f)
                 sw = np.sqrt(b.take(w))
                 Jm, Jc, fb = Jm * sw[:, :, None], Jc * sw[:, :, None], fb * sw
+            common = (b.cols.astype(np.int64), np.ascontiguousarray(fb), BAND_WIDTH - 1)
+            start, Jm, Jc = b.start.astype(np.int64), np.ascontiguousarray(Jm), np.ascontiguousarray(Jc)
             if spline:
-                _accumulate_spline_rows(
-                    abT, C, g, b.start.astype(np.int64), np.ascontiguousarray(b.w), np.ascontiguousarray(Jm),
-                    np.ascontiguousarray(Jc), b.cols.astype(np.int64), np.ascontiguousarray(fb), BAND_WIDTH - 1,
-                )  # fmt: skip
-                Jc2 = Jc.reshape(-1, Jc.shape[2])
-                D[np.ix_(b.cols, b.cols)] += Jc2.T @ Jc2
-                g[m + b.cols] += Jc2.T @ fb.reshape(-1)
-                continue
-            _accumulate(
-                abT,
-                C,
-                g,
-                b.start.astype(np.int64),
-                np.ascontiguousarray(Jm),
-                np.ascontiguousarray(Jc),
-                b.cols.astype(np.int64),
-                np.ascontiguousarray(fb),
-                BAND_WIDTH - 1,
-            )
+                _accumulate_spline_rows(abT, C, g, start, np.ascontiguousarray(b.w), Jm, Jc, *common)
+            else:
+                _accumulate(abT, C, g, start, Jm, Jc, *common)
             Jc2 = Jc.reshape(-1, Jc.shape[2])
             D[np.ix_(b.cols, b.cols)] += Jc2.T @ Jc2
             g[m + b.cols] += Jc2.T @ fb.reshape(-1)
@@ -288,7 +277,7 @@ class BlockJacobian:
         if w is None:
             self._groups_at = (f, {name: s for name, (s, _) in parts.items()})
         systems = [s for s, _ in parts.values()]
-        A = NormalSystem(sum(s.ab for s in systems), sum(s.C for s in systems), sum(s.D for s in systems))
+        A = reduce(operator.add, systems)
         g = sum(gk for _, gk in parts.values())
         if self.prior is not None:
             row0, Jp = self.prior
@@ -341,7 +330,6 @@ def hutchinson_traces(systems: dict[str, NormalSystem], solve, n_probes: int = 6
     ``(1/p) Σ_j u_jᵀ H_k z_j``, ``u_j = H⁻¹ z_j`` (the same probes as
     ``variance_components.group_traces``, which forms ``J_k u`` instead)."""
     n = next(iter(systems.values())).shape[0]
-    rng = np.random.default_rng(seed)
-    Z = rng.choice(np.array([-1.0, 1.0]), size=(n, n_probes))
+    Z = rademacher_probes(n, n_probes, seed)
     U = np.asarray(solve(Z))
     return {name: float(np.mean(np.sum(U * (H @ Z), axis=0))) for name, H in systems.items()}

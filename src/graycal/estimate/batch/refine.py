@@ -52,7 +52,6 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy import sparse
 
 from graycal._numba import njit
 from graycal.data.recording import Recording
@@ -79,7 +78,7 @@ from graycal.estimate.state.calibration_blocks import (
 from graycal.estimate.state.layout import StateLayout
 from graycal.geometry import so3
 from graycal.models.camera import camera_model_class
-from graycal.models.imu import discretise_density, imu_measurement, misalignment_matrix, specific_force
+from graycal.models.imu import discretise_density, imu_measurement, specific_force, triad_matrix
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
 from graycal.models.rolling_shutter import row_time_s
 
@@ -161,10 +160,6 @@ def _add_motion_columns(Jm, d, w, off):  # pragma: no cover - compiled
                     Jm[n, a, 6 * j + off + e] += d[n, a, e] * wj
 
 
-def _triad_matrix(scale, mis) -> np.ndarray:
-    return np.diag(np.asarray(scale, dtype=float)) @ misalignment_matrix(np.asarray(mis, dtype=float))
-
-
 class _Problem:
     """The whitened residual vector ``[corners, IMU samples, prior]`` over ``z = [c_r, c_p, δx_cal]``."""
 
@@ -234,8 +229,6 @@ class _Problem:
         self.n_imu = 6 * self.t_imu.size
         self.n_prior = self.nc if self.prior is not None else 0
         self.n_motion = 6 * self.n
-        # the motion block of JᵀJ is banded: control point i couples to i - degree .. i + degree
-        self.band = (self.n_motion, 6 * (self.spline.degree + 1) - 1)
 
     # ------------------------------------------------------------------ set-up
     def _row_times(self, c: dict) -> np.ndarray:
@@ -270,7 +263,8 @@ class _Problem:
     # ------------------------------------------------------------------ residual blocks
     def imu_residuals(self, c_r, c_p, c: dict, local: bool = False):
         """``(r_g, r_a)`` per sample -> (6 N,); with ``local`` also their derivatives w.r.t.
-        ``r, ṙ, p̈`` at each sample: three (N, 6, 3) arrays."""
+        ``r, ṙ, p̈`` at each sample (three (N, 6, 3) arrays) and the sample quantities the
+        calibration columns reuse (``R``, ``ω``, ``f``)."""
         (i0, w0), (i1, w1), (i2, w2) = self.imu_w
         sp = self.spline
         r, rd, pdd = sp.evaluate(c_r, i0, w0), sp.evaluate(c_r, i1, w1), sp.evaluate(c_p, i2, w2)
@@ -283,8 +277,8 @@ class _Problem:
         res = np.concatenate([(self.y_g - y[:, :3]) / self.sigma_g, (self.y_a - y[:, 3:]) / self.sigma_a], axis=1)
         if not local:
             return res.reshape(-1)
-        Tg = _triad_matrix(c["gyro_scale"], c["gyro_misalignment"]) / self.sigma_g
-        Ta = _triad_matrix(c["accel_scale"], c["accel_misalignment"]) / self.sigma_a
+        Tg = triad_matrix(c["gyro_scale"], c["gyro_misalignment"]) / self.sigma_g
+        Ta = triad_matrix(c["accel_scale"], c["accel_misalignment"]) / self.sigma_a
         N = r.shape[0]
         d_r, d_rd, d_pdd = (np.zeros((N, 6, 3)) for _ in range(3))
         eps = 1e-6
@@ -299,7 +293,7 @@ class _Problem:
         d_rd[:, :3, :] = -np.einsum("ij,njk->nik", Tg, Jr)
         d_r[:, 3:, :] = -np.einsum("ij,njk,nkl->nil", Ta, so3.hat(f), Jr)
         d_pdd[:, 3:, :] = -np.einsum("ij,nkj->nik", Ta, R)
-        return res.reshape(-1), d_r, d_rd, d_pdd
+        return res.reshape(-1), d_r, d_rd, d_pdd, {"R": R, "omega": omega, "f": f}
 
     def corner_points(self, c_r, c_p, c: dict):
         """Each corner in the IMU frame at its row's time: ``p_I = R(t_j)ᵀ (p_W - p(t_j))``, with
@@ -458,22 +452,15 @@ class _Problem:
                 out[:, :, S("line_delay_s")] = (d_t * self.uv[:, 1:2])[:, :, None]
         return out
 
-    def imu_calibration_columns(self, c_r, c_p, c: dict, dz: np.ndarray) -> np.ndarray:
+    def imu_calibration_columns(self, c: dict, dz: np.ndarray, at: dict) -> np.ndarray:
         """``∂res_imu/∂dz_cal`` on the IMU's columns ``imu_idx`` (M, 6, |imu_idx|), analytic, for ``y = S (M x) + b`` per triad
         (``x = ω`` for the gyro, ``f = Rᵀ (p̈ - g)`` for the accelerometer): ``∂y_i/∂s_i =
         (M x)_i``, ``∂y_0/∂m_0 = s_0 x_1``, ``∂y_0/∂m_1 = s_0 x_2``, ``∂y_1/∂m_2 = s_1 x_2``,
         ``∂y/∂b = I``, and gravity ``g = |g| R_g e_z`` moves ``f`` by ``-Rᵀ |g| [-R_g e_y, R_g e_x]``
         per unit of its 2-D tangent. Residuals are ``(y_meas - y) / σ``, hence the signs."""
-        L = self.cal_layout
-        (i0, w0), (i1, w1), (i2, w2) = self.imu_w
-        sp = self.spline
-        r, rd, pdd = sp.evaluate(c_r, i0, w0), sp.evaluate(c_r, i1, w1), sp.evaluate(c_p, i2, w2)
-        R = self.R_0 @ so3.exp(r)
-        xs = {
-            "gyro": np.einsum("nij,nj->ni", so3.right_jacobian(r), rd),
-            "accel": specific_force(R, pdd, self._gravity(c)),
-        }
-        out = np.zeros((r.shape[0], 6, self.imu_idx.size))
+        L, R = self.cal_layout, at["R"]
+        xs = {"gyro": at["omega"], "accel": at["f"]}
+        out = np.zeros((R.shape[0], 6, self.imu_idx.size))
         S = self._compact(self.imu_idx)
         for rows, s, sigma in ((slice(0, 3), "gyro", self.sigma_g), (slice(3, 6), "accel", self.sigma_a)):
             x, scale, m = xs[s], c[f"{s}_scale"], c[f"{s}_misalignment"]
@@ -500,7 +487,7 @@ class _Problem:
                 @ self._tangent_map(dz)["gravity_dir"][:2, :2]
             )
             df = -np.einsum("nji,jk->nik", R, dg)  # (M, 3, 2)
-            Ta = _triad_matrix(c["accel_scale"], c["accel_misalignment"]) / self.sigma_a
+            Ta = triad_matrix(c["accel_scale"], c["accel_misalignment"]) / self.sigma_a
             out[:, 3:, S("gravity_dir")] = -np.einsum("ij,njk->nik", Ta, df)
         return out
 
@@ -525,10 +512,10 @@ class _Problem:
         :meth:`imu_calibration_columns`), the prior's by forward differences (a handful of rows)."""
         c_r, c_p, c = self.split(z)
         _, dc_r, dc_p, iw, at = self.camera_residuals(c_r, c_p, c, local=True)
-        _, di_r, di_rd, di_pdd = self.imu_residuals(c_r, c_p, c, local=True)
+        _, di_r, di_rd, di_pdd, at_imu = self.imu_residuals(c_r, c_p, c, local=True)
         dz = z[6 * self.n :]
         d_cam = self.camera_calibration_columns(c_r, c_p, c, dz, at)
-        d_imu = self.imu_calibration_columns(c_r, c_p, c, dz)
+        d_imu = self.imu_calibration_columns(c, dz, at_imu)
         V = np.concatenate([dc_r, dc_p], axis=2)  # one spline evaluation per corner: Jm = w ⊗ V
         groups = {"corners": [SplineRowBlocks(0, 2, 0, iw[0], iw[1], V, d_cam, self.cam_idx)]}
         for name, rows in (("gyro", slice(0, 3)), ("accel", slice(3, 6))):
@@ -620,7 +607,6 @@ def refine(
         options.ftol,  # noqa: E731
         options.loss,
         options.f_scale,
-        banded=prob.band,
     )
     z0 = np.zeros(prob.n_motion + prob.nc)
     if (
@@ -683,7 +669,7 @@ def refine(
     )
 
 
-def _information_factor(information, band: tuple[int, int]) -> BandedBorderFactor:
+def _information_factor(information: NormalSystem) -> BandedBorderFactor:
     """The information's factor - for the redundancy traces and the calibration covariance -
     with a ridge of 1e-9 of the mean motion diagonal on the motion block: a spline control point
     that no measurement reaches (at the recording's ends) has a zero pivot, with which the
@@ -691,12 +677,11 @@ def _information_factor(information, band: tuple[int, int]) -> BandedBorderFacto
     excited) or Hutchinson's probes pick up ``H⁻¹`` along that null direction as noise of any
     size. The ridge changes every determined direction by less than 1e-9 relative and leaves
     the calibration border alone, so an unobservable calibration parameter still fails."""
-    m = band[0]
-    d = information.diagonal()[:m]
-    ridge = np.r_[np.full(m, 1e-9 * float(np.mean(d))), np.zeros(information.shape[0] - m)]
-    if isinstance(information, NormalSystem):
-        return BandedBorderFactor.from_system(information.plus_diagonal(ridge))
-    return BandedBorderFactor(information + sparse.diags(ridge), *band)
+    ridge = np.r_[
+        np.full(information.m, 1e-9 * float(np.mean(information.ab[-1]))),
+        np.zeros(information.shape[0] - information.m),
+    ]
+    return BandedBorderFactor.from_system(information.plus_diagonal(ridge))
 
 
 def _vce_groups(options: RefineOptions) -> tuple[str, ...]:
@@ -730,13 +715,11 @@ def _reweight(prob: _Problem, sol, solve, options: RefineOptions):
     iterations, passes = sol.iterations, 0
     while True:
         try:
-            factor = _information_factor(sol.information, prob.band)
+            factor = _information_factor(sol.information)
         except np.linalg.LinAlgError:
             return sol, None, {}, passes, iterations
-        traces = None
-        if isinstance(sol.jacobian, BlockJacobian):
-            traces = hutchinson_traces(sol.jacobian.group_systems(sol.fun), factor.solve)
-        groups = group_variances(sol.fun, sol.jacobian, prob.group_rows(), factor.solve, traces=traces)
+        traces = hutchinson_traces(sol.jacobian.group_systems(sol.fun), factor.solve)
+        groups = group_variances(sol.fun, None, prob.group_rows(), factor.solve, traces=traces)
         step = {
             k: float(np.clip(g.factor, 1.0 / options.max_weight_step, options.max_weight_step))
             for k, g in groups.items()

@@ -49,14 +49,18 @@ class GroupVariance:
         return float(np.sqrt(self.chi2))
 
 
+def rademacher_probes(n: int, n_probes: int = 64, seed: int = 0) -> np.ndarray:
+    """Hutchinson's probes ``Z (n, n_probes)`` of ±1, the same for the same seed."""
+    return np.random.default_rng(seed).choice(np.array([-1.0, 1.0]), size=(n, n_probes))
+
+
 def group_traces(
     J: sparse.spmatrix, groups: dict[str, np.ndarray], solve, n_probes: int = 64, seed: int = 0
 ) -> dict[str, float]:
     """``tr(H⁻¹ J_kᵀ J_k)`` per group by Hutchinson's estimator; ``solve(Z)`` applies ``H⁻¹`` to
     the columns of ``Z``; ``groups`` maps names to row indices of ``J``."""
     J = sparse.csr_matrix(J)
-    rng = np.random.default_rng(seed)
-    Z = rng.choice(np.array([-1.0, 1.0]), size=(J.shape[1], n_probes))
+    Z = rademacher_probes(J.shape[1], n_probes, seed)
     U = np.asarray(solve(Z))
     out = {}
     for name, rows in groups.items():
