@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from graycal.errors import InputError
-from graycal.estimate.batch.refine import _Problem, knots_for_rate
+from graycal.estimate.batch.problem import RefineProblem, knots_for_rate
 from graycal.estimate.filter.calib_filter import FilterOptions, run_calibration_filter
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
 from graycal.sim.scenario import REFERENCE
@@ -52,7 +52,7 @@ def test_refinement_jacobian_matches_central_differences():
         truth.noise,
         FilterOptions(fixed=("principal_point",), keep_S=False),
     )
-    prob = _Problem(rec, "cam0", filt, truth.noise, None, 20.0)
+    prob = RefineProblem(rec, {"cam0": filt}, truth.noise, None, 20.0)
     rng = np.random.default_rng(0)
     z = rng.normal(0.0, 1e-5, prob.n_motion + prob.nc)
     J = prob.jacobian(z).tocsr()
@@ -70,10 +70,10 @@ def test_knot_density_defaults_to_half_the_imu_rate_and_is_bounded_by_it():
     filt = run_calibration_filter(
         rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(keep_S=False)
     )
-    assert _Problem(rec, "cam0", filt, truth.noise, None, None).knots_per_second == 50.0  # 100-Hz IMU
+    assert RefineProblem(rec, {"cam0": filt}, truth.noise, None, None).knots_per_second == 50.0  # 100-Hz IMU
     assert knots_for_rate(800.0) == 100.0
     with pytest.raises(InputError, match="more than half the IMU rate"):
-        _Problem(rec, "cam0", filt, truth.noise, None, 60.0)
+        RefineProblem(rec, {"cam0": filt}, truth.noise, None, 60.0)
 
 
 @pytest.mark.parametrize("family,seed", [("reference", 0), ("gentle", 3)])
@@ -87,8 +87,8 @@ def test_analytic_calibration_columns_match_central_differences(family, seed):
     rec, truth = simulate(sc, seed=seed)
     tc = truth.cameras["cam0"]
     filt = run_calibration_filter(rec, "cam0", tc, truth.imu, truth.noise, FilterOptions(keep_S=False))
-    prob = _Problem(rec, "cam0", filt, truth.noise, None, None)
-    assert "line_delay_s" in prob.cal_layout and "principal_point" in prob.cal_layout
+    prob = RefineProblem(rec, {"cam0": filt}, truth.noise, None, None)
+    assert "cam0/line_delay_s" in prob.cal_layout and "cam0/principal_point" in prob.cal_layout
     rng = np.random.default_rng(1)
     z = np.r_[
         rng.normal(0.0, 1e-4, prob.n_motion),
@@ -126,7 +126,7 @@ def test_banded_normal_equations_equal_the_sparse_products(shutter):
     rec, truth = simulate(sc, seed=3)
     opts = FilterOptions(keep_S=False, fixed=("line_delay_s",) if gs else ())
     filt = run_calibration_filter(rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, opts)
-    prob = _Problem(rec, "cam0", filt, truth.noise, None, None)
+    prob = RefineProblem(rec, {"cam0": filt}, truth.noise, None, None)
     rng = np.random.default_rng(2)
     z = rng.normal(0.0, 1e-4, prob.n_motion + prob.nc)
     BJ = prob.jacobian(z)

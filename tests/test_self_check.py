@@ -179,3 +179,49 @@ def test_a_true_scale_at_the_bound_is_not_a_failure_but_one_beyond_it_by_3_sigma
         _with_imu(_result(), "accelerometer", scale=[1.1008, 1.1, 1.1]), "cam0"
     ).passed  # 2.7 sigma past 1.1
     assert not self_check(_with_imu(_result(), "accelerometer", scale=[1.1012, 1.1, 1.1]), "cam0").passed  # 4 sigma
+
+
+def test_a_fixed_principal_point_the_data_contradict_fails_the_self_check():
+    """pinhole-radial holds the principal point at the image centre; a lens whose centre is 4 px
+    off is calibrated with small 1-sigma but wrong extrinsics. The refinement's score test of
+    the fixed block catches it and points at the value the data prefer; the true centre passes."""
+    from graycal.estimate.batch.refine import VCE_GROUPS
+    from graycal.estimate.pipeline import CalibrateOptions, calibrate
+    from graycal.sim.scenario import REFERENCE
+    from graycal.sim.simulate import simulate
+
+    off = REFERENCE.replace(duration_s=15.0, camera=dc.replace(REFERENCE.camera, intrinsics=(700.0, 636.0, 484.0)))
+    opts = CalibrateOptions(variance_components=VCE_GROUPS, jobs=1)
+    for sc, contradicted in ((off, True), (REFERENCE.replace(duration_s=15.0), False)):
+        rec, truth = simulate(sc, seed=4)
+        cal, _ = calibrate(rec, opts)
+        d = cal.diagnostics
+        (t,) = d["fixed_block_checks"]
+        assert t["block"] == "principal_point" and t["dof"] == 2 and t["value"] == [640.0, 480.0]
+        reasons = [r for r in d["self_check"]["reasons"] if "fixed principal_point" in r]
+        if contradicted:
+            assert t["p_value"] < 1e-10 and len(reasons) == 1 and not d["self_check"]["passed"], t
+            assert t["shift"]["translation_mm"] > 1.0 or t["shift"]["rotation_deg"] > 0.05, t
+            np.testing.assert_allclose(t["preferred"], [636.0, 484.0], atol=1.5)
+        else:
+            assert t["p_value"] > 1e-3 and not reasons, t
+
+
+def test_a_significant_but_negligible_fixed_block_passes():
+    """EuRoC's global-shutter cam0 with --fix line_delay_s: 354k corners make the score test
+    significant (chi2 25, p 5e-7) for a "preferred" 0.12 us/row whose freeing would move the
+    extrinsics by 0.004 deg / 0.07 mm - not a reason to reject the result."""
+    check = {
+        "camera": "cam0",
+        "block": "line_delay_s",
+        "value": [0.0],
+        "chi2": 25.1,
+        "dof": 1,
+        "p_value": 5.4e-7,
+        "preferred": [1.18e-7],
+        "shift": {"rotation_deg": 0.0038, "translation_mm": 0.07, "timeshift_ms": 0.03},
+    }
+    assert self_check(_result(fixed_block_checks=[check]), "cam0").passed
+    moved = dict(check, shift={"rotation_deg": 0.0038, "translation_mm": 2.5, "timeshift_ms": 0.03})
+    (reason,) = self_check(_result(fixed_block_checks=[moved]), "cam0").reasons
+    assert "fixed line_delay_s" in reason and "translation 2.5 mm" in reason

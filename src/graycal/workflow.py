@@ -3,9 +3,11 @@
 ``calibration.json``, ``camchain-imucam.yaml``,
 ``imu.yaml`` and ``report.html``.
 
-Each camera is calibrated against the IMU on its own (its own time delay, extrinsics and lens;
-the IMU intrinsics and noise reported are those of the first camera's run, the others are kept
-under ``diagnostics.per_camera``). The outputs are written to a temporary name and moved into
+Several cameras are calibrated jointly by default (``estimate.joint``: one trajectory, one
+refinement, the shared IMU; the rig's ``T_cn_cnm1`` with 1-sigma); with ``joint=False`` each
+camera is calibrated against the IMU on its own (its own time delay, extrinsics and lens; the
+IMU intrinsics and noise reported are those of the first camera's run). Either way each
+camera's diagnostics are kept under ``diagnostics.per_camera``. The outputs are written to a temporary name and moved into
 place only when all of them are complete, so a failed run leaves no half-written files.
 """
 
@@ -50,6 +52,37 @@ def detect_all(
     return rec, how, warnings
 
 
+STILL_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm")
+
+
+def still_images(folder: Path) -> list[Path]:
+    """The image files directly inside ``folder`` (a set of stills of one camera), sorted."""
+    return sorted(p for p in Path(folder).iterdir() if p.is_file() and p.suffix.lower() in STILL_SUFFIXES)
+
+
+def stills_streams(folder: Path, target_file: Path, jobs: int, progress: ProgressFactory) -> dict:
+    """``{"cam0": stream}`` from a folder of stills, the target of ``target_file`` detected in
+    each (stamped 1 s apart, so no two count as simultaneous)."""
+    import numpy as np
+
+    from graycal.data.images import ImageFiles
+    from graycal.data.recording import CameraStream
+    from graycal.errors import DatasetError
+    from graycal.targets.detect import detect_stream
+    from graycal.targets.target import read_target_yaml
+
+    target = read_target_yaml(target_file)
+    paths = still_images(folder)
+    source = ImageFiles([str(p) for p in paths])
+    res = source.first_resolution()
+    if res is None:
+        raise DatasetError(folder, "none of the images can be read")
+    corners = detect_stream(target, source, jobs, progress(f"detecting the target in {len(paths)} images"))
+    if int(corners.counts().sum()) == 0:
+        raise DatasetError(folder, f"the {target.kind} target was not found in any of {len(paths)} images")
+    return {"cam0": CameraStream("cam0", np.arange(len(paths), dtype=float), source, corners, res, None, str(folder))}
+
+
 def merge(runs: list[CameraRun]) -> Calibration:
     """One calibration with every camera; IMU and noise from the first camera's run."""
     first = runs[0].calibration
@@ -75,12 +108,20 @@ def run_calibrate(
     camera_model: str | None,
     progress: ProgressFactory,
     cache_root: Path | None = None,
+    joint: bool = True,
 ) -> tuple[Calibration, list[CameraRun], list[str], Recording]:
-    """Calibrate each camera; also returns the recording with its corners (for the report)."""
+    """Calibrate the cameras (jointly when there are several and ``joint``); also returns the
+    recording with its corners (for the report)."""
     for cam in cameras:
         rec.camera(cam)
     rec, how, warnings = detect_all(rec, cameras, options.jobs, progress, cache_root)
     runs = []
+    if joint and len(cameras) > 1:
+        from graycal.estimate.joint import calibrate_rig
+
+        for cam, cal, result in calibrate_rig(rec, cameras, options, initial, camera_model, progress):
+            runs.append(CameraRun(cam, cal, result, how[cam]))
+        cameras = []
     for cam in cameras:
         label = ("identifying noise" if options.identify_noise else "filtering") + f" ({cam})"
         cal, result = calibrate(rec, replace(options, camera=cam), initial, camera_model, progress(label))

@@ -15,7 +15,7 @@ import sys
 os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
-from graycal.cli import calibrate, evaluate, simulate  # noqa: E402,F401  (register the commands)
+from graycal.cli import calibrate, cameras, evaluate, simulate  # noqa: E402,F401  (register the commands)
 from graycal.cli.app import app  # noqa: E402
 from graycal.errors import GraycalError, InputError, SelfCheckFailed  # noqa: E402
 

@@ -23,7 +23,7 @@ PRIOR_HELP = (
 
 
 @app.command(
-    help="Calibrate every camera-IMU pair of a recording (detection, initialisation, filter, noise identification) and write calibration.json, camchain-imucam.yaml, imu.yaml and report.html. "
+    help="Calibrate the cameras and the IMU of a recording, jointly when it has several (detection, initialisation, filter, noise identification, refinement) and write calibration.json, camchain-imucam.yaml, imu.yaml and report.html. "
     + PRIOR_HELP
 )
 def calibrate(
@@ -39,6 +39,11 @@ def calibrate(
     camera: str = typer.Option(
         "all", "--camera", help="Camera to calibrate against the IMU (cam0, cam1, ...), or 'all'."
     ),
+    separate: bool = typer.Option(
+        False,
+        "--separate",
+        help="With several cameras: calibrate each camera against the IMU on its own instead of jointly (one trajectory, one refinement, the rig's T_cn_cnm1 with 1-sigma).",
+    ),
     camera_model: Optional[str] = typer.Option(
         None,
         "--camera-model",
@@ -52,7 +57,7 @@ def calibrate(
     fix: Optional[list[str]] = typer.Option(
         None,
         "--fix",
-        help="Hold a parameter block fixed (repeatable; replaces the model's default, which for pinhole-radial is principal_point). --fix line_delay_s for a global-shutter camera.",
+        help="Hold a parameter block fixed (repeatable; replaces the model's default, which for pinhole-radial is principal_point; --fix none estimates every block). --fix line_delay_s for a global-shutter camera.",
     ),
     noise: str = typer.Option(
         "identify",
@@ -131,7 +136,7 @@ def calibrate(
     from graycal.estimate.filter.calib_filter import MotionPrior
     from graycal.estimate.pipeline import CalibrateOptions
     from graycal.models.params import NoiseParams
-    from graycal.report.summary import print_self_check, print_summary
+    from graycal.report.summary import print_rig, print_self_check, print_summary
     from graycal.workflow import run_calibrate, write_outputs
 
     if noise not in NOISE_MODES:
@@ -151,10 +156,18 @@ def calibrate(
     if jobs < 0:
         raise InputError("--jobs", f"must be >= 0, got {jobs}")
     check_output_location(out)
-    if fix:
+    if fix and "none" in fix:
+        if len(fix) > 1:
+            raise InputError("--fix", "'none' (estimate every block) cannot be combined with block names")
+        fix = []
+        fixed = ()
+    elif fix:
         from graycal.estimate.state.calibration_blocks import check_fixed_names
 
         check_fixed_names(tuple(fix))  # unknown names: exit 2 now, not after detection
+        fixed = tuple(fix)
+    else:
+        fixed = None
     if camera_model is not None:
         from graycal.models.camera import camera_model_class
 
@@ -171,7 +184,7 @@ def calibrate(
     rec = read_dataset(dataset, target, ropts)
     init = read_calibration(initial) if initial is not None else None
     opts = CalibrateOptions(
-        fixed=tuple(fix) if fix else None,
+        fixed=fixed,
         noise=NoiseParams(accel_noise_density, gyro_noise_density, pixel_noise_std_px=pixel_noise),
         identify_noise=noise == "identify-filter" or (noise == "identify" and not refine),
         variance_components=(("corners",) if identify_pixel_noise else ())
@@ -189,12 +202,13 @@ def calibrate(
     with removed_on_failure(out):
         with progress_factory() as progress:
             cal, runs, warnings, rec = run_calibrate(
-                rec, cameras, opts, init, camera_model, progress, cache_root=out / "corners"
+                rec, cameras, opts, init, camera_model, progress, cache_root=out / "corners", joint=not separate
             )
         written = write_outputs(out, cal, runs, rec, truth)
     print_self_check(console, cal)
     for run in runs:
         print_summary(console, run.calibration, camera=run.camera)
+    print_rig(console, cal)
     for w in warnings + list(cal.diagnostics.get("warnings", [])):
         console.print(f"[yellow]warning:[/yellow] {w}")
     console.print(f"wrote {', '.join(written)} to {out}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -85,6 +86,11 @@ def calibration_to_dict(cal: Calibration) -> dict:
                 "translation_m": s.translation_m,
                 "timeshift_cam_imu_s": s.timeshift_cam_imu_s,
             }
+            if s.T_cn_cnm1_rotation_rad is not None:
+                entry["std"]["T_cn_cnm1"] = {
+                    "rotation_rad": s.T_cn_cnm1_rotation_rad,
+                    "translation_m": s.T_cn_cnm1_translation_m,
+                }
         cams[name] = entry
     imu = {
         "accelerometer": _triad_dict(cal.imu.accelerometer),
@@ -208,6 +214,13 @@ def calibration_from_dict(d: dict, source: str | Path = "calibration.json") -> C
                 translation_m=_get(s, "translation_m", ws, source, (3,), nullable=True),
                 timeshift_cam_imu_s=_get(s, "timeshift_cam_imu_s", ws, source),
             )
+            link = _mapping(s, "T_cn_cnm1", ws + ".", source)
+            if link:
+                stds[name] = replace(
+                    stds[name],
+                    T_cn_cnm1_rotation_rad=_get(link, "rotation_rad", ws + ".T_cn_cnm1", source, (3,), required=True),
+                    T_cn_cnm1_translation_m=_get(link, "translation_m", ws + ".T_cn_cnm1", source, (3,), required=True),
+                )
     imu_d = _mapping(d, "imu", "", source)
     imu = ImuCalibration(
         accelerometer=_triad(_mapping(imu_d, "accelerometer", "imu.", source), "imu.accelerometer", source),

@@ -40,7 +40,11 @@ def _matrix(T) -> list:
     return [_floats(row) for row in np.asarray(T, dtype=float)]
 
 
-def camchain_dict(cameras: dict[str, CameraCalibration], topics: dict[str, str] | None = None) -> dict:
+def camchain_dict(
+    cameras: dict[str, CameraCalibration], topics: dict[str, str] | None = None, imu: bool = True
+) -> dict:
+    """The camchain(-imucam) mapping; ``imu=False``: a cameras-only ``camchain.yaml`` (no
+    ``T_cam_imu``, time delay or line delay; ``T_C_I`` then relates each camera to the first)."""
     out = {}
     prev = None
     for name, c in cameras.items():
@@ -55,11 +59,12 @@ def camchain_dict(cameras: dict[str, CameraCalibration], topics: dict[str, str] 
             "distortion_model": _TO_KALIBR[c.camera_model],
             "distortion_coeffs": _floats(dist),
             "resolution": [int(c.resolution[0]), int(c.resolution[1])],
-            "T_cam_imu": _matrix(c.T_C_I),
-            "timeshift_cam_imu": float(c.timeshift_cam_imu_s),
-            "line_delay": float(c.line_delay_s),
             "rostopic": (topics or {}).get(name, f"/{name}/image_raw"),
         }
+        if imu:
+            block["T_cam_imu"] = _matrix(c.T_C_I)
+            block["timeshift_cam_imu"] = float(c.timeshift_cam_imu_s)
+            block["line_delay"] = float(c.line_delay_s)
         if prev is not None:
             block["T_cn_cnm1"] = _matrix(c.T_C_I @ np.linalg.inv(prev.T_C_I))
         out[name] = block
@@ -78,8 +83,8 @@ def imu_dict(noise: NoiseParams, rate_hz: float, rostopic: str = "/imu0") -> dic
     }
 
 
-def write_camchain(path: str | Path, cameras: dict[str, CameraCalibration]) -> None:
-    Path(path).write_text(yaml.safe_dump(camchain_dict(cameras), sort_keys=False, default_flow_style=None))
+def write_camchain(path: str | Path, cameras: dict[str, CameraCalibration], imu: bool = True) -> None:
+    Path(path).write_text(yaml.safe_dump(camchain_dict(cameras, imu=imu), sort_keys=False, default_flow_style=None))
 
 
 def write_imu_yaml(path: str | Path, noise: NoiseParams, rate_hz: float) -> None:

@@ -7,7 +7,7 @@ tools read those keys, so the names here do not change without a format change).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
@@ -86,3 +86,4 @@ class RefinementDiagnostics(_Record):
     refine_corners: int
     noise_variance_components: dict | None
     noise_filter: dict
+    fixed_block_checks: list = field(default_factory=list)  # score tests of the fixed camera blocks (fixed_check)

@@ -103,15 +103,24 @@ def fixed_blocks(camera_model: str, fixed: tuple[str, ...] | None) -> tuple[str,
     return tuple(fixed)
 
 
-def calibrate(
-    rec: Recording,
-    options: CalibrateOptions = CalibrateOptions(),
-    initial: Calibration | None = None,
-    camera_model: str | None = None,
-    progress: Callable[[int, int], None] | None = None,
-) -> tuple[Calibration, FilterResult]:
-    """The whole pipeline: initialise from the data (or check ``initial`` against it), then
-    noise identification / filter / refinement as in :func:`calibrate_from_initial`."""
+@dataclass(frozen=True, eq=False)
+class Prepared:
+    """One camera's initialisation: the recording with its corners checked, the starting guess
+    (from the data, or ``--initial``), the options with the data's priors, the warnings."""
+
+    rec: Recording
+    start: Calibration
+    options: CalibrateOptions
+    warnings: list
+    init: object  # initialize.Initialisation
+    runtime_s: float
+    from_data: bool
+
+
+def prepare(
+    rec: Recording, options: CalibrateOptions, initial: Calibration | None = None, camera_model: str | None = None
+) -> Prepared:
+    """Initialise ``options.camera`` from the data (or check ``initial`` against it)."""
     from graycal.estimate.init.initialize import InitOptions, initialize
 
     stream = rec.camera(options.camera)
@@ -128,20 +137,71 @@ def calibrate(
     warnings = corner_warnings + list(init.warnings)
     if initial is None:
         start, opts = init.calibration, replace(options, priors=init.priors)
+    elif initial.diagnostics.get("mode") == "cameras only":
+        start, opts = _with_camera_intrinsics(init, initial, options)
     else:
         start, opts = initial, options
         given = select_initial_camera(initial, options.camera)
         data = init.calibration.cameras[options.camera]
         warnings += initial_guess_warnings(given, data, init)
-    t_init = time.perf_counter() - t0
-    cal, result = _calibrate_from_initial(rec, start, opts, progress)
+    return Prepared(rec, start, opts, warnings, init, time.perf_counter() - t0, initial is None)
+
+
+def _with_camera_intrinsics(init, initial: Calibration, options: CalibrateOptions):
+    """The data's start with a cameras-only calibration's intrinsics and distortion (``graycal
+    calibrate-cameras``; its extrinsics relate the cameras, not the IMU, so they are not used)
+    and priors of 3x their 1-sigma (floored at 1e-4 relative focal, 0.3 px, 1e-3)."""
+    cam = options.camera
+    given = select_initial_camera(initial, cam)
+    data = init.calibration.cameras[cam]
+    if given.camera_model != data.camera_model or tuple(given.resolution) != tuple(data.resolution):
+        raise InputError("initial", f"{cam}: the cameras-only calibration is for another camera model or resolution")
+    s = initial.camera_std.get(cam)
+
+    def three(a, floor):
+        a = np.asarray(a if a is not None else [], dtype=float)
+        a = a[np.isfinite(a)]
+        return float(max(3.0 * a.max(), floor)) if a.size else floor
+
+    k = len(given.intrinsics) - 2
+    priors = init.priors
+    if s is not None:
+        priors = replace(
+            priors,
+            focal_rel=three(s.intrinsics[:k], 1e-4 * given.intrinsics[0]) / given.intrinsics[0],
+            principal_point_px=three(s.intrinsics[k:], 0.3),
+            distortion=three(s.distortion, 1e-3),
+        )
+    camera = replace(data, intrinsics=np.asarray(given.intrinsics), distortion=np.asarray(given.distortion))
+    start = replace(init.calibration, cameras={cam: camera})
+    return start, replace(options, priors=priors)
+
+
+def calibrate(
+    rec: Recording,
+    options: CalibrateOptions = CalibrateOptions(),
+    initial: Calibration | None = None,
+    camera_model: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[Calibration, FilterResult]:
+    """The whole pipeline: initialise from the data (or check ``initial`` against it), then
+    noise identification / filter / refinement as in :func:`calibrate_from_initial`."""
+    p = prepare(rec, options, initial, camera_model)
+    cal, result = _calibrate_from_initial(p.rec, p.start, p.options, progress)
+    return with_initialisation(p, cal), result
+
+
+def with_initialisation(p: Prepared, cal: Calibration) -> Calibration:
+    """``cal`` with the initialisation's warnings, timing and record in its diagnostics, and
+    the self-check of ``p.options.camera``."""
+    init, camera = p.init, p.options.camera
     diag = dict(cal.diagnostics)
-    diag["warnings"] = warnings + list(diag.get("warnings", []))
-    diag.setdefault("timings_s", {})["initialisation_s"] = t_init
+    diag["warnings"] = p.warnings + list(diag.get("warnings", []))
+    diag.setdefault("timings_s", {})["initialisation_s"] = p.runtime_s
     diag["initialisation"] = {
-        "from": "data" if initial is None else "--initial",
-        "timeshift_cam_imu_s": init.calibration.cameras[options.camera].timeshift_cam_imu_s,
-        "T_cam_imu": init.calibration.cameras[options.camera].T_C_I.tolist(),
+        "from": "data" if p.from_data else "--initial",
+        "timeshift_cam_imu_s": init.calibration.cameras[camera].timeshift_cam_imu_s,
+        "T_cam_imu": init.calibration.cameras[camera].T_C_I.tolist(),
         "intrinsics_rms_px": init.intrinsics_rms_px,
         "rotation_rms_deg": np.asarray(init.rotation_rms_deg).tolist(),
         "frames_with_target": init.frames_with_target,
@@ -152,8 +212,8 @@ def calibrate(
         "rotation_fit": init.rotation_fit,
     }
     out = Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std, cal.imu_std, cal.noise_std, diag)
-    diag["self_check"] = self_check(out, options.camera, options.self_check).to_json()
-    return out, result
+    diag["self_check"] = self_check(out, camera, p.options.self_check).to_json()
+    return out
 
 
 def initial_guess_warnings(given: CameraCalibration, data: CameraCalibration, init) -> list[str]:
@@ -273,7 +333,7 @@ def calibrate_from_initial(
     return cal, result
 
 
-def _noise_mode(identify_noise: bool, groups: set[str]) -> str:
+def noise_mode(identify_noise: bool, groups: set[str]) -> str:
     if {"gyro", "accel"} <= groups:
         return "variance components" + (" (after filter-likelihood identification)" if identify_noise else "")
     if groups == {"corners"}:
@@ -344,10 +404,22 @@ def _identify_noise_stage(
 
 
 def _refinement_record(
-    rr, cal: Calibration, options: CalibrateOptions, noise_std: dict, check_cal, check_info: dict
+    rr, cal: Calibration, options: CalibrateOptions, noise_std: dict, check_cal, check_info: dict, camera=None
 ) -> dict:
     """Diagnostics of the refinement ``rr`` started from the filter's ``cal`` (the filter's own
-    estimate and noise kept beside it; ``check_cal``: the filter re-run at the identified weights)."""
+    estimate and noise kept beside it; ``check_cal``: the filter re-run at the identified weights).
+    ``camera``: that camera's corner numbers and groups only (a joint refinement of several)."""
+    groups = rr.groups or {}
+    rms, white, n_corners, rejected = rr.reprojection_rms_px, rr.frame_whiteness, rr.n_corners, rr.corners_rejected
+    if camera is not None:
+        pc = rr.per_camera[camera]
+        rms, white, n_corners, rejected = (
+            pc["reprojection_rms_px"],
+            pc["frame_whiteness"],
+            pc["corners"],
+            pc["corners_rejected"],
+        )
+        groups = {k: g for k, g in groups.items() if not k.startswith("corners/") or k == f"corners/{camera}"}
     return RefinementDiagnostics(
         filter_estimate=_filter_estimate_record(cal),
         filter_check_estimate=None if check_cal is None else _filter_estimate_record(check_cal) | check_info,
@@ -356,27 +428,44 @@ def _refinement_record(
         refine_iterations=rr.iterations,
         refine_status=rr.message,
         refine_loss=options.refine_options.loss,
-        reprojection_rms_px=rr.reprojection_rms_px,
+        reprojection_rms_px=rms,
         refine_variables=rr.n_variables,
         refine_residuals=rr.n_residuals,
         refine_imu_chi2_per_sample=rr.imu_chi2_per_sample,
         refine_gyro_chi2_per_axis=rr.gyro_chi2_per_axis,
         refine_accel_chi2_per_axis=rr.accel_chi2_per_axis,
         refine_knots_per_second=rr.knots_per_second,
-        refine_groups={k: {"n": g.n, "redundancy": g.redundancy, "chi2": g.chi2} for k, g in (rr.groups or {}).items()},
-        refine_frame_whiteness=rr.frame_whiteness,
+        refine_groups={k: {"n": g.n, "redundancy": g.redundancy, "chi2": g.chi2} for k, g in groups.items()},
+        refine_frame_whiteness=white,
         refine_reweightings=rr.reweightings,
-        refine_corners_rejected=rr.corners_rejected,
-        refine_corners=rr.n_corners,
+        refine_corners_rejected=rejected,
+        refine_corners=n_corners,
         noise_variance_components=noise_record(rr.noise, rr.noise_std) if rr.noise_std else None,
         noise_filter=noise_record(cal.noise, noise_std),
+        fixed_block_checks=[t for t in rr.fixed_tests if camera is None or t["camera"] == camera],
     ).to_json()
 
 
-def _calibrate_from_initial(
+@dataclass(frozen=True, eq=False)
+class FilterStage:
+    """One camera's filter run (after noise identification when asked) and what the later
+    stages need: the camera's starting record, the filter options, the options with the
+    identified motion prior, the identified densities' 1-sigma, diagnostics and timings."""
+
+    result: FilterResult
+    template: CameraCalibration
+    fopts: FilterOptions
+    options: CalibrateOptions
+    noise_std: dict
+    extra: dict
+    timings: dict
+    t0: float
+
+
+def filter_stage(
     rec: Recording, initial: Calibration, options: CalibrateOptions, progress: Callable[[int, int], None] | None
-) -> tuple[Calibration, FilterResult]:
-    """:func:`calibrate_from_initial` without the self-check (the caller adds it last)."""
+) -> FilterStage:
+    """Noise identification (``identify_noise``) or the filter at ``options.noise``."""
     cam0 = select_initial_camera(initial, options.camera)
     stream = rec.camera(options.camera)
     if stream.resolution is not None and tuple(stream.resolution) != tuple(cam0.resolution):
@@ -391,9 +480,7 @@ def _calibrate_from_initial(
         keep_S=False,
         camera_iterations=options.camera_iterations,
     )
-    timings = {}
-    noise_std: dict = {}
-    extra: dict = {"noise_mode": "fixed"}
+    timings, noise_std, extra = {}, {}, {"noise_mode": "fixed"}
     t0 = time.perf_counter()
     if options.identify_noise:
         result, noise_std, options, extra, timings["noise_identification_s"] = _identify_noise_stage(
@@ -402,46 +489,64 @@ def _calibrate_from_initial(
     else:
         result = run_calibration_filter(rec, options.camera, cam0, initial.imu, options.noise, fopts, progress)
     timings["filter_s"] = result.runtime_s
-    cal = result.calibration
-    final_noise = cal.noise
-    diag = dict(cal.diagnostics)
-    diag.update(extra)
-    stages = (["noise_identification"] if options.identify_noise else []) + ["filter"]
-    if options.refine:
-        ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
-        rr = refine(
-            rec,
-            options.camera,
-            result,
-            cal.noise,
-            cam0,
-            ropts,
-            options.motion,
-            prior=refinement_prior(result, cam0, initial, options.priors),
-        )
-        timings["refinement_s"] = rr.runtime_s
-        stages.append("refinement")
-        check_cal, check_info = None, {}
-        if rr.noise_std and {"gyro", "accel"} <= set(ropts.variance_components):
-            t_check = time.perf_counter()
-            check_cal, check_info = _filter_at_identified_weights(rec, options, cam0, initial, fopts, rr)
-            if check_cal is None:
-                diag.update(check_info)
-            timings["filter_check_s"] = time.perf_counter() - t_check
-        diag.update(_refinement_record(rr, cal, options, noise_std, check_cal, check_info))
-        cal = rr.calibration
-        if rr.noise_std:  # the final weights are the refinement's own (variance components)
-            final_noise, noise_std = rr.noise, dict(rr.noise_std)
-            diag["noise_mode"] = _noise_mode(options.identify_noise, set(options.variance_components))
+    return FilterStage(result, cam0, fopts, options, noise_std, extra, timings, t0)
+
+
+def refinement_diagnostics(rec: Recording, st: FilterStage, initial: Calibration, rr, camera: str | None = None):
+    """The check filter at the refinement's weights and the refinement's record for one camera
+    (``camera``: its numbers from a joint refinement's ``per_camera``). Returns the diagnostics
+    to add and the check filter's runtime."""
+    options, diag = st.options, {}
+    ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
+    check_cal, check_info = None, {}
+    t_check = time.perf_counter()
+    if rr.noise_std and {"gyro", "accel"} <= set(ropts.variance_components):
+        check_cal, check_info = _filter_at_identified_weights(rec, options, st.template, initial, st.fopts, rr)
+        if check_cal is None:
+            diag.update(check_info)
+    t_check = time.perf_counter() - t_check
+    diag.update(_refinement_record(rr, st.result.calibration, options, st.noise_std, check_cal, check_info, camera))
+    return diag, t_check
+
+
+def finish_stage(
+    rec: Recording, st: FilterStage, cal: Calibration, final_noise, noise_std: dict, diag: dict, stages: list
+) -> Calibration:
+    """The result record of one camera: its stages, timings and warnings in the diagnostics."""
     diag.update(
         stages=stages,
-        camera=options.camera,
+        camera=st.options.camera,
         source=rec.source,
-        timings_s=timings,
-        total_runtime_s=time.perf_counter() - t0,
+        timings_s=st.timings,
+        total_runtime_s=time.perf_counter() - st.t0,
     )
     corners_identified = "pixel_noise_std_px" in noise_std  # the refinement's corner weight replaced the filter's
     diag["warnings"] = list(diag.get("warnings", [])) + result_warnings(
-        result, extra, options.noise.pixel_noise_std_px, nis_warning=not corners_identified
+        st.result, st.extra, st.options.noise.pixel_noise_std_px, nis_warning=not corners_identified
     )
-    return Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, diag), result
+    return Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, diag)
+
+
+def _calibrate_from_initial(
+    rec: Recording, initial: Calibration, options: CalibrateOptions, progress: Callable[[int, int], None] | None
+) -> tuple[Calibration, FilterResult]:
+    """:func:`calibrate_from_initial` without the self-check (the caller adds it last)."""
+    st = filter_stage(rec, initial, options, progress)
+    options, result = st.options, st.result
+    cal = result.calibration
+    final_noise, noise_std = cal.noise, dict(st.noise_std)
+    diag = dict(cal.diagnostics) | st.extra
+    stages = (["noise_identification"] if options.identify_noise else []) + ["filter"]
+    if options.refine:
+        ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
+        prior = refinement_prior(result, st.template, initial, options.priors)
+        rr = refine(rec, options.camera, result, cal.noise, st.template, ropts, options.motion, prior=prior)
+        st.timings["refinement_s"] = rr.runtime_s
+        stages.append("refinement")
+        extra, st.timings["filter_check_s"] = refinement_diagnostics(rec, st, initial, rr)
+        diag.update(extra)
+        cal = rr.calibration
+        if rr.noise_std:  # the final weights are the refinement's own (variance components)
+            final_noise, noise_std = rr.noise, dict(rr.noise_std)
+            diag["noise_mode"] = noise_mode(options.identify_noise, set(options.variance_components))
+    return finish_stage(rec, st, cal, final_noise, noise_std, diag, stages), result

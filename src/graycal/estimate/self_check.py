@@ -60,6 +60,11 @@ class SelfCheckOptions:
     stage_floor_timeshift_s: float = 2.5e-3
     delay_edge_margin_s: float = 0.02
     ambiguous_delay_ratio: float = 1.15
+    fixed_block_p_value: float = 1e-4  # a fixed camera block whose score test falls below this contradicts the data
+    # ... and matters if freeing it would move the extrinsics or the delay by more than these
+    fixed_shift_rotation_deg: float = 0.05
+    fixed_shift_translation_mm: float = 1.0
+    fixed_shift_timeshift_ms: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -229,6 +234,30 @@ def _delay_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
     return out
 
 
+def _fixed_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
+    """A block held fixed (by the camera model's default or ``--fix``) that the refinement's
+    residuals contradict (``batch.fixed_check``: p-value below ``fixed_block_p_value``) and whose
+    freeing would move the extrinsics or the delay by a practical amount (the ``fixed_shift_*``
+    limits): the result is then biased however small its 1-sigma."""
+    out = []
+    limits = {
+        "rotation_deg": o.fixed_shift_rotation_deg,
+        "translation_mm": o.fixed_shift_translation_mm,
+        "timeshift_ms": o.fixed_shift_timeshift_ms,
+    }
+    for t in d.get("fixed_block_checks") or []:
+        shift = t.get("shift") or {k: float("inf") for k in limits}
+        if t["p_value"] < o.fixed_block_p_value and any(shift[k] > v for k, v in limits.items()):
+            fmt = lambda v: ", ".join(f"{x:.4g}" for x in v)  # noqa: E731
+            moved = ", ".join(f"{k.rsplit('_', 1)[0]} {shift[k]:.3g} {k.rsplit('_', 1)[1]}" for k in limits)
+            out.append(
+                f"the data contradict the fixed {t['block']} [{fmt(t['value'])}] (score test chi2 "
+                f"{t['chi2']:.3g} on {t['dof']} dof, p = {t['p_value']:.2g}); they prefer about [{fmt(t['preferred'])}], "
+                f"which would move {moved} - estimate it (--fix none, or --fix without {t['block']})"
+            )
+    return out
+
+
 def self_check(cal: Calibration, camera: str, options: SelfCheckOptions = SelfCheckOptions()) -> SelfCheck:
     """All checks of the module docstring on one camera-IMU result."""
     d = cal.diagnostics
@@ -238,5 +267,6 @@ def self_check(cal: Calibration, camera: str, options: SelfCheckOptions = SelfCh
         + _residual_reasons(d, options)
         + _stage_reasons(cal, camera, d, options)
         + _delay_reasons(d, options)
+        + _fixed_reasons(d, options)
     )
     return SelfCheck(not reasons, tuple(reasons))

@@ -74,7 +74,9 @@ class CameraCalibration:
 class CameraStd:
     """1-sigma of a :class:`CameraCalibration`; ``None`` marks a parameter held fixed.
 
-    ``rotation_rad`` is the 1-sigma of the right-perturbation error vector of ``R_C_I``.
+    ``rotation_rad`` is the 1-sigma of the right-perturbation error vector of ``R_C_I``;
+    ``T_cn_cnm1_*`` that of the transform from the previous camera of a jointly calibrated rig
+    (Kalibr's ``T_cn_cnm1``, camera n-1 points into this camera; None otherwise).
     """
 
     intrinsics: np.ndarray | None = None
@@ -83,6 +85,8 @@ class CameraStd:
     rotation_rad: np.ndarray | None = None
     translation_m: np.ndarray | None = None
     timeshift_cam_imu_s: float | None = None
+    T_cn_cnm1_rotation_rad: np.ndarray | None = None
+    T_cn_cnm1_translation_m: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)

@@ -114,6 +114,44 @@ def _self_check(d: dict) -> str:
     return f"<h2>Self-check: FAILED</h2><p>Do not use this calibration before you understand these:</p>{items}"
 
 
+def _rig(cal) -> str:
+    """The rig of a joint calibration: each link ``T_cn_cnm1`` (baseline, rotation and translation
+    with 1-sigma), each camera's corner fit, and the top and side views of the frames."""
+    rig = cal.diagnostics.get("rig")
+    if not rig:
+        return ""
+    rows = []
+    for k in rig["links"]:
+        T, ang = np.asarray(k["T_cn_cnm1"], float), k["rotation_deg"]
+        rows.append(
+            f"<tr><td>{html.escape(k['previous'])} → {html.escape(k['camera'])}</td>"
+            f"<td>{1e3 * k['baseline_m']:.3f} ± {1e3 * k['baseline_std_m']:.3f}</td><td>{ang:.4f}</td>"
+            f"<td>{_fmt(np.degrees(k['rotation_std_rad']))}</td><td>{_fmt(1e3 * T[:3, 3])}</td>"
+            f"<td>{_fmt(1e3 * np.asarray(k['translation_std_m']))}</td></tr>"
+        )
+    head = (
+        "<tr><th>T_cn_cnm1</th><th>baseline [mm]</th><th>rotation [deg]</th><th>rotation 1σ [deg]</th>"
+        "<th>translation [mm]</th><th>translation 1σ [mm]</th></tr>"
+    )
+    fit = "".join(
+        f"<tr><td>{html.escape(cam)}</td><td>{v['corners'] - v['corners_rejected']}</td><td>{v['corners_rejected']}</td>"
+        f"<td>{v['reprojection_rms_px']:.3f}</td><td>{v['pixel_noise_std_px']:.3f}</td><td>{v['frame_whiteness']:.2f}</td></tr>"
+        for cam, v in rig["per_camera"].items()
+    )
+    fit_head = (
+        "<tr><th>camera</th><th>corners used</th><th>rejected</th><th>reprojection rms [px]</th>"
+        "<th>corner noise [px]</th><th>frame whiteness</th></tr>"
+    )
+    T_C_I = {name: c.T_C_I for name, c in cal.cameras.items()}
+    return (
+        f"<h2>Rig (joint calibration, {len(cal.cameras)} cameras)</h2>"
+        f"<p class='meta'>one trajectory and one refinement for every camera · chi2/dof {rig['refine_chi2_per_dof']:.3f} · "
+        f"{rig['refine_iterations']} iterations · {rig['runtime_s']:.1f} s</p>"
+        f"<table>{head}{''.join(rows)}</table><table>{fit_head}{fit}</table>"
+        + _img(plots.rig_top_view(T_C_I), "The rig from above and from the side, in the IMU frame")
+    )
+
+
 def render_report(cal, runs, rec, truth=None) -> str:
     """The whole page as a string."""
     d = cal.diagnostics
@@ -127,6 +165,7 @@ def render_report(cal, runs, rec, truth=None) -> str:
     warnings = list(d.get("warnings", []))
     if warnings:
         parts.append("<h2>Warnings</h2>" + "".join(f"<div class='warn'>{html.escape(w)}</div>" for w in warnings))
+    parts.append(_rig(cal))
     parts.append("<h2>Noise</h2>" + _noise_table(cal))
     parts.append(
         _img(

@@ -153,3 +153,14 @@ def print_summary(console: Console, cal: Calibration, truth: Calibration | None 
             f"reprojection rms {d.get('reprojection_rms_px', float('nan')):.3f} px, camera NIS/dof {d.get('nis_mean', float('nan')):.3f}, "
             f"IMU NIS/dof {d.get('imu_nis_mean', float('nan')):.3f}, filter {d.get('filter_runtime_s', float('nan')):.1f} s"
         )
+
+
+def print_rig(console: Console, cal: Calibration) -> None:
+    """One line per link of a jointly calibrated rig: baseline and rotation with 1-sigma."""
+    for k in (cal.diagnostics.get("rig") or {}).get("links", []):
+        ang = k["rotation_deg"]
+        console.print(
+            f"rig {k['previous']} -> {k['camera']} (T_cn_cnm1, one refinement): baseline "
+            f"{1e3 * k['baseline_m']:.2f} ± {1e3 * k['baseline_std_m']:.3f} mm, rotation {ang:.3f} deg "
+            f"(1σ {np.degrees(np.max(k['rotation_std_rad'])):.4f} deg)"
+        )

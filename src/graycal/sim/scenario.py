@@ -43,13 +43,17 @@ class ExtrinsicsScenario:
 
 @dataclass(frozen=True)
 class StereoScenario:
-    """Camera 1 (with ``--stereo``): ``T_cam0_cam1`` (maps cam1 points into cam0) and its lens."""
+    """Camera 1 (with ``--stereo``; or any further camera of a simulated rig): ``T_cam0_camN``
+    (maps its points into cam0), its lens, its frame rate (0: the scenario's) and its time delay
+    relative to camera 0's."""
 
     rotation_euler_xyz_deg: tuple[float, float, float] = (0.5, -1.0, 0.3)
     translation_m: tuple[float, float, float] = (0.11, 0.0, 0.0)
     camera: CameraScenario = field(
         default_factory=lambda: CameraScenario(intrinsics=(705.0, 636.0, 484.0), distortion=(0.09, -0.08))
     )
+    rate_hz: float = 0.0
+    timeshift_offset_s: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from graycal.models.camera import make_camera
 from graycal.models.imu import TriadIntrinsics, accel_measurement, discretise_density, gyro_measurement
 from graycal.models.params import Calibration, CameraCalibration, ImuCalibration, NoiseParams
 from graycal.models.rolling_shutter import solve_row_times
-from graycal.sim.scenario import DEG, CameraScenario, Scenario
+from graycal.sim.scenario import DEG, CameraScenario, Scenario, StereoScenario
 from graycal.sim.trajectory import SinusoidTrajectory
 from graycal.targets import AprilGrid, Charuco, Checkerboard, Target
 
@@ -32,25 +32,32 @@ def _triad(t) -> TriadIntrinsics:
     return TriadIntrinsics(scale=t.scale, misalignment=t.misalignment, bias=t.bias)
 
 
-def truth_from_scenario(sc: Scenario, stereo: bool = False) -> Calibration:
-    """The true calibration of a scenario (camera 1 only with ``stereo``)."""
+def rig_of(sc: Scenario, stereo: bool = False, rig: tuple[StereoScenario, ...] | None = None):
+    """The cameras after camera 0: ``rig`` if given, else the scenario's camera 1 with ``stereo``."""
+    return tuple(rig) if rig is not None else ((sc.stereo,) if stereo else ())
+
+
+def truth_from_scenario(
+    sc: Scenario, stereo: bool = False, rig: tuple[StereoScenario, ...] | None = None
+) -> Calibration:
+    """The true calibration of a scenario (camera 1 only with ``stereo``, cameras 1..N with ``rig``)."""
     T_C0_I = make_transform(euler_xyz_deg_to_matrix(sc.extrinsics.rotation_euler_xyz_deg), sc.extrinsics.translation_m)
 
-    def cam(c: CameraScenario, T_C_I) -> CameraCalibration:
+    def cam(c: CameraScenario, T_C_I, offset_s: float = 0.0) -> CameraCalibration:
         return CameraCalibration(
             camera_model=c.camera_model,
             resolution=c.resolution,
             intrinsics=c.intrinsics,
             distortion=c.distortion,
             T_C_I=T_C_I,
-            timeshift_cam_imu_s=sc.extrinsics.timeshift_cam_imu_s,
+            timeshift_cam_imu_s=sc.extrinsics.timeshift_cam_imu_s + offset_s,
             line_delay_s=c.line_delay_s,
         )
 
     cameras = {"cam0": cam(sc.camera, T_C0_I)}
-    if stereo:
-        T_C0_C1 = make_transform(euler_xyz_deg_to_matrix(sc.stereo.rotation_euler_xyz_deg), sc.stereo.translation_m)
-        cameras["cam1"] = cam(sc.stereo.camera, np.linalg.inv(T_C0_C1) @ T_C0_I)
+    for k, spec in enumerate(rig_of(sc, stereo, rig), start=1):
+        T_C0_Ck = make_transform(euler_xyz_deg_to_matrix(spec.rotation_euler_xyz_deg), spec.translation_m)
+        cameras[f"cam{k}"] = cam(spec.camera, np.linalg.inv(T_C0_Ck) @ T_C0_I, spec.timeshift_offset_s)
     imu = ImuCalibration(_triad(sc.imu.accelerometer), _triad(sc.imu.gyroscope), sc.imu.gravity_in_target)
     noise = NoiseParams(
         accel_noise_density=sc.imu.accel_noise_density,
@@ -119,13 +126,15 @@ def simulate_imu(sc: Scenario, traj: SinusoidTrajectory, truth: Calibration, rng
     return ImuSamples(t, gyro, accel)
 
 
-def frame_stamps(sc: Scenario, cam: CameraCalibration) -> np.ndarray:
-    """Camera-clock stamps on the ``k / rate`` grid whose every row lies inside the IMU range."""
+def frame_stamps(sc: Scenario, cam: CameraCalibration, rate_hz: float = 0.0) -> np.ndarray:
+    """Camera-clock stamps on the ``k / rate`` grid (``rate_hz``, 0: the scenario's camera rate)
+    whose every row lies inside the IMU range."""
+    rate = rate_hz or sc.camera_rate_hz
     readout = cam.resolution[1] * cam.line_delay_s
     lo = _EDGE_MARGIN_S - cam.timeshift_cam_imu_s
     hi = sc.duration_s - _EDGE_MARGIN_S - cam.timeshift_cam_imu_s - readout
-    k = np.arange(int(np.ceil(lo * sc.camera_rate_hz)), int(np.floor(hi * sc.camera_rate_hz)) + 1)
-    return seconds_since(np.round(k * (1e9 / sc.camera_rate_hz)).astype(np.int64), 0)
+    k = np.arange(int(np.ceil(lo * rate)), int(np.floor(hi * rate)) + 1)
+    return seconds_since(np.round(k * (1e9 / rate)).astype(np.int64), 0)
 
 
 def simulate_corners(
@@ -161,19 +170,24 @@ def simulate_corners(
     return CornerObservations.from_frame_index(F, frame[keep], np.tile(ids, F)[keep], noisy[keep], p_all[keep])
 
 
-def simulate(sc: Scenario, seed: int = 0, stereo: bool = False) -> tuple[Recording, Calibration]:
-    """Simulate ``sc``; returns the recording and its truth (seeded, reproducible)."""
+def simulate(
+    sc: Scenario, seed: int = 0, stereo: bool = False, rig: tuple[StereoScenario, ...] | None = None
+) -> tuple[Recording, Calibration]:
+    """Simulate ``sc`` (with camera 1 for ``stereo``, or the cameras of ``rig`` after camera 0);
+    returns the recording and its truth (seeded, reproducible)."""
     rng = np.random.default_rng(seed)
-    truth = truth_from_scenario(sc, stereo)
+    specs = rig_of(sc, stereo, rig)
+    truth = truth_from_scenario(sc, stereo, rig)
     truth = Calibration(truth.cameras, truth.imu, truth.noise, diagnostics={"scenario": sc.name, "seed": int(seed)})
     traj = trajectory_of(sc, truth)
     imu = simulate_imu(sc, traj, truth, rng)
     target = target_of(sc)
     ids, p_W = target.points_W()
     cameras = {}
-    for name, cam in truth.cameras.items():
-        noise_px = sc.camera.pixel_noise_std_px if name == "cam0" else sc.stereo.camera.pixel_noise_std_px
-        t_cam = frame_stamps(sc, cam)
+    for k, (name, cam) in enumerate(truth.cameras.items()):
+        spec = specs[k - 1] if k else None
+        noise_px = spec.camera.pixel_noise_std_px if spec else sc.camera.pixel_noise_std_px
+        t_cam = frame_stamps(sc, cam, spec.rate_hz if spec else 0.0)
         corners = simulate_corners(traj, cam, t_cam, ids, p_W, noise_px, rng)
         cameras[name] = CameraStream(name, t_cam, None, corners, cam.resolution, cam.camera_model)
     rec = Recording(t0_ns=SIM_T0_NS, imu=imu, cameras=cameras, target=target, source=f"simulated:{sc.name}:seed={seed}")

@@ -88,7 +88,11 @@ class InitResult:
         return float(np.interp(timeshift_s, self.correlation_lag_s[ok], self.delay_residual[ok]))
 
 
-def _intrinsics(model_name, resolution, obj, img, max_frames):
+def intrinsics_from_corners(model_name, resolution, obj, img, max_frames):
+    """OpenCV's calibration of one camera from at most ``max_frames`` of its frames' corners
+    (``obj``, ``img``: per frame object points and pixels): intrinsics, distortion, their
+    1-sigma and the reprojection RMS [px]; pinhole-radial with the principal point held at the
+    image centre."""
     cls = camera_model_class(model_name)
     w, h = resolution
     n = len(obj)
@@ -104,7 +108,10 @@ def _intrinsics(model_name, resolution, obj, img, max_frames):
             o4, p4, (w, h), K0, np.zeros(4), flags=cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
         )
         intr = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
-        return intr, D.reshape(-1), np.r_[0.02 * intr[:2], 5.0, 5.0], np.full(4, 0.02), float(rms)
+        # OpenCV's fisheye calibration reports no 1-sigma. Its k1..k4 trade off against each other
+        # where the corners cover the image's centre only (a simulated 640x512 fisheye: 0.2 off in
+        # k3), so each gets 0.1 - a prior of 0.3 that lets the data, not this start, decide
+        return intr, D.reshape(-1), np.r_[0.02 * intr[:2], 5.0, 5.0], np.full(4, 0.1), float(rms)
     flags = cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_K3
     if model_name == "pinhole-radial":
         flags |= cv2.CALIB_FIX_ASPECT_RATIO | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_PRINCIPAL_POINT
@@ -397,7 +404,9 @@ def initialize(
         )
     obj = [obs.frame(k)[2] for k in frames]
     img = [obs.frame(k)[1] for k in frames]
-    intr, dist, intr_std, dist_std, rms = _intrinsics(camera_model, resolution, obj, img, options.max_frames)
+    intr, dist, intr_std, dist_std, rms = intrinsics_from_corners(
+        camera_model, resolution, obj, img, options.max_frames
+    )
     cam_model = make_camera(camera_model, intr, dist)
 
     R_WC, p_WC, t_k = _target_poses(stream, cam_model, frames, obj, img, camera, warnings)

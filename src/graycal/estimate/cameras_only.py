@@ -1,0 +1,352 @@
+"""Cameras only: every camera's intrinsics and the camera-to-camera extrinsics from the target
+alone (Kalibr's ``kalibr_calibrate_cameras``), with 1-sigma. No IMU, no motion model: a
+bundle adjustment over the target's poses.
+
+**Epochs.** Frames of different cameras whose stamps lie within ``sync_tolerance_s`` of each
+other were exposed together (a synchronised rig); each such group is an epoch ``e`` with one
+target pose ``T_C0_W(e) = [R_e | t_e]`` in camera 0's frame (also for an epoch camera 0 did
+not see). Camera ``n`` sees the target at epoch ``e`` through ``T_Cn_C0 = [R_n | t_n]``
+(identity for camera 0):
+
+    p_0 = R_e p_W + t_e,     p_n = R_n p_0 + t_n,     r = (π_n(p_n) - uv) / σ_n.
+
+The rolling shutter is not modelled (stills, or slow motion); a moving rolling-shutter camera
+belongs in the joint camera-IMU calibration.
+
+**Variables** ``z = [(δ_e, τ_e) per epoch | per camera its free intrinsics, then (φ_n, t_n)]``,
+rotations as right perturbations of the start (``R_e = R̄_e Exp(δ_e)``, ``R_n = R̄_n Exp(φ_n)``).
+Analytic Jacobian: ``∂p_0/∂δ_e = -R_e [p_W]×``, ``∂p_0/∂τ_e = I``, ``∂p_n/∂p_0 = R_n``,
+``∂p_n/∂φ_n = -R_n [p_0]×``, ``∂p_n/∂t_n = I``, times the model's ``J_point``; the intrinsics'
+columns are its ``J_params``. Solved by Levenberg-Marquardt on the sparse normal equations
+(``batch.sparse_lm``), with the corners beyond ``outlier_chi2`` dropped and each camera's
+``σ_n`` re-estimated from its residuals (``σ_n² = Σ r² / (rows - share of the parameters)``)
+between solves. The covariance of the camera blocks is the inverse of the Schur complement of
+the (block-diagonal) pose part of ``JᵀJ``.
+
+**Start**: each camera's intrinsics from OpenCV (``initialize.intrinsics_from_corners``), its
+per-frame poses by PnP, ``T̄_Cn_C0`` the chordal mean over the epochs both cameras saw.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+
+from graycal.data.recording import CameraStream
+from graycal.errors import InputError, InsufficientDataError
+from graycal.estimate.batch.rig import RigLink, rig_links
+from graycal.estimate.batch.sparse_lm import levenberg_marquardt
+from graycal.estimate.filter.motion_init import pnp_pose
+from graycal.estimate.init.initialize import intrinsics_from_corners
+from graycal.estimate.state.calibration_blocks import DEFAULT_FIXED
+from graycal.geometry import so3
+from graycal.models.camera import camera_model_class, make_camera
+from graycal.models.params import Calibration, CameraCalibration, CameraStd
+
+
+@dataclass(frozen=True)
+class CamerasOnlyOptions:
+    max_epochs: int = 400  # epochs used, evenly spread over the recording (each adds 6 variables)
+    sync_tolerance_s: float = 1e-3  # frames of two cameras this close in time were exposed together
+    min_corners: int = 8  # a frame with fewer target corners is not used
+    fixed: tuple[str, ...] | None = None  # "principal_point" / "distortion"; None: the camera model's default
+    outlier_chi2: float = 18.42  # a corner with |r|²/σ² above this is dropped (2 dof, p = 1e-4)
+    passes: int = 3  # solve / reweight passes
+
+
+@dataclass(frozen=True, eq=False)
+class CamerasOnlyResult:
+    calibration: Calibration  # T_C_I of each camera is T_Cn_C0 (camera 0's frame stands in for the IMU's)
+    links: tuple[RigLink, ...]
+    per_camera: dict  # camera -> frames, corners, rejected, reprojection_rms_px, pixel_noise_px
+    epochs: int
+    runtime_s: float
+
+
+def _frames(stream: CameraStream, min_corners: int):
+    obs = stream.corners
+    if obs is None:
+        raise InsufficientDataError(stream.name, "no corner detections")
+    return [k for k in range(obs.n_frames) if obs.counts()[k] >= min_corners]
+
+
+def _start(stream: CameraStream, model: str, options: CamerasOnlyOptions):
+    """OpenCV intrinsics and PnP poses ``{frame: (R_C_W, t_C_W)}`` of one camera."""
+    frames = _frames(stream, options.min_corners)
+    if len(frames) < 3:
+        raise InsufficientDataError(stream.name, f"only {len(frames)} frames see >= {options.min_corners} corners")
+    if stream.resolution is None:
+        raise InputError(stream.name, "image resolution unknown")
+    obs = stream.corners
+    obj = [obs.frame(k)[2] for k in frames]
+    img = [obs.frame(k)[1] for k in frames]
+    intr, dist, *_ = intrinsics_from_corners(model, stream.resolution, obj, img, 60)
+    cam = make_camera(model, intr, dist)
+    poses = {}
+    for k, o, u in zip(frames, obj, img):
+        res = pnp_pose(cam, o, u)
+        if res is not None:
+            poses[k] = res[:2]
+    return np.concatenate([intr, dist]), poses
+
+
+def _epochs(streams: dict, poses: dict, tol: float) -> list[dict]:
+    """Frames grouped into epochs (``{camera: frame}``, at most one frame per camera), in time order."""
+    items = sorted((float(streams[c].t_s[k]), c, k) for c in streams for k in poses[c])
+    out, t_first = [], None
+    for t, c, k in items:
+        if out and t - t_first <= tol and c not in out[-1]:
+            out[-1][c] = k
+        else:
+            out.append({c: k})
+            t_first = t
+    return out
+
+
+def _chordal_mean(Rs: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(np.sum(Rs, axis=0))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+class _Problem:
+    """The bundle adjustment's residuals and sparse Jacobian (module docstring)."""
+
+    def __init__(self, streams, models, params, poses, epochs, fixed):
+        self.cams = list(streams)
+        self.models = {c: camera_model_class(models[c]) for c in self.cams}
+        self.params0 = params
+        self.E = len(epochs)
+        R_n, t_n = {self.cams[0]: np.eye(3)}, {self.cams[0]: np.zeros(3)}
+        for c in self.cams[1:]:
+            pairs = [
+                (poses[c][e[c]], poses[self.cams[0]][e[self.cams[0]]]) for e in epochs if c in e and self.cams[0] in e
+            ]
+            if len(pairs) < 3:
+                raise InsufficientDataError(
+                    c,
+                    f"sees the target together with {self.cams[0]} in {len(pairs)} epochs (need 3; are the cameras synchronised?)",
+                )
+            Rs = np.array([Rc @ R0.T for (Rc, _), (R0, _) in pairs])
+            R = _chordal_mean(Rs)
+            ts = np.array([tc - R @ t0 for (_, tc), (_, t0) in pairs])
+            R_n[c], t_n[c] = R, np.median(ts, axis=0)
+        self.R_n0, self.t_n0 = R_n, t_n
+        self.R_e0, self.t_e0 = np.zeros((self.E, 3, 3)), np.zeros((self.E, 3))
+        for i, e in enumerate(epochs):
+            c = self.cams[0] if self.cams[0] in e else next(iter(e))
+            R, t = poses[c][e[c]]
+            self.R_e0[i], self.t_e0[i] = R_n[c].T @ R, R_n[c].T @ (t - t_n[c])
+        # observations
+        self.obs = {}
+        for c in self.cams:
+            obs = streams[c].corners
+            rows = [(i, np.arange(obs.offsets[e[c]], obs.offsets[e[c] + 1])) for i, e in enumerate(epochs) if c in e]
+            sel = np.concatenate([r for _, r in rows])
+            self.obs[c] = {
+                "epoch": np.concatenate([np.full(r.size, i) for i, r in rows]),
+                "uv": obs.uv_px[sel],
+                "p_W": obs.p_W_m[sel],
+                "keep": np.ones(sel.size),
+                "frames": len(rows),
+                "pose_share": sum(6.0 / len(epochs[i]) for i, _ in rows),  # its share of the epochs' pose variables
+            }
+        # columns: poses, then per camera its free intrinsics and (for n >= 1) extrinsics
+        col = 6 * self.E
+        self.cols = {}
+        for n, c in enumerate(self.cams):
+            cls = self.models[c]
+            k = len(cls.intrinsic_names)
+            names = ["focal"] * (k - 2) + ["principal_point"] * 2 + ["distortion"] * len(cls.distortion_names)
+            free = np.array([i for i, nm in enumerate(names) if nm not in fixed[c]], dtype=int)
+            self.cols[c] = {"intr": (col, free)}
+            col += free.size
+            if n:
+                self.cols[c]["extr"] = col
+                col += 6
+        self.n = col
+        self.sigma = {c: 1.0 for c in self.cams}
+
+    def unpack(self, z):
+        d = z[: 6 * self.E].reshape(self.E, 6)
+        R_e = self.R_e0 @ so3.exp(d[:, :3])
+        t_e = self.t_e0 + d[:, 3:]
+        cams = {}
+        for c in self.cams:
+            col, free = self.cols[c]["intr"]
+            p = self.params0[c].copy()
+            p[free] += z[col : col + free.size]
+            R, t = self.R_n0[c], self.t_n0[c]
+            if "extr" in self.cols[c]:
+                j = self.cols[c]["extr"]
+                R, t = R @ so3.exp(z[j : j + 3]), t + z[j + 3 : j + 6]
+            cams[c] = (p, R, t)
+        return R_e, t_e, cams
+
+    def _camera(self, c, R_e, t_e, cam, jac: bool):
+        o = self.obs[c]
+        p, R, t = cam
+        e = o["epoch"]
+        p0 = np.einsum("nij,nj->ni", R_e[e], o["p_W"]) + t_e[e]
+        pn = p0 @ R.T + t
+        out = self.models[c].project_params(p, pn, jacobians=jac, validity=False)
+        w = o["keep"] / self.sigma[c]
+        res = ((out[0] - o["uv"]) * w[:, None]).reshape(-1)
+        if not jac:
+            return res
+        Jp = out[2] * w[:, None, None]  # (N, 2, 3)
+        Jpar = out[3] * w[:, None, None]
+        JR = Jp @ R
+        d_pose = np.concatenate([-np.einsum("nij,njk->nik", JR @ R_e[e], so3.hat(o["p_W"])), JR], axis=2)
+        d_extr = np.concatenate([-np.einsum("nij,jk,nkl->nil", Jp, R, so3.hat(p0)), Jp], axis=2)
+        return res, d_pose, d_extr, Jpar
+
+    def residuals(self, z):
+        R_e, t_e, cams = self.unpack(z)
+        return np.concatenate([self._camera(c, R_e, t_e, cams[c], False) for c in self.cams])
+
+    def jacobian(self, z):
+        R_e, t_e, cams = self.unpack(z)
+        rows, cols, vals, r0 = [], [], [], 0
+        for c in self.cams:
+            _, d_pose, d_extr, Jpar = self._camera(c, R_e, t_e, cams[c], True)
+            N = d_pose.shape[0]
+            rr = r0 + np.arange(2 * N).reshape(N, 2)
+            e = self.obs[c]["epoch"]
+            blocks = [(6 * e[:, None] + np.arange(6), d_pose)]
+            col, free = self.cols[c]["intr"]
+            blocks.append((np.broadcast_to(col + np.arange(free.size), (N, free.size)), Jpar[:, :, free]))
+            if "extr" in self.cols[c]:
+                blocks.append((np.broadcast_to(self.cols[c]["extr"] + np.arange(6), (N, 6)), d_extr))
+            for cc, vv in blocks:
+                rows.append(np.repeat(rr[:, :, None], cc.shape[1], axis=2).ravel())
+                cols.append(np.repeat(cc[:, None, :], 2, axis=1).ravel())
+                vals.append(vv.ravel())
+            r0 += 2 * N
+        return sparse.csr_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r0, self.n)
+        )
+
+    def covariance(self, J: sparse.csr_matrix) -> np.ndarray:
+        """Covariance of the camera columns: ``S⁻¹``, ``S = D - Cᵀ B⁻¹ C`` with ``B`` the
+        block-diagonal (6x6 per epoch) pose information."""
+        A = (J.T @ J).tocsr()
+        m = 6 * self.E
+        C = A[:m, m:].toarray()
+        S = A[m:, m:].toarray()
+        for i in range(self.E):
+            s = slice(6 * i, 6 * i + 6)
+            S -= C[s].T @ np.linalg.solve(A[s, s].toarray(), C[s])
+        return np.linalg.inv(0.5 * (S + S.T))
+
+
+def _fixed_for(model: str, fixed: tuple[str, ...] | None) -> tuple[str, ...]:
+    if fixed is None:
+        return DEFAULT_FIXED.get(model, ())
+    bad = sorted(set(fixed) - {"principal_point", "distortion"})
+    if bad:
+        raise InputError(
+            "fixed", f"cameras-only calibration can hold principal_point or distortion, not {', '.join(bad)}"
+        )
+    return tuple(fixed)
+
+
+def _solve(prob: _Problem, options: CamerasOnlyOptions):
+    """LM solves with outlier rejection and per-camera noise re-estimated between them."""
+    z = np.zeros(prob.n)
+    sol = None
+    for _ in range(max(1, options.passes)):
+        sol = levenberg_marquardt(prob.residuals, prob.jacobian, z, 30, 1e-9)
+        z = sol.x
+        f, r0 = sol.fun, 0
+        for c in prob.cams:
+            o = prob.obs[c]
+            N = o["uv"].shape[0]
+            e2 = np.sum(f[r0 : r0 + 2 * N].reshape(N, 2) ** 2, axis=1) * prob.sigma[c] ** 2  # px²
+            kept = o["keep"] > 0
+            params = prob.cols[c]["intr"][1].size + 6 * ("extr" in prob.cols[c]) + o["pose_share"]
+            prob.sigma[c] = float(np.sqrt(np.sum(e2[kept]) / max(2 * kept.sum() - params, 1)))
+            o["keep"] = (e2 <= options.outlier_chi2 * prob.sigma[c] ** 2).astype(float)
+            r0 += 2 * N
+    sol = levenberg_marquardt(prob.residuals, prob.jacobian, z, 30, 1e-9)
+    return sol
+
+
+def calibrate_cameras(
+    streams: dict[str, CameraStream],
+    models: dict[str, str],
+    options: CamerasOnlyOptions = CamerasOnlyOptions(),
+    progress=None,
+) -> CamerasOnlyResult:
+    """Every camera of ``streams`` (with corners and resolution) and their extrinsics relative
+    to the first (module docstring). ``models``: camera -> camera model name."""
+    t0 = time.perf_counter()
+    cams = list(streams)
+    params, poses, fixed = {}, {}, {}
+    for c in cams:
+        params[c], poses[c] = _start(streams[c], models[c], options)
+        fixed[c] = _fixed_for(models[c], options.fixed)
+    epochs = _epochs(streams, poses, options.sync_tolerance_s)
+    if len(epochs) > options.max_epochs:
+        epochs = [epochs[i] for i in np.unique(np.linspace(0, len(epochs) - 1, options.max_epochs).round().astype(int))]
+    prob = _Problem(streams, models, params, poses, epochs, fixed)
+    sol = _solve(prob, options)
+    cov = prob.covariance(sol.jacobian)
+    _, _, est = prob.unpack(sol.x)
+    return _result(prob, streams, models, est, cov, sol.fun, len(epochs), time.perf_counter() - t0)
+
+
+def _result(prob: _Problem, streams, models, est, cov, f, epochs, runtime) -> CamerasOnlyResult:
+    m = 6 * prob.E
+    cameras, stds, per, index, values = {}, {}, {}, {}, {}
+    r0 = 0
+    for c in prob.cams:
+        p, R, t = est[c]
+        cls = prob.models[c]
+        k = len(cls.intrinsic_names)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+        cameras[c] = CameraCalibration(models[c], tuple(streams[c].resolution), p[:k], p[k:], T, 0.0, 0.0)
+        col, free = prob.cols[c]["intr"]
+        sd = np.full(p.size, np.nan)
+        sd[free] = np.sqrt(np.diag(cov)[col - m : col - m + free.size])
+        ext = np.full(6, np.nan)
+        index[c] = np.full(6, -1)
+        if "extr" in prob.cols[c]:
+            j = prob.cols[c]["extr"] - m
+            ext = np.sqrt(np.diag(cov)[j : j + 6])
+            index[c] = np.arange(j, j + 6)
+        stds[c] = CameraStd(sd[:k], sd[k:], None, ext[:3], ext[3:], None)
+        values[c] = (R, t)
+        o = prob.obs[c]
+        N = o["uv"].shape[0]
+        kept = o["keep"] > 0
+        e = f[r0 : r0 + 2 * N].reshape(N, 2)[kept] * prob.sigma[c]
+        per[c] = {
+            "frames": o["frames"],
+            "corners": int(kept.sum()),
+            "rejected": int(N - kept.sum()),
+            "reprojection_rms_px": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
+            "pixel_noise_px": prob.sigma[c],
+        }
+        r0 += 2 * N
+    links = tuple(rig_links(values, cov, index, tuple(prob.cams)))
+    for link in links:
+        s = stds[link.camera]
+        stds[link.camera] = CameraStd(
+            s.intrinsics,
+            s.distortion,
+            None,
+            s.rotation_rad,
+            s.translation_m,
+            None,
+            link.rotation_std_rad,
+            link.translation_std_m,
+        )
+    diag = {"mode": "cameras only", "reference_frame": prob.cams[0], "per_camera": per, "epochs": epochs}
+    diag["runtime_s"] = runtime
+    cal = Calibration(cameras, camera_std=stds, diagnostics=diag)
+    return CamerasOnlyResult(cal, links, per, epochs, runtime)

@@ -1,0 +1,146 @@
+"""Joint calibration of a multi-camera rig and its IMU: one trajectory, one refinement.
+
+Stages: every camera is initialised from the data (or checked against ``--initial``) and run
+through the calibration filter on its own - the first camera after noise identification when
+asked, the others at the first camera's densities; the filters are only the initialisers.
+Then one batch refinement (``batch.refine.refine_cameras``) estimates every camera's
+intrinsics, distortion, line delay, ``T_C_I`` and time delay with the shared IMU intrinsics,
+gravity and IMU noise, each camera's corners their own noise group, and the rig's
+``T_cn_cnm1`` with its 1-sigma from the joint covariance. Each camera's result then gets the
+single-camera checks: a filter run at the refinement's weights for the stage comparison and
+the self-check. Pure: reads nothing, writes nothing.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import replace
+
+from graycal.data.recording import Recording
+from graycal.estimate.batch.refine import RefineResult, refine_cameras
+from graycal.estimate.pipeline import (
+    CalibrateOptions,
+    FilterStage,
+    filter_stage,
+    finish_stage,
+    noise_mode,
+    prepare,
+    refinement_diagnostics,
+    refinement_prior,
+    with_initialisation,
+)
+from graycal.models.params import Calibration
+
+ProgressFor = Callable[[str], Callable | None]
+
+
+def calibrate_rig(
+    rec: Recording,
+    cameras: list[str],
+    options: CalibrateOptions = CalibrateOptions(),
+    initial: Calibration | None = None,
+    camera_model: str | None = None,
+    progress: ProgressFor = lambda label: None,
+) -> list[tuple[str, Calibration, object]]:
+    """Every camera of ``cameras`` and the IMU in one refinement (module docstring).
+
+    Returns per camera ``(name, calibration, filter result)``: the calibration holds that
+    camera (with the 1-sigma of ``T_cn_cnm1`` to the previous camera in its ``camera_std``) and
+    the shared IMU and noise; its diagnostics are that camera's, plus ``rig`` (the links, the
+    joint refinement's numbers) on the first."""
+    if len(cameras) < 2:
+        raise ValueError("calibrate_rig needs at least two cameras")
+    prepared, stages = {}, {}
+    for k, cam in enumerate(cameras):
+        opts = replace(options, camera=cam)
+        if k > 0:  # the noise the first camera's run used or identified
+            first = stages[cameras[0]]
+            opts = replace(
+                opts, identify_noise=False, noise=first.result.calibration.noise, motion=first.options.motion
+            )
+        p = prepare(rec, opts, initial, camera_model)
+        rec = p.rec
+        label = ("identifying noise" if opts.identify_noise else "filtering") + f" ({cam})"
+        prepared[cam], stages[cam] = p, filter_stage(rec, p.start, p.options, progress(label))
+    first = stages[cameras[0]]
+    if not options.refine:
+        return [(cam, _one(rec, stages[cam], prepared[cam], None), stages[cam].result) for cam in cameras]
+    ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
+    priors = {
+        c: refinement_prior(stages[c].result, stages[c].template, prepared[c].start, stages[c].options.priors)
+        for c in cameras
+    }
+    t0 = time.perf_counter()
+    rr = refine_cameras(
+        rec,
+        {c: stages[c].result for c in cameras},
+        first.result.calibration.noise,
+        {c: stages[c].template for c in cameras},
+        ropts,
+        first.options.motion,
+        priors,
+    )
+    runtime = time.perf_counter() - t0
+    out = []
+    for cam in cameras:
+        cal = _one(rec, stages[cam], prepared[cam], rr, runtime)
+        out.append((cam, cal, stages[cam].result))
+    out[0][1].diagnostics["rig"] = rig_record(rr, runtime)
+    return out
+
+
+def _one(rec: Recording, st: FilterStage, p, rr: RefineResult | None, runtime: float = 0.0) -> Calibration:
+    """One camera's result record from the joint refinement ``rr`` (or its filter alone)."""
+    cam = st.options.camera
+    cal = st.result.calibration
+    final_noise, noise_std = cal.noise, dict(st.noise_std)
+    diag = dict(cal.diagnostics) | st.extra
+    stages = (["noise_identification"] if st.options.identify_noise else []) + ["filter"]
+    if rr is not None:
+        st.timings["joint_refinement_s"] = runtime
+        stages.append("joint refinement")
+        extra, st.timings["filter_check_s"] = refinement_diagnostics(rec, st, p.start, rr, camera=cam)
+        diag.update(extra)
+        std = rr.calibration.camera_std[cam]
+        link = next((r for r in rr.rig if r.camera == cam), None)
+        if link is not None:
+            std = replace(
+                std, T_cn_cnm1_rotation_rad=link.rotation_std_rad, T_cn_cnm1_translation_m=link.translation_std_m
+            )
+        cal = Calibration(
+            {cam: rr.calibration.cameras[cam]}, rr.calibration.imu, None, {cam: std}, rr.calibration.imu_std
+        )
+        if rr.noise_std:
+            final_noise, noise_std = rr.noise, dict(rr.noise_std)
+            diag["noise_mode"] = noise_mode(st.options.identify_noise, set(st.options.variance_components))
+        pc = rr.per_camera[cam]
+        final_noise = replace(final_noise, pixel_noise_std_px=pc["pixel_noise_std_px"])
+        if pc["pixel_noise_std_px_std"] is not None:
+            noise_std["pixel_noise_std_px"] = pc["pixel_noise_std_px_std"]
+    return with_initialisation(p, finish_stage(rec, st, cal, final_noise, noise_std, diag, stages))
+
+
+def rig_record(rr: RefineResult, runtime_s: float) -> dict:
+    """The rig's links and the joint refinement's own numbers, for the diagnostics."""
+    return {
+        "links": [
+            {
+                "camera": r.camera,
+                "previous": r.previous,
+                "T_cn_cnm1": r.T.tolist(),
+                "rotation_deg": r.rotation_deg,
+                "rotation_std_rad": r.rotation_std_rad.tolist(),
+                "translation_std_m": r.translation_std_m.tolist(),
+                "baseline_m": r.baseline_m,
+                "baseline_std_m": r.baseline_std_m,
+            }
+            for r in rr.rig
+        ],
+        "per_camera": rr.per_camera,
+        "refine_chi2_per_dof": 2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
+        "refine_iterations": rr.iterations,
+        "refine_variables": rr.n_variables,
+        "refine_residuals": rr.n_residuals,
+        "runtime_s": runtime_s,
+    }
