@@ -1,7 +1,10 @@
 """Row 3 of the speed table: the shared EuRoC recording, cam0 (72 s, 200-Hz IMU), corners given,
 default pipeline (``--camera-model pinhole-radtan --fix line_delay_s``).
 
-    python benchmarks/bench_euroc.py [DATASET] [--camera cam0]
+    python benchmarks/bench_euroc.py [DATASET] [--camera cam0|cam1|all]
+
+``--camera all``: both cameras and the IMU in one refinement (``estimate.joint``; goal: 1.5x
+one camera's time).
 
 DATASET defaults to ../shared/data/euroc-imu-april, else the copy in tests/data.
 """
@@ -39,6 +42,16 @@ def main() -> None:
     args = ap.parse_args()
     warm_up()
     rec = read_dataset(dataset_path(args.dataset))
+    if args.camera == "all":
+        from graycal.estimate.batch.refine import VCE_GROUPS
+        from graycal.estimate.joint import calibrate_rig
+        from graycal.estimate.pipeline import CalibrateOptions
+
+        opts = CalibrateOptions(fixed=("line_delay_s",), variance_components=VCE_GROUPS, jobs=1)
+        with Timer() as t:
+            runs = calibrate_rig(rec, list(rec.cameras), opts, camera_model="pinhole-radtan")
+        report("EuRoC both cameras jointly (72 s, 200-Hz IMU), corners given", t.s, runs[0][1], goal_s=30.0)
+        return
     with Timer() as t:
         cal = default_pipeline(rec, args.camera, "pinhole-radtan", ("line_delay_s",))
     report(f"EuRoC {args.camera} (72 s, 200-Hz IMU), corners given", t.s, cal, goal_s=20.0)

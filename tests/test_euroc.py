@@ -92,3 +92,30 @@ def test_default_pipeline_closes_the_loop_on_the_real_stereo_rig(shared_data):
         rot,
         trans,
     )  # measured 0.043 deg, 2.6 mm (the goal is 2 mm: docs/results/euroc-default-pipeline.md)
+
+
+@pytest.mark.slow
+def test_both_cameras_in_one_refinement_on_the_real_rig(shared_data):
+    """The real stereo rig calibrated jointly (one trajectory, one refinement): both cameras pass
+    their self-check, the rig's T_cn_cnm1 is within 0.1 deg / 3 mm of the dataset's T_cam0_cam1
+    (measured 0.062 deg / 1.58 mm; the cameras-only calibration of the same corners is 0.065 deg /
+    1.44 mm from it: docs/results/euroc-joint.md) and its reported 1-sigma is in calibration
+    units (sub-mm), the time delays are those of a hardware-synchronised rig."""
+    from graycal.estimate.joint import calibrate_rig
+
+    root = shared_data / "euroc-imu-april"
+    rec = read_corner_folder(root)
+    T01 = np.array(yaml.safe_load((root / "config.yaml").read_text())["T_cam0_cam1"]["data"]).reshape(4, 4)
+    opts = CalibrateOptions(fixed=("line_delay_s",), variance_components=VCE_GROUPS)
+    runs = calibrate_rig(rec, ["cam0", "cam1"], opts, camera_model="pinhole-radtan")
+    for cam, cal, _ in runs:
+        d = cal.diagnostics
+        assert d["self_check"]["passed"], (cam, d["self_check"])
+        assert abs(cal.cameras[cam].timeshift_cam_imu_s) < 0.5e-3
+        assert 0.2 < cal.noise.pixel_noise_std_px < 0.45
+        (fixed,) = d["fixed_block_checks"]  # --fix line_delay_s: tested, negligible
+        assert fixed["block"] == "line_delay_s" and fixed["shift"]["translation_mm"] < 0.5
+    (link,) = runs[0][1].diagnostics["rig"]["links"]
+    rot, trans = _rot_trans(np.array(link["T_cn_cnm1"]) @ T01)
+    assert rot < 0.1 and trans < 3.0, (rot, trans)
+    assert 0 < max(link["translation_std_m"]) < 1e-3
