@@ -156,3 +156,18 @@ def test_calibrate_cameras_bad_input_is_one_line_and_exit_2(shared_data, tmp_pat
         code, lines = run(*args)
         assert code == 2 and len(lines) == 1 and word in lines[0], (args, code, lines)
         assert not Path(args[-1]).exists()
+
+
+def test_three_cameras_at_different_rates_share_the_epochs_they_have_in_common():
+    """The three-camera rig (25, 20, 30 Hz: one frame in five of camera 0 is shared with camera 1):
+    the epochs seen by several cameras are kept first when subsampling, every intrinsic is within
+    3.5 sigma - camera 0's too, although its rolling shutter is not modelled (measured up to 2.5)."""
+    from tests.test_joint import RIG3
+
+    rec, truth = simulate(REFERENCE.replace(duration_s=20.0), seed=0, rig=RIG3)
+    res = calibrate_cameras(rec.cameras, {c: rec.cameras[c].camera_model for c in rec.cameras})
+    assert [(k.camera, k.previous) for k in res.links] == [("cam1", "cam0"), ("cam2", "cam1")]
+    for c, cam in res.calibration.cameras.items():
+        t, s = truth.cameras[c], res.calibration.camera_std[c]
+        e = np.r_[cam.intrinsics - t.intrinsics, cam.distortion - t.distortion] / np.r_[s.intrinsics, s.distortion]
+        assert np.nanmax(np.abs(e)) < 3.5, (c, e)

@@ -17,6 +17,27 @@ from graycal.sim.simulate import simulate
 from graycal.workflow import CameraRun, merge
 
 OPTIONS = CalibrateOptions(variance_components=VCE_GROUPS, jobs=1)
+# cameras 1 and 2 of the three-camera rig: a global-shutter pinhole-radtan VGA-wide camera at 20 Hz and a
+# global-shutter fisheye (pinhole-equi) at 30 Hz, 8 ms later than camera 0 (the reference camera, 25 Hz)
+RIG3 = (
+    StereoScenario(
+        rotation_euler_xyz_deg=(1.0, 4.0, -0.5),
+        translation_m=(0.08, 0.01, 0.0),
+        camera=CameraScenario(
+            "pinhole-radtan", (752, 480), (458.0, 457.0, 370.0, 245.0), (-0.28, 0.07, 2e-4, 1e-4), 0.0
+        ),
+        rate_hz=20.0,
+    ),
+    StereoScenario(
+        rotation_euler_xyz_deg=(-3.0, -6.0, 2.0),
+        translation_m=(-0.06, 0.03, 0.01),
+        camera=CameraScenario(
+            "pinhole-equi", (640, 512), (300.0, 301.0, 322.0, 254.0), (0.01, -0.02, 0.004, -0.001), 0.0
+        ),
+        rate_hz=30.0,
+        timeshift_offset_s=0.008,
+    ),
+)
 
 
 def _worst(cal, truth, cam):
@@ -90,26 +111,7 @@ def test_three_camera_rig_with_different_models_rates_and_one_rolling_shutter():
     """Camera 0: the reference rolling-shutter pinhole-radial camera (25 Hz); camera 1: a global-
     shutter pinhole-radtan VGA-wide camera at 20 Hz; camera 2: a global-shutter fisheye
     (pinhole-equi) at 30 Hz, 8 ms later than camera 0. Default options."""
-    rig = (
-        StereoScenario(
-            rotation_euler_xyz_deg=(1.0, 4.0, -0.5),
-            translation_m=(0.08, 0.01, 0.0),
-            camera=CameraScenario(
-                "pinhole-radtan", (752, 480), (458.0, 457.0, 370.0, 245.0), (-0.28, 0.07, 2e-4, 1e-4), 0.0
-            ),
-            rate_hz=20.0,
-        ),
-        StereoScenario(
-            rotation_euler_xyz_deg=(-3.0, -6.0, 2.0),
-            translation_m=(-0.06, 0.03, 0.01),
-            camera=CameraScenario(
-                "pinhole-equi", (640, 512), (300.0, 301.0, 322.0, 254.0), (0.01, -0.02, 0.004, -0.001), 0.0
-            ),
-            rate_hz=30.0,
-            timeshift_offset_s=0.008,
-        ),
-    )
-    rec, truth = simulate(REFERENCE.replace(duration_s=20.0), seed=6, rig=rig)
+    rec, truth = simulate(REFERENCE.replace(duration_s=20.0), seed=6, rig=RIG3)
     assert [rec.cameras[c].t_s.size for c in ("cam0", "cam1", "cam2")][1:] == [
         pytest.approx(20 * 20, abs=3),
         pytest.approx(30 * 20, abs=3),

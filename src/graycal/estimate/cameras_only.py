@@ -106,6 +106,25 @@ def _epochs(streams: dict, poses: dict, tol: float) -> list[dict]:
     return out
 
 
+def _evenly(idx: list[int], n: int) -> list[int]:
+    if n <= 0 or not idx:
+        return []
+    return [idx[i] for i in np.unique(np.linspace(0, len(idx) - 1, min(n, len(idx))).round().astype(int))]
+
+
+def _subsample(epochs: list[dict], max_epochs: int) -> list[dict]:
+    """At most ``max_epochs`` epochs, evenly spread: those seen by several cameras first (only
+    they relate the cameras - at 25 and 20 Hz one frame in five is shared), then single-camera
+    ones for the intrinsics."""
+    if len(epochs) <= max_epochs:
+        return epochs
+    shared = [i for i, e in enumerate(epochs) if len(e) > 1]
+    single = [i for i, e in enumerate(epochs) if len(e) == 1]
+    pick = _evenly(shared, max_epochs)
+    pick += _evenly(single, max_epochs - len(pick))
+    return [epochs[i] for i in sorted(pick)]
+
+
 def _chordal_mean(Rs: np.ndarray) -> np.ndarray:
     U, _, Vt = np.linalg.svd(np.sum(Rs, axis=0))
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
@@ -289,9 +308,7 @@ def calibrate_cameras(
     for c in cams:
         params[c], poses[c] = _start(streams[c], models[c], options)
         fixed[c] = _fixed_for(models[c], options.fixed)
-    epochs = _epochs(streams, poses, options.sync_tolerance_s)
-    if len(epochs) > options.max_epochs:
-        epochs = [epochs[i] for i in np.unique(np.linspace(0, len(epochs) - 1, options.max_epochs).round().astype(int))]
+    epochs = _subsample(_epochs(streams, poses, options.sync_tolerance_s), options.max_epochs)
     prob = _Problem(streams, models, params, poses, epochs, fixed)
     sol = _solve(prob, options)
     cov = prob.covariance(sol.jacobian)
