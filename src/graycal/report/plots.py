@@ -176,34 +176,39 @@ def excitation(gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray, rotation_rms_deg)
 def rig_top_view(T_C_I: dict) -> bytes | None:
     """The rig seen from above the IMU frame (its x-y plane) and from its side (x-z): the IMU
     axes at the origin, each camera's centre ``c_I = -R_C_Iᵀ t_C_I`` with its optical axis
-    ``R_C_Iᵀ e_z`` (and x axis, thin), in mm."""
+    ``R_C_Iᵀ e_z`` (and x axis, red), in mm, on equal axes."""
     if len(T_C_I) < 2:
         return None
-    plt, fig, ax = new_figure(1, 2, (10, 4.2))
-    cols = {"x": 0, "y": 1, "z": 2}
-    for a, (h, v) in zip(ax[0], (("x", "y"), ("x", "z"))):
-        i, j = cols[h], cols[v]
-        for k, c in zip(range(3), ("tab:red", "tab:green", "tab:blue")):
-            e = np.eye(3)[k] * 20.0
-            a.annotate("", (e[i], e[j]), (0, 0), arrowprops={"arrowstyle": "->", "color": c, "lw": 1.2})
-        a.text(0, 0, " IMU", fontsize=8, va="top")
-        for name, T in T_C_I.items():
-            R, t = np.asarray(T)[:3, :3], np.asarray(T)[:3, 3]
-            c_I = -R.T @ t * 1e3
-            z_I, x_I = R.T @ np.array([0.0, 0.0, 30.0]), R.T @ np.array([15.0, 0.0, 0.0])
-            a.plot(c_I[i], c_I[j], "ko", ms=4)
-            a.annotate(
-                "", (c_I[i] + z_I[i], c_I[j] + z_I[j]), (c_I[i], c_I[j]), arrowprops={"arrowstyle": "->", "lw": 1.4}
-            )
-            a.plot([c_I[i], c_I[i] + x_I[i]], [c_I[j], c_I[j] + x_I[j]], color="tab:red", lw=0.8)
-            a.text(c_I[i], c_I[j], f" {name}", fontsize=8)
+    cams = {}
+    for name, T in T_C_I.items():
+        R, t = np.asarray(T)[:3, :3], np.asarray(T)[:3, 3]
+        cams[name] = (-R.T @ t * 1e3, R.T @ np.array([0.0, 0.0, 1.0]), R.T @ np.array([1.0, 0.0, 0.0]))
+    centres = np.array([c for c, _, _ in cams.values()] + [np.zeros(3)])
+    span = max(float(np.ptp(centres, axis=0).max()), 20.0)
+    arrow = 0.35 * span
+    tips = np.array([c + arrow * z for c, z, _ in cams.values()])
+    pts = np.vstack([centres, tips, np.eye(3) * 0.3 * span])
+    mid = 0.5 * (pts.max(axis=0) + pts.min(axis=0))
+    half = 0.5 * float(np.ptp(pts, axis=0).max()) * 1.2 + 1.0
+    plt, fig, ax = new_figure(1, 2, (10, 4.6))
+    for a, (i, j, h, v) in zip(ax[0], ((0, 1, "x", "y"), (0, 2, "x", "z"))):
+        for k, col in zip(range(3), ("tab:red", "tab:green", "tab:blue")):
+            e = np.eye(3)[k] * 0.3 * span
+            a.annotate("", (e[i], e[j]), (0, 0), arrowprops={"arrowstyle": "->", "color": col, "lw": 1.2})
+        a.text(0, 0, "IMU ", fontsize=8, ha="right", va="top")
+        for name, (c, z, x) in cams.items():
+            a.plot(c[i], c[j], "ko", ms=4)
+            tip = c + arrow * z
+            a.annotate("", (tip[i], tip[j]), (c[i], c[j]), arrowprops={"arrowstyle": "->", "lw": 1.4})
+            a.plot([c[i], c[i] + 0.5 * arrow * x[i]], [c[j], c[j] + 0.5 * arrow * x[j]], color="tab:red", lw=0.8)
+            a.text(c[i], c[j], f" {name}", fontsize=8)
+        a.set_xlim(mid[i] - half, mid[i] + half)
+        a.set_ylim(mid[j] - half, mid[j] + half)
+        a.set_aspect("equal", adjustable="box")
         a.set_xlabel(f"{h}_I [mm]")
         a.set_ylabel(f"{v}_I [mm]")
-        a.set_aspect("equal", adjustable="datalim")
         a.grid(alpha=0.3)
         a.set_title(
-            f"{'top' if v == 'y' else 'side'} view ({h}-{v} of the IMU frame); arrows: optical axes", fontsize=8
+            f"{'top' if v == 'y' else 'side'} view ({h}-{v} of the IMU frame); black arrows: optical axes", fontsize=8
         )
-    for a in ax[0]:
-        a.margins(0.25)
     return figure_png(plt, fig)
