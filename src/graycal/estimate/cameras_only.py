@@ -30,7 +30,7 @@ per-frame poses by PnP, ``T̄_Cn_C0`` the chordal mean over the epochs both came
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import sparse
@@ -352,16 +352,10 @@ def _result(prob: _Problem, streams, models, est, cov, f, epochs, runtime) -> Ca
         r0 += 2 * N
     links = tuple(rig_links(values, cov, index, tuple(prob.cams)))
     for link in links:
-        s = stds[link.camera]
-        stds[link.camera] = CameraStd(
-            s.intrinsics,
-            s.distortion,
-            None,
-            s.rotation_rad,
-            s.translation_m,
-            None,
-            link.rotation_std_rad,
-            link.translation_std_m,
+        stds[link.camera] = replace(
+            stds[link.camera],
+            T_cn_cnm1_rotation_rad=link.rotation_std_rad,
+            T_cn_cnm1_translation_m=link.translation_std_m,
         )
     diag = {"mode": "cameras only", "reference_frame": prob.cams[0], "per_camera": per, "epochs": epochs}
     diag["runtime_s"] = runtime

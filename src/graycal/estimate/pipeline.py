@@ -27,6 +27,7 @@ from graycal.estimate.state.calibration_blocks import (
     check_fixed_names,
     prior_sigma_vector,
     values_from_calibration,
+    widened_sigma,
 )
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
 
@@ -157,20 +158,14 @@ def _with_camera_intrinsics(init, initial: Calibration, options: CalibrateOption
     if given.camera_model != data.camera_model or tuple(given.resolution) != tuple(data.resolution):
         raise InputError("initial", f"{cam}: the cameras-only calibration is for another camera model or resolution")
     s = initial.camera_std.get(cam)
-
-    def three(a, floor):
-        a = np.asarray(a if a is not None else [], dtype=float)
-        a = a[np.isfinite(a)]
-        return float(max(3.0 * a.max(), floor)) if a.size else floor
-
     k = len(given.intrinsics) - 2
     priors = init.priors
     if s is not None:
         priors = replace(
             priors,
-            focal_rel=three(s.intrinsics[:k], 1e-4 * given.intrinsics[0]) / given.intrinsics[0],
-            principal_point_px=three(s.intrinsics[k:], 0.3),
-            distortion=three(s.distortion, 1e-3),
+            focal_rel=widened_sigma(s.intrinsics[:k], 1e-4 * given.intrinsics[0]) / given.intrinsics[0],
+            principal_point_px=widened_sigma(s.intrinsics[k:], 0.3),
+            distortion=widened_sigma(s.distortion, 1e-3),
         )
     camera = replace(data, intrinsics=np.asarray(given.intrinsics), distortion=np.asarray(given.distortion))
     start = replace(init.calibration, cameras={cam: camera})

@@ -48,12 +48,6 @@ class CornerSet:
         self.spline = None
         self.R_0 = np.eye(3)
 
-    def select(self, keep: np.ndarray) -> None:
-        """Keep only the corners ``keep`` (a boolean mask), e.g. those inside the spline's domain."""
-        for name in ("uv", "p_W", "corner_frame", "t_cam", "corner_keep"):
-            setattr(self, name, getattr(self, name)[keep])
-        self.n_rows = 2 * self.uv.shape[0]
-
     def row_times(self, c: dict) -> np.ndarray:
         return row_time_s(self.t_cam, self.uv[:, 1], float(c["timeshift_cam_imu_s"][0]), float(c["line_delay_s"][0]))
 

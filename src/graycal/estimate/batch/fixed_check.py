@@ -31,11 +31,13 @@ from graycal.estimate.batch.problem import RefineProblem, block_key, corner_grou
 TESTED = ("principal_point", "focal", "distortion", "line_delay_s", "timeshift_cam_imu_s", "t_C_I")
 
 
-def fixed_block_tests(prob: RefineProblem, z: np.ndarray, f: np.ndarray, factorise) -> list[dict]:
+def fixed_block_tests(prob: RefineProblem, z: np.ndarray, f: np.ndarray, J: BlockJacobian, factorise) -> list[dict]:
     """One record per fixed camera block of :data:`TESTED`: camera, block, fixed value, the
-    statistic ``chi2`` on ``dof``, its ``p_value`` and the ``preferred`` value (fixed + δ_f).
-    ``factorise``: the information's factor (``refine._information_factor``)."""
-    J = prob.jacobian(z)
+    statistic ``chi2`` on ``dof``, its ``p_value``, the ``preferred`` value (fixed + δ_f) and the
+    ``shift`` of the extrinsics and delay. ``J``: the solution's Jacobian at ``z`` (extended, not
+    recomputed); ``factorise``: the information's factor (``refine._information_factor``)."""
+    if not any(k.split("/", 1)[-1] in TESTED for k in prob.cal_layout.fixed):
+        return []
     c_r, c_p, vals = prob.split(z)
     tmap = prob._tangent_map(z[6 * prob.n :])
     groups, tests, nc = dict(J.groups), [], prob.nc

@@ -62,7 +62,12 @@ from graycal.estimate.batch.rig import rig_links
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
 from graycal.estimate.batch.variance_components import group_variances
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
-from graycal.estimate.state.calibration_blocks import CALIBRATION_BLOCKS, PriorSigmas, calibration_from_state
+from graycal.estimate.state.calibration_blocks import (
+    CALIBRATION_BLOCKS,
+    PriorSigmas,
+    calibration_from_state,
+    widened_sigma,
+)
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
 
 __all__ = ["RefineOptions", "RefineResult", "knots_for_rate", "refine", "refine_cameras", "tight_priors"]
@@ -136,27 +141,22 @@ def tight_priors(cal: Calibration, camera: str, factor: float = 3.0) -> PriorSig
     s = cal.camera_std[camera]
     i = cal.imu_std
 
-    def mx(a, floor):
-        a = np.asarray(a, dtype=float)
-        a = a[np.isfinite(a)]
-        return float(max(factor * a.max(), floor)) if a.size else floor
-
     f = cal.cameras[camera].intrinsics[0]
     return PriorSigmas(
-        rotation_rad=mx(s.rotation_rad, 1e-4),
-        translation_m=mx(s.translation_m, 1e-3),
-        timeshift_s=mx([s.timeshift_cam_imu_s], 1e-4),
-        focal_rel=mx(s.intrinsics[:1], 0.1) / f,
-        principal_point_px=mx(s.intrinsics[1:], 0.5),
-        distortion=mx(s.distortion, 1e-4),
-        line_delay_s=mx([s.line_delay_s], 1e-7),
-        gyro_scale=mx(i.gyroscope.scale, 1e-4),
-        gyro_misalignment=mx(i.gyroscope.misalignment, 1e-4),
-        gyro_bias_rad_s=mx(i.gyroscope.bias, 1e-4),
-        accel_scale=mx(i.accelerometer.scale, 1e-4),
-        accel_misalignment=mx(i.accelerometer.misalignment, 1e-4),
-        accel_bias_m_s2=mx(i.accelerometer.bias, 1e-3),
-        gravity_rad=mx(i.gravity_in_target, 1e-3) / float(np.linalg.norm(cal.imu.gravity_in_target)),
+        rotation_rad=widened_sigma(s.rotation_rad, 1e-4, factor),
+        translation_m=widened_sigma(s.translation_m, 1e-3, factor),
+        timeshift_s=widened_sigma([s.timeshift_cam_imu_s], 1e-4, factor),
+        focal_rel=widened_sigma(s.intrinsics[:1], 0.1, factor) / f,
+        principal_point_px=widened_sigma(s.intrinsics[1:], 0.5, factor),
+        distortion=widened_sigma(s.distortion, 1e-4, factor),
+        line_delay_s=widened_sigma([s.line_delay_s], 1e-7, factor),
+        gyro_scale=widened_sigma(i.gyroscope.scale, 1e-4, factor),
+        gyro_misalignment=widened_sigma(i.gyroscope.misalignment, 1e-4, factor),
+        gyro_bias_rad_s=widened_sigma(i.gyroscope.bias, 1e-4, factor),
+        accel_scale=widened_sigma(i.accelerometer.scale, 1e-4, factor),
+        accel_misalignment=widened_sigma(i.accelerometer.misalignment, 1e-4, factor),
+        accel_bias_m_s2=widened_sigma(i.accelerometer.bias, 1e-3, factor),
+        gravity_rad=widened_sigma(i.gravity_in_target, 1e-3, factor) / float(np.linalg.norm(cal.imu.gravity_in_target)),
     )
 
 
@@ -237,7 +237,7 @@ def refine_cameras(
             "refinement information matrix is not positive definite (a calibration parameter is not observable)"
         )
     cov_cal = 0.5 * (cov_cal + cov_cal.T)
-    fixed_tests = tuple(fixed_block_tests(prob, sol.x, np.asarray(sol.fun), _information_factor))
+    fixed_tests = tuple(fixed_block_tests(prob, sol.x, np.asarray(sol.fun), sol.jacobian, _information_factor))
     _, _, vals = prob.split(sol.x)
     cal = _calibration(prob, filters, templates, vals, cov_cal)
     f = np.asarray(sol.fun)

@@ -151,6 +151,14 @@ class PriorSigmas:
     angular_jerk_rad_s3: float = 10.0
 
 
+def widened_sigma(a, floor: float, factor: float = 3.0) -> float:
+    """A prior 1-sigma around an estimate: ``factor`` times the largest finite entry of its
+    1-sigma ``a`` (NaN: held fixed), at least ``floor``; ``floor`` when none is finite."""
+    a = np.asarray(a if a is not None else [], dtype=float).reshape(-1)
+    a = a[np.isfinite(a)]
+    return float(max(factor * a.max(), floor)) if a.size else float(floor)
+
+
 def build_layout(camera_model: str, values: dict, fixed: tuple[str, ...] = ()) -> StateLayout:
     """Layout of the calibration filter for ``camera_model``; ``fixed`` names held blocks."""
     check_fixed_names(tuple(fixed))
