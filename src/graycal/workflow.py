@@ -121,11 +121,11 @@ def run_calibrate(
 
         for cam, cal, result in calibrate_rig(rec, cameras, options, initial, camera_model, progress):
             runs.append(CameraRun(cam, cal, result, how[cam]))
-        cameras = []
-    for cam in cameras:
-        label = ("identifying noise" if options.identify_noise else "filtering") + f" ({cam})"
-        cal, result = calibrate(rec, replace(options, camera=cam), initial, camera_model, progress(label))
-        runs.append(CameraRun(cam, cal, result, how[cam]))
+    else:
+        for cam in cameras:
+            label = ("identifying noise" if options.identify_noise else "filtering") + f" ({cam})"
+            cal, result = calibrate(rec, replace(options, camera=cam), initial, camera_model, progress(label))
+            runs.append(CameraRun(cam, cal, result, how[cam]))
     merged = merge(runs)
     merged.diagnostics["corners"] = how
     return merged, runs, warnings, rec
