@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from graycal.estimate.filter import ukf
-from graycal.estimate.state.layout import Block, StateLayout
+from graycal.estimate.state.layout import Block, SigmaPoints, StateLayout
 from graycal.geometry import so3
 
 
@@ -62,6 +62,46 @@ def test_restricted_sigma_points_give_the_same_update_for_a_measurement_of_few_b
     part = ukf.update(layout, x, P, z, h, R, ukf.UkfWeights.make(reads.size), reads=reads)
     np.testing.assert_allclose(part[0], full[0], atol=1e-12)
     np.testing.assert_allclose(part[1], full[1], atol=1e-12)
+
+
+@pytest.mark.parametrize("with_gate, keep_S", [(False, True), (True, False)])
+def test_low_rank_update_equals_the_dense_update_for_many_rows_of_diagonal_noise(with_gate, keep_S):
+    """R given as its diagonal takes the Woodbury route (m = 40 rows > 2r+1 = 15 sigma points);
+    on a nonlinear h reading two blocks it must give the dense update's numbers."""
+    rng = np.random.default_rng(7)
+    layout = StateLayout((Block("a", "vec", 3), Block("R", "rot"), Block("c", "vec", 4)))
+    x = layout.pack({"a": rng.normal(size=3), "R": so3.exp(rng.normal(size=3)), "c": rng.normal(size=4)})
+    A = rng.normal(size=(10, 10))
+    P = 0.01 * A @ A.T + 1e-3 * np.eye(10)
+    pts = rng.normal(size=(20, 3))
+
+    def h(sp):  # 20 points rotated by R and shifted by a, seen as (x/z', y/z') with z' = z + 5
+        q = np.einsum("nij,mj->nmi", sp.get("R"), pts) + sp.get("a")[:, None, :]
+        return (q[..., :2] / (q[..., 2:] + 5.0)).reshape(sp.n, -1)
+
+    z = h(SigmaPoints(layout, x, np.zeros((1, 10))))[0] + rng.normal(scale=0.01, size=40)
+    z[6:8] += 5.0  # one outlying pair for the gate
+    r = np.full(40, 1e-4) * rng.uniform(0.5, 2.0, size=40)
+    reads = layout.tangent_indices(["a", "R"])
+    w = ukf.UkfWeights.make(reads.size)
+    gate = None
+    if with_gate:
+
+        def gate(nu, S2):
+            d2 = np.einsum("ki,kij,kj->k", nu.reshape(-1, 2), np.linalg.inv(S2), nu.reshape(-1, 2))
+            return np.repeat(d2 < 50.0, 2)
+
+    dense = ukf.update(layout, x, P, z, h, np.diag(r), w, gate=gate, keep_S=keep_S, reads=reads)
+    low = ukf.update(layout, x, P, z, h, r, w, gate=gate, keep_S=keep_S, reads=reads)
+    np.testing.assert_allclose(low[0], dense[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(low[1], dense[1], rtol=0, atol=1e-13)
+    assert low[2].nis == pytest.approx(dense[2].nis, rel=1e-9)
+    assert low[2].log_det_S == pytest.approx(dense[2].log_det_S, rel=1e-12)
+    assert low[2].n_gated == dense[2].n_gated == (2 if with_gate else 0)
+    if keep_S:
+        np.testing.assert_allclose(low[2].S, dense[2].S, atol=1e-15)
+    else:
+        assert low[2].S is None
 
 
 def test_rotation_state_stays_on_the_manifold_over_a_long_run():

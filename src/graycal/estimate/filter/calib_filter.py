@@ -436,10 +436,9 @@ def _gate(probability: float | None, max_whole_frame_px: float = np.inf):
         return None
     threshold = float(-2.0 * np.log1p(-probability))  # chi-square(2) quantile
 
-    def gate(nu: np.ndarray, S: np.ndarray) -> np.ndarray:
-        idx = np.arange(nu.size // 2) * 2
-        a, b, d = S[idx, idx], S[idx, idx + 1], S[idx + 1, idx + 1]
-        e0, e1 = nu[idx], nu[idx + 1]
+    def gate(nu: np.ndarray, S2: np.ndarray) -> np.ndarray:
+        a, b, d = S2[:, 0, 0], S2[:, 0, 1], S2[:, 1, 1]
+        e0, e1 = nu[0::2], nu[1::2]
         with np.errstate(all="ignore"):  # a diverging filter is caught by the caller
             det = np.maximum(a * d - b * b, 1e-300)
             d2 = (d * e0 * e0 - 2 * b * e0 * e1 + a * e1 * e1) / det
@@ -663,7 +662,7 @@ def _camera_update(
         P,
         z,
         st.projection(t_ref, t_cam, uv, p_W),
-        np.eye(z.size) * run.R_px,
+        np.full(z.size, run.R_px),  # diagonal: ukf.update's low-rank route
         run.w_cam,
         t_s=t_ref,
         gate=run.gate,

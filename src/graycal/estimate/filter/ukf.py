@@ -45,6 +45,17 @@ update *from the prior* with that linear model:
 The first pass (x_i = x) is the plain update. The record (ν, S, NIS, log det S) is that of
 the last pass: the prior's predictive distribution under the final linearisation. Rows
 dropped by the gate in the first pass stay dropped.
+
+**Many measurements, diagonal noise** (one frame's corners: m = 2 x 125 rows against
+2r + 1 ≈ 80 sigma points). With all ``wc_i ≥ 0`` the spread is ``S - R = Uᵀ U``,
+``U = diag(√wc) (Z - ẑ)`` (k × m, k ≤ 2r + 1 < m), and for a diagonal ``R`` Woodbury's
+identity and the determinant lemma give, with ``Ũ = U R^{-1/2}`` and ``G = I_k + Ũ Ũᵀ = L_G L_Gᵀ``,
+
+    S⁻¹ = R⁻¹ - R^{-1/2} Ũᵀ G⁻¹ Ũ R^{-1/2},     log det S = Σ log R_jj + 2 Σ log (L_G)_jj
+
+so the gain ``K = C S⁻¹``, ``P⁺ = P - C S⁻¹ Cᵀ`` and the NIS cost O(m k²) instead of O(m³)
+(``G`` has eigenvalues ≥ 1, so it is well conditioned). The result is the dense update's to
+round-off; it is used for a plain (one-pass) update whose ``R`` is given as its diagonal.
 """
 
 from __future__ import annotations
@@ -180,13 +191,21 @@ def update(
 ) -> tuple[np.ndarray, np.ndarray, StepRecord]:
     """Measurement update. ``h`` maps :class:`SigmaPoints` (blocks formed on demand; use
     ``.storage()`` for full rows; ``.x`` is the point they are drawn around) to predicted
-    measurements ``(2n+1, m)``. ``gate(ν, S) -> keep (m,)`` may drop outlying measurement rows
-    before the gain is formed (their count goes into the record). ``reads`` (tangent indices,
-    sorted) restricts the sigma points to the coordinates h depends on (see the module
-    docstring); ``w`` must then be made for their count. ``boxplus(x, δ)`` may replace
-    ``layout.boxplus`` for the final step (a compiled equivalent). ``iterations > 1``: iterated
-    posterior linearisation (module docstring)."""
+    measurements ``(2n+1, m)``. ``R``: the measurement noise covariance ``(m, m)``, or its
+    diagonal ``(m,)`` (then a plain update takes the low-rank route of the module docstring).
+    ``gate(ν, S2) -> keep (m,)`` may drop outlying measurement rows before the gain is formed
+    (their count goes into the record); ``S2 (m/2, 2, 2)`` are the 2x2 diagonal blocks of S, one
+    per pair of rows (a 2-D measurement each). ``reads`` (tangent indices, sorted) restricts the
+    sigma points to the coordinates h depends on (see the module docstring); ``w`` must then be
+    made for their count. ``boxplus(x, δ)`` may replace ``layout.boxplus`` for the final step
+    (a compiled equivalent). ``iterations > 1``: iterated posterior linearisation (module
+    docstring)."""
     plus = boxplus or layout.boxplus
+    R = np.asarray(R, dtype=float)
+    if R.ndim == 1:
+        if iterations <= 1 and np.all(w.wc >= 0.0) and np.count_nonzero(w.wc) < z.size:
+            return _update_low_rank(layout, x, P, z, h, R, w, t_s, gate, keep_S, reads, plus)
+        R = np.diag(R)
     r_idx = np.arange(P.shape[0]) if reads is None else reads
     Prr = P[np.ix_(r_idx, r_idx)]
     Pxr = P[:, r_idx]
@@ -208,7 +227,7 @@ def update(
             S = (dZ.T * w.wc) @ dZ + R
             nu = z - zhat
             if gate is not None:
-                k = gate(nu, S)
+                k = gate(nu, _pair_blocks(S))
                 n_gated = int(np.count_nonzero(~k))
                 if n_gated:
                     if not k.any():
@@ -246,6 +265,77 @@ def update(
         S=S if keep_S else None,
         nis=float(white @ white),
         log_det_S=float(2.0 * np.sum(np.log(np.diag(L)))),
+        dof=int(nu.size),
+        n_gated=n_gated,
+    )
+    return x_new, P_new, rec
+
+
+def _pair_blocks(S: np.ndarray) -> np.ndarray:
+    """The 2x2 diagonal blocks ``(m/2, 2, 2)`` of S, one per pair of rows."""
+    i = np.arange(S.shape[0] // 2) * 2
+    return np.stack([np.stack([S[i, i], S[i, i + 1]], -1), np.stack([S[i + 1, i], S[i + 1, i + 1]], -1)], -2)
+
+
+def _update_low_rank(
+    layout: StateLayout,
+    x: np.ndarray,
+    P: np.ndarray,
+    z: np.ndarray,
+    h: Callable[[SigmaPoints], np.ndarray],
+    r: np.ndarray,
+    w: UkfWeights,
+    t_s: float,
+    gate: Callable[[np.ndarray, np.ndarray], np.ndarray] | None,
+    keep_S: bool,
+    reads: np.ndarray | None,
+    plus: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, StepRecord]:
+    """The plain update of :func:`update` with ``R = diag(r)`` through Woodbury's identity
+    (module docstring): ``S = Uᵀ U + R`` is never factorised, only ``G = I + Ũ Ũᵀ`` (k x k)."""
+    r_idx = np.arange(P.shape[0]) if reads is None else reads
+    Prr = P[np.ix_(r_idx, r_idx)]
+    Dr = sigma_deviations(Prr, w)
+    D = Dr if reads is None else np.zeros((Dr.shape[0], P.shape[0]))
+    if reads is not None:
+        D[:, reads] = Dr
+    Z = h(SigmaPoints(layout, x, D))
+    zhat = w.wm @ Z
+    dZ = Z - zhat
+    Cr = (Dr.T * w.wc) @ dZ  # (r, m)
+    pos = w.wc > 0.0
+    U = np.sqrt(w.wc[pos])[:, None] * dZ[pos]  # (k, m): S = Uᵀ U + diag(r)
+    nu = z - zhat
+    n_gated = 0
+    if gate is not None:
+        a, b = U[:, 0::2], U[:, 1::2]
+        S2 = np.empty((nu.size // 2, 2, 2))
+        S2[:, 0, 0] = np.einsum("ij,ij->j", a, a) + r[0::2]
+        S2[:, 1, 1] = np.einsum("ij,ij->j", b, b) + r[1::2]
+        S2[:, 0, 1] = S2[:, 1, 0] = np.einsum("ij,ij->j", a, b)
+        keep = gate(nu, S2)
+        n_gated = int(np.count_nonzero(~keep))
+        if n_gated:
+            if not keep.any():
+                return x, P, StepRecord(t_s, x, nu[:0], None, 0.0, 0.0, 0, n_gated)
+            U, r, nu, Cr = U[:, keep], r[keep], nu[keep], Cr[:, keep]
+    C = P[:, r_idx] @ cho_solve_lower(robust_cholesky(Prr), Cr)  # P Aᵀ (n, m)
+    s = 1.0 / np.sqrt(r)
+    Ut, nut, Ct = U * s, nu * s, C * s  # Ũ, R^{-1/2} ν, C R^{-1/2}
+    L = robust_cholesky(Ut @ Ut.T + np.eye(Ut.shape[0]), "innovation covariance")
+    Unu, UC = Ut @ nut, Ut @ Ct.T
+    GUnu, GUC = cho_solve_lower(L, Unu), cho_solve_lower(L, UC)
+    x_new = plus(x, Ct @ nut - UC.T @ GUnu)  # K ν = C S⁻¹ ν
+    P_new = P - (Ct @ Ct.T - UC.T @ GUC)  # P - C S⁻¹ Cᵀ
+    P_new = 0.5 * (P_new + P_new.T)
+    white = dtrtrs(L, Unu, lower=1)[0]
+    rec = StepRecord(
+        t_s=t_s,
+        prior=x,
+        innovation=nu,
+        S=(U.T @ U + np.diag(r)) if keep_S else None,
+        nis=float(nut @ nut - white @ white),
+        log_det_S=float(np.sum(np.log(r)) + 2.0 * np.sum(np.log(np.diag(L)))),
         dof=int(nu.size),
         n_gated=n_gated,
     )
