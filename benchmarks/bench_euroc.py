@@ -47,7 +47,9 @@ def main() -> None:
         from graycal.estimate.joint import calibrate_rig
         from graycal.estimate.pipeline import CalibrateOptions
 
-        opts = CalibrateOptions(fixed=("line_delay_s",), variance_components=VCE_GROUPS, jobs=1)
+        opts = CalibrateOptions(
+            fixed=("line_delay_s",), variance_components=VCE_GROUPS
+        )  # jobs=0 as the CLI: cameras side by side
         with Timer() as t:
             runs = calibrate_rig(rec, list(rec.cameras), opts, camera_model="pinhole-radtan")
         report("EuRoC both cameras jointly (72 s, 200-Hz IMU), corners given", t.s, runs[0][1], goal_s=30.0)

@@ -62,6 +62,20 @@ def stereo():
     return rec, truth, opts, calibrate_rig(rec, ["cam0", "cam1"], opts)
 
 
+def test_cameras_side_by_side_give_the_serial_result(stereo):
+    """``jobs=2`` runs camera 1's filters in a forked worker (``camera_pool``): the same numbers."""
+    rec, truth, opts, runs = stereo
+    par = calibrate_rig(rec, ["cam0", "cam1"], replace(opts, jobs=2))
+    for (cam, cal, _), (cam_p, cal_p, _) in zip(runs, par):
+        assert cam == cam_p
+        np.testing.assert_array_equal(cal_p.cameras[cam].T_C_I, cal.cameras[cam].T_C_I)
+        np.testing.assert_array_equal(cal_p.cameras[cam].intrinsics, cal.cameras[cam].intrinsics)
+        assert cal_p.cameras[cam].timeshift_cam_imu_s == cal.cameras[cam].timeshift_cam_imu_s
+        np.testing.assert_array_equal(cal_p.camera_std[cam].rotation_rad, cal.camera_std[cam].rotation_rad)
+        assert cal_p.diagnostics["self_check"] == cal.diagnostics["self_check"]
+    assert par[0][1].diagnostics["rig"]["links"] == runs[0][1].diagnostics["rig"]["links"]
+
+
 def test_joint_stereo_is_within_its_sigma_and_its_link_beats_the_separate_pair(stereo):
     rec, truth, opts, runs = stereo
     for cam, cal, _ in runs:

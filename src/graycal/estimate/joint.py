@@ -8,7 +8,8 @@ intrinsics, distortion, line delay, ``T_C_I`` and time delay with the shared IMU
 gravity and IMU noise, each camera's corners their own noise group, and the rig's
 ``T_cn_cnm1`` with its 1-sigma from the joint covariance. Each camera's result then gets the
 single-camera checks: a filter run at the refinement's weights for the stage comparison and
-the self-check. Pure: reads nothing, writes nothing.
+the self-check. The cameras' filter runs go side by side (``camera_pool``; ``jobs = 1``: one
+after the other, with the same results). Pure: reads nothing, writes nothing.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from dataclasses import replace
 
 from graycal.data.recording import Recording
 from graycal.estimate.batch.refine import RefineResult, refine_cameras
+from graycal.estimate.camera_pool import CameraPool
 from graycal.estimate.pipeline import (
     CalibrateOptions,
     FilterStage,
@@ -51,47 +53,89 @@ def calibrate_rig(
     joint refinement's numbers) on the first."""
     if len(cameras) < 2:
         raise ValueError("calibrate_rig needs at least two cameras")
-    prepared, stages = {}, {}
-    for k, cam in enumerate(cameras):
-        opts = replace(options, camera=cam)
-        if k > 0:  # the noise the first camera's run used or identified
-            first = stages[cameras[0]]
-            opts = replace(
-                opts, identify_noise=False, noise=first.result.calibration.noise, motion=first.options.motion
-            )
-        p = prepare(rec, opts, initial, camera_model)
-        rec = p.rec
-        label = ("identifying noise" if opts.identify_noise else "filtering") + f" ({cam})"
-        prepared[cam], stages[cam] = p, filter_stage(rec, p.start, p.options, progress(label))
-    first = stages[cameras[0]]
-    if not options.refine:
-        return [(cam, _one(rec, stages[cam], prepared[cam], None), stages[cam].result) for cam in cameras]
-    ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
-    priors = {
-        c: refinement_prior(stages[c].result, stages[c].template, prepared[c].start, stages[c].options.priors)
-        for c in cameras
-    }
-    t0 = time.perf_counter()
-    rr = refine_cameras(
-        rec,
-        {c: stages[c].result for c in cameras},
-        first.result.calibration.noise,
-        {c: stages[c].template for c in cameras},
-        ropts,
-        first.options.motion,
-        priors,
-    )
-    runtime = time.perf_counter() - t0
-    out = []
-    for cam in cameras:
-        cal = _one(rec, stages[cam], prepared[cam], rr, runtime)
-        out.append((cam, cal, stages[cam].result))
+    with CameraPool(options.jobs, len(cameras)) as pool:
+        prepared, stages = _first_runs(rec, cameras, options, initial, camera_model, progress, pool)
+        rec = replace(rec, cameras=rec.cameras | {c: prepared[c].rec.cameras[c] for c in cameras})
+        first = stages[cameras[0]]
+        if not options.refine:
+            return [(cam, _one(rec, stages[cam], prepared[cam], None), stages[cam].result) for cam in cameras]
+        ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
+        priors = {
+            c: refinement_prior(stages[c].result, stages[c].template, prepared[c].start, stages[c].options.priors)
+            for c in cameras
+        }
+        t0 = time.perf_counter()
+        rr = refine_cameras(
+            rec,
+            {c: stages[c].result for c in cameras},
+            first.result.calibration.noise,
+            {c: stages[c].template for c in cameras},
+            ropts,
+            first.options.motion,
+            priors,
+            pool.map,
+        )
+        runtime = time.perf_counter() - t0
+        checks = pool.map(refinement_diagnostics, [(rec, stages[c], prepared[c].start, rr, c) for c in cameras])
+    out = [
+        (cam, _one(rec, stages[cam], prepared[cam], rr, runtime, check), stages[cam].result)
+        for cam, check in zip(cameras, checks)
+    ]
     out[0][1].diagnostics["rig"] = rig_record(rr, runtime)
     return out
 
 
-def _one(rec: Recording, st: FilterStage, p, rr: RefineResult | None, runtime: float = 0.0) -> Calibration:
-    """One camera's result record from the joint refinement ``rr`` (or its filter alone)."""
+def _on_first_call(progress: ProgressFor, label: str) -> Callable[[int, int], None]:
+    """A progress callback whose bar (``progress(label)``) is made when the work first reports,
+    not when the task is queued."""
+    made: list = []
+
+    def report(done: int, total: int) -> None:
+        if not made:
+            made.append(progress(label))
+        if made[0] is not None:
+            made[0](done, total)
+
+    return report
+
+
+def _prepared_filter(rec: Recording, options: CalibrateOptions, initial, camera_model, progress):
+    """One camera's initialisation and filter stage (module level: it may run in a worker)."""
+    p = prepare(rec, options, initial, camera_model)
+    return p, filter_stage(p.rec, p.start, p.options, progress)
+
+
+def _first_runs(rec, cameras, options, initial, camera_model, progress: ProgressFor, pool: CameraPool):
+    """Every camera's initialisation and first filter run, side by side in ``pool``. Cameras
+    after the first run at the first camera's noise: with ``identify_noise`` they wait for it,
+    otherwise it is ``options.noise`` and all start at once. Progress is shown for the cameras
+    run in this process only."""
+
+    def task(cam: str, opts: CalibrateOptions, here: bool) -> tuple:
+        label = ("identifying noise" if opts.identify_noise else "filtering") + f" ({cam})"
+        return (rec, opts, initial, camera_model, _on_first_call(progress, label) if here else None)
+
+    def others(noise, motion) -> list[tuple]:
+        return [
+            task(c, replace(options, camera=c, identify_noise=False, noise=noise, motion=motion), not pool.parallel)
+            for c in cameras[1:]
+        ]
+
+    head = task(cameras[0], replace(options, camera=cameras[0]), True)
+    if options.identify_noise:  # the others need the identified densities
+        runs = [_prepared_filter(*head)]
+        first = runs[0][1]
+        runs += pool.map(_prepared_filter, others(first.result.calibration.noise, first.options.motion))
+    else:
+        runs = pool.map(_prepared_filter, [head] + others(options.noise, options.motion))
+    return {c: r[0] for c, r in zip(cameras, runs)}, {c: r[1] for c, r in zip(cameras, runs)}
+
+
+def _one(
+    rec: Recording, st: FilterStage, p, rr: RefineResult | None, runtime: float = 0.0, check: tuple | None = None
+) -> Calibration:
+    """One camera's result record from the joint refinement ``rr`` (or its filter alone);
+    ``check``: that camera's :func:`refinement_diagnostics`."""
     cam = st.options.camera
     cal = st.result.calibration
     final_noise, noise_std = cal.noise, dict(st.noise_std)
@@ -100,7 +144,7 @@ def _one(rec: Recording, st: FilterStage, p, rr: RefineResult | None, runtime: f
     if rr is not None:
         st.timings["joint_refinement_s"] = runtime
         stages.append("joint refinement")
-        extra, st.timings["filter_check_s"] = refinement_diagnostics(rec, st, p.start, rr, camera=cam)
+        extra, st.timings["filter_check_s"] = check
         diag.update(extra)
         std = rr.calibration.camera_std[cam]
         link = next((r for r in rr.rig if r.camera == cam), None)

@@ -19,7 +19,7 @@ recording ``J`` has 27 M non-zeros, whose sparse ``JᵀJ`` cost more than the so
 from __future__ import annotations
 
 import operator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import reduce
 
 import numpy as np
@@ -230,6 +230,14 @@ class SplineRowBlocks(_Rows):
         return np.einsum("kj,kae->kaje", self.w, self.V).reshape(K, R, self.w.shape[1] * E)
 
 
+def _scaled_block(b: RowBlocks | SplineRowBlocks, s: np.ndarray) -> RowBlocks | SplineRowBlocks:
+    """One group's blocks with their rows times ``s`` (scalar or per block)."""
+    k = s.reshape(-1, 1, 1) if s.ndim else s
+    if isinstance(b, SplineRowBlocks):
+        return replace(b, V=b.V * k, Jc=b.Jc * k)
+    return replace(b, Jm=b.Jm * k, Jc=b.Jc * k)
+
+
 class BlockJacobian:
     """The refinement's Jacobian as named row blocks plus dense prior rows on the calibration
     columns; what Levenberg-Marquardt and the variance components need from ``J``."""
@@ -295,6 +303,20 @@ class BlockJacobian:
         if cached is not None and cached[0] is f:
             return cached[1]
         return {name: self._system(blocks, f, None)[0] for name, blocks in self.groups.items()}
+
+    def scaled(self, factors: dict[str, np.ndarray | float]) -> BlockJacobian:
+        """``diag(s) J``: group ``name``'s rows times ``factors[name]`` - a number, or one per
+        block (K,) (a corner's two rows); groups not named and the prior rows unchanged. A
+        residual whose weight changes (``res = e · keep / σ``) at the same point has this
+        Jacobian, without evaluating it again."""
+        groups = {}
+        for name, blocks in self.groups.items():
+            if name not in factors:
+                groups[name] = blocks
+                continue
+            s = np.asarray(factors[name], dtype=float)
+            groups[name] = [_scaled_block(b, s) for b in blocks]
+        return BlockJacobian(self.n_motion, self.nc, self.n_rows, groups, self.prior)
 
     def tocsr(self) -> sparse.csr_matrix:
         """The sparse matrix (tests and small problems)."""

@@ -49,6 +49,7 @@ whitened problem.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -56,11 +57,12 @@ import numpy as np
 from graycal.data.recording import Recording
 from graycal.errors import EstimationError, InsufficientDataError
 from graycal.estimate.batch.fixed_check import fixed_block_tests
-from graycal.estimate.batch.normal_equations import NormalSystem, hutchinson_traces
+from graycal.estimate.batch.normal_equations import BlockJacobian, NormalSystem, hutchinson_traces
 from graycal.estimate.batch.problem import RefineProblem, block_key, corner_group, knots_for_rate
 from graycal.estimate.batch.rig import rig_links
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
 from graycal.estimate.batch.variance_components import group_variances
+from graycal.estimate.camera_pool import serial_map
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
@@ -179,26 +181,32 @@ def refine(
     return refine_cameras(rec, {camera: filt}, noise, {camera: template}, options, motion, priors)
 
 
-def _rerun_filters(rec: Recording, filters: dict, noise: NoiseParams, motion: MotionPrior | None) -> dict:
+def _rerun_filters(
+    rec: Recording, filters: dict, noise: NoiseParams, motion: MotionPrior | None, map_cameras: Callable = serial_map
+) -> dict:
     """Each camera's filter again from its own result with :func:`tight_priors`, so that the
     per-frame motion the spline starts from is consistent with the calibration from the first
     frame on. (Every camera's: a second camera's first run, at the conservative starting
     weights, can carry a gyro scale far enough off that the joint solve starting from its
-    motion and calibration converges elsewhere - simulated stereo, 20 s, seed 3.)"""
-    out = {}
-    for cam, filt in filters.items():
-        cal0 = filt.calibration
-        fopts = FilterOptions(
-            fixed=tuple(filt.layout.fixed), keep_S=False, priors=tight_priors(cal0, cam), motion=motion or MotionPrior()
-        )
-        try:
-            out[cam] = run_calibration_filter(rec, cam, cal0.cameras[cam], cal0.imu, noise, fopts)
-        except InsufficientDataError as e:  # the data were fine for the first run: its estimate is not
-            raise EstimationError(
-                f"refinement: the filter's estimate of {cam} does not explain the data ({e}); "
-                "the filter diverged - check the noise densities"
-            ) from None
-    return out
+    motion and calibration converges elsewhere - simulated stereo, 20 s, seed 3.) ``map_cameras``:
+    ``camera_pool.CameraPool.map`` runs the cameras side by side."""
+    runs = map_cameras(_rerun_one, [(rec, cam, filt, noise, motion) for cam, filt in filters.items()])
+    return dict(zip(filters, runs))
+
+
+def _rerun_one(rec: Recording, cam: str, filt: FilterResult, noise: NoiseParams, motion: MotionPrior | None):
+    """One camera's run for :func:`_rerun_filters` (module level: it may run in a worker)."""
+    cal0 = filt.calibration
+    fopts = FilterOptions(
+        fixed=tuple(filt.layout.fixed), keep_S=False, priors=tight_priors(cal0, cam), motion=motion or MotionPrior()
+    )
+    try:
+        return run_calibration_filter(rec, cam, cal0.cameras[cam], cal0.imu, noise, fopts)
+    except InsufficientDataError as e:  # the data were fine for the first run: its estimate is not
+        raise EstimationError(
+            f"refinement: the filter's estimate of {cam} does not explain the data ({e}); "
+            "the filter diverged - check the noise densities"
+        ) from None
 
 
 def refine_cameras(
@@ -209,6 +217,7 @@ def refine_cameras(
     options: RefineOptions = RefineOptions(),
     motion: MotionPrior | None = None,
     priors: dict | None = None,
+    map_cameras: Callable = serial_map,
 ) -> RefineResult:
     """Batch refinement of every camera in ``filters`` and the IMU on one trajectory (module
     docstring): each camera its own intrinsics, distortion, line delay, ``T_C_I`` and time
@@ -216,12 +225,13 @@ def refine_cameras(
     own noise group (``corners/camN``; ``corners`` for one camera). Started from the filter
     runs (re-run first with :func:`tight_priors`); ``priors``: camera -> the starting guess's
     block values and tangent 1-sigma, or None. Several cameras also give the rig's
-    ``T_cn_cnm1`` with its 1-sigma (``RefineResult.rig``)."""
+    ``T_cn_cnm1`` with its 1-sigma (``RefineResult.rig``). ``map_cameras``: how the cameras'
+    filter re-runs are mapped (``camera_pool.CameraPool.map``: side by side)."""
     t0 = time.perf_counter()
-    filters = _rerun_filters(rec, filters, noise, motion)
+    filters = _rerun_filters(rec, filters, noise, motion, map_cameras)
     prob = RefineProblem(rec, filters, noise, priors, options.knots_per_second)
-    solve = lambda z0, iters=options.max_iterations: levenberg_marquardt(  # noqa: E731
-        prob.residuals, prob.jacobian, z0, iters, options.ftol, options.loss, options.f_scale
+    solve = lambda z0, iters=options.max_iterations, start=None: levenberg_marquardt(  # noqa: E731
+        prob.residuals, prob.jacobian, z0, iters, options.ftol, options.loss, options.f_scale, start=start
     )
     z0 = np.zeros(prob.n_motion + prob.nc)
     if (
@@ -381,6 +391,29 @@ def _inliers(e2_px: np.ndarray, sigma_px: float, chi2: float) -> np.ndarray:
     return (e2_px <= chi2 * max(sigma_px, robust) ** 2).astype(float)
 
 
+def _reweighted_start(prob: RefineProblem, sol, sigma_px: list, keep: list, imu_step: dict):
+    """The residuals and Jacobian at ``sol.x`` under a pass's new weights, from ``sol``'s by
+    rescaling rows: a corner's rows are ``e · keep / σ_px``, an IMU sample's ``e / σ`` (``σ``
+    times ``imu_step``), so the new rows are the old times the ratio of the weights - the
+    Jacobian the next solve would otherwise evaluate first. None when a dropped corner is
+    re-admitted (its rows were zero) or the Jacobian is not in row blocks."""
+    if not isinstance(sol.jacobian, BlockJacobian):
+        return None
+    f, factors = np.array(sol.fun, dtype=float), {}
+    for s, sp, k in zip(prob.sets, sigma_px, keep):
+        old = s.corner_keep / s.sigma_px
+        if np.any((old == 0.0) & (k > 0.0)):
+            return None
+        ratio = np.divide(k / sp, old, out=np.zeros_like(old), where=old > 0.0)
+        factors[corner_group(s.camera, prob.cameras)] = ratio
+        f[s.row0 : s.row0 + 2 * ratio.size] *= np.repeat(ratio, 2)
+    rows = prob.group_rows()
+    for g, st in imu_step.items():
+        factors[g] = 1.0 / st
+        f[rows[g]] /= st
+    return f, sol.jacobian.scaled(factors)
+
+
 def _reweight(prob: RefineProblem, sol, solve, options: RefineOptions):
     """Variance components and outlier rejection, iterated with warm-started solves.
 
@@ -423,11 +456,13 @@ def _reweight(prob: RefineProblem, sol, solve, options: RefineOptions):
             all(abs(groups[g].chi2 - 1.0) < options.reweight_tol for g in vce_groups) and changed <= 1e-3 * n_corners
         )
         if settled and not sol.converged:
-            sol = solve(sol.x)
+            sol = solve(sol.x, start=(sol.fun, sol.jacobian))
             iterations += sol.iterations
             continue
         if settled or passes >= options.max_reweightings:
             return sol, factor, groups, passes, iterations
+        imu_step = {g: step[g] for g in ("gyro", "accel") if g in vce}
+        start = _reweighted_start(prob, sol, sigma_px, keep, imu_step)
         for s, sp, k in zip(prob.sets, sigma_px, keep):
             s.sigma_px, s.corner_keep = sp, k
         if "gyro" in vce:
@@ -435,7 +470,9 @@ def _reweight(prob: RefineProblem, sol, solve, options: RefineOptions):
         if "accel" in vce:
             prob.sigma_a *= step["accel"]
         sol = solve(
-            sol.x, options.reweight_iterations if passes + 1 < options.max_reweightings else options.max_iterations
+            sol.x,
+            options.reweight_iterations if passes + 1 < options.max_reweightings else options.max_iterations,
+            start,
         )
         iterations += sol.iterations
         passes += 1

@@ -181,19 +181,21 @@ def levenberg_marquardt(
     lam0: float = 1e-10,
     banded: tuple[int, int] | None = None,
     progress: Callable[[int, float], None] | None = None,
+    start: tuple[np.ndarray, object] | None = None,
 ) -> LMResult:
     """Minimise ``C(z)`` from ``z0`` (module docstring); ``banded = (m, u)``: the first ``m``
     variables' information is banded with half-bandwidth ``u`` (:class:`BandedBorderFactor`);
-    ``progress(iteration, cost)`` after each accepted step."""
+    ``progress(iteration, cost)`` after each accepted step; ``start = (f, J)``: the residuals
+    and Jacobian at ``z0`` when the caller has them (counted as the first Jacobian)."""
     robust_rho(np.zeros(1), loss)  # unknown loss -> ValueError before any work
     z = np.asarray(z0, dtype=float).copy()
-    f = np.asarray(fun(z), dtype=float)
+    f = np.asarray(fun(z) if start is None else start[0], dtype=float)
     cost = robust_cost(f, loss, f_scale)
     if not np.isfinite(cost):
         raise ValueError("the residuals at the starting point are not finite")
     lam, nu = lam0, 2.0
     n_jac, n_fun, converged, message = 0, 1, False, "iteration limit reached"
-    J = _as_jacobian(jac(z))
+    J = _as_jacobian(jac(z) if start is None else start[1])
     A, g = _normal_equations(J, f, loss, f_scale)
     n_jac += 1
     while n_jac <= max_iterations:
