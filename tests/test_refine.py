@@ -152,10 +152,10 @@ def test_banded_normal_equations_equal_the_sparse_products(shutter):
         assert ours[k] == pytest.approx(ref[k], rel=1e-8)
 
 
-def test_a_reweighting_pass_starts_from_the_rescaled_jacobian_equal_to_a_fresh_one():
-    """``refine._reweighted_start``: new corner and IMU weights (and corners dropped) at the
-    same point give the residuals and Jacobian the problem evaluates afresh; a re-admitted
-    corner gives None (its rows were zero)."""
+def test_a_reweighting_pass_starts_from_the_reweighted_jacobian_equal_to_a_fresh_one():
+    """``refine._reweighted_start``: new corner and IMU weights, corners dropped and dropped
+    ones re-admitted, twice in a row, at the same point: the Jacobian the problem evaluates
+    afresh."""
     from types import SimpleNamespace
 
     from graycal.estimate.batch.refine import _reweighted_start
@@ -168,18 +168,12 @@ def test_a_reweighting_pass_starts_from_the_rescaled_jacobian_equal_to_a_fresh_o
     z = np.random.default_rng(3).normal(0.0, 1e-4, prob.n_motion + prob.nc)
     (s,) = prob.sets
     s.corner_keep[::7] = 0.0
-    sol = SimpleNamespace(fun=prob.residuals(z), jacobian=prob.jacobian(z))
-    keep = s.corner_keep.copy()
-    keep[1::11] = 0.0  # more corners dropped
-    new_sigma, step = 0.37 * s.sigma_px, {"gyro": 0.2, "accel": 3.0}
-    f, J = _reweighted_start(prob, sol, [new_sigma], [keep], step)
-    s.sigma_px, s.corner_keep = new_sigma, keep
-    prob.sigma_g *= step["gyro"]
-    prob.sigma_a *= step["accel"]
-    np.testing.assert_allclose(f, prob.residuals(z), rtol=1e-12, atol=1e-12)
-    fresh = prob.jacobian(z).tocsr()
-    diff = abs(J.tocsr() - fresh)
-    assert diff.max() <= 1e-12 * abs(fresh).max()
-    back = keep.copy()
-    back[::7] = 1.0  # the first dropped corners come back
-    assert _reweighted_start(prob, SimpleNamespace(fun=f, jacobian=J), [new_sigma], [back], {}) is None
+    J = prob.jacobian(z)
+    for drop, factor, step in ((slice(1, None, 11), 0.37, {"gyro": 0.2, "accel": 3.0}), (slice(2, None, 5), 1.9, {})):
+        keep = np.ones_like(s.corner_keep)
+        keep[drop] = 0.0  # others dropped, the ones dropped before re-admitted
+        J = _reweighted_start(prob, SimpleNamespace(jacobian=J), [factor * s.sigma_px], [keep], step)
+        s.sigma_px, s.corner_keep = factor * s.sigma_px, keep
+        prob.sigma_g, prob.sigma_a = prob.sigma_g * step.get("gyro", 1.0), prob.sigma_a * step.get("accel", 1.0)
+        fresh = prob.jacobian(z).tocsr()
+        assert abs(J.tocsr() - fresh).max() <= 1e-12 * abs(fresh).max()

@@ -214,7 +214,10 @@ class RowBlocks(_Rows):
 class SplineRowBlocks(_Rows):
     """Row blocks whose motion part is one spline evaluation (a corner at its row time):
     ``Jm[k, a, 6 j + e] = w[k, j] V[k, a, e]`` with ``V = [∂res/∂r, ∂res/∂p] (K, R, 6)`` and the
-    spline weights ``w (K, 6)``; ``Jm`` is formed only when asked for (:meth:`motion`)."""
+    spline weights ``w (K, 6)``; ``Jm`` is formed only when asked for (:meth:`motion`).
+    ``unmasked``: ``(V, Jc)`` with every block kept when some are masked out (dropped
+    corners: their rows zero here; None: nothing masked), so that a new mask needs no new
+    evaluation."""
 
     row0: int
     stride: int
@@ -224,18 +227,25 @@ class SplineRowBlocks(_Rows):
     V: np.ndarray
     Jc: np.ndarray
     cols: np.ndarray
+    unmasked: tuple[np.ndarray, np.ndarray] | None = None
 
     def motion(self) -> np.ndarray:
         K, R, E = self.V.shape
         return np.einsum("kj,kae->kaje", self.w, self.V).reshape(K, R, self.w.shape[1] * E)
 
 
-def _scaled_block(b: RowBlocks | SplineRowBlocks, s: np.ndarray) -> RowBlocks | SplineRowBlocks:
-    """One group's blocks with their rows times ``s`` (scalar or per block)."""
-    k = s.reshape(-1, 1, 1) if s.ndim else s
+def _reweighted_block(b: RowBlocks | SplineRowBlocks, scale: float, mask: np.ndarray | None):
+    """One block of :meth:`BlockJacobian.reweighted`."""
     if isinstance(b, SplineRowBlocks):
-        return replace(b, V=b.V * k, Jc=b.Jc * k)
-    return replace(b, Jm=b.Jm * k, Jc=b.Jc * k)
+        V, Jc = b.unmasked if b.unmasked is not None else (b.V, b.Jc)  # None: nothing masked
+        V, Jc = V * scale, Jc * scale
+        if mask is None:
+            return replace(b, V=V, Jc=Jc, unmasked=None if b.unmasked is None else (V, Jc))
+        m = mask.reshape(-1, 1, 1)
+        return replace(b, V=V * m, Jc=Jc * m, unmasked=(V, Jc))
+    if mask is not None:
+        raise ValueError("masks apply to spline row blocks (corners) only")
+    return replace(b, Jm=b.Jm * scale, Jc=b.Jc * scale)
 
 
 class BlockJacobian:
@@ -304,18 +314,18 @@ class BlockJacobian:
             return cached[1]
         return {name: self._system(blocks, f, None)[0] for name, blocks in self.groups.items()}
 
-    def scaled(self, factors: dict[str, np.ndarray | float]) -> BlockJacobian:
-        """``diag(s) J``: group ``name``'s rows times ``factors[name]`` - a number, or one per
-        block (K,) (a corner's two rows); groups not named and the prior rows unchanged. A
-        residual whose weight changes (``res = e · keep / σ``) at the same point has this
-        Jacobian, without evaluating it again."""
-        groups = {}
-        for name, blocks in self.groups.items():
-            if name not in factors:
-                groups[name] = blocks
-                continue
-            s = np.asarray(factors[name], dtype=float)
-            groups[name] = [_scaled_block(b, s) for b in blocks]
+    def reweighted(self, scales: dict[str, float], masks: dict[str, np.ndarray]) -> BlockJacobian:
+        """The Jacobian at the same point under new weights: group ``name``'s rows times
+        ``scales[name]`` (e.g. ``σ_old / σ_new``), and with ``masks[name]`` (K,) of 0/1 the
+        block's unmasked rows (:class:`SplineRowBlocks`) times that scale and mask (corners
+        dropped or re-admitted); groups not named and the prior rows unchanged. Residuals
+        ``res = e · keep / σ`` have exactly this Jacobian, so it need not be evaluated again."""
+        groups = {
+            name: [_reweighted_block(b, scales.get(name, 1.0), masks.get(name)) for b in blocks]
+            if name in scales or name in masks
+            else blocks
+            for name, blocks in self.groups.items()
+        }
         return BlockJacobian(self.n_motion, self.nc, self.n_rows, groups, self.prior)
 
     def tocsr(self) -> sparse.csr_matrix:

@@ -9,6 +9,8 @@ own blocks under ``block_key(camera, name)`` (``cam1/R_C_I``). Residuals
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from graycal._numba import njit
@@ -373,11 +375,19 @@ class RefineProblem:
         out = {}
         for s in self.sets:
             view = self.camera_view(vals, s.camera)
-            _, dc_r, dc_p, iw, at = s.residuals(c_r, c_p, view, local=True)
             cam_tmap = {n: tmap[block_key(s.camera, n)] for n in ("R_C_I",) if block_key(s.camera, n) in tmap}
-            d_cam = s.calibration_columns(c_r, c_p, view, cam_tmap, at)
+            keep, s.corner_keep = s.corner_keep, np.ones_like(s.corner_keep)  # every corner's rows ...
+            try:
+                _, dc_r, dc_p, iw, at = s.residuals(c_r, c_p, view, local=True)
+                d_cam = s.calibration_columns(c_r, c_p, view, cam_tmap, at)
+            finally:
+                s.corner_keep = keep
             V = np.concatenate([dc_r, dc_p], axis=2)
-            out[corner_group(s.camera, self.cameras)] = [SplineRowBlocks(s.row0, 2, 0, iw[0], iw[1], V, d_cam, s.cols)]
+            block = SplineRowBlocks(s.row0, 2, 0, iw[0], iw[1], V, d_cam, s.cols)
+            if np.any(keep != 1.0):  # ... then the dropped ones' zeroed (kept as `unmasked` for the next mask)
+                m = keep[:, None, None]
+                block = replace(block, V=V * m, Jc=d_cam * m, unmasked=(V, d_cam))
+            out[corner_group(s.camera, self.cameras)] = [block]
         return out
 
     def jacobian(self, z: np.ndarray) -> BlockJacobian:

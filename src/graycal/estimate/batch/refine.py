@@ -230,8 +230,8 @@ def refine_cameras(
     t0 = time.perf_counter()
     filters = _rerun_filters(rec, filters, noise, motion, map_cameras)
     prob = RefineProblem(rec, filters, noise, priors, options.knots_per_second)
-    solve = lambda z0, iters=options.max_iterations, start=None: levenberg_marquardt(  # noqa: E731
-        prob.residuals, prob.jacobian, z0, iters, options.ftol, options.loss, options.f_scale, start=start
+    solve = lambda z0, iters=options.max_iterations, jac0=None: levenberg_marquardt(  # noqa: E731
+        prob.residuals, prob.jacobian, z0, iters, options.ftol, options.loss, options.f_scale, jacobian0=jac0
     )
     z0 = np.zeros(prob.n_motion + prob.nc)
     if (
@@ -392,26 +392,19 @@ def _inliers(e2_px: np.ndarray, sigma_px: float, chi2: float) -> np.ndarray:
 
 
 def _reweighted_start(prob: RefineProblem, sol, sigma_px: list, keep: list, imu_step: dict):
-    """The residuals and Jacobian at ``sol.x`` under a pass's new weights, from ``sol``'s by
-    rescaling rows: a corner's rows are ``e · keep / σ_px``, an IMU sample's ``e / σ`` (``σ``
-    times ``imu_step``), so the new rows are the old times the ratio of the weights - the
-    Jacobian the next solve would otherwise evaluate first. None when a dropped corner is
-    re-admitted (its rows were zero) or the Jacobian is not in row blocks."""
+    """The Jacobian at ``sol.x`` under a pass's new weights, from ``sol``'s by reweighting its
+    rows (:meth:`BlockJacobian.reweighted`): a corner's rows are ``e · keep / σ_px``, an IMU
+    sample's ``e / σ`` (``σ`` times ``imu_step``) - the Jacobian the next solve would otherwise
+    evaluate first. None when it is not in row blocks."""
     if not isinstance(sol.jacobian, BlockJacobian):
         return None
-    f, factors = np.array(sol.fun, dtype=float), {}
+    scales, masks = {}, {}
     for s, sp, k in zip(prob.sets, sigma_px, keep):
-        old = s.corner_keep / s.sigma_px
-        if np.any((old == 0.0) & (k > 0.0)):
-            return None
-        ratio = np.divide(k / sp, old, out=np.zeros_like(old), where=old > 0.0)
-        factors[corner_group(s.camera, prob.cameras)] = ratio
-        f[s.row0 : s.row0 + 2 * ratio.size] *= np.repeat(ratio, 2)
-    rows = prob.group_rows()
+        g = corner_group(s.camera, prob.cameras)
+        scales[g], masks[g] = s.sigma_px / sp, k
     for g, st in imu_step.items():
-        factors[g] = 1.0 / st
-        f[rows[g]] /= st
-    return f, sol.jacobian.scaled(factors)
+        scales[g] = 1.0 / st
+    return sol.jacobian.reweighted(scales, masks)
 
 
 def _reweight(prob: RefineProblem, sol, solve, options: RefineOptions):
@@ -456,7 +449,7 @@ def _reweight(prob: RefineProblem, sol, solve, options: RefineOptions):
             all(abs(groups[g].chi2 - 1.0) < options.reweight_tol for g in vce_groups) and changed <= 1e-3 * n_corners
         )
         if settled and not sol.converged:
-            sol = solve(sol.x, start=(sol.fun, sol.jacobian))
+            sol = solve(sol.x, jac0=sol.jacobian)
             iterations += sol.iterations
             continue
         if settled or passes >= options.max_reweightings:

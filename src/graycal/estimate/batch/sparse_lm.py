@@ -26,7 +26,8 @@ from typing import Callable
 
 import numpy as np
 from scipy import sparse
-from scipy.linalg import cho_factor, cho_solve, cho_solve_banded, cholesky_banded
+from scipy.linalg import cho_factor, cho_solve, cholesky_banded
+from scipy.linalg.lapack import dtbtrs
 from scipy.sparse.linalg import splu
 
 from graycal.estimate.batch.normal_equations import BlockJacobian, NormalSystem
@@ -83,8 +84,9 @@ class BandedBorderFactor:
     """Cholesky factorisation of a symmetric positive definite ``A = [[B, C], [Cᵀ, D]]`` whose
     leading ``m x m`` block ``B`` is banded (half-bandwidth ``u``) and whose border ``C, D``
     (a few dense columns) is small: ``B = L Lᵀ`` banded, the Schur complement
-    ``S = D - Cᵀ B⁻¹ C`` dense. Then ``A x = g`` is ``x_2 = S⁻¹ (g_2 - Cᵀ B⁻¹ g_1)``,
-    ``x_1 = B⁻¹ (g_1 - C x_2)``, and the border block of ``A⁻¹`` is ``S⁻¹`` - the marginal
+    ``S = D - Cᵀ B⁻¹ C = D - Wᵀ W`` dense with ``W = L⁻¹ C`` (one banded triangular solve).
+    Then ``A x = g`` is, with ``y = L⁻¹ g_1``, ``x_2 = S⁻¹ (g_2 - Wᵀ y)`` and
+    ``x_1 = L⁻ᵀ (y - W x_2)``, and the border block of ``A⁻¹`` is ``S⁻¹`` - the marginal
     covariance of the border variables. Cost ``O(m u²)`` against a general sparse LU's fill-in.
     ``B`` arrives in upper band storage and is factorised in lower storage: LAPACK's ``pbtrf``
     (OpenBLAS) is 5-20x faster that way at ``u = 35``, with the same factor to round-off.
@@ -116,15 +118,25 @@ class BandedBorderFactor:
             lower[k, : m - k] = ab[u - k, k:]
         self.L = cholesky_banded(lower, lower=True)
         self.C = C
-        self.BiC = cho_solve_banded((self.L, True), self.C)
-        S = D - self.C.T @ self.BiC
+        self.W = self._triangular(C, "N")
+        S = D - self.W.T @ self.W
         self.S = cho_factor(0.5 * (S + S.T))
+
+    def _triangular(self, b: np.ndarray, trans: str) -> np.ndarray:
+        """``L⁻¹ b`` (``trans="N"``) or ``L⁻ᵀ b`` (``"T"``), LAPACK ``tbtrs``; b (m,) or (m, p)."""
+        b2 = np.asarray(b, dtype=float).reshape(b.shape[0], -1)
+        if b2.shape[1] == 0:
+            return np.zeros(b.shape)
+        x, info = dtbtrs(self.L, b2, uplo="L", trans=trans)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"banded triangular solve failed (info {info})")
+        return x.reshape(b.shape)
 
     def solve(self, g: np.ndarray) -> np.ndarray:
         g1, g2 = g[: self.m], g[self.m :]
-        y1 = cho_solve_banded((self.L, True), g1)
-        x2 = cho_solve(self.S, g2 - self.C.T @ y1)
-        return np.concatenate([y1 - self.BiC @ x2, x2])
+        y = self._triangular(g1, "N")
+        x2 = cho_solve(self.S, g2 - self.W.T @ y)
+        return np.concatenate([self._triangular(y - self.W @ x2, "T"), x2])
 
     def border_covariance(self) -> np.ndarray:
         n = self.C.shape[1]
@@ -181,21 +193,21 @@ def levenberg_marquardt(
     lam0: float = 1e-10,
     banded: tuple[int, int] | None = None,
     progress: Callable[[int, float], None] | None = None,
-    start: tuple[np.ndarray, object] | None = None,
+    jacobian0=None,
 ) -> LMResult:
     """Minimise ``C(z)`` from ``z0`` (module docstring); ``banded = (m, u)``: the first ``m``
     variables' information is banded with half-bandwidth ``u`` (:class:`BandedBorderFactor`);
-    ``progress(iteration, cost)`` after each accepted step; ``start = (f, J)``: the residuals
-    and Jacobian at ``z0`` when the caller has them (counted as the first Jacobian)."""
+    ``progress(iteration, cost)`` after each accepted step; ``jacobian0``: the Jacobian at
+    ``z0`` when the caller has it (counted as the first Jacobian)."""
     robust_rho(np.zeros(1), loss)  # unknown loss -> ValueError before any work
     z = np.asarray(z0, dtype=float).copy()
-    f = np.asarray(fun(z) if start is None else start[0], dtype=float)
+    f = np.asarray(fun(z), dtype=float)
     cost = robust_cost(f, loss, f_scale)
     if not np.isfinite(cost):
         raise ValueError("the residuals at the starting point are not finite")
     lam, nu = lam0, 2.0
     n_jac, n_fun, converged, message = 0, 1, False, "iteration limit reached"
-    J = _as_jacobian(jac(z) if start is None else start[1])
+    J = _as_jacobian(jac(z) if jacobian0 is None else jacobian0)
     A, g = _normal_equations(J, f, loss, f_scale)
     n_jac += 1
     while n_jac <= max_iterations:
