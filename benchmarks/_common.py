@@ -12,6 +12,12 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def children_peak_rss_mb() -> float:
+    """The largest peak resident memory of a finished worker process [MB] (forked workers share
+    their parent's pages until they write them, so this overstates what they add)."""
+    return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+
+
 def report(name: str, wall_s: float, cal=None, goal_s: float | None = None, extra: str = "") -> None:
     """One line per benchmark: wall time, the stages of ``cal.diagnostics['timings_s']``,
     peak memory and the goal."""
@@ -20,7 +26,11 @@ def report(name: str, wall_s: float, cal=None, goal_s: float | None = None, extr
         t = cal.diagnostics.get("timings_s", {})
         stages = ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in t.items())
     goal = f" (goal <= {goal_s:g} s: {'met' if wall_s <= goal_s else 'NOT met'})" if goal_s else ""
-    print(f"{name}: {wall_s:.1f} s wall{goal}; {stages}; peak memory {peak_rss_mb():.0f} MB{extra}", flush=True)
+    child = children_peak_rss_mb()
+    workers = f" (largest worker process: {child:.0f} MB)" if child > 0 else ""
+    print(
+        f"{name}: {wall_s:.1f} s wall{goal}; {stages}; peak memory {peak_rss_mb():.0f} MB{workers}{extra}", flush=True
+    )
 
 
 class Timer:

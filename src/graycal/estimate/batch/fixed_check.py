@@ -54,7 +54,8 @@ def fixed_block_tests(prob: RefineProblem, z: np.ndarray, f: np.ndarray, J: Bloc
         d_fix = s.calibration_columns(c_r, c_p, view, tmap, at, slices=sl, width=w)
         g = corner_group(s.camera, prob.cameras)
         (b,) = groups[g]
-        groups[g] = [replace(b, Jc=np.concatenate([b.Jc, d_fix], axis=2), cols=np.r_[b.cols, nc + np.arange(w)])]
+        cols = np.r_[b.cols, nc + np.arange(w)]  # d_fix is masked already: the block's 0/1 mask again changes nothing
+        groups[g] = [replace(b, Jc_all=np.concatenate([b.Jc_all, d_fix], axis=2), cols=cols)]
         tests += [(s.camera, n, nc + sl[n].start, sl[n].stop - sl[n].start) for n in names]
         nc += w
     if not tests:

@@ -183,13 +183,16 @@ class _Rows:
     ``row0 + stride k + offset + a`` (the gyro and the accelerometer share a sample's 6 rows:
     stride 6, offsets 0 and 3)."""
 
+    def _KR(self) -> tuple[int, int]:
+        return self.Jc.shape[:2]
+
     def rows(self) -> np.ndarray:
-        K, R = self.Jc.shape[:2]
+        K, R = self._KR()
         return (self.row0 + self.stride * np.arange(K)[:, None] + self.offset + np.arange(R)).ravel()
 
     def take(self, v: np.ndarray) -> np.ndarray:
         """This group's entries of a residual-length vector, as (K, R)."""
-        K, R = self.Jc.shape[:2]
+        K, R = self._KR()
         return v[self.row0 : self.row0 + self.stride * K].reshape(K, self.stride)[:, self.offset : self.offset + R]
 
 
@@ -215,34 +218,40 @@ class SplineRowBlocks(_Rows):
     """Row blocks whose motion part is one spline evaluation (a corner at its row time):
     ``Jm[k, a, 6 j + e] = w[k, j] V[k, a, e]`` with ``V = [∂res/∂r, ∂res/∂p] (K, R, 6)`` and the
     spline weights ``w (K, 6)``; ``Jm`` is formed only when asked for (:meth:`motion`).
-    ``unmasked``: ``(V, Jc)`` with every block kept when some are masked out (dropped
-    corners: their rows zero here; None: nothing masked), so that a new mask needs no new
-    evaluation."""
+    ``V_all``, ``Jc_all``: every block's rows; ``mask`` (K,) of 0/1 keeps some of them (dropped
+    corners' rows are zero in ``V`` and ``Jc``; None keeps all), so that a new mask needs no new
+    evaluation (:meth:`BlockJacobian.reweighted`)."""
 
     row0: int
     stride: int
     offset: int
     start: np.ndarray
     w: np.ndarray
-    V: np.ndarray
-    Jc: np.ndarray
+    V_all: np.ndarray
+    Jc_all: np.ndarray
     cols: np.ndarray
-    unmasked: tuple[np.ndarray, np.ndarray] | None = None
+    mask: np.ndarray | None = None
+
+    @property
+    def V(self) -> np.ndarray:
+        return self.V_all if self.mask is None else self.V_all * self.mask[:, None, None]
+
+    @property
+    def Jc(self) -> np.ndarray:
+        return self.Jc_all if self.mask is None else self.Jc_all * self.mask[:, None, None]
+
+    def _KR(self) -> tuple[int, int]:
+        return self.Jc_all.shape[:2]
 
     def motion(self) -> np.ndarray:
-        K, R, E = self.V.shape
+        K, R, E = self.V_all.shape
         return np.einsum("kj,kae->kaje", self.w, self.V).reshape(K, R, self.w.shape[1] * E)
 
 
 def _reweighted_block(b: RowBlocks | SplineRowBlocks, scale: float, mask: np.ndarray | None):
     """One block of :meth:`BlockJacobian.reweighted`."""
     if isinstance(b, SplineRowBlocks):
-        V, Jc = b.unmasked if b.unmasked is not None else (b.V, b.Jc)  # None: nothing masked
-        V, Jc = V * scale, Jc * scale
-        if mask is None:
-            return replace(b, V=V, Jc=Jc, unmasked=None if b.unmasked is None else (V, Jc))
-        m = mask.reshape(-1, 1, 1)
-        return replace(b, V=V * m, Jc=Jc * m, unmasked=(V, Jc))
+        return replace(b, V_all=b.V_all * scale, Jc_all=b.Jc_all * scale, mask=b.mask if mask is None else mask)
     if mask is not None:
         raise ValueError("masks apply to spline row blocks (corners) only")
     return replace(b, Jm=b.Jm * scale, Jc=b.Jc * scale)
@@ -316,9 +325,9 @@ class BlockJacobian:
 
     def reweighted(self, scales: dict[str, float], masks: dict[str, np.ndarray]) -> BlockJacobian:
         """The Jacobian at the same point under new weights: group ``name``'s rows times
-        ``scales[name]`` (e.g. ``σ_old / σ_new``), and with ``masks[name]`` (K,) of 0/1 the
-        block's unmasked rows (:class:`SplineRowBlocks`) times that scale and mask (corners
-        dropped or re-admitted); groups not named and the prior rows unchanged. Residuals
+        ``scales[name]`` (e.g. ``σ_old / σ_new``), and with ``masks[name]`` (K,) of 0/1 a new
+        mask of a :class:`SplineRowBlocks` group (corners dropped or re-admitted); groups not
+        named and the prior rows unchanged. Residuals
         ``res = e · keep / σ`` have exactly this Jacobian, so it need not be evaluated again."""
         groups = {
             name: [_reweighted_block(b, scales.get(name, 1.0), masks.get(name)) for b in blocks]

@@ -9,8 +9,6 @@ own blocks under ``block_key(camera, name)`` (``cam1/R_C_I``). Residuals
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
 from graycal._numba import njit
@@ -376,17 +374,15 @@ class RefineProblem:
         for s in self.sets:
             view = self.camera_view(vals, s.camera)
             cam_tmap = {n: tmap[block_key(s.camera, n)] for n in ("R_C_I",) if block_key(s.camera, n) in tmap}
-            keep, s.corner_keep = s.corner_keep, np.ones_like(s.corner_keep)  # every corner's rows ...
+            keep, s.corner_keep = s.corner_keep, np.ones_like(s.corner_keep)  # every corner's rows,
             try:
                 _, dc_r, dc_p, iw, at = s.residuals(c_r, c_p, view, local=True)
                 d_cam = s.calibration_columns(c_r, c_p, view, cam_tmap, at)
             finally:
                 s.corner_keep = keep
             V = np.concatenate([dc_r, dc_p], axis=2)
-            block = SplineRowBlocks(s.row0, 2, 0, iw[0], iw[1], V, d_cam, s.cols)
-            if np.any(keep != 1.0):  # ... then the dropped ones' zeroed (kept as `unmasked` for the next mask)
-                m = keep[:, None, None]
-                block = replace(block, V=V * m, Jc=d_cam * m, unmasked=(V, d_cam))
+            mask = None if np.all(keep == 1.0) else keep.copy()  # the dropped ones masked out
+            block = SplineRowBlocks(s.row0, 2, 0, iw[0], iw[1], V, d_cam, s.cols, mask)
             out[corner_group(s.camera, self.cameras)] = [block]
         return out
 

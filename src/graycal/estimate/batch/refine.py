@@ -455,7 +455,8 @@ def _reweight(prob: RefineProblem, sol, solve, options: RefineOptions):
         if settled or passes >= options.max_reweightings:
             return sol, factor, groups, passes, iterations
         imu_step = {g: step[g] for g in ("gyro", "accel") if g in vce}
-        start = _reweighted_start(prob, sol, sigma_px, keep, imu_step)
+        start, x = _reweighted_start(prob, sol, sigma_px, keep, imu_step), sol.x
+        sol = factor = None  # free the superseded Jacobian and factor before the solve
         for s, sp, k in zip(prob.sets, sigma_px, keep):
             s.sigma_px, s.corner_keep = sp, k
         if "gyro" in vce:
@@ -463,9 +464,7 @@ def _reweight(prob: RefineProblem, sol, solve, options: RefineOptions):
         if "accel" in vce:
             prob.sigma_a *= step["accel"]
         sol = solve(
-            sol.x,
-            options.reweight_iterations if passes + 1 < options.max_reweightings else options.max_iterations,
-            start,
+            x, options.reweight_iterations if passes + 1 < options.max_reweightings else options.max_iterations, start
         )
         iterations += sol.iterations
         passes += 1
