@@ -44,12 +44,18 @@ def test_equals_the_kalman_filter_on_a_linear_gaussian_model(alpha, beta, iterat
     assert rec.log_det_S == pytest.approx(logdet, rel=1e-9)
 
 
-def test_restricted_sigma_points_give_the_same_update_for_a_measurement_of_few_blocks():
-    rng = np.random.default_rng(1)
+def _three_block_state(rng):
+    """A vector, a rotation and a vector block, a random state and covariance around it."""
     layout = StateLayout((Block("a", "vec", 3), Block("R", "rot"), Block("c", "vec", 4)))
     x = layout.pack({"a": rng.normal(size=3), "R": so3.exp(rng.normal(size=3)), "c": rng.normal(size=4)})
     A = rng.normal(size=(10, 10))
     P = 0.01 * A @ A.T + 1e-3 * np.eye(10)
+    return layout, x, P
+
+
+def test_restricted_sigma_points_give_the_same_update_for_a_measurement_of_few_blocks():
+    rng = np.random.default_rng(1)
+    layout, x, P = _three_block_state(rng)
     H = rng.normal(size=(2, 3))
 
     def h(sp):  # reads block "a" only (linear), so both updates are exact and must agree
@@ -69,10 +75,7 @@ def test_low_rank_update_equals_the_dense_update_for_many_rows_of_diagonal_noise
     """R given as its diagonal takes the Woodbury route (m = 40 rows > 2r+1 = 15 sigma points);
     on a nonlinear h reading two blocks it must give the dense update's numbers."""
     rng = np.random.default_rng(7)
-    layout = StateLayout((Block("a", "vec", 3), Block("R", "rot"), Block("c", "vec", 4)))
-    x = layout.pack({"a": rng.normal(size=3), "R": so3.exp(rng.normal(size=3)), "c": rng.normal(size=4)})
-    A = rng.normal(size=(10, 10))
-    P = 0.01 * A @ A.T + 1e-3 * np.eye(10)
+    layout, x, P = _three_block_state(rng)
     pts = rng.normal(size=(20, 3))
 
     def h(sp):  # 20 points rotated by R and shifted by a, seen as (x/z', y/z') with z' = z + 5

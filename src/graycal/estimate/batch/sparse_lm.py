@@ -123,11 +123,13 @@ class BandedBorderFactor:
         self.S = cho_factor(0.5 * (S + S.T))
 
     def _triangular(self, b: np.ndarray, trans: str) -> np.ndarray:
-        """``L⁻¹ b`` (``trans="N"``) or ``L⁻ᵀ b`` (``"T"``), LAPACK ``tbtrs``; b (m,) or (m, p)."""
-        b2 = np.asarray(b, dtype=float).reshape(b.shape[0], -1)
+        """``L⁻¹ b`` (``trans="N"``) or ``L⁻ᵀ b`` (``"T"``), LAPACK ``tbtrs``; b (m,) or (m, p).
+        One Fortran-ordered copy of ``b``, solved in place (many right-hand sides: the
+        variance components' probes)."""
+        b2 = np.array(np.reshape(b, (b.shape[0], -1)), dtype=float, order="F")
         if b2.shape[1] == 0:
             return np.zeros(b.shape)
-        x, info = dtbtrs(self.L, b2, uplo="L", trans=trans)
+        x, info = dtbtrs(self.L, b2, uplo="L", trans=trans, overwrite_b=1)
         if info != 0:
             raise np.linalg.LinAlgError(f"banded triangular solve failed (info {info})")
         return x.reshape(b.shape)
