@@ -449,7 +449,9 @@ def _reweight(prob: RefineProblem, sol, solve, options: RefineOptions):
             all(abs(groups[g].chi2 - 1.0) < options.reweight_tol for g in vce_groups) and changed <= 1e-3 * n_corners
         )
         if settled and not sol.converged:
-            sol = solve(sol.x, jac0=sol.jacobian)
+            x, jac0 = sol.x, [sol.jacobian]
+            sol = factor = None  # the solve holds the only reference to the Jacobian
+            sol = solve(x, jac0=jac0)
             iterations += sol.iterations
             continue
         if settled or passes >= options.max_reweightings:
@@ -457,6 +459,7 @@ def _reweight(prob: RefineProblem, sol, solve, options: RefineOptions):
         imu_step = {g: step[g] for g in ("gyro", "accel") if g in vce}
         start, x = _reweighted_start(prob, sol, sigma_px, keep, imu_step), sol.x
         sol = factor = None  # free the superseded Jacobian and factor before the solve
+        start = None if start is None else [start]  # the solve holds the only reference
         for s, sp, k in zip(prob.sets, sigma_px, keep):
             s.sigma_px, s.corner_keep = sp, k
         if "gyro" in vce:

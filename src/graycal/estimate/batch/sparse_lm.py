@@ -200,7 +200,8 @@ def levenberg_marquardt(
     """Minimise ``C(z)`` from ``z0`` (module docstring); ``banded = (m, u)``: the first ``m``
     variables' information is banded with half-bandwidth ``u`` (:class:`BandedBorderFactor`);
     ``progress(iteration, cost)`` after each accepted step; ``jacobian0``: the Jacobian at
-    ``z0`` when the caller has it (counted as the first Jacobian)."""
+    ``z0`` when the caller has it (counted as the first Jacobian), as a one-element list that
+    is emptied - the solve then holds the only reference and frees it with its next Jacobian."""
     robust_rho(np.zeros(1), loss)  # unknown loss -> ValueError before any work
     z = np.asarray(z0, dtype=float).copy()
     f = np.asarray(fun(z), dtype=float)
@@ -209,7 +210,7 @@ def levenberg_marquardt(
         raise ValueError("the residuals at the starting point are not finite")
     lam, nu = lam0, 2.0
     n_jac, n_fun, converged, message = 0, 1, False, "iteration limit reached"
-    J = _as_jacobian(jac(z) if jacobian0 is None else jacobian0)
+    J = _as_jacobian(jacobian0.pop() if jacobian0 else jac(z))
     A, g = _normal_equations(J, f, loss, f_scale)
     n_jac += 1
     while n_jac <= max_iterations:
