@@ -54,7 +54,7 @@ class CameraPool:
         """``[fn(*t) for t in tasks]``: tasks 1.. go to the workers, task 0 runs here; a task
         no worker has started by then runs here too."""
         if self._pool is None or len(tasks) < 2:
-            return [fn(*t) for t in tasks]
+            return serial_map(fn, tasks)
         futures: list[Future] = [self._pool.submit(fn, *t) for t in tasks[1:]]
         out = [fn(*tasks[0])]
         for f, t in zip(futures, tasks[1:]):

@@ -117,7 +117,6 @@ class BandedBorderFactor:
         for k in range(u + 1):  # B[j + k, j]: upper storage's row u - k, shifted by k
             lower[k, : m - k] = ab[u - k, k:]
         self.L = cholesky_banded(lower, lower=True)
-        self.C = C
         self.W = self._triangular(C, "N")
         S = D - self.W.T @ self.W
         self.S = cho_factor(0.5 * (S + S.T))
@@ -141,7 +140,7 @@ class BandedBorderFactor:
         return np.concatenate([self._triangular(y - self.W @ x2, "T"), x2])
 
     def border_covariance(self) -> np.ndarray:
-        n = self.C.shape[1]
+        n = self.W.shape[1]
         return cho_solve(self.S, np.eye(n))
 
 
