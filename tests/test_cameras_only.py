@@ -62,6 +62,8 @@ def test_simulated_pair_intrinsics_and_link_are_consistent_over_seeds():
         rec, truth = simulate(GLOBAL.replace(duration_s=10.0), seed=seed, rig=PAIR)
         res = calibrate_cameras(rec.cameras, {c: rec.cameras[c].camera_model for c in rec.cameras})
         assert res.per_camera["cam1"]["frames"] > 200 and 0.9 < res.per_camera["cam1"]["pixel_noise_px"] < 1.1
+        factors = res.calibration.diagnostics["sigma_inflation"]["factors"]
+        assert max(max(v.values()) for v in factors.values()) < 1.5  # white errors: (almost) no inflation
         Z.append(_z(res, truth))
     Z = np.array(Z)
     assert np.abs(Z).max() < 3.5, np.abs(Z).max(axis=0)

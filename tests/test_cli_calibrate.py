@@ -150,6 +150,7 @@ def test_demo_runs_end_to_end(tmp_path):
     assert "self-check passed" in r.stderr + r.stdout
     report = (tmp_path / "demo" / "report.html").read_text()
     assert "Self-check: passed" in report and "filter ran with" in report  # both noise estimates side by side
+    assert "1σ includes the residuals' correlation over time" in report  # and what the 1-sigma cover
     assert abs(cal.noise.gyro_noise_density / truth.noise.gyro_noise_density - 1) < 0.05
 
 

@@ -82,6 +82,11 @@ def test_default_pipeline_closes_the_loop_on_the_real_stereo_rig(shared_data):
         assert 1.5e-4 < cal.noise.gyro_noise_density < 2.5e-4 and 1.5e-3 < cal.noise.accel_noise_density < 5e-3
         assert 0.2 < cal.noise.pixel_noise_std_px < 0.45
         assert d["refine_corners_rejected"] < 0.02 * d["refine_corners"]
+        # the residuals are correlated over seconds: the 1-sigma include it (docs/method.md §3b)
+        inflation = d["refine_sigma_inflation"]
+        assert inflation["clusters"] >= 60
+        assert min(inflation["factors"][k] for k in ("R_C_I", "t_C_I", "focal", "gyro_scale")) > 3.0, inflation
+        assert any("correlated over time" in w for w in d["warnings"])
         # against EuRoC's own calibration: both cameras share an offset that follows our principal
         # point (6 px from the published one; held at the published intrinsics it is 0.19-0.26
         # deg, docs/results/euroc-default-pipeline.md) - bounded so that a regression shows
@@ -98,9 +103,9 @@ def test_default_pipeline_closes_the_loop_on_the_real_stereo_rig(shared_data):
 def test_both_cameras_in_one_refinement_on_the_real_rig(shared_data):
     """The real stereo rig calibrated jointly (one trajectory, one refinement): both cameras pass
     their self-check, the rig's T_cn_cnm1 is within 0.1 deg / 3 mm of the dataset's T_cam0_cam1
-    (measured 0.062 deg / 1.58 mm; the cameras-only calibration of the same corners is 0.065 deg /
-    1.44 mm from it: docs/results/euroc-joint.md) and its reported 1-sigma is in calibration
-    units (sub-mm), the time delays are those of a hardware-synchronised rig."""
+    (measured 0.062 deg / 1.58 mm; the cameras-only calibration of the same corners is 0.032 deg /
+    1.64 mm from it: docs/results/euroc-joint.md) and agrees with that cameras-only calibration
+    within their 1-sigma; the time delays are those of a hardware-synchronised rig."""
     from graycal.estimate.joint import calibrate_rig
 
     root = shared_data / "euroc-imu-april"
@@ -118,4 +123,80 @@ def test_both_cameras_in_one_refinement_on_the_real_rig(shared_data):
     (link,) = runs[0][1].diagnostics["rig"]["links"]
     rot, trans = _rot_trans(np.array(link["T_cn_cnm1"]) @ T01)
     assert rot < 0.1 and trans < 3.0, (rot, trans)
-    assert 0 < max(link["translation_std_m"]) < 1e-3
+    assert 0 < max(link["translation_std_m"]) < 2e-3
+    # the cameras-only calibration of the same corners agrees within the two 1-sigma combined:
+    # the link per axis and every intrinsic (both include the residuals' correlation over time;
+    # with white-noise 1-sigma cx alone was 10-20 sigma apart, docs/method.md §3b)
+    from graycal.estimate.cameras_only import calibrate_cameras
+
+    cams = calibrate_cameras(rec.cameras, {c: "pinhole-radtan" for c in rec.cameras})
+    (alone,) = cams.links
+    T = np.array(link["T_cn_cnm1"])
+    z_rot = so3.log(alone.T[:3, :3].T @ T[:3, :3]) / np.hypot(link["rotation_std_rad"], alone.rotation_std_rad)
+    z_t = (T[:3, 3] - alone.T[:3, 3]) / np.hypot(link["translation_std_m"], alone.translation_std_m)
+    assert np.all(np.abs(z_rot) < 3.0) and np.all(np.abs(z_t) < 3.0), (z_rot, z_t)
+    for cam, cal, _ in runs:
+        s_joint, s_alone = cal.camera_std[cam].intrinsics, cams.calibration.camera_std[cam].intrinsics
+        z = (cal.cameras[cam].intrinsics - cams.calibration.cameras[cam].intrinsics) / np.hypot(s_joint, s_alone)
+        assert np.all(np.abs(z) < 3.0), (cam, z)
+
+
+_BLOCK_OF = {
+    "rotation_deg": "R_C_I",
+    "translation_mm": "t_C_I",
+    "timeshift_ms": "timeshift_cam_imu_s",
+    "distortion": "distortion",
+}
+
+
+def _block(name: str) -> str:
+    """The calibration block of a ``calibration_errors`` name (pinhole: fx, fy, cx, cy)."""
+    base, _, index = name.partition("[")
+    if base == "intrinsics_px":
+        return "focal" if int(index.rstrip("]")) < 2 else "principal_point"
+    return _BLOCK_OF.get(base, base)
+
+
+def halves(rec, camera: str, window_s: float | None = None) -> list:
+    """The recording's two halves calibrated with the default pipeline (``window_s``: the
+    refinement's ``correlation_window_s``, None for the default)."""
+    from dataclasses import replace
+
+    t0, t1 = float(rec.imu.t_s[0]), float(rec.imu.t_s[-1])
+    opts = CalibrateOptions(camera=camera, fixed=("line_delay_s",), variance_components=VCE_GROUPS)
+    if window_s is not None:
+        opts = replace(opts, refine_options=replace(opts.refine_options, correlation_window_s=window_s))
+    cuts = [(t0, 0.5 * (t0 + t1)), (0.5 * (t0 + t1), t1)]
+    return [calibrate(rec.window(a, b), opts, camera_model="pinhole-radtan")[0] for a, b in cuts]
+
+
+def halves_z(cals: list, camera: str, white: bool = False) -> dict[str, float]:
+    """``name -> (v_2 - v_1) / √(σ_1² + σ_2²)`` over the calibration parameters (noise densities
+    left out); ``white``: each 1-sigma divided by its block's largest inflation factor (at least
+    the white-noise 1-sigma)."""
+    from graycal.evaluate.errors import calibration_errors
+
+    factors = [c.diagnostics["refine_sigma_inflation"]["factors"] if white else None for c in cals]
+    first = calibration_errors(cals[0], cals[0], camera)
+    out = {}
+    for name, (v1, v2, s2) in calibration_errors(cals[1], cals[0], camera).items():
+        s1 = first[name][2]
+        if "noise_density" in name or not (np.isfinite(s1) and np.isfinite(s2)):
+            continue
+        if white:
+            s1, s2 = s1 / factors[0][_block(name)], s2 / factors[1][_block(name)]
+        out[name] = (v2 - v1) / np.hypot(s1, s2)
+    return out
+
+
+@pytest.mark.slow
+def test_the_two_halves_agree_within_the_reported_1_sigma(shared_data):
+    """The recording cut in two halves, each calibrated with the default pipeline: their
+    difference over the two 1-sigma combined has an rms near 1 when the 1-sigma are honest.
+    With the white-noise 1-sigma it is 21 (measured with ``correlation_window_s=0``); with the
+    reported ones 2.4 (docs/results/euroc-sigma-honesty.md)."""
+    cals = halves(read_corner_folder(shared_data / "euroc-imu-april"), "cam0")
+    z_reported, z_white = (np.array(list(halves_z(cals, "cam0", white).values())) for white in (False, True))
+    assert z_reported.size >= 30
+    assert np.sqrt(np.mean(z_white**2)) > 10.0
+    assert np.sqrt(np.mean(z_reported**2)) < 3.5, z_reported

@@ -35,9 +35,11 @@ def test_refinement_is_consistent_and_every_parameter_within_3_sigma(refined):
     assert d["reprojection_rms_px"] < 1.05
     for name, r in error_ratios(cal, truth).items():
         assert np.all(r < 3.0), (name, r)
+    factors = d["refine_sigma_inflation"]["factors"]
+    assert max(factors.values()) < 1.3  # white simulated errors: little or no correlation inflation
     s, sf = cal.camera_std["cam0"], filt.calibration.camera_std["cam0"]
     ratio = s.translation_m / sf.translation_m  # sigma of the filter's size (same data, same prior)
-    assert np.all((0.8 < ratio) & (ratio < 1.25)), ratio
+    assert np.all((0.8 < ratio) & (ratio < 1.25 * factors["t_C_I"])), ratio
     assert np.isnan(s.intrinsics[1]) and np.isnan(s.intrinsics[2])  # principal point held fixed
     assert cal.noise == filt.calibration.noise
 

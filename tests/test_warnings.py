@@ -28,3 +28,13 @@ def test_pixel_noise_identified_with_the_imu_densities():
     assert abs(cal.noise.pixel_noise_std_px / 0.3 - 1) < 0.1, cal.noise
     assert cal.noise_std["pixel_noise_std_px"] > 0
     assert not any("precise" in w for w in cal.diagnostics["warnings"])
+
+
+def test_an_inflated_1_sigma_is_named_with_its_block():
+    """``inflation_warnings``: silent up to 3x; above, the largest factor and its block."""
+    from graycal.estimate.pipeline import inflation_warnings
+
+    assert inflation_warnings(None) == []
+    assert inflation_warnings({"factors": {"R_C_I": 1.2, "focal": 2.9}}) == []
+    (w,) = inflation_warnings({"factors": {"R_C_I": 10.4, "focal": 16.4, "gyro_bias": 3.5}})
+    assert "16.4x" in w and "(focal)" in w and "correlated over time" in w

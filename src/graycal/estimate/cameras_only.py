@@ -21,7 +21,8 @@ columns are its ``J_params``. Solved by Levenberg-Marquardt on the sparse normal
 (``batch.sparse_lm``), with the corners beyond ``outlier_chi2`` dropped and each camera's
 ``σ_n`` re-estimated from its residuals (``σ_n² = Σ r² / (rows - share of the parameters)``)
 between solves. The covariance of the camera blocks is the inverse of the Schur complement of
-the (block-diagonal) pose part of ``JᵀJ``.
+the (block-diagonal) pose part of ``JᵀJ``, inflated where the residuals are correlated over
+time as in the refinement (``batch.robust_covariance``; rows clustered by their epoch's time).
 
 **Start**: each camera's intrinsics from OpenCV (``initialize.intrinsics_from_corners``), its
 per-frame poses by PnP, ``T̄_Cn_C0`` the chordal mean over the epochs both cameras saw.
@@ -38,6 +39,7 @@ from scipy import sparse
 from graycal.data.recording import CameraStream
 from graycal.errors import InputError, InsufficientDataError
 from graycal.estimate.batch.rig import RigLink, rig_links
+from graycal.estimate.batch.robust_covariance import CovarianceInflation, inflation_from_scores
 from graycal.estimate.batch.sparse_lm import levenberg_marquardt
 from graycal.estimate.filter.motion_init import pnp_pose
 from graycal.estimate.init.initialize import intrinsics_from_corners
@@ -55,6 +57,7 @@ class CamerasOnlyOptions:
     fixed: tuple[str, ...] | None = None  # "principal_point" / "distortion"; None: the camera model's default
     outlier_chi2: float = 18.42  # a corner with |r|²/σ² above this is dropped (2 dof, p = 1e-4)
     passes: int = 3  # solve / reweight passes
+    correlation_window_s: float = 1.0  # windows of the sandwich that inflates the 1-sigma (robust_covariance); 0: off
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,6 +157,7 @@ class _Problem:
             ts = np.array([tc - R @ t0 for (_, tc), (_, t0) in pairs])
             R_n[c], t_n[c] = R, np.median(ts, axis=0)
         self.R_n0, self.t_n0 = R_n, t_n
+        self.t_epoch = np.array([min(float(streams[c].t_s[k]) for c, k in e.items()) for e in epochs])
         self.R_e0, self.t_e0 = np.zeros((self.E, 3, 3)), np.zeros((self.E, 3))
         for i, e in enumerate(epochs):
             c = self.cams[0] if self.cams[0] in e else next(iter(e))
@@ -249,17 +253,60 @@ class _Problem:
             (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r0, self.n)
         )
 
-    def covariance(self, J: sparse.csr_matrix) -> np.ndarray:
-        """Covariance of the camera columns: ``S⁻¹``, ``S = D - Cᵀ B⁻¹ C`` with ``B`` the
-        block-diagonal (6x6 per epoch) pose information."""
+    def information(self, J: sparse.csr_matrix) -> _PoseBorder:
+        return _PoseBorder(J, self.E)
+
+    def row_keep(self) -> np.ndarray:
+        """1 for every kept corner's two rows, 0 for a dropped one's (residual order)."""
+        return np.concatenate([np.repeat(self.obs[c]["keep"], 2) for c in self.cams])
+
+    def row_epochs(self) -> np.ndarray:
+        return np.concatenate([np.repeat(self.obs[c]["epoch"], 2) for c in self.cams])
+
+
+class _PoseBorder:
+    """``H = JᵀJ = [[B, C], [Cᵀ, D]]`` with ``B`` the block-diagonal (6x6 per epoch) pose
+    information: the camera columns' covariance ``S⁻¹``, ``S = D - Cᵀ B⁻¹ C``, those columns of
+    ``H⁻¹`` (``[-B⁻¹ C S⁻¹; S⁻¹]``) and solves ``H x = g`` by eliminating the poses."""
+
+    def __init__(self, J: sparse.csr_matrix, E: int):
         A = (J.T @ J).tocsr()
-        m = 6 * self.E
-        C = A[:m, m:].toarray()
-        S = A[m:, m:].toarray()
-        for i in range(self.E):
-            s = slice(6 * i, 6 * i + 6)
-            S -= C[s].T @ np.linalg.solve(A[s, s].toarray(), C[s])
-        return np.linalg.inv(0.5 * (S + S.T))
+        m = 6 * E
+        self.m, self.E = m, E
+        self.C = A[:m, m:].toarray()
+        self.B_inv = np.linalg.inv(np.stack([A[6 * i : 6 * i + 6, 6 * i : 6 * i + 6].toarray() for i in range(E)]))
+        self.BC = self._b_solve(self.C)
+        S = A[m:, m:].toarray() - self.C.T @ self.BC
+        self.S_inv = np.linalg.inv(0.5 * (S + S.T))
+
+    def _b_solve(self, g: np.ndarray) -> np.ndarray:
+        """``B⁻¹ g`` for ``g (6 E, q)``."""
+        return np.einsum("eij,ejq->eiq", self.B_inv, g.reshape(self.E, 6, -1)).reshape(g.shape)
+
+    def border_columns(self) -> tuple[np.ndarray, np.ndarray]:
+        return -self.BC @ self.S_inv, self.S_inv
+
+    def solve(self, g: np.ndarray) -> np.ndarray:
+        g1, g2 = g[: self.m], g[self.m :]
+        x2 = self.S_inv @ (g2 - self.C.T @ self._b_solve(g1))
+        return np.concatenate([self._b_solve(g1 - self.C @ x2), x2])
+
+
+def _epoch_inflation(
+    prob: _Problem, J: sparse.csr_matrix, f: np.ndarray, info: _PoseBorder, window_s: float, n_probes: int = 4
+) -> CovarianceInflation:
+    """``robust_covariance``'s variance ratios for the camera columns, with the rows clustered by
+    their epoch's time in windows of ``window_s``; the white draws' residuals
+    ``ε - J H⁻¹ Jᵀ ε`` by the pose elimination."""
+    t = prob.t_epoch - prob.t_epoch.min()
+    cluster = np.floor(t / window_s).astype(int)[prob.row_epochs()]
+    rows = cluster.size
+    sums = sparse.csr_matrix((np.ones(rows), (cluster, np.arange(rows))), shape=(cluster.max() + 1, rows))
+    JA = np.asarray(J @ np.vstack(info.border_columns()))
+    eps = np.random.default_rng(0).standard_normal((rows, n_probes)) * prob.row_keep()[:, None]
+    white = eps - J @ info.solve(np.asarray(J.T @ eps))
+    G = np.stack([sums @ (JA * r[:, None]) for r in [np.asarray(f)] + list(white.T)])
+    return inflation_from_scores(G, np.zeros(JA.shape[1]), 2, window_s)
 
 
 def _fixed_for(model: str, fixed: tuple[str, ...] | None) -> tuple[str, ...]:
@@ -311,9 +358,39 @@ def calibrate_cameras(
     epochs = _subsample(_epochs(streams, poses, options.sync_tolerance_s), options.max_epochs)
     prob = _Problem(streams, models, params, poses, epochs, fixed)
     sol = _solve(prob, options)
-    cov = prob.covariance(sol.jacobian)
+    info = prob.information(sol.jacobian)
+    cov, inflation = info.S_inv, None
+    if options.correlation_window_s > 0:
+        inflation = _epoch_inflation(prob, sol.jacobian, sol.fun, info, options.correlation_window_s)
+        cov = inflation.apply(cov)
     _, _, est = prob.unpack(sol.x)
-    return _result(prob, streams, models, est, cov, sol.fun, len(epochs), time.perf_counter() - t0)
+    res = _result(prob, streams, models, est, cov, sol.fun, len(epochs), time.perf_counter() - t0)
+    if inflation is not None:
+        res.calibration.diagnostics["sigma_inflation"] = _inflation_record(prob, inflation)
+    return res
+
+
+def _inflation_record(prob: _Problem, inflation: CovarianceInflation) -> dict:
+    """Per camera and block (``focal``, ``principal_point``, ``distortion``, ``rotation``,
+    ``translation`` of ``T_Cn_C0``) the largest factor its 1-sigma was multiplied by."""
+    d, m, factors = inflation.sigma_factor, 6 * prob.E, {}
+    for c in prob.cams:
+        col, free = prob.cols[c]["intr"]
+        k = len(prob.models[c].intrinsic_names)
+        names = ["focal"] * (k - 2) + ["principal_point"] * 2 + ["distortion"] * len(prob.models[c].distortion_names)
+        per = {}
+        for j, i in enumerate(free):
+            per[names[i]] = max(per.get(names[i], 1.0), float(d[col - m + j]))
+        if "extr" in prob.cols[c]:
+            j = prob.cols[c]["extr"] - m
+            per["rotation"], per["translation"] = float(d[j : j + 3].max()), float(d[j + 3 : j + 6].max())
+        factors[c] = per
+    return {
+        "window_s": inflation.window_s,
+        "clusters": inflation.clusters,
+        "probes": inflation.probes,
+        "factors": factors,
+    }
 
 
 def _result(prob: _Problem, streams, models, est, cov, f, epochs, runtime) -> CamerasOnlyResult:

@@ -87,3 +87,4 @@ class RefinementDiagnostics(_Record):
     noise_variance_components: dict | None
     noise_filter: dict
     fixed_block_checks: list = field(default_factory=list)  # score tests of the fixed camera blocks (fixed_check)
+    refine_sigma_inflation: dict | None = None  # robust_covariance: window, clusters, per block the 1-sigma factor

@@ -267,6 +267,21 @@ def result_warnings(
     return out
 
 
+def inflation_warnings(record: dict | None, limit: float = 3.0) -> list[str]:
+    """A note when the residuals' correlation over time inflated some 1-sigma by more than
+    ``limit`` (``refine_sigma_inflation``): the data carry errors the white-noise model does not
+    describe, and the reported 1-sigma already cover them."""
+    if not record or not record["factors"]:
+        return []
+    name, worst = max(record["factors"].items(), key=lambda kv: kv[1])
+    if worst <= limit:
+        return []
+    return [
+        f"the refinement's residuals are correlated over time: the 1-sigma values include it, up to {worst:.1f}x the "
+        f"white-noise value ({name}); the data carry errors the noise model does not describe (docs/method.md §3b)"
+    ]
+
+
 def refinement_prior(
     result: FilterResult, cam0: CameraCalibration, initial: Calibration, priors: PriorSigmas
 ) -> tuple[dict, np.ndarray]:
@@ -438,7 +453,21 @@ def _refinement_record(
         noise_variance_components=noise_record(rr.noise, rr.noise_std) if rr.noise_std else None,
         noise_filter=noise_record(cal.noise, noise_std),
         fixed_block_checks=[t for t in rr.fixed_tests if camera is None or t["camera"] == camera],
+        refine_sigma_inflation=_inflation_of(rr.sigma_inflation, camera or options.camera),
     ).to_json()
+
+
+def _inflation_of(record: dict | None, camera: str) -> dict | None:
+    """The refinement's 1-sigma inflation record with ``camera``'s blocks (``camN/…``) and the
+    shared ones, under the table's plain names."""
+    if record is None:
+        return None
+    factors = {}
+    for key, v in record["factors"].items():
+        cam, _, name = key.rpartition("/")
+        if cam in ("", camera):
+            factors[name] = v
+    return record | {"factors": factors}
 
 
 @dataclass(frozen=True, eq=False)
@@ -516,8 +545,10 @@ def finish_stage(
         total_runtime_s=time.perf_counter() - st.t0,
     )
     corners_identified = "pixel_noise_std_px" in noise_std  # the refinement's corner weight replaced the filter's
-    diag["warnings"] = list(diag.get("warnings", [])) + result_warnings(
-        st.result, st.extra, st.options.noise.pixel_noise_std_px, nis_warning=not corners_identified
+    diag["warnings"] = (
+        list(diag.get("warnings", []))
+        + result_warnings(st.result, st.extra, st.options.noise.pixel_noise_std_px, nis_warning=not corners_identified)
+        + inflation_warnings(diag.get("refine_sigma_inflation"))
     )
     return Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, diag)
 

@@ -80,6 +80,19 @@ def _table(cal, truth, camera) -> str:
     return "<table>" + head + "".join(body) + "</table>"
 
 
+def _inflation(d: dict) -> str:
+    """What the 1-sigma column includes: the factors by which the residuals' correlation over
+    time inflated the model's 1-sigma, per block (``refine_sigma_inflation``)."""
+    inf = d.get("refine_sigma_inflation")
+    if not inf:
+        return ""
+    factors = " · ".join(f"{html.escape(k)} {v:.2f}x" for k, v in inf["factors"].items())
+    return (
+        f"<p class='meta'>1σ includes the residuals' correlation over time ({inf['window_s']:g}-s windows, "
+        f"{inf['clusters']} of them; docs/method.md §3b): {factors}</p>"
+    )
+
+
 def _noise_table(cal) -> str:
     """The final densities with 1-sigma; beside them what the filter ran with (its starting or
     filter-likelihood values) when the refinement re-estimated them."""
@@ -196,6 +209,7 @@ def render_report(cal, runs, rec, truth=None) -> str:
             + "</p>"
         )
         parts.append(_table(run.calibration, truth, cam))
+        parts.append(_inflation(rd))
         parts.append(
             _img(plots.convergence(run.result.history), "Estimates over time with ±3σ (minus the final estimate)")
         )

@@ -41,7 +41,8 @@ Jacobian's row blocks (``normal_equations``) and solved by Levenberg-Marquardt w
 Cholesky and a Schur complement per step (``sparse_lm``), optionally with a robust loss for
 outlying corners. The calibration covariance is the inverse of that Schur complement at
 the solution - the calibration block of ``(Jᵀ J)⁻¹``, the Gauss-Newton information of the
-whitened problem.
+whitened problem - reported after ``robust_covariance`` has inflated each 1-sigma by what the
+residuals' correlation over ``correlation_window_s`` adds (never below the model's).
 
 **Knots**: ``knots_per_second`` (default :func:`knots_for_rate`: half the IMU rate, at most 100).
 """
@@ -60,6 +61,7 @@ from graycal.estimate.batch.fixed_check import fixed_block_tests
 from graycal.estimate.batch.normal_equations import BlockJacobian, NormalSystem, hutchinson_traces
 from graycal.estimate.batch.problem import RefineProblem, block_key, corner_group, knots_for_rate
 from graycal.estimate.batch.rig import rig_links
+from graycal.estimate.batch.robust_covariance import CovarianceInflation, time_cluster_inflation
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
 from graycal.estimate.batch.variance_components import group_variances
 from graycal.estimate.camera_pool import serial_map
@@ -98,6 +100,8 @@ class RefineOptions:
     max_weight_step: float = (
         3.0  # a pass changes a group's sigma by at most this factor (the trajectory must follow first)
     )
+    correlation_window_s: float = 1.0  # windows of the residual-correlation sandwich that inflates the 1-sigma
+    # (robust_covariance; 0: off; not with a robust loss, whose IRLS covariance is reported as it is)
 
 
 @dataclass(frozen=True, eq=False)
@@ -128,6 +132,7 @@ class RefineResult:
     )
     rig: tuple = ()  # RigLink per consecutive camera pair (several cameras refined together)
     fixed_tests: tuple = ()  # fixed_check.fixed_block_tests: do the data contradict a fixed camera block?
+    sigma_inflation: dict | None = None  # _inflation_record: the 1-sigma factors of robust_covariance, per block
 
     @property
     def imu_chi2_per_sample(self) -> float:
@@ -247,10 +252,15 @@ def refine_cameras(
             "refinement information matrix is not positive definite (a calibration parameter is not observable)"
         )
     cov_cal = 0.5 * (cov_cal + cov_cal.T)
-    fixed_tests = tuple(fixed_block_tests(prob, sol.x, np.asarray(sol.fun), sol.jacobian, _information_factor))
+    f = np.asarray(sol.fun)
+    inflation = None
+    if options.correlation_window_s > 0 and options.loss == "linear" and isinstance(sol.jacobian, BlockJacobian):
+        inflation = time_cluster_inflation(sol.jacobian, f, factor, prob.knots_per_second, options.correlation_window_s)
+        cov_cal = inflation.apply(cov_cal)
+    factor = None
+    fixed_tests = tuple(fixed_block_tests(prob, sol.x, f, sol.jacobian, _information_factor))
     _, _, vals = prob.split(sol.x)
     cal = _calibration(prob, filters, templates, vals, cov_cal)
-    f = np.asarray(sol.fun)
     r_imu = f[prob.n_cam : prob.n_cam + prob.n_imu].reshape(-1, 6)
     per_camera, rms_all, white = _camera_stats(prob, f, groups, options)
     final_noise, noise_std = _final_noise(prob, noise, groups, options)
@@ -278,7 +288,20 @@ def refine_cameras(
         per_camera,
         tuple(_rig(prob, vals, cov_cal)) if len(prob.cameras) > 1 else (),
         fixed_tests,
+        None if inflation is None else _inflation_record(prob, inflation),
     )
+
+
+def _inflation_record(prob: RefineProblem, inflation: CovarianceInflation) -> dict:
+    """``window_s``, ``clusters``, ``probes`` and per calibration block (the refinement layout's
+    names) the largest factor its 1-sigma was multiplied by."""
+    L, d = prob.cal_layout, inflation.sigma_factor
+    return {
+        "window_s": inflation.window_s,
+        "clusters": inflation.clusters,
+        "probes": inflation.probes,
+        "factors": {b.name: float(np.max(d[L.tangent_slice(b.name)])) for b in L.blocks},
+    }
 
 
 def _calibration(prob: RefineProblem, filters: dict, templates: dict, vals: dict, cov: np.ndarray) -> Calibration:

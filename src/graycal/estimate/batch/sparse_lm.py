@@ -143,6 +143,11 @@ class BandedBorderFactor:
         n = self.W.shape[1]
         return cho_solve(self.S, np.eye(n))
 
+    def border_columns(self) -> tuple[np.ndarray, np.ndarray]:
+        """The border's columns of ``A⁻¹``: ``(-L⁻ᵀ W S⁻¹, S⁻¹)`` (leading rows, border rows)."""
+        S_inv = self.border_covariance()
+        return np.ascontiguousarray(-self._triangular(self.W @ S_inv, "T")), S_inv
+
 
 class _SparseLU:
     def __init__(self, M: sparse.spmatrix):
