@@ -177,8 +177,12 @@ def _scores(jac: BlockJacobian, f: np.ndarray, A_m, A_c, knots_per_cluster: int,
     g_m, g_c = _gradients(jac, f, knots_per_cluster, n_clusters)
     width = g_m.shape[2]
     A_pad = np.vstack([A_m, np.zeros((width, A_m.shape[1]))])
-    rows = 6 * knots_per_cluster * np.arange(n_clusters)[:, None] + np.arange(width)
-    return np.einsum("icl,clp->icp", g_m, A_pad[rows]) + g_c @ A_c
+    G = g_c @ A_c
+    for c0 in range(0, n_clusters, 64):  # the clusters' rows of A gathered 64 at a time (long recordings)
+        c = np.arange(c0, min(n_clusters, c0 + 64))
+        rows = 6 * knots_per_cluster * c[:, None] + np.arange(width)
+        G[:, c] += np.einsum("icl,clp->icp", g_m[:, c], A_pad[rows])
+    return G
 
 
 def _white_residuals(jac: BlockJacobian, factor: BandedBorderFactor, eps: np.ndarray) -> np.ndarray:
