@@ -75,10 +75,14 @@ def _cells_W(tag_id: int) -> np.ndarray:
     return np.fliplr(cv2.aruco.generateImageMarker(dictionary, tag_id, 10, borderBits=2) > 127)
 
 
+@lru_cache(maxsize=4096)
 def _tag_points_W(t: AprilGrid, tag: int) -> np.ndarray:
+    """A tag's four corners on the board (x, y in W; read-only, cached)."""
     r, c = divmod(tag, t.tag_cols)
     s, p = t.tag_size_m, t.pitch_m
-    return np.array([[c * p, r * p], [c * p + s, r * p], [c * p + s, r * p + s], [c * p, r * p + s]])
+    out = np.array([[c * p, r * p], [c * p + s, r * p], [c * p + s, r * p + s], [c * p, r * p + s]])
+    out.flags.writeable = False
+    return out
 
 
 def _homography(t: AprilGrid, tags: list[int], found: dict[int, np.ndarray]) -> np.ndarray | None:
@@ -105,60 +109,72 @@ class _FrameDetector:
         self.h, self.w = gray.shape[:2]
         self.n_tags = t.tag_rows * t.tag_cols
 
-    def edge_points(self, p0: np.ndarray, p1: np.ndarray, n: int, reach: float) -> np.ndarray:
-        """Sub-pixel points of the intensity edge along the segment ``p0 -> p1``."""
-        d = (p1 - p0) / np.linalg.norm(p1 - p0)
-        normal = np.array([-d[1], d[0]])
-        base = p0 + np.linspace(0.1, 0.9, n)[:, None] * (p1 - p0)
-        off = np.arange(-reach, reach + 1e-9, _PROFILE_STEP_PX)
-        pts = (base[:, None, :] + off[None, :, None] * normal).astype(np.float32)
-        der = np.abs(np.diff(cv2.remap(self.gray_f, pts[..., 0], pts[..., 1], cv2.INTER_LINEAR), axis=1))
-        w = int(round(1.5 / _PROFILE_STEP_PX))
-        idx = np.clip(np.argmax(der, axis=1)[:, None] + np.arange(-w, w + 1), 0, der.shape[1] - 1)
-        wt = np.take_along_axis(der, idx, axis=1)
-        total = wt.sum(axis=1)
-        ok = total > 1e-6
-        pos = off[0] + _PROFILE_STEP_PX * ((wt * (idx + 0.5)).sum(axis=1)[ok] / total[ok])
-        return base[ok] + pos[:, None] * normal
-
     def refine(self, quad: np.ndarray) -> np.ndarray:
-        """Corners from the tag's edge lines; NaN where moved too far (module docstring, 2)."""
-        edge = _edge_px(quad)
-        reach = float(np.clip(0.1 * edge, 1.5, 3.0))
-        margin = reach + 2.0
-        if not (
-            (quad[:, 0] > margin)
-            & (quad[:, 0] < self.w - 1 - margin)
-            & (quad[:, 1] > margin)
-            & (quad[:, 1] < self.h - 1 - margin)
-        ).all():
-            return np.full((4, 2), np.nan)
-        lines = []
-        for a in range(4):
-            e = self.edge_points(quad[a], quad[(a + 1) % 4], self.o.n_edge_samples, reach)
-            if e.shape[0] < 4:
-                return np.full((4, 2), np.nan)
-            c = e.mean(axis=0)
-            lines.append((c, np.linalg.svd(e - c)[2][0]))
-        ref = np.empty((4, 2))
-        for k in range(4):
-            (c1, d1), (c2, d2) = lines[(k - 1) % 4], lines[k]
-            A = np.array([d1, -d2]).T
-            if abs(np.linalg.det(A)) < 1e-3:
-                return np.full((4, 2), np.nan)
-            ref[k] = c1 + np.linalg.solve(A, c2 - c1)[0] * d1
-        moved = np.linalg.norm(ref - quad, axis=1) > self.o.max_refine_shift_px + 0.05 * edge
-        ref[moved] = np.nan
-        return ref
+        """One tag's corners from its edge lines (:meth:`refine_many`)."""
+        return self.refine_many(quad[None])[0]
+
+    def refine_many(self, quads: np.ndarray) -> np.ndarray:
+        """Corners ``(T, 4, 2)`` from each tag's edge lines; NaN where moved too far or where a
+        side gave fewer than 4 edge points (module docstring, 2). All tags' sides at once: per
+        side ``n`` normals sampled every 0.25 px over ``±reach`` (one ``remap``), the edge point
+        on each normal the centroid of the absolute derivative within 1.5 px of its peak, a
+        total-least-squares line through a side's points (the principal axis of their
+        scatter) and each corner the intersection of its two sides' lines."""
+        T, n = quads.shape[0], self.o.n_edge_samples
+        edge = np.mean(np.linalg.norm(quads - np.roll(quads, 1, axis=1), axis=2), axis=1)  # (T,)
+        reach = np.clip(0.1 * edge, 1.5, 3.0)
+        margin = (reach + 2.0)[:, None]
+        inside = np.all(
+            (quads[..., 0] > margin)
+            & (quads[..., 0] < self.w - 1 - margin)
+            & (quads[..., 1] > margin)
+            & (quads[..., 1] < self.h - 1 - margin),
+            axis=1,
+        )
+        p0, p1 = quads, np.roll(quads, -1, axis=1)  # side a runs from corner a to corner a + 1
+        d = (p1 - p0) / np.linalg.norm(p1 - p0, axis=2, keepdims=True)
+        normal = np.stack([-d[..., 1], d[..., 0]], axis=-1)  # (T, 4, 2)
+        base = p0[:, :, None, :] + np.linspace(0.1, 0.9, n)[None, None, :, None] * (p1 - p0)[:, :, None, :]
+        n_off = np.floor((2.0 * reach + 1e-9) / _PROFILE_STEP_PX).astype(int) + 1  # samples per normal
+        J = int(n_off.max())
+        off = -reach[:, None] + _PROFILE_STEP_PX * np.arange(J)  # (T, J)
+        pts = base[:, :, :, None, :] + off[:, None, None, :, None] * normal[:, :, None, None, :]
+        flat = pts.reshape(-1, J, 2).astype(np.float32)
+        vals = cv2.remap(self.gray_f, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR).reshape(T, 4, n, J)
+        der = np.abs(np.diff(vals, axis=3))  # (T, 4, n, J - 1)
+        last = (n_off - 2)[:, None, None, None]  # the last valid derivative index per tag
+        j = np.arange(J - 1)
+        der = np.where(j <= last, der, -1.0)  # beyond a tag's own reach: never the peak
+        w = int(round(1.5 / _PROFILE_STEP_PX))
+        idx = np.clip(np.argmax(der, axis=3)[..., None] + np.arange(-w, w + 1), 0, last)
+        wt = np.take_along_axis(der, idx, axis=3)
+        total = wt.sum(axis=3)
+        ok = total > 1e-6  # (T, 4, n)
+        pos = off[:, 0, None, None] + _PROFILE_STEP_PX * (wt * (idx + 0.5)).sum(axis=3) / np.where(ok, total, 1.0)
+        e = base + pos[..., None] * normal[:, :, None, :]  # (T, 4, n, 2)
+        m = ok.astype(float)
+        count = m.sum(axis=2)  # (T, 4)
+        c = (m[..., None] * e).sum(axis=2) / np.maximum(count, 1.0)[..., None]
+        q = (e - c[:, :, None, :]) * m[..., None]
+        scatter = np.einsum("tank,tanl->takl", q, q)
+        direction = np.linalg.eigh(scatter)[1][..., :, 1]  # the principal axis (largest eigenvalue)
+        c1, d1 = np.roll(c, 1, axis=1), np.roll(direction, 1, axis=1)  # corner k: sides k - 1 and k
+        A = np.stack([d1, -direction], axis=-1)  # (T, 4, 2, 2)
+        det = np.linalg.det(A)
+        good = (np.abs(det) >= 1e-3) & (count >= 4).all(axis=1, keepdims=True) & inside[:, None]
+        A = np.where(good[..., None, None], A, np.eye(2))
+        t = np.linalg.solve(A, (c - c1)[..., None])[..., 0, 0]
+        ref = c1 + t[..., None] * d1
+        ref = np.where(good.all(axis=1)[:, None, None], ref, np.nan)
+        moved = np.linalg.norm(ref - quads, axis=2) > self.o.max_refine_shift_px + 0.05 * edge[:, None]
+        return np.where(moved[..., None], np.nan, ref)
 
     def neighbours(self, tag: int, found: dict, radius: int) -> list[int]:
+        """The tags of ``found`` (in its order) within ``radius`` grid steps of ``tag``, itself left out."""
+        keys = np.fromiter(found, dtype=np.int64, count=len(found))
         r, c = divmod(tag, self.t.tag_cols)
-        out = []
-        for k in found:
-            rk, ck = divmod(k, self.t.tag_cols)
-            if k != tag and max(abs(rk - r), abs(ck - c)) <= radius:
-                out.append(k)
-        return out
+        near = np.maximum(np.abs(keys // self.t.tag_cols - r), np.abs(keys % self.t.tag_cols - c)) <= radius
+        return [int(k) for k in keys[near & (keys != tag)]]
 
     def verify_cells(self, tag: int, H: np.ndarray) -> bool:
         s, p = self.t.tag_size_m, self.t.pitch_m
@@ -183,7 +199,9 @@ class _FrameDetector:
                 # a tag can be found twice (outer and inner edge of its border): keep the outer
                 if 0 <= i < self.n_tags and (int(i) not in raw or _edge_px(quad) > _edge_px(raw[int(i)])):
                     raw[int(i)] = quad
-        found = {k: self.refine(q) for k, q in raw.items()}
+        tags = list(raw)
+        refined = self.refine_many(np.array([raw[k] for k in tags])) if tags else []
+        found = dict(zip(tags, refined))
         if self.o.predict_missing and len(found) >= 2:
             self.predict(found)
         return self.check(found)
