@@ -134,6 +134,13 @@ def _chordal_mean(Rs: np.ndarray) -> np.ndarray:
     return U @ D @ Vt
 
 
+def _parameter_blocks(cls) -> list[str]:
+    """The calibration block of each of a camera model's parameters (focal lengths, principal
+    point, distortion)."""
+    k = len(cls.intrinsic_names)
+    return ["focal"] * (k - 2) + ["principal_point"] * 2 + ["distortion"] * len(cls.distortion_names)
+
+
 class _Problem:
     """The bundle adjustment's residuals and sparse Jacobian (module docstring)."""
 
@@ -182,8 +189,7 @@ class _Problem:
         self.cols = {}
         for n, c in enumerate(self.cams):
             cls = self.models[c]
-            k = len(cls.intrinsic_names)
-            names = ["focal"] * (k - 2) + ["principal_point"] * 2 + ["distortion"] * len(cls.distortion_names)
+            names = _parameter_blocks(cls)
             free = np.array([i for i, nm in enumerate(names) if nm not in fixed[c]], dtype=int)
             self.cols[c] = {"intr": (col, free)}
             col += free.size
@@ -376,8 +382,7 @@ def _inflation_record(prob: _Problem, inflation: CovarianceInflation) -> dict:
     d, m, factors = inflation.sigma_factor, 6 * prob.E, {}
     for c in prob.cams:
         col, free = prob.cols[c]["intr"]
-        k = len(prob.models[c].intrinsic_names)
-        names = ["focal"] * (k - 2) + ["principal_point"] * 2 + ["distortion"] * len(prob.models[c].distortion_names)
+        names = _parameter_blocks(prob.models[c])
         per = {}
         for j, i in enumerate(free):
             per[names[i]] = max(per.get(names[i], 1.0), float(d[col - m + j]))
