@@ -52,6 +52,8 @@ from graycal._numba import njit
 from graycal.estimate.batch.normal_equations import BlockJacobian, SplineRowBlocks
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor
 
+NULL_MARGIN = 2.0  # the excess of k over 1, in its white-noise spreads, that counts as correlation
+
 
 @njit(cache=True)
 def _motion_entry(Jm, w, V, k, a, q):  # pragma: no cover - compiled
@@ -130,7 +132,6 @@ class CovarianceInflation:
         return cov * np.outer(d, d)
 
 
-NULL_MARGIN = 2.0  # the excess of k over 1, in its white-noise spreads, that counts as correlation
 _NONE3 = np.zeros((0, 0, 0))
 _NONE2 = np.zeros((0, 0))
 
