@@ -98,8 +98,9 @@ def _apply(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
     return cv2.perspectiveTransform(xy.reshape(-1, 1, 2).astype(np.float64), H).reshape(-1, 2)
 
 
-def _edge_px(quad: np.ndarray) -> float:
-    return float(np.mean(np.linalg.norm(quad - np.roll(quad, 1, axis=0), axis=1)))
+def _edge_px(quad: np.ndarray):
+    """Mean side length of a tag ``(4, 2)``, or of each of ``(..., 4, 2)`` tags."""
+    return np.mean(np.linalg.norm(quad - np.roll(quad, 1, axis=-2), axis=-1), axis=-1)
 
 
 class _FrameDetector:
@@ -121,7 +122,7 @@ class _FrameDetector:
         total-least-squares line through a side's points (the principal axis of their
         scatter) and each corner the intersection of its two sides' lines."""
         T, n = quads.shape[0], self.o.n_edge_samples
-        edge = np.mean(np.linalg.norm(quads - np.roll(quads, 1, axis=1), axis=2), axis=1)  # (T,)
+        edge = _edge_px(quads)  # (T,)
         reach = np.clip(0.1 * edge, 1.5, 3.0)
         margin = (reach + 2.0)[:, None]
         inside = np.all(

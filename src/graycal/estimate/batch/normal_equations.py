@@ -191,9 +191,11 @@ class _Rows:
         return (self.row0 + self.stride * np.arange(K)[:, None] + self.offset + np.arange(R)).ravel()
 
     def take(self, v: np.ndarray) -> np.ndarray:
-        """This group's entries of a residual-length vector, as (K, R)."""
+        """This group's entries of a residual-length vector ``(n_rows, ...)``, as a view
+        ``(K, R, ...)``."""
         K, R = self._KR()
-        return v[self.row0 : self.row0 + self.stride * K].reshape(K, self.stride)[:, self.offset : self.offset + R]
+        rows = v[self.row0 : self.row0 + self.stride * K].reshape(K, self.stride, *v.shape[1:])
+        return rows[:, self.offset : self.offset + R]
 
 
 @dataclass(frozen=True, eq=False)

@@ -150,12 +150,6 @@ def _blocks(jac: BlockJacobian):
             yield b, start, *parts, np.ascontiguousarray(b.Jc)
 
 
-def _take(b, v: np.ndarray) -> np.ndarray:
-    """Block ``b``'s rows of ``v (n_rows, P)`` as a view (K, R, P)."""
-    K, R = b.Jc_all.shape[:2] if isinstance(b, SplineRowBlocks) else b.Jc.shape[:2]
-    return v[b.row0 : b.row0 + b.stride * K].reshape(K, b.stride, v.shape[1])[:, b.offset : b.offset + R]
-
-
 def _gradients(jac: BlockJacobian, f: np.ndarray, knots_per_cluster: int, n_clusters: int):
     """``Jᵀ f`` per time cluster of ``knots_per_cluster`` control points over the measurement rows,
     for each column of ``f (n_rows, P)``: motion part ``(P, clusters, 6 (knots_per_cluster + 6))``
@@ -165,7 +159,7 @@ def _gradients(jac: BlockJacobian, f: np.ndarray, knots_per_cluster: int, n_clus
     g_m = np.zeros((P, n_clusters, 6 * (knots_per_cluster + 6)))
     g_c = np.zeros((P, n_clusters, jac.nc))
     for b, start, Jm, w, V, Jc in _blocks(jac):
-        fb = np.ascontiguousarray(_take(b, f))
+        fb = np.ascontiguousarray(b.take(f))
         cl = start // knots_per_cluster
         _cluster_gradients(cl, base, start, Jm, w, V, Jc, b.cols.astype(np.int64), fb, g_m, g_c)
     return g_m, g_c
@@ -193,7 +187,7 @@ def _white_residuals(jac: BlockJacobian, factor: BandedBorderFactor, eps: np.nda
     for blocks in jac.groups.values():
         for b in blocks:
             if isinstance(b, SplineRowBlocks) and b.mask is not None:
-                _take(b, eps)[...] *= b.mask[:, None, None]  # dropped corners get no noise
+                b.take(eps)[...] *= b.mask[:, None, None]  # dropped corners get no noise
     whole = m // 6 + 6  # one cluster over every control point: the plain gradient
     g_m, g_c = _gradients(jac, eps, whole, 1)
     g_m, g_c = g_m[:, 0, :m].T, g_c[:, 0].T
@@ -206,7 +200,7 @@ def _white_residuals(jac: BlockJacobian, factor: BandedBorderFactor, eps: np.nda
     for b, start, Jm, w, V, Jc in _blocks(jac):
         Jd = np.zeros((*Jc.shape[:2], P))
         _rows_times(start, Jm, w, V, Jc, b.cols.astype(np.int64), d_m, d_c, Jd)
-        _take(b, out)[...] -= Jd
+        b.take(out)[...] -= Jd
     if jac.prior is not None:
         out[row0 : row0 + Jp.shape[0]] -= Jp @ d_c
     return out
