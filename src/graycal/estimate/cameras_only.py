@@ -40,7 +40,7 @@ from graycal.data.recording import CameraStream
 from graycal.errors import InputError, InsufficientDataError
 from graycal.estimate.batch.rig import RigLink, rig_links
 from graycal.estimate.batch.robust_covariance import CovarianceInflation, inflation_from_scores
-from graycal.estimate.batch.sparse_lm import levenberg_marquardt
+from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
 from graycal.estimate.filter.motion_init import pnp_pose
 from graycal.estimate.init.initialize import intrinsics_from_corners
 from graycal.estimate.state.calibration_blocks import DEFAULT_FIXED
@@ -259,8 +259,11 @@ class _Problem:
             (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r0, self.n)
         )
 
-    def information(self, J: sparse.csr_matrix) -> _PoseBorder:
-        return _PoseBorder(J, self.E)
+    def information(self, J: sparse.csr_matrix) -> BandedBorderFactor:
+        """The factor of ``JᵀJ = [[B, C], [Cᵀ, D]]``, ``B`` the block-diagonal (6x6 per epoch) pose
+        information - banded with half-bandwidth 5: the camera columns' covariance is its
+        border covariance ``S⁻¹``, ``S = D - Cᵀ B⁻¹ C``."""
+        return BandedBorderFactor((J.T @ J).tocsr(), 6 * self.E, 5)
 
     def row_keep(self) -> np.ndarray:
         """1 for every kept corner's two rows, 0 for a dropped one's (residual order)."""
@@ -270,40 +273,12 @@ class _Problem:
         return np.concatenate([np.repeat(self.obs[c]["epoch"], 2) for c in self.cams])
 
 
-class _PoseBorder:
-    """``H = JᵀJ = [[B, C], [Cᵀ, D]]`` with ``B`` the block-diagonal (6x6 per epoch) pose
-    information: the camera columns' covariance ``S⁻¹``, ``S = D - Cᵀ B⁻¹ C``, those columns of
-    ``H⁻¹`` (``[-B⁻¹ C S⁻¹; S⁻¹]``) and solves ``H x = g`` by eliminating the poses."""
-
-    def __init__(self, J: sparse.csr_matrix, E: int):
-        A = (J.T @ J).tocsr()
-        m = 6 * E
-        self.m, self.E = m, E
-        self.C = A[:m, m:].toarray()
-        self.B_inv = np.linalg.inv(np.stack([A[6 * i : 6 * i + 6, 6 * i : 6 * i + 6].toarray() for i in range(E)]))
-        self.BC = self._b_solve(self.C)
-        S = A[m:, m:].toarray() - self.C.T @ self.BC
-        self.S_inv = np.linalg.inv(0.5 * (S + S.T))
-
-    def _b_solve(self, g: np.ndarray) -> np.ndarray:
-        """``B⁻¹ g`` for ``g (6 E, q)``."""
-        return np.einsum("eij,ejq->eiq", self.B_inv, g.reshape(self.E, 6, -1)).reshape(g.shape)
-
-    def border_columns(self) -> tuple[np.ndarray, np.ndarray]:
-        return -self.BC @ self.S_inv, self.S_inv
-
-    def solve(self, g: np.ndarray) -> np.ndarray:
-        g1, g2 = g[: self.m], g[self.m :]
-        x2 = self.S_inv @ (g2 - self.C.T @ self._b_solve(g1))
-        return np.concatenate([self._b_solve(g1 - self.C @ x2), x2])
-
-
 def _epoch_inflation(
-    prob: _Problem, J: sparse.csr_matrix, f: np.ndarray, info: _PoseBorder, window_s: float, n_probes: int = 4
+    prob: _Problem, J: sparse.csr_matrix, f: np.ndarray, info: BandedBorderFactor, window_s: float, n_probes: int = 4
 ) -> CovarianceInflation:
     """``robust_covariance``'s variance ratios for the camera columns, with the rows clustered by
     their epoch's time in windows of ``window_s``; the white draws' residuals
-    ``ε - J H⁻¹ Jᵀ ε`` by the pose elimination."""
+    ``ε - J H⁻¹ Jᵀ ε`` from the same factor."""
     t = prob.t_epoch - prob.t_epoch.min()
     cluster = np.floor(t / window_s).astype(int)[prob.row_epochs()]
     rows = cluster.size
@@ -365,7 +340,7 @@ def calibrate_cameras(
     prob = _Problem(streams, models, params, poses, epochs, fixed)
     sol = _solve(prob, options)
     info = prob.information(sol.jacobian)
-    cov, inflation = info.S_inv, None
+    cov, inflation = info.border_covariance(), None
     if options.correlation_window_s > 0:
         inflation = _epoch_inflation(prob, sol.jacobian, sol.fun, info, options.correlation_window_s)
         cov = inflation.apply(cov)
