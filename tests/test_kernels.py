@@ -96,8 +96,19 @@ def test_imu_step_matches_predict_and_ukf_update(run):
         assert rc.log_det_S == pytest.approx(rn.log_det_S, rel=1e-8, abs=1e-8)
 
 
-def test_camera_projection_matches_the_numpy_projection(run):
-    rec, r = run
+@pytest.fixture(scope="module")
+def global_shutter_run():
+    from graycal.sim.scenario import scenario_from_dict
+
+    rec, truth = simulate(scenario_from_dict({"duration_s": 3.0, "camera": {"line_delay_s": 0.0}}), seed=4)
+    opts = FilterOptions(fixed=("principal_point", "line_delay_s"), keep_S=False)
+    return rec, _setup(rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, opts)
+
+
+@pytest.mark.parametrize("shutter", ["rolling", "global"])
+def test_camera_projection_matches_the_numpy_projection(shutter, request):
+    """Both shutters: with the line delay held at 0 the kernel takes one pose per frame."""
+    rec, r = request.getfixturevalue("run" if shutter == "rolling" else "global_shutter_run")
     rng = np.random.default_rng(5)
     stream = rec.cameras["cam0"]
     k = int(np.flatnonzero(stream.corners.counts() > 10)[0])

@@ -108,15 +108,56 @@ def test_analytic_calibration_columns_match_central_differences(family, seed):
         assert np.max(np.abs(ana - num)) < 1e-4 * scale, (prob.cal_layout.names(), k, np.max(np.abs(ana - num)) / scale)
 
 
+@pytest.mark.parametrize("family,seed", [("gentle", 3), ("vigorous", 2)])
+def test_compiled_corner_kernels_equal_their_numpy_twin(family, seed, monkeypatch):
+    """The corners' residuals, motion derivatives, spline weights and calibration columns from
+    the compiled loops (``corner_kernels``, with the Brown models' ``project_brown``) against the
+    numpy expressions they replace, away from the expansion point; pinhole-radtan (gentle 3)
+    and pinhole-radial (vigorous 2), both with a rolling shutter."""
+    import graycal.estimate.batch.corner_set as cs
+    from graycal.sim.families import draw_scenario
+
+    if not cs.HAVE_NUMBA:
+        pytest.skip("numba not installed: only the numpy twin exists")
+    sc = draw_scenario(family, seed).replace(duration_s=3.0)
+    rec, truth = simulate(sc, seed=seed)
+    tc = truth.cameras["cam0"]
+    filt = run_calibration_filter(rec, "cam0", tc, truth.imu, truth.noise, FilterOptions(keep_S=False))
+    prob = RefineProblem(rec, {"cam0": filt}, truth.noise, None, None)
+    rng = np.random.default_rng(2)
+    z = np.r_[
+        rng.normal(0.0, 1e-4, prob.n_motion),
+        1e-2 * rng.choice([-1.0, 1.0], prob.nc) * np.maximum(prob.fd_step * 1e3, 1e-9),
+    ]
+    s = prob.sets[0]
+    s.corner_keep[::7] = 0.0  # dropped corners: zero rows in both
+    c_r, c_p, vals = prob.split(z)
+    view = prob.camera_view(vals, "cam0")
+    tmap = {"R_C_I": prob._tangent_map(z[prob.n_motion :])["cam0/R_C_I"]}
+
+    def evaluate():
+        res, V, (i, w), at = s.residuals(c_r, c_p, view, local=True)
+        return [res, V, i, w, s.calibration_columns(view, tmap, at), s.residuals(c_r, c_p, view)]
+
+    compiled = evaluate()
+    monkeypatch.setattr(cs, "HAVE_NUMBA", False)
+    twin = evaluate()
+    assert tc.camera_model == {"gentle": "pinhole-radtan", "vigorous": "pinhole-radial"}[family] and tc.line_delay_s > 0
+    for a, b in zip(compiled, twin):
+        assert a.shape == b.shape
+        assert np.max(np.abs(a - b)) <= 1e-9 * max(1.0, float(np.max(np.abs(b))))
+
+
 @pytest.mark.parametrize("shutter", ["rolling", "global"])
 def test_banded_normal_equations_equal_the_sparse_products(shutter):
     """The block Jacobian's directly assembled ``Jᵀ W J`` and ``Jᵀ W f`` (band + border) against
     the same products of its sparse matrix, with and without robust weights, and the VCE traces
-    from the group systems against the ones from ``J_k``. With a global shutter (line delay held
+    from the selected inverse (``selected_inverse.exact_traces``) against dense ``tr(A⁻¹ J_kᵀ J_k)``. With a global shutter (line delay held
     at 0) a frame's corners share their spline weights and are summed before they are written."""
-    from graycal.estimate.batch.normal_equations import hutchinson_traces
+    from scipy import sparse
+
+    from graycal.estimate.batch.selected_inverse import exact_traces
     from graycal.estimate.batch.sparse_lm import factorise, robust_weights
-    from graycal.estimate.batch.variance_components import group_traces
     from graycal.sim.scenario import scenario_from_dict
 
     gs = shutter == "global"
@@ -145,13 +186,23 @@ def test_banded_normal_equations_equal_the_sparse_products(shutter):
         np.testing.assert_allclose(g, J.T @ (Wd * f), rtol=1e-10, atol=1e-9 * np.abs(g).max())
         x = rng.normal(size=A.shape[0])
         np.testing.assert_allclose(A @ x, A_ref @ x, rtol=1e-9, atol=1e-9 * np.abs(A_ref @ x).max())
+    mask = np.ones(corners.w.shape[0])
+    mask[::5] = 0.0  # dropped corners: skipped by the kernels, not copied (f need not be zero on them)
+    BJm = BJ.reweighted({}, {"corners": mask})
+    Jd = BJm.tocsr()
+    A, g = BJm.normal_equations(f)
+    A_ref = (Jd.T @ Jd).toarray()
+    np.testing.assert_allclose(A.to_sparse().toarray(), A_ref, rtol=1e-10, atol=1e-9 * np.abs(A_ref).max())
+    np.testing.assert_allclose(g, Jd.T @ f, rtol=1e-10, atol=1e-9 * np.abs(g).max())
     A, _ = BJ.normal_equations(f)
     factor = factorise(A.plus_diagonal(np.r_[np.full(A.m, 1e-6), np.zeros(prob.nc)]))
-    ours = hutchinson_traces(BJ.group_systems(f), factor.solve)
-    ref = group_traces(J, prob.group_rows(), factor.solve)
-    assert set(ours) == set(ref) == {"corners", "gyro", "accel"}
+    ours = exact_traces(BJ.group_systems(f), factor)
+    A_inv = np.linalg.inv((A.to_sparse() + sparse.diags(np.r_[np.full(A.m, 1e-6), np.zeros(prob.nc)])).toarray())
+    rows = prob.group_rows()
+    assert set(ours) == set(rows) == {"corners", "gyro", "accel"}
     for k in ours:
-        assert ours[k] == pytest.approx(ref[k], rel=1e-8)
+        Jk = J[rows[k]].toarray()
+        assert ours[k] == pytest.approx(float(np.sum((Jk @ A_inv) * Jk)), rel=1e-8)
 
 
 def test_a_reweighting_pass_starts_from_the_reweighted_jacobian_equal_to_a_fresh_one():

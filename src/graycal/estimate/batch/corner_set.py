@@ -14,6 +14,15 @@ from __future__ import annotations
 import numpy as np
 
 from graycal.data.recording import Recording
+from graycal.estimate.batch.bspline import _segment_polynomials
+from graycal.estimate.batch.corner_kernels import (
+    BROWN_MODELS,
+    HAVE_NUMBA,
+    corner_geometry,
+    corner_local,
+    fill_calibration_columns,
+    project_brown,
+)
 from graycal.estimate.filter.calib_filter import FilterResult
 from graycal.geometry import so3
 from graycal.models.camera import camera_model_class
@@ -51,46 +60,84 @@ class CornerSet:
     def row_times(self, c: dict) -> np.ndarray:
         return row_time_s(self.t_cam, self.uv[:, 1], float(c["timeshift_cam_imu_s"][0]), float(c["line_delay_s"][0]))
 
-    def points_in_imu(self, c_r, c_p, c: dict):
-        """Each corner in the IMU frame at its row's time: ``p_I = R(t_j)ᵀ (p_W - p(t_j))``, with
-        ``r(t_j)``, ``R(t_j)`` and the spline weights at ``t_j``."""
-        i, w = self.spline.weights(self.row_times(c))
-        r, p = self.spline.evaluate(c_r, i, w), self.spline.evaluate(c_p, i, w)
+    def geometry(self, c_r, c_p, c: dict, local: bool = False):
+        """Each corner in the camera frame at its row's time, ``p_C = R_C_I R(t_j)ᵀ (p_W - p(t_j))
+        + t_C_I`` (N, 3); with ``local`` also ``{p_I, R, Jr = J_r(r), dpdt = dp_I/dt}`` and the
+        spline weights ``(i, w)`` at ``t_j`` (``corner_kernels``: the compiled loop, or this
+        numpy twin)."""
+        t = self.row_times(c)
+        sp, R_C_I, t_C_I = self.spline, np.asarray(c["R_C_I"], float), np.asarray(c["t_C_I"], float)
+        if HAVE_NUMBA:
+            N, k1 = t.size, sp.degree + 1
+            n_loc = N if local else 0
+            p_C, i, w = np.empty((N, 3)), np.empty(n_loc, np.int64), np.empty((n_loc, k1))
+            p_I, R, Jr, dpdt = (
+                np.empty((n_loc, 3)),
+                np.empty((n_loc, 3, 3)),
+                np.empty((n_loc, 3, 3)),
+                np.empty((n_loc, 3)),
+            )
+            corner_geometry(
+                t, sp.t0_s, sp.h_s, sp.n_segments, _segment_polynomials(sp.degree),
+                np.ascontiguousarray(c_r, float), np.ascontiguousarray(c_p, float), np.ascontiguousarray(self.R_0, float),
+                self.p_W, np.ascontiguousarray(R_C_I), t_C_I, local, p_C, i, w, p_I, R, Jr, dpdt,
+            )  # fmt: skip
+            return (p_C, {"p_I": p_I, "R": R, "Jr": Jr, "dpdt": dpdt}, (i, w)) if local else p_C
+        i, w = sp.weights(t)
+        r, p = sp.evaluate(c_r, i, w), sp.evaluate(c_p, i, w)
         R = self.R_0 @ so3.exp(r)
-        return np.einsum("nji,nj->ni", R, self.p_W - p), r, R, (i, w)
+        p_I = np.einsum("nji,nj->ni", R, self.p_W - p)
+        p_C = p_I @ R_C_I.T + t_C_I
+        if not local:
+            return p_C
+        Jr = so3.right_jacobian(r)
+        i1, w1 = sp.weights(t, 1)
+        omega = np.einsum("nij,nj->ni", Jr, sp.evaluate(c_r, i1, w1))
+        dpdt = -np.cross(omega, p_I) - np.einsum("nji,nj->ni", R, sp.evaluate(c_p, i1, w1))
+        return p_C, {"p_I": p_I, "R": R, "Jr": Jr, "dpdt": dpdt}, (i, w)
 
-    def project(self, p_I: np.ndarray, c: dict, local: bool = False):
-        """Whitened residuals (2 N,) of the points ``p_I``; with ``local`` also the projection's
-        whitened Jacobians w.r.t. ``p_C`` (N, 2, 3) and the model parameters (N, 2, P)."""
-        p_C = p_I @ c["R_C_I"].T + c["t_C_I"]
+    def project(self, p_C: np.ndarray, c: dict, local: bool = False, keep: np.ndarray | None = None):
+        """Whitened residuals (2 N,) of the points ``p_C``; with ``local`` also the projection's
+        whitened Jacobians w.r.t. ``p_C`` (N, 2, 3) and the model parameters (N, 2, P).
+        ``keep``: the 0/1 weight of each corner (default ``corner_keep``)."""
         params = np.concatenate([c["focal"], c["principal_point"], c["distortion"]])
-        out = self.cam_cls.project_params(params, p_C, jacobians=local, validity=False)
-        w = self.corner_keep / self.sigma_px
+        if HAVE_NUMBA and self.cam_cls.name in BROWN_MODELS:  # the model's formulas, compiled
+            N, P = p_C.shape[0], params.size
+            out = (np.empty((N, 2)), None, np.empty((N if local else 0, 2, 3)), np.empty((N if local else 0, 2, P)))
+            project_brown(
+                params, len(self.cam_cls.intrinsic_names) - 2, np.ascontiguousarray(p_C), local, out[0], out[2], out[3]
+            )
+        else:
+            out = self.cam_cls.project_params(params, p_C, jacobians=local, validity=False)
+        w = (self.corner_keep if keep is None else keep) / self.sigma_px
         res = ((out[0] - self.uv) * w[:, None]).reshape(-1)
         return (res, out[2] * w[:, None, None], out[3] * w[:, None, None]) if local else res
 
-    def residuals(self, c_r, c_p, c: dict, local: bool = False):
-        """Whitened residuals (2 N,); with ``local`` also their derivatives w.r.t. ``r`` and ``p``
-        at each corner's time, that time's spline weights and the pieces the calibration
-        columns reuse (``p_I``, ``r``, ``R``, ``J_r(r)``, the projection's Jacobians).
-        ``∂res/∂r = J_p R_C_I [p_I]× J_r(r)``, ``∂res/∂p = -J_p R_C_I R(t_j)ᵀ``."""
-        p_I, r, R, iw = self.points_in_imu(c_r, c_p, c)
+    def residuals(self, c_r, c_p, c: dict, local: bool = False, keep: np.ndarray | None = None):
+        """Whitened residuals (2 N,); with ``local`` also their derivatives ``V = [∂res/∂r, ∂res/∂p]``
+        (N, 2, 6) at each corner's time, that time's spline weights and the pieces the
+        calibration columns reuse (``p_I``, the projection's Jacobians ``J_p``, ``J_par``,
+        ``JRxp``: the rows of ``JR = J_p R_C_I`` crossed with ``p_I``, ``d_t = ∂res/∂t``).
+        ``∂res/∂r = J_p R_C_I [p_I]× J_r(r)``, ``∂res/∂p = -J_p R_C_I R(t_j)ᵀ``,
+        ``∂res/∂t = J_p R_C_I dp_I/dt`` (``corner_kernels``). ``keep``: as in :meth:`project`."""
         if not local:
-            return self.project(p_I, c)
-        res, J_p, J_par = self.project(p_I, c, local=True)
-        JR = J_p @ c["R_C_I"]
-        Jr = so3.right_jacobian(r)
-        d_r = np.cross(JR, p_I[:, None, :]) @ Jr  # JR [p_I]x J_r(r): row a of JR [p]x is JR_a x p
-        d_p = -JR @ np.swapaxes(R, 1, 2)
-        return res, d_r, d_p, iw, {"p_I": p_I, "r": r, "R": R, "Jr": Jr, "J_p": J_p, "JR": JR, "J_par": J_par}
+            return self.project(self.geometry(c_r, c_p, c), c, keep=keep)
+        p_C, g, iw = self.geometry(c_r, c_p, c, local=True)
+        res, J_p, J_par = self.project(p_C, c, local=True, keep=keep)
+        R_C_I, N = np.asarray(c["R_C_I"], float), p_C.shape[0]
+        if HAVE_NUMBA:
+            V, JR, JRxp, d_t = np.empty((N, 2, 6)), np.empty((N, 2, 3)), np.empty((N, 2, 3)), np.empty((N, 2))
+            corner_local(J_p, np.ascontiguousarray(R_C_I), g["p_I"], g["R"], g["Jr"], g["dpdt"], V, JR, JRxp, d_t)
+        else:
+            JR = J_p @ R_C_I
+            JRxp = np.cross(JR, g["p_I"][:, None, :])  # row a of JR [p]x is JR_a x p
+            V = np.concatenate([JRxp @ g["Jr"], -JR @ np.swapaxes(g["R"], 1, 2)], axis=2)
+            d_t = np.einsum("nij,nj->ni", JR, g["dpdt"])
+        return res, V, iw, {"p_I": g["p_I"], "J_p": J_p, "J_par": J_par, "JRxp": JRxp, "d_t": d_t}
 
     def chi2(self, c_r, c_p, c: dict) -> np.ndarray:
         """``|uv_model - uv|² / σ_px²`` of every corner, dropped ones included (N,)."""
-        keep, self.corner_keep = self.corner_keep, np.ones_like(self.corner_keep)
-        try:
-            r = self.residuals(c_r, c_p, c).reshape(-1, 2)
-        finally:
-            self.corner_keep = keep
+        r = self.residuals(c_r, c_p, c, keep=np.ones_like(self.corner_keep)).reshape(-1, 2)
         return np.sum(r * r, axis=1)
 
     def frame_whiteness(self, f_cam: np.ndarray) -> tuple[float, int]:
@@ -110,7 +157,7 @@ class CornerSet:
         return float(np.mean(n[use] * np.sum(m * m, axis=1)) / 2.0), int(np.sum(use))
 
     def calibration_columns(
-        self, c_r, c_p, c: dict, tmap: dict, at: dict, slices: dict | None = None, width: int | None = None
+        self, c: dict, tmap: dict, at: dict, slices: dict | None = None, width: int | None = None
     ) -> np.ndarray:
         """``∂res/∂dz_cal`` on this camera's columns ``cols`` (N, 2, |cols|), analytic. With
         ``p_C = R_C_I p_I + t_C_I``: ``∂/∂δR_C_I = J_p (-R_C_I [p_I]×)`` (times the block's tangent
@@ -119,14 +166,33 @@ class CornerSet:
         (``ω = J_r(r) ṙ``), so ``∂/∂Δt = J_p R_C_I dp_I/dt`` and ``∂/∂ℓ = v ∂/∂Δt``. All whitened
         like the residuals. ``slices``, ``width``: other columns than this set's own (the
         refinement's test of fixed blocks asks for theirs)."""
-        S, p_I, J_p, J_par = slices or self.slices, at["p_I"], at["J_p"], at["J_par"]
-        out = np.zeros((p_I.shape[0], 2, self.cols.size if width is None else width))
-        JR = at["JR"]  # ∂res/∂p_I
+        S, J_p, J_par = slices or self.slices, at["J_p"], at["J_par"]
+        width = self.cols.size if width is None else width
+        k = c["focal"].size
+        if HAVE_NUMBA:
+            out = np.empty((J_p.shape[0], 2, width))
+            par_cols = np.full(J_par.shape[2], -1, dtype=np.int64)
+            for name, cols in (
+                ("focal", slice(0, k)),
+                ("principal_point", slice(k, k + 2)),
+                ("distortion", slice(k + 2, None)),
+            ):
+                if name in S:
+                    par_cols[cols] = np.arange(width)[S[name]]
+            start = {
+                n: (S[n].start if n in S else -1) for n in ("R_C_I", "t_C_I", "timeshift_cam_imu_s", "line_delay_s")
+            }
+            tmap_R = np.ascontiguousarray(tmap["R_C_I"]) if "R_C_I" in S else np.zeros((3, 3))
+            fill_calibration_columns(
+                out, at["JRxp"], tmap_R, start["R_C_I"], J_p, start["t_C_I"], J_par, par_cols,
+                at["d_t"], start["timeshift_cam_imu_s"], self.uv[:, 1].copy(), start["line_delay_s"],
+            )  # fmt: skip
+            return out
+        out = np.zeros((J_p.shape[0], 2, width))
         if "R_C_I" in S:  # J_p R_C_I [p_I]x, row by row: (J_p R_C_I)_a x p_I
-            out[:, :, S["R_C_I"]] = -np.cross(JR, p_I[:, None, :]) @ tmap["R_C_I"]
+            out[:, :, S["R_C_I"]] = -at["JRxp"] @ tmap["R_C_I"]
         if "t_C_I" in S:
             out[:, :, S["t_C_I"]] = J_p
-        k = c["focal"].size
         for name, cols in (
             ("focal", slice(0, k)),
             ("principal_point", slice(k, k + 2)),
@@ -134,13 +200,8 @@ class CornerSet:
         ):
             if name in S:
                 out[:, :, S[name]] = J_par[:, :, cols]
-        if "timeshift_cam_imu_s" in S or "line_delay_s" in S:
-            i, w1 = self.spline.weights(self.row_times(c), 1)
-            omega = np.einsum("nij,nj->ni", at["Jr"], self.spline.evaluate(c_r, i, w1))
-            dp_dt = -np.cross(omega, p_I) - np.einsum("nji,nj->ni", at["R"], self.spline.evaluate(c_p, i, w1))
-            d_t = np.einsum("nij,nj->ni", JR, dp_dt)
-            if "timeshift_cam_imu_s" in S:
-                out[:, :, S["timeshift_cam_imu_s"]] = d_t[:, :, None]
-            if "line_delay_s" in S:
-                out[:, :, S["line_delay_s"]] = (d_t * self.uv[:, 1:2])[:, :, None]
+        if "timeshift_cam_imu_s" in S:
+            out[:, :, S["timeshift_cam_imu_s"]] = at["d_t"][:, :, None]
+        if "line_delay_s" in S:
+            out[:, :, S["line_delay_s"]] = (at["d_t"] * self.uv[:, 1:2])[:, :, None]
         return out

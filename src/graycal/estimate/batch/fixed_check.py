@@ -51,7 +51,7 @@ def fixed_block_tests(prob: RefineProblem, z: np.ndarray, f: np.ndarray, J: Bloc
         for n in names:
             size = int(np.size(vals[block_key(s.camera, n)]))
             sl[n], w = slice(w, w + size), w + size
-        d_fix = s.calibration_columns(c_r, c_p, view, tmap, at, slices=sl, width=w)
+        d_fix = s.calibration_columns(view, tmap, at, slices=sl, width=w)
         g = corner_group(s.camera, prob.cameras)
         (b,) = groups[g]
         cols = np.r_[b.cols, nc + np.arange(w)]  # d_fix is masked already: the block's 0/1 mask again changes nothing

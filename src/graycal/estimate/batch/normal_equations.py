@@ -26,7 +26,6 @@ import numpy as np
 from scipy import sparse
 
 from graycal._numba import njit
-from graycal.estimate.batch.variance_components import rademacher_probes
 
 BAND_WIDTH = 36  # motion columns a row touches: 6 control points x (δr, δp)
 
@@ -34,23 +33,47 @@ BAND_WIDTH = 36  # motion columns a row touches: 6 control points x (δr, δp)
 @njit(cache=True)
 def _accumulate(abT, C, g, start, Jm, Jc, cols, f, u):  # pragma: no cover - compiled
     """``B += Σ Jmᵀ Jm`` into the transposed LAPACK upper band ``abT (m, u + 1)``
-    (``abT[j, u + i - j] = B[i, j]``: a row's 36 x 36 block lands in 36 neighbouring rows),
-    ``C[:, cols] += Σ Jmᵀ Jc`` and ``g_motion += Σ Jmᵀ f``, in place."""
+    (``abT[j, u + i - j] = B[i, j]``: a block's 36 x 36 product lands in 36 neighbouring rows),
+    ``C[:, cols] += Σ Jmᵀ Jc`` and ``g_motion += Σ Jmᵀ f``, in place. Each block's products are
+    summed over its rows in local arrays first - ``MT[q, p] = Σ_a Jm[a, q] Jm[a, p]`` for
+    ``p <= q``, so that the inner loops and the writes run along contiguous rows - and skip the
+    motion columns a row does not touch (a gyro sample: the 18 position columns)."""
     K, R, W = Jm.shape
     nk = Jc.shape[2]
+    MT = np.zeros((W, W))
+    N = np.zeros((W, nk))
+    h = np.zeros(W)
     for k in range(K):
         c0 = 6 * start[k]
+        MT[:, :] = 0.0
+        N[:, :] = 0.0
+        h[:] = 0.0
         for a in range(R):
+            x = Jm[k, a]
+            y = Jc[k, a]
             fa = f[k, a]
-            for p in range(W):
-                vp = Jm[k, a, p]
-                if vp == 0.0:
+            for q in range(W):
+                xq = x[q]
+                if xq == 0.0:
                     continue
-                for q in range(p, W):
-                    abT[c0 + q, u + p - q] += vp * Jm[k, a, q]
+                row = MT[q]
+                for p in range(q + 1):
+                    row[p] += xq * x[p]
+                nrow = N[q]
                 for j in range(nk):
-                    C[c0 + p, cols[j]] += vp * Jc[k, a, j]
-                g[c0 + p] += vp * fa
+                    nrow[j] += xq * y[j]
+                h[q] += xq * fa
+        for q in range(W):
+            brow = abT[c0 + q]
+            mrow = MT[q]
+            o = u - q
+            for p in range(q + 1):
+                brow[o + p] += mrow[p]
+            crow = C[c0 + q]
+            nrow = N[q]
+            for j in range(nk):
+                crow[cols[j]] += nrow[j]
+            g[c0 + q] += h[q]
 
 
 @njit(cache=True)
@@ -72,12 +95,12 @@ def _band_matvec(ab, x, y):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _accumulate_spline_rows(abT, C, g, start, w, V, Jc, cols, f, u):  # pragma: no cover - compiled
+def _accumulate_spline_rows(abT, C, g, start, w, V, Jc, cols, f, u, keep):  # pragma: no cover - compiled
     """As ``_accumulate`` for rows whose motion part is one spline evaluation,
     ``Jm[a, 6 j + e] = w[j] V[a, e]``: per block ``M = Σ_a V_a V_aᵀ``, ``N = Σ_a V_a Jc_a``,
     ``h = Σ_a V_a f_a`` and ``B[6j + e, 6j' + e'] += w_j w_j' M[e, e']``. Consecutive blocks at
     the same time (same control points and weights: a global-shutter frame's corners) are
-    summed before they are written."""
+    summed before they are written. Blocks with ``keep[k] == 0`` (dropped corners) are skipped."""
     K, R, E = V.shape
     k1 = w.shape[1]
     nk = Jc.shape[2]
@@ -85,7 +108,7 @@ def _accumulate_spline_rows(abT, C, g, start, w, V, Jc, cols, f, u):  # pragma: 
     N = np.zeros((E, nk))
     h = np.zeros(E)
     for k in range(K):
-        for a in range(R):
+        for a in range(R if keep[k] != 0.0 else 0):
             for e in range(E):
                 ve = V[k, a, e]
                 if ve == 0.0:
@@ -284,18 +307,30 @@ class BlockJacobian:
         for b in blocks:
             fb = b.take(f)
             spline = isinstance(b, SplineRowBlocks)
-            Jm, Jc = (b.V if spline else b.Jm), b.Jc
+            # a spline block's dropped rows: skipped by the kernel, subtracted from D and zero in
+            # f below, so that its rows need not be copied masked
+            Jm, Jc = (b.V_all, b.Jc_all) if spline else (b.Jm, b.Jc)
+            keep = b.mask if spline and b.mask is not None else None
+            if keep is not None:
+                fb = fb * keep[:, None]
             if w is not None:  # robust loss: rows scaled by √w, the residual by √w too (g = Jᵀ W f)
+                Jm, Jc = (b.V, b.Jc) if spline else (Jm, Jc)
+                keep = None
                 sw = np.sqrt(b.take(w))
                 Jm, Jc, fb = Jm * sw[:, :, None], Jc * sw[:, :, None], fb * sw
             common = (b.cols.astype(np.int64), np.ascontiguousarray(fb), BAND_WIDTH - 1)
             start, Jm, Jc = b.start.astype(np.int64), np.ascontiguousarray(Jm), np.ascontiguousarray(Jc)
             if spline:
-                _accumulate_spline_rows(abT, C, g, start, np.ascontiguousarray(b.w), Jm, Jc, *common)
+                ones = np.ones(start.size) if keep is None else np.ascontiguousarray(keep, dtype=float)
+                _accumulate_spline_rows(abT, C, g, start, np.ascontiguousarray(b.w), Jm, Jc, *common, ones)
             else:
                 _accumulate(abT, C, g, start, Jm, Jc, *common)
             Jc2 = Jc.reshape(-1, Jc.shape[2])
-            D[np.ix_(b.cols, b.cols)] += Jc2.T @ Jc2
+            Dk = Jc2.T @ Jc2
+            if keep is not None and np.any(keep == 0):
+                Jd = Jc[keep == 0].reshape(-1, Jc.shape[2])
+                Dk -= Jd.T @ Jd
+            D[np.ix_(b.cols, b.cols)] += Dk
             g[m + b.cols] += Jc2.T @ fb.reshape(-1)
         return NormalSystem(np.ascontiguousarray(abT.T), C, D), g
 
@@ -366,13 +401,3 @@ class BlockJacobian:
         J = sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=self.shape)
         J.eliminate_zeros()
         return J
-
-
-def hutchinson_traces(systems: dict[str, NormalSystem], solve, n_probes: int = 64, seed: int = 0) -> dict[str, float]:
-    """``tr(H⁻¹ H_k)`` per group by Hutchinson's estimator with Rademacher probes ``Z``:
-    ``(1/p) Σ_j u_jᵀ H_k z_j``, ``u_j = H⁻¹ z_j`` (the same probes as
-    ``variance_components.group_traces``, which forms ``J_k u`` instead)."""
-    n = next(iter(systems.values())).shape[0]
-    Z = rademacher_probes(n, n_probes, seed)
-    U = np.asarray(solve(Z))
-    return {name: float(np.mean(np.sum(U * (H @ Z), axis=0))) for name, H in systems.items()}

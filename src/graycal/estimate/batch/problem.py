@@ -368,22 +368,29 @@ class RefineProblem:
                 _add_motion_columns(Jm, np.ascontiguousarray(d), np.ascontiguousarray(w), off)
         return i, Jm
 
-    def _corner_groups(self, c_r, c_p, vals: dict, tmap: dict) -> dict:
-        """Each camera's corner rows as one spline row block (``Jm = w ⊗ V``, one spline evaluation per corner)."""
+    def _corner_group(self, s, c_r, c_p, vals: dict, tmap: dict) -> list:
+        """The corner set ``s``'s rows as one spline row block (``Jm = w ⊗ V``, one spline
+        evaluation per corner): every corner's rows, the dropped ones masked out."""
+        view = self.camera_view(vals, s.camera)
+        cam_tmap = {n: tmap[block_key(s.camera, n)] for n in ("R_C_I",) if block_key(s.camera, n) in tmap}
+        _, V, iw, at = s.residuals(c_r, c_p, view, local=True, keep=np.ones_like(s.corner_keep))
+        d_cam = s.calibration_columns(view, cam_tmap, at)
+        keep = s.corner_keep
+        mask = None if np.all(keep == 1.0) else keep.copy()
+        return [SplineRowBlocks(s.row0, 2, 0, iw[0], iw[1], V, d_cam, s.cols, mask)]
+
+    def _imu_groups(self, c_r, c_p, c: dict, dz: np.ndarray) -> dict:
+        """The gyro's and the accelerometer's rows as row blocks."""
+        _, di_r, di_rd, di_pdd, at_imu = self.imu_residuals(c_r, c_p, c, local=True)
+        d_imu = self.imu_calibration_columns(c, dz, at_imu)
         out = {}
-        for s in self.sets:
-            view = self.camera_view(vals, s.camera)
-            cam_tmap = {n: tmap[block_key(s.camera, n)] for n in ("R_C_I",) if block_key(s.camera, n) in tmap}
-            keep, s.corner_keep = s.corner_keep, np.ones_like(s.corner_keep)  # every corner's rows,
-            try:
-                _, dc_r, dc_p, iw, at = s.residuals(c_r, c_p, view, local=True)
-                d_cam = s.calibration_columns(c_r, c_p, view, cam_tmap, at)
-            finally:
-                s.corner_keep = keep
-            V = np.concatenate([dc_r, dc_p], axis=2)
-            mask = None if np.all(keep == 1.0) else keep.copy()  # the dropped ones masked out
-            block = SplineRowBlocks(s.row0, 2, 0, iw[0], iw[1], V, d_cam, s.cols, mask)
-            out[corner_group(s.camera, self.cameras)] = [block]
+        for name, rows in (("gyro", slice(0, 3)), ("accel", slice(3, 6))):
+            i_m, Jm = self._motion_block(
+                ([di_r[:, rows], di_rd[:, rows]], self.imu_w[:2]), ([di_pdd[:, rows]], self.imu_w[2:])
+            )
+            out[name] = [
+                RowBlocks(self.n_cam, 6, rows.start, i_m, Jm, np.ascontiguousarray(d_imu[:, rows]), self.imu_idx)
+            ]
         return out
 
     def jacobian(self, z: np.ndarray) -> BlockJacobian:
@@ -392,16 +399,9 @@ class RefineProblem:
         :meth:`imu_calibration_columns`), the prior's by forward differences (a handful of rows)."""
         c_r, c_p, c = self.split(z)
         dz = z[6 * self.n :]
-        groups = self._corner_groups(c_r, c_p, c, self._tangent_map(dz))
-        _, di_r, di_rd, di_pdd, at_imu = self.imu_residuals(c_r, c_p, c, local=True)
-        d_imu = self.imu_calibration_columns(c, dz, at_imu)
-        for name, rows in (("gyro", slice(0, 3)), ("accel", slice(3, 6))):
-            i_m, Jm = self._motion_block(
-                ([di_r[:, rows], di_rd[:, rows]], self.imu_w[:2]), ([di_pdd[:, rows]], self.imu_w[2:])
-            )
-            groups[name] = [
-                RowBlocks(self.n_cam, 6, rows.start, i_m, Jm, np.ascontiguousarray(d_imu[:, rows]), self.imu_idx)
-            ]
+        tmap = self._tangent_map(dz)
+        groups = {corner_group(s.camera, self.cameras): self._corner_group(s, c_r, c_p, c, tmap) for s in self.sets}
+        groups |= self._imu_groups(c_r, c_p, c, dz)
         prior = None
         if self.prior is not None:
             base = self.prior_residuals(self.cal_layout.boxplus(self.x_cal0, dz))

@@ -58,10 +58,11 @@ import numpy as np
 from graycal.data.recording import Recording
 from graycal.errors import EstimationError, InsufficientDataError
 from graycal.estimate.batch.fixed_check import fixed_block_tests
-from graycal.estimate.batch.normal_equations import BlockJacobian, NormalSystem, hutchinson_traces
+from graycal.estimate.batch.normal_equations import BlockJacobian, NormalSystem
 from graycal.estimate.batch.problem import RefineProblem, block_key, corner_group, knots_for_rate
 from graycal.estimate.batch.rig import rig_links
 from graycal.estimate.batch.robust_covariance import CovarianceInflation, time_cluster_inflation
+from graycal.estimate.batch.selected_inverse import exact_traces
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
 from graycal.estimate.batch.variance_components import group_variances
 from graycal.estimate.camera_pool import serial_map
@@ -391,8 +392,7 @@ def _information_factor(information: NormalSystem) -> BandedBorderFactor:
     with a ridge of 1e-9 of the mean motion diagonal on the motion block: a spline control point
     that no measurement reaches (at the recording's ends) has a zero pivot, with which the
     Cholesky either fails ("not positive definite" although every calibration parameter is
-    excited) or Hutchinson's probes pick up ``H⁻¹`` along that null direction as noise of any
-    size. The ridge changes every determined direction by less than 1e-9 relative and leaves
+    excited) or the traces pick up ``H⁻¹`` along that null direction. The ridge changes every determined direction by less than 1e-9 relative and leaves
     the calibration border alone, so an unobservable calibration parameter still fails."""
     ridge = np.r_[
         np.full(information.m, 1e-9 * float(np.mean(information.ab[-1]))),
@@ -453,7 +453,7 @@ def _reweight(prob: RefineProblem, sol, solve, options: RefineOptions):
             factor = _information_factor(sol.information)
         except np.linalg.LinAlgError:
             return sol, None, {}, passes, iterations
-        traces = hutchinson_traces(sol.jacobian.group_systems(sol.fun), factor.solve)
+        traces = exact_traces(sol.jacobian.group_systems(sol.fun), factor)
         groups = group_variances(sol.fun, None, prob.group_rows(), factor.solve, traces=traces)
         step = {
             k: float(np.clip(g.factor, 1.0 / options.max_weight_step, options.max_weight_step))

@@ -17,7 +17,9 @@ re-weights the group; iterated with the solve it settles where every ``s_k = 1``
 redundancy term a spline trajectory that follows part of the IMU noise (100 knots/s on a
 200-Hz IMU) would make the IMU look several times quieter than it is.
 
-``tr(H⁻¹ H_k)`` is computed with Hutchinson's estimator over ``m`` Rademacher probes ``Z``:
+The refinement computes ``tr(H⁻¹ H_k)`` exactly from the banded factor
+(``selected_inverse.exact_traces``). For a Jacobian given as a sparse matrix
+(:func:`group_traces`) it is Hutchinson's estimator over ``m`` Rademacher probes ``Z``:
 ``U = H⁻¹ Z`` (one factorisation, ``m`` solves), ``tr(H⁻¹ H_k) ≈ (1/m) Σ_j (J_k u_j)·(J_k z_j)``.
 Its standard deviation is at most ``√(2 tr / m)`` (the eigenvalues of ``H⁻¹ H_k`` lie in
 [0, 1]): for a trace of 10⁴ and 64 probes, 0.2 % of the redundancy. The relative 1-sigma of

@@ -335,20 +335,26 @@ def camera_predict(xa, D, q_s, q_pos, n_focal, n_dist, t_ref, t_cam, uv, p_W):
         k1, k2 = k[0], k[1]
         p1 = k[2] if n_dist == 4 else 0.0
         p2 = k[3] if n_dist == 4 else 0.0
+        de = d2 = d3 = 0.0
+        pt0 = pt1 = pt2 = 0.0
         for m in range(N):
-            de = (t_cam - t_ref) + dt + uv[m, 1] * ld
-            d2 = de * de / 2.0
-            d3 = de * d2 / 3.0
-            _rodrigues_into(
-                w[0] * de + al[0] * d2 + ze[0] * d3,
-                w[1] * de + al[1] * d2 + ze[1] * d3,
-                w[2] * de + al[2] * d2 + ze[2] * d3,
-                E,
-            )
+            if m == 0 or ld != 0.0:  # a global shutter: one exposure time, one pose, for all corners
+                de = (t_cam - t_ref) + dt + uv[m, 1] * ld
+                d2 = de * de / 2.0
+                d3 = de * d2 / 3.0
+                _rodrigues_into(
+                    w[0] * de + al[0] * d2 + ze[0] * d3,
+                    w[1] * de + al[1] * d2 + ze[1] * d3,
+                    w[2] * de + al[2] * d2 + ze[2] * d3,
+                    E,
+                )
+                pt0 = p[0] + v[0] * de + a[0] * d2 + j[0] * d3
+                pt1 = p[1] + v[1] * de + a[1] * d2 + j[1] * d3
+                pt2 = p[2] + v[2] * de + a[2] * d2 + j[2] * d3
             # q = p_W - p(t), then p_I = Eᵀ Rᵀ q
-            q0 = p_W[m, 0] - (p[0] + v[0] * de + a[0] * d2 + j[0] * d3)
-            q1 = p_W[m, 1] - (p[1] + v[1] * de + a[1] * d2 + j[1] * d3)
-            q2 = p_W[m, 2] - (p[2] + v[2] * de + a[2] * d2 + j[2] * d3)
+            q0 = p_W[m, 0] - pt0
+            q1 = p_W[m, 1] - pt1
+            q2 = p_W[m, 2] - pt2
             u0 = R[0, 0] * q0 + R[1, 0] * q1 + R[2, 0] * q2
             u1 = R[0, 1] * q0 + R[1, 1] * q1 + R[2, 1] * q2
             u2 = R[0, 2] * q0 + R[1, 2] * q1 + R[2, 2] * q2

@@ -54,8 +54,16 @@ identity and the determinant lemma give, with ``Ũ = U R^{-1/2}`` and ``G = I_k 
     S⁻¹ = R⁻¹ - R^{-1/2} Ũᵀ G⁻¹ Ũ R^{-1/2},     log det S = Σ log R_jj + 2 Σ log (L_G)_jj
 
 so the gain ``K = C S⁻¹``, ``P⁺ = P - C S⁻¹ Cᵀ`` and the NIS cost O(m k²) instead of O(m³)
-(``G`` has eigenvalues ≥ 1, so it is well conditioned). The result is the dense update's to
-round-off; it is used for a plain (one-pass) update whose ``R`` is given as its diagonal.
+(``G`` has eigenvalues ≥ 1, so it is well conditioned). The cross-covariance lives in the
+sigma points' span too: the centre's deviation is 0, so ``C_r = Aᵀ U`` with
+``A = diag(√wc) D_r`` (k × r), ``C = T U`` with ``T = P_{:,r} P_rr⁻¹ Aᵀ`` (n × k), and by
+``Ũ (I + ŨᵀŨ)⁻¹ = G⁻¹ Ũ``
+
+    K ν = T G⁻¹ Ũ R^{-1/2} ν,      P⁺ = P - T (I - G⁻¹) Tᵀ
+
+- no product with the m columns beyond ``Ũ Ũᵀ`` and ``Ũ R^{-1/2} ν``. The result is the dense
+update's to round-off; it is used for a plain (one-pass) update whose ``R`` is given as its
+diagonal.
 """
 
 from __future__ import annotations
@@ -292,7 +300,8 @@ def _update_low_rank(
     plus: Callable[[np.ndarray, np.ndarray], np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray, StepRecord]:
     """The plain update of :func:`update` with ``R = diag(r)`` through Woodbury's identity
-    (module docstring): ``S = Uᵀ U + R`` is never factorised, only ``G = I + Ũ Ũᵀ`` (k x k)."""
+    (module docstring): ``S = Uᵀ U + R`` is never factorised, only ``G = I + Ũ Ũᵀ`` (k x k),
+    and the gain is applied in sigma-point space (``T``, module docstring)."""
     r_idx = np.arange(P.shape[0]) if reads is None else reads
     Prr = P[np.ix_(r_idx, r_idx)]
     Dr = sigma_deviations(Prr, w)
@@ -302,9 +311,10 @@ def _update_low_rank(
     Z = h(SigmaPoints(layout, x, D))
     zhat = w.wm @ Z
     dZ = Z - zhat
-    Cr = (Dr.T * w.wc) @ dZ  # (r, m)
     pos = w.wc > 0.0
-    U = np.sqrt(w.wc[pos])[:, None] * dZ[pos]  # (k, m): S = Uᵀ U + diag(r)
+    sw = np.sqrt(w.wc[pos])[:, None]
+    U = sw * dZ[pos]  # (k, m): S = Uᵀ U + diag(r)
+    A = sw * Dr[pos]  # (k, r): C_r = Aᵀ U (the centre's deviation is 0)
     nu = z - zhat
     n_gated = 0
     if gate is not None:
@@ -318,15 +328,15 @@ def _update_low_rank(
         if n_gated:
             if not keep.any():
                 return x, P, StepRecord(t_s, x, nu[:0], None, 0.0, 0.0, 0, n_gated)
-            U, r, nu, Cr = U[:, keep], r[keep], nu[keep], Cr[:, keep]
-    C = P[:, r_idx] @ cho_solve_lower(robust_cholesky(Prr), Cr)  # P Aᵀ (n, m)
+            U, r, nu = U[:, keep], r[keep], nu[keep]
+    T = P[:, r_idx] @ cho_solve_lower(robust_cholesky(Prr), A.T)  # (n, k): C = T U
     s = 1.0 / np.sqrt(r)
-    Ut, nut, Ct = U * s, nu * s, C * s  # Ũ, R^{-1/2} ν, C R^{-1/2}
+    Ut, nut = U * s, nu * s  # Ũ, R^{-1/2} ν
     L = robust_cholesky(Ut @ Ut.T + np.eye(Ut.shape[0]), "innovation covariance")
-    Unu, UC = Ut @ nut, Ut @ Ct.T
-    GUnu, GUC = cho_solve_lower(L, Unu), cho_solve_lower(L, UC)
-    x_new = plus(x, Ct @ nut - UC.T @ GUnu)  # K ν = C S⁻¹ ν
-    P_new = P - (Ct @ Ct.T - UC.T @ GUC)  # P - C S⁻¹ Cᵀ
+    Unu = Ut @ nut
+    x_new = plus(x, T @ cho_solve_lower(L, Unu))  # K ν = C S⁻¹ ν = T G⁻¹ Ũ R^{-1/2} ν
+    W = dtrtrs(L, np.ascontiguousarray(T.T), lower=1)[0]  # L_G⁻¹ Tᵀ
+    P_new = P - (T @ T.T - W.T @ W)  # P - C S⁻¹ Cᵀ = P - T (I - G⁻¹) Tᵀ
     P_new = 0.5 * (P_new + P_new.T)
     white = dtrtrs(L, Unu, lower=1)[0]
     rec = StepRecord(
