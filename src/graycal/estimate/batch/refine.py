@@ -97,7 +97,7 @@ class RefineOptions:
     )
     max_reweightings: int = 8  # VCE / outlier-rejection passes, each a warm-started solve
     reweight_tol: float = 0.02  # the passes end when every group's chi2 is within this of 1 and the kept corners settle
-    reweight_iterations: int = 2  # Levenberg-Marquardt steps per pass while the weights still move
+    reweight_iterations: int = 1  # Levenberg-Marquardt steps per pass while the weights still move
     max_weight_step: float = (
         3.0  # a pass changes a group's sigma by at most this factor (the trajectory must follow first)
     )
@@ -194,7 +194,10 @@ def _rerun_filters(
     per-frame motion the spline starts from is consistent with the calibration from the first
     frame on. (Every camera's: a second camera's first run, at the conservative starting
     weights, can carry a gyro scale far enough off that the joint solve starting from its
-    motion and calibration converges elsewhere - simulated stereo, 20 s, seed 3.) ``map_cameras``:
+    motion and calibration converges elsewhere - simulated stereo, 20 s, seed 3. One camera
+    needs it too: started from its first run as it is, 3 of 20 reference-family runs with
+    delays of 100-263 ms ended with an information matrix that is not positive definite -
+    session 11.) ``map_cameras``:
     ``camera_pool.CameraPool.map`` runs the cameras side by side."""
     runs = map_cameras(_rerun_one, [(rec, cam, filt, noise, motion) for cam, filt in filters.items()])
     return dict(zip(filters, runs))

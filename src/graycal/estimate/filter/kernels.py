@@ -277,19 +277,49 @@ def imu_step(
     Pr = np.empty((P.shape[0], k))
     for j in range(k):
         Pr[:, j] = P[:, reads[j]]
-    C = Pr @ np.linalg.solve(Prr, Cr)
+    C = Pr @ _cho_solve(L, Cr)  # P_{:,r} P_rr⁻¹ C_r
     S = 0.5 * (S + S.T)
     Ls = np.linalg.cholesky(S)
-    Kt = np.linalg.solve(S, np.ascontiguousarray(C.T))
-    dx = C @ np.linalg.solve(S, nu)
+    W = _lower_solve(Ls, np.ascontiguousarray(C.T))  # Ls⁻¹ Cᵀ: K ν = Wᵀ Ls⁻¹ ν, K S Kᵀ = Wᵀ W
+    wn = np.ascontiguousarray(_lower_solve(Ls, nu.reshape(-1, 1))[:, 0])
+    WT = np.ascontiguousarray(W.T)
+    dx = WT @ wn
     _boxplus_all(xa, dx, blk_kind, blk_s, blk_t, blk_n)
-    P -= C @ Kt
+    P -= WT @ W
     P[:, :] = 0.5 * (P + P.T)
-    wn = np.linalg.solve(Ls, nu)
     logdet = 0.0
     for i in range(6):
         logdet += 2.0 * np.log(Ls[i, i])
     return wn @ wn, logdet
+
+
+@njit(cache=True)
+def _lower_solve(L, B):
+    """``L⁻¹ B`` for a lower-triangular ``L`` (forward substitution, B (n, p))."""
+    n, p = B.shape
+    X = np.empty((n, p))
+    for i in range(n):
+        for c in range(p):
+            v = B[i, c]
+            for j in range(i):
+                v -= L[i, j] * X[j, c]
+            X[i, c] = v / L[i, i]
+    return X
+
+
+@njit(cache=True)
+def _cho_solve(L, B):
+    """``(L Lᵀ)⁻¹ B`` for a lower Cholesky factor ``L``."""
+    Y = _lower_solve(L, B)
+    n, p = Y.shape
+    X = np.empty((n, p))
+    for i in range(n - 1, -1, -1):
+        for c in range(p):
+            v = Y[i, c]
+            for j in range(i + 1, n):
+                v -= L[j, i] * X[j, c]
+            X[i, c] = v / L[i, i]
+    return X
 
 
 @njit(cache=True)
