@@ -23,35 +23,12 @@ from __future__ import annotations
 import numpy as np
 
 from graycal._numba import HAVE_NUMBA, njit
-from graycal.estimate.filter.kernels import _rodrigues_into
+from graycal.estimate.filter.kernels import _right_jacobian_into, _rodrigues_into
 
 __all__ = ["HAVE_NUMBA", "BROWN_MODELS", "corner_geometry", "corner_local", "fill_calibration_columns", "project_brown"]
 
 BROWN_MODELS = ("pinhole-radtan", "pinhole-radial")  # the camera models project_brown evaluates
 MIN_DEPTH = 1e-9  # pinhole_radtan's depth clamp
-
-
-@njit(cache=True)
-def _right_jacobian_into(r0, r1, r2, J):  # pragma: no cover - compiled
-    """``J = J_r(r) = I - b K + c K²`` (``so3.right_jacobian``) without allocating."""
-    t2 = r0 * r0 + r1 * r1 + r2 * r2
-    t = np.sqrt(t2)
-    if t < 1e-3:
-        b = 0.5 - t2 / 24.0
-        c = 1.0 / 6.0 - t2 / 120.0
-    else:
-        b = (1.0 - np.cos(t)) / t2
-        c = (t - np.sin(t)) / (t2 * t)
-    # K² = r rᵀ - t² I
-    J[0, 0] = 1.0 + c * (r0 * r0 - t2)
-    J[1, 1] = 1.0 + c * (r1 * r1 - t2)
-    J[2, 2] = 1.0 + c * (r2 * r2 - t2)
-    J[0, 1] = b * r2 + c * r0 * r1
-    J[1, 0] = -b * r2 + c * r0 * r1
-    J[0, 2] = -b * r1 + c * r0 * r2
-    J[2, 0] = b * r1 + c * r0 * r2
-    J[1, 2] = b * r0 + c * r1 * r2
-    J[2, 1] = -b * r0 + c * r1 * r2
 
 
 @njit(cache=True)

@@ -26,18 +26,6 @@ T_R, T_OMEGA, T_END = 12, 15, 24
 
 
 @njit(cache=True)
-def _hat(w):
-    K = np.zeros((3, 3))
-    K[0, 1] = -w[2]
-    K[0, 2] = w[1]
-    K[1, 0] = w[2]
-    K[1, 2] = -w[0]
-    K[2, 0] = -w[1]
-    K[2, 1] = w[0]
-    return K
-
-
-@njit(cache=True)
 def _rodrigues_into(f0, f1, f2, E):
     """E = Exp((f0, f1, f2)) without allocating."""
     t2 = f0 * f0 + f1 * f1 + f2 * f2
@@ -68,8 +56,9 @@ def _exp(w):
 
 
 @njit(cache=True)
-def _right_jacobian(w):
-    t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+def _right_jacobian_into(r0, r1, r2, J):
+    """``J = J_r(r) = I - b K + c K²`` (``so3.right_jacobian``) without allocating."""
+    t2 = r0 * r0 + r1 * r1 + r2 * r2
     t = np.sqrt(t2)
     if t < 1e-3:
         b = 0.5 - t2 / 24.0
@@ -77,8 +66,24 @@ def _right_jacobian(w):
     else:
         b = (1.0 - np.cos(t)) / t2
         c = (t - np.sin(t)) / (t2 * t)
-    K = _hat(w)
-    return np.eye(3) - b * K + c * (K @ K)
+    # K² = r rᵀ - t² I
+    J[0, 0] = 1.0 + c * (r0 * r0 - t2)
+    J[1, 1] = 1.0 + c * (r1 * r1 - t2)
+    J[2, 2] = 1.0 + c * (r2 * r2 - t2)
+    J[0, 1] = b * r2 + c * r0 * r1
+    J[1, 0] = -b * r2 + c * r0 * r1
+    J[0, 2] = -b * r1 + c * r0 * r2
+    J[2, 0] = b * r1 + c * r0 * r2
+    J[1, 2] = b * r0 + c * r1 * r2
+    J[2, 1] = -b * r0 + c * r1 * r2
+
+
+@njit(cache=True)
+def _right_jacobian(w):
+    """``so3.right_jacobian`` of one rotation vector (a new matrix)."""
+    J = np.empty((3, 3))
+    _right_jacobian_into(w[0], w[1], w[2], J)
+    return J
 
 
 @njit(cache=True)
