@@ -248,8 +248,9 @@ def refine_cameras(
     ):  # gross outliers (a mislabelled frame) out before the first solve bends the trajectory to them
         for s, e2 in zip(prob.sets, prob.corner_chi2(z0)):
             s.corner_keep = _inliers(e2 * s.sigma_px**2, s.sigma_px, options.outlier_chi2)
-    sol = solve(z0)
-    sol, factor, groups, passes, iterations = _reweight(prob, sol, solve, options)
+    # the first solve goes straight in: a name for it here would keep its Jacobian (130 MB on
+    # EuRoC) alive through every pass
+    sol, factor, groups, passes, iterations = _reweight(prob, solve(z0), solve, options)
     cov_cal = None if factor is None else factor.border_covariance()
     if cov_cal is None or not np.all(np.isfinite(cov_cal)) or np.any(np.diag(cov_cal) <= 0):
         raise EstimationError(

@@ -245,6 +245,7 @@ def levenberg_marquardt(
         lam, nu = lam * max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3), 2.0
         if progress is not None:
             progress(n_jac, cost)
+        J = A = None  # the next Jacobian replaces this one: not both in memory at once
         J = _as_jacobian(jac(z))
         A, g = _normal_equations(J, f, loss, f_scale)
         n_jac += 1
