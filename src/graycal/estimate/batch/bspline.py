@@ -27,7 +27,7 @@ from graycal._numba import njit
 
 
 @lru_cache(maxsize=8)
-def _segment_polynomials(degree: int) -> np.ndarray:
+def segment_polynomials(degree: int) -> np.ndarray:
     """(k+1, k+1) coefficients, ``P[j, m]`` multiplying ``u^m`` in ``b_j(u)``."""
     k = degree
     N = BSpline.basis_element(np.arange(k + 2, dtype=float), extrapolate=False)
@@ -79,7 +79,7 @@ class UniformBSpline:
         x = (t - self.t0_s) / self.h_s
         i = np.clip(np.floor(x).astype(np.int64), 0, self.n_segments - 1)
         u = x - i
-        P = _segment_polynomials(self.degree)
+        P = segment_polynomials(self.degree)
         k = self.degree
         powers = np.arange(k + 1)
         if derivative:

@@ -38,7 +38,7 @@ def corner_geometry(
     """``p_C (N, 3)`` of every corner at its row time ``t (N,)`` (module docstring); with
     ``local`` also the segment ``i_out``, weights ``w_out (N, k+1)``, ``p_I``, ``R_out``,
     ``Jr_out = J_r(r)`` and ``dpdt = dp_I/dt``. Spline: start ``t0``, spacing ``h``, ``n_seg``
-    segments, segment polynomials ``P`` (``bspline._segment_polynomials``)."""
+    segments, segment polynomials ``P`` (``bspline.segment_polynomials``)."""
     N = t.shape[0]
     k1 = P.shape[0]
     w = np.empty(k1)

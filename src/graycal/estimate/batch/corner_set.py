@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from graycal.data.recording import Recording
-from graycal.estimate.batch.bspline import _segment_polynomials
+from graycal.estimate.batch.bspline import segment_polynomials
 from graycal.estimate.batch.corner_kernels import (
     BROWN_MODELS,
     HAVE_NUMBA,
@@ -78,7 +78,7 @@ class CornerSet:
                 np.empty((n_loc, 3)),
             )
             corner_geometry(
-                t, sp.t0_s, sp.h_s, sp.n_segments, _segment_polynomials(sp.degree),
+                t, sp.t0_s, sp.h_s, sp.n_segments, segment_polynomials(sp.degree),
                 np.ascontiguousarray(c_r, float), np.ascontiguousarray(c_p, float), np.ascontiguousarray(self.R_0, float),
                 self.p_W, np.ascontiguousarray(R_C_I), t_C_I, local, p_C, i, w, p_I, R, Jr, dpdt,
             )  # fmt: skip

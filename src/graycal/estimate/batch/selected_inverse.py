@@ -80,7 +80,7 @@ def band_of_inverse(factor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ``factor``: a ``sparse_lm.BandedBorderFactor``."""
     Lb = np.ascontiguousarray(factor.L)
     u = Lb.shape[0] - 1
-    X = np.ascontiguousarray(factor._triangular(factor.W, "T"))  # B⁻¹ C
+    X = factor.border_solution()  # B⁻¹ C
     S_inv = factor.border_covariance()
     Y = np.ascontiguousarray(X @ S_inv)
     lower = _takahashi_band(Lb) + _low_rank_band(Y, X, u)

@@ -143,10 +143,15 @@ class BandedBorderFactor:
         n = self.W.shape[1]
         return cho_solve(self.S, np.eye(n))
 
+    def border_solution(self) -> np.ndarray:
+        """``X = B⁻¹ C = L⁻ᵀ W`` (m, nc): the leading block's solve of the border columns."""
+        return np.ascontiguousarray(self._triangular(self.W, "T"))
+
     def border_columns(self) -> tuple[np.ndarray, np.ndarray]:
-        """The border's columns of ``A⁻¹``: ``(-L⁻ᵀ W S⁻¹, S⁻¹)`` (leading rows, border rows)."""
+        """The border's columns of ``A⁻¹``: ``(-X S⁻¹, S⁻¹)`` with ``X`` from
+        :meth:`border_solution` (leading rows, border rows)."""
         S_inv = self.border_covariance()
-        return np.ascontiguousarray(-self._triangular(self.W @ S_inv, "T")), S_inv
+        return np.ascontiguousarray(-(self.border_solution() @ S_inv)), S_inv
 
 
 class _SparseLU:
