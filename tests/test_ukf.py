@@ -107,6 +107,43 @@ def test_low_rank_update_equals_the_dense_update_for_many_rows_of_diagonal_noise
         assert low[2].S is None
 
 
+@pytest.mark.parametrize(
+    "gate, n_gated",
+    [
+        (None, 0),
+        (ukf.PairGate(50.0), 2),  # the outlying pair dropped
+        (ukf.PairGate(1e-6), 0),  # most pairs fail: the prediction is off, the frame used whole
+        (ukf.PairGate(1e-6, 1e-9), 40),  # ... unless its median innovation is too large: all dropped
+    ],
+)
+def test_compiled_low_rank_update_equals_the_dense_update(gate, n_gated):
+    """The low-rank route with a ``PairGate`` or none and no S kept runs compiled
+    (``ukf_kernels.low_rank_update``, with numba); it must give the dense update's numbers,
+    the gate's whole-frame rule included."""
+    rng = np.random.default_rng(11)
+    layout, x, P = _three_block_state(rng)
+    pts = rng.normal(size=(20, 3))
+
+    def h(sp):
+        q = np.einsum("nij,mj->nmi", sp.get("R"), pts) + sp.get("a")[:, None, :]
+        return (q[..., :2] / (q[..., 2:] + 5.0)).reshape(sp.n, -1)
+
+    z = h(SigmaPoints(layout, x, np.zeros((1, 10))))[0] + rng.normal(scale=0.01, size=40)
+    z[10:12] += 5.0
+    r = np.full(40, 1e-4) * rng.uniform(0.5, 2.0, size=40)
+    reads = layout.tangent_indices(["R", "a"])
+    w = ukf.UkfWeights.make(reads.size)
+    dense = ukf.update(layout, x, P, z, h, np.diag(r), w, gate=gate, keep_S=False, reads=reads)
+    low = ukf.update(layout, x, P, z, h, r, w, gate=gate, keep_S=False, reads=reads)
+    assert low[2].n_gated == dense[2].n_gated == n_gated
+    np.testing.assert_allclose(low[0], dense[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(low[1], dense[1], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(low[2].innovation, dense[2].innovation, rtol=0, atol=1e-14)
+    assert low[2].nis == pytest.approx(dense[2].nis, rel=1e-9, abs=1e-12)
+    assert low[2].log_det_S == pytest.approx(dense[2].log_det_S, rel=1e-12, abs=1e-12)
+    assert low[2].dof == dense[2].dof == 40 - n_gated
+
+
 def test_rotation_state_stays_on_the_manifold_over_a_long_run():
     """Attitude tracking from noisy rate (process) and noisy direction measurements."""
     rng = np.random.default_rng(2)

@@ -427,27 +427,15 @@ def _initial_covariance(layout: StateLayout, sig: np.ndarray, motion) -> np.ndar
 _NO_INNOVATION = np.zeros(0)
 
 
-def _gate(probability: float | None, max_whole_frame_px: float = np.inf):
-    """Per-corner chi-square gate. When most of a frame fails, the prediction is off rather than
-    the corners (after the target was out of view): the frame is used whole - unless its median
-    innovation exceeds ``max_whole_frame_px``, which no drift of the motion explains (a
-    mislabelled board, e.g. a half-turned corner order): then the whole frame is dropped."""
+def _gate(probability: float | None, max_whole_frame_px: float = np.inf) -> ukf.PairGate | None:
+    """Per-corner chi-square gate (``ukf.PairGate``). When most of a frame fails, the prediction
+    is off rather than the corners (after the target was out of view): the frame is used whole -
+    unless its median innovation exceeds ``max_whole_frame_px``, which no drift of the motion
+    explains (a mislabelled board, e.g. a half-turned corner order): then the whole frame is
+    dropped."""
     if probability is None:
         return None
-    threshold = float(-2.0 * np.log1p(-probability))  # chi-square(2) quantile
-
-    def gate(nu: np.ndarray, S2: np.ndarray) -> np.ndarray:
-        a, b, d = S2[:, 0, 0], S2[:, 0, 1], S2[:, 1, 1]
-        e0, e1 = nu[0::2], nu[1::2]
-        with np.errstate(all="ignore"):  # a diverging filter is caught by the caller
-            det = np.maximum(a * d - b * b, 1e-300)
-            d2 = (d * e0 * e0 - 2 * b * e0 * e1 + a * e1 * e1) / det
-        keep = d2 <= threshold
-        if np.count_nonzero(keep) < 0.5 * keep.size:  # most of the frame fails: the prediction is off, not the corners
-            keep[:] = np.median(np.hypot(e0, e1)) <= max_whole_frame_px
-        return np.repeat(keep, 2)
-
-    return gate
+    return ukf.PairGate(float(-2.0 * np.log1p(-probability)), float(max_whole_frame_px))  # chi-square(2) quantile
 
 
 def _history_values(layout: StateLayout, X: np.ndarray, name: str) -> np.ndarray:
@@ -567,7 +555,7 @@ class _Run:
     stepper: _Stepper
     cam_reads: np.ndarray
     w_cam: ukf.UkfWeights
-    gate: float | None
+    gate: ukf.PairGate | None
     R_px: float
     row_ref: float
 

@@ -336,6 +336,66 @@ def _value(xa, d, s_off, pos, n):
 
 
 @njit(cache=True)
+def _pose_at_into(de, p, v, a, j, w, al, ze, E):
+    """The motion ``de`` past the state's time: ``E = Exp(ω de + α de²/2 + ζ de³/6)`` (so
+    ``R(t) = R_W_I E``); returns ``p(t) = p + v de + a de²/2 + j de³/6``."""
+    d2 = de * de / 2.0
+    d3 = de * d2 / 3.0
+    _rodrigues_into(
+        w[0] * de + al[0] * d2 + ze[0] * d3, w[1] * de + al[1] * d2 + ze[1] * d3, w[2] * de + al[2] * d2 + ze[2] * d3, E
+    )
+    return (
+        p[0] + v[0] * de + a[0] * d2 + j[0] * d3,
+        p[1] + v[1] * de + a[1] * d2 + j[1] * d3,
+        p[2] + v[2] * de + a[2] * d2 + j[2] * d3,
+    )
+
+
+@njit(cache=True)
+def _frame_transform_into(de, p, v, a, j, R, w, al, ze, Rci, tci, E, M, b):
+    """The map ``p_C = M p_W + b`` at ``de`` past the state's time (:func:`_pose_at_into`):
+    ``p_C = R_C_I R(t)ᵀ (p_W - p(t)) + t_C_I``, so ``M = R_C_I (R_W_I E)ᵀ``, ``b = t_C_I - M p(t)``."""
+    pt = _pose_at_into(de, p, v, a, j, w, al, ze, E)
+    RE = R @ E
+    for r in range(3):
+        for c in range(3):
+            M[r, c] = Rci[r, 0] * RE[c, 0] + Rci[r, 1] * RE[c, 1] + Rci[r, 2] * RE[c, 2]
+        b[r] = tci[r] - (M[r, 0] * pt[0] + M[r, 1] * pt[1] + M[r, 2] * pt[2])
+
+
+@njit(cache=True)
+def _row_camera_point(de, p, v, a, j, R, w, al, ze, Rci, tci, E, pw):
+    """``p_C`` of one target point ``pw`` at its own row time ``de`` (no composed map: one
+    point per pose), ``p_C = R_C_I Eᵀ R_W_Iᵀ (p_W - p(t)) + t_C_I``."""
+    pt0, pt1, pt2 = _pose_at_into(de, p, v, a, j, w, al, ze, E)
+    q0, q1, q2 = pw[0] - pt0, pw[1] - pt1, pw[2] - pt2
+    u0 = R[0, 0] * q0 + R[1, 0] * q1 + R[2, 0] * q2
+    u1 = R[0, 1] * q0 + R[1, 1] * q1 + R[2, 1] * q2
+    u2 = R[0, 2] * q0 + R[1, 2] * q1 + R[2, 2] * q2
+    i0 = E[0, 0] * u0 + E[1, 0] * u1 + E[2, 0] * u2
+    i1 = E[0, 1] * u0 + E[1, 1] * u1 + E[2, 1] * u2
+    i2 = E[0, 2] * u0 + E[1, 2] * u1 + E[2, 2] * u2
+    c0 = Rci[0, 0] * i0 + Rci[0, 1] * i1 + Rci[0, 2] * i2 + tci[0]
+    c1 = Rci[1, 0] * i0 + Rci[1, 1] * i1 + Rci[1, 2] * i2 + tci[1]
+    c2 = Rci[2, 0] * i0 + Rci[2, 1] * i1 + Rci[2, 2] * i2 + tci[2]
+    return c0, c1, c2
+
+
+@njit(cache=True, inline="always")
+def _brown_pixel(c0, c1, c2, fx, fy, cx, cy, k1, k2, p1, p2):
+    """Pixel of the camera-frame point ``(c0, c1, c2)`` through the pinhole radial-tangential
+    model (``pinhole_radtan``; ``p1 = p2 = 0`` for pinhole-radial)."""
+    z = c2 if c2 > 1e-9 else 1e-9
+    x = c0 / z
+    y = c1 / z
+    r2 = x * x + y * y
+    rad = 1.0 + k1 * r2 + k2 * r2 * r2
+    mx = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    my = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return fx * mx + cx, fy * my + cy
+
+
+@njit(cache=True)
 def camera_predict(xa, D, q_s, q_pos, n_focal, n_dist, t_ref, t_cam, uv, p_W):
     """Predicted corners ``(n_sigma, 2N)`` for the pinhole radial / radtan family.
 
@@ -348,6 +408,8 @@ def camera_predict(xa, D, q_s, q_pos, n_focal, n_dist, t_ref, t_cam, uv, p_W):
     N = uv.shape[0]
     Z = np.empty((ns, 2 * N))
     E = np.empty((3, 3))
+    M = np.empty((3, 3))
+    b = np.empty(3)
     for i in range(ns):
         d = D[i]
         p = _value(xa, d, q_s[0], q_pos[0], 3)
@@ -370,42 +432,16 @@ def camera_predict(xa, D, q_s, q_pos, n_focal, n_dist, t_ref, t_cam, uv, p_W):
         k1, k2 = k[0], k[1]
         p1 = k[2] if n_dist == 4 else 0.0
         p2 = k[3] if n_dist == 4 else 0.0
-        de = d2 = d3 = 0.0
-        pt0 = pt1 = pt2 = 0.0
+        if ld == 0.0:  # a global shutter: one exposure time, one map p_W -> p_C for all corners
+            _frame_transform_into((t_cam - t_ref) + dt, p, v, a, j, R, w, al, ze, Rci, tci, E, M, b)
         for m in range(N):
-            if m == 0 or ld != 0.0:  # a global shutter: one exposure time, one pose, for all corners
-                de = (t_cam - t_ref) + dt + uv[m, 1] * ld
-                d2 = de * de / 2.0
-                d3 = de * d2 / 3.0
-                _rodrigues_into(
-                    w[0] * de + al[0] * d2 + ze[0] * d3,
-                    w[1] * de + al[1] * d2 + ze[1] * d3,
-                    w[2] * de + al[2] * d2 + ze[2] * d3,
-                    E,
+            if ld == 0.0:
+                c0 = M[0, 0] * p_W[m, 0] + M[0, 1] * p_W[m, 1] + M[0, 2] * p_W[m, 2] + b[0]
+                c1 = M[1, 0] * p_W[m, 0] + M[1, 1] * p_W[m, 1] + M[1, 2] * p_W[m, 2] + b[1]
+                c2 = M[2, 0] * p_W[m, 0] + M[2, 1] * p_W[m, 1] + M[2, 2] * p_W[m, 2] + b[2]
+            else:  # a rolling shutter: each corner's row its own time and pose
+                c0, c1, c2 = _row_camera_point(
+                    (t_cam - t_ref) + dt + uv[m, 1] * ld, p, v, a, j, R, w, al, ze, Rci, tci, E, p_W[m]
                 )
-                pt0 = p[0] + v[0] * de + a[0] * d2 + j[0] * d3
-                pt1 = p[1] + v[1] * de + a[1] * d2 + j[1] * d3
-                pt2 = p[2] + v[2] * de + a[2] * d2 + j[2] * d3
-            # q = p_W - p(t), then p_I = Eᵀ Rᵀ q
-            q0 = p_W[m, 0] - pt0
-            q1 = p_W[m, 1] - pt1
-            q2 = p_W[m, 2] - pt2
-            u0 = R[0, 0] * q0 + R[1, 0] * q1 + R[2, 0] * q2
-            u1 = R[0, 1] * q0 + R[1, 1] * q1 + R[2, 1] * q2
-            u2 = R[0, 2] * q0 + R[1, 2] * q1 + R[2, 2] * q2
-            i0 = E[0, 0] * u0 + E[1, 0] * u1 + E[2, 0] * u2
-            i1 = E[0, 1] * u0 + E[1, 1] * u1 + E[2, 1] * u2
-            i2 = E[0, 2] * u0 + E[1, 2] * u1 + E[2, 2] * u2
-            c0 = Rci[0, 0] * i0 + Rci[0, 1] * i1 + Rci[0, 2] * i2 + tci[0]
-            c1 = Rci[1, 0] * i0 + Rci[1, 1] * i1 + Rci[1, 2] * i2 + tci[1]
-            c2 = Rci[2, 0] * i0 + Rci[2, 1] * i1 + Rci[2, 2] * i2 + tci[2]
-            z = c2 if c2 > 1e-9 else 1e-9
-            x = c0 / z
-            y = c1 / z
-            r2 = x * x + y * y
-            rad = 1.0 + k1 * r2 + k2 * r2 * r2
-            mx = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-            my = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-            Z[i, 2 * m] = fx * mx + c[0]
-            Z[i, 2 * m + 1] = fy * my + c[1]
+            Z[i, 2 * m], Z[i, 2 * m + 1] = _brown_pixel(c0, c1, c2, fx, fy, c[0], c[1], k1, k2, p1, p2)
     return Z

@@ -74,7 +74,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs, dtrtrs
 
+from graycal._numba import HAVE_NUMBA
 from graycal.errors import EstimationError
+from graycal.estimate.filter import ukf_kernels
 from graycal.estimate.state.layout import SigmaPoints, StateLayout
 
 LOG_2PI = float(np.log(2.0 * np.pi))
@@ -146,8 +148,12 @@ def robust_cholesky(P: np.ndarray, what: str = "covariance") -> np.ndarray:
 
 def sigma_deviations(P: np.ndarray, w: UkfWeights) -> np.ndarray:
     """Tangent deviations ``(2n+1, n)``: 0 and ``±sqrt(c)`` times the columns of chol(P)."""
-    L = robust_cholesky(P)
-    n = P.shape[0]
+    return _deviations_from_factor(robust_cholesky(P), w)
+
+
+def _deviations_from_factor(L: np.ndarray, w: UkfWeights) -> np.ndarray:
+    """:func:`sigma_deviations` from the lower factor ``L`` of P."""
+    n = L.shape[0]
     D = np.zeros((2 * n + 1, n))
     s = np.sqrt(w.c)
     D[1 : n + 1] = s * L.T
@@ -279,6 +285,28 @@ def update(
     return x_new, P_new, rec
 
 
+@dataclass(frozen=True)
+class PairGate:
+    """Per-pair chi-square gate for :func:`update`'s ``gate``: pair j (rows 2j, 2j+1, one 2-D
+    measurement) is kept when ``ν_jᵀ S_j⁻¹ ν_j <= threshold`` on its 2x2 block ``S_j``. When
+    fewer than half pass, the prediction is off rather than the measurements: all pairs are
+    kept if their median ``|ν_j|`` is within ``max_whole_frame_px``, else all dropped."""
+
+    threshold: float
+    max_whole_frame_px: float = float("inf")
+
+    def __call__(self, nu: np.ndarray, S2: np.ndarray) -> np.ndarray:
+        a, b, d = S2[:, 0, 0], S2[:, 0, 1], S2[:, 1, 1]
+        e0, e1 = nu[0::2], nu[1::2]
+        with np.errstate(all="ignore"):  # a diverging filter is caught by the caller
+            det = np.maximum(a * d - b * b, 1e-300)
+            d2 = (d * e0 * e0 - 2 * b * e0 * e1 + a * e1 * e1) / det
+        keep = d2 <= self.threshold
+        if np.count_nonzero(keep) < 0.5 * keep.size:
+            keep[:] = np.median(np.hypot(e0, e1)) <= self.max_whole_frame_px
+        return np.repeat(keep, 2)
+
+
 def _pair_blocks(S: np.ndarray) -> np.ndarray:
     """The 2x2 diagonal blocks ``(m/2, 2, 2)`` of S, one per pair of rows."""
     i = np.arange(S.shape[0] // 2) * 2
@@ -301,14 +329,33 @@ def _update_low_rank(
 ) -> tuple[np.ndarray, np.ndarray, StepRecord]:
     """The plain update of :func:`update` with ``R = diag(r)`` through Woodbury's identity
     (module docstring): ``S = Uᵀ U + R`` is never factorised, only ``G = I + Ũ Ũᵀ`` (k x k),
-    and the gain is applied in sigma-point space (``T``, module docstring)."""
+    and the gain is applied in sigma-point space (``T``, module docstring). With numba, no
+    gate or a :class:`PairGate`, and ``S`` not kept, the algebra after ``h`` is one compiled
+    call (``ukf_kernels.low_rank_update``); otherwise :func:`_low_rank_numpy`, its twin."""
     r_idx = np.arange(P.shape[0]) if reads is None else reads
-    Prr = P[np.ix_(r_idx, r_idx)]
-    Dr = sigma_deviations(Prr, w)
+    L = robust_cholesky(P[np.ix_(r_idx, r_idx)])
+    Dr = _deviations_from_factor(L, w)
     D = Dr if reads is None else np.zeros((Dr.shape[0], P.shape[0]))
     if reads is not None:
         D[:, reads] = Dr
     Z = h(SigmaPoints(layout, x, D))
+    if HAVE_NUMBA and not keep_S and (gate is None or isinstance(gate, PairGate)):
+        threshold, whole = (np.inf, np.inf) if gate is None else (gate.threshold, gate.max_whole_frame_px)
+        dx, P_new, nu, rows, nis, log_det = ukf_kernels.low_rank_update(
+            np.ascontiguousarray(Z, dtype=float), Dr, L, r_idx, P, w.wm, w.wc, z, r, threshold, whole
+        )
+        n_gated = int(rows.size - np.count_nonzero(rows))
+        if nu.size == 0:
+            return x, P, StepRecord(t_s, x, nu, None, 0.0, 0.0, 0, n_gated)
+        return plus(x, dx), P_new, StepRecord(t_s, x, nu, None, nis, log_det, int(nu.size), n_gated)
+    return _low_rank_numpy(x, P, z, Z, Dr, L, r_idx, r, w, t_s, gate, keep_S, plus)
+
+
+def _low_rank_numpy(
+    x, P, z, Z, Dr, L, r_idx, r, w, t_s, gate, keep_S, plus
+) -> tuple[np.ndarray, np.ndarray, StepRecord]:
+    """The algebra of :func:`_update_low_rank` after ``h`` in numpy: ``Z`` the predicted
+    measurements of the sigma points with deviations ``Dr`` drawn from ``P_rr = L Lᵀ``."""
     zhat = w.wm @ Z
     dZ = Z - zhat
     pos = w.wc > 0.0
@@ -329,23 +376,23 @@ def _update_low_rank(
             if not keep.any():
                 return x, P, StepRecord(t_s, x, nu[:0], None, 0.0, 0.0, 0, n_gated)
             U, r, nu = U[:, keep], r[keep], nu[keep]
-    T = P[:, r_idx] @ cho_solve_lower(robust_cholesky(Prr), A.T)  # (n, k): C = T U
+    T = P[:, r_idx] @ cho_solve_lower(L, A.T)  # (n, k): C = T U
     s = 1.0 / np.sqrt(r)
     Ut, nut = U * s, nu * s  # Ũ, R^{-1/2} ν
-    L = robust_cholesky(Ut @ Ut.T + np.eye(Ut.shape[0]), "innovation covariance")
+    LG = robust_cholesky(Ut @ Ut.T + np.eye(Ut.shape[0]), "innovation covariance")
     Unu = Ut @ nut
-    x_new = plus(x, T @ cho_solve_lower(L, Unu))  # K ν = C S⁻¹ ν = T G⁻¹ Ũ R^{-1/2} ν
-    W = dtrtrs(L, np.ascontiguousarray(T.T), lower=1)[0]  # L_G⁻¹ Tᵀ
+    x_new = plus(x, T @ cho_solve_lower(LG, Unu))  # K ν = C S⁻¹ ν = T G⁻¹ Ũ R^{-1/2} ν
+    W = dtrtrs(LG, np.ascontiguousarray(T.T), lower=1)[0]  # L_G⁻¹ Tᵀ
     P_new = P - (T @ T.T - W.T @ W)  # P - C S⁻¹ Cᵀ = P - T (I - G⁻¹) Tᵀ
     P_new = 0.5 * (P_new + P_new.T)
-    white = dtrtrs(L, Unu, lower=1)[0]
+    white = dtrtrs(LG, Unu, lower=1)[0]
     rec = StepRecord(
         t_s=t_s,
         prior=x,
         innovation=nu,
         S=(U.T @ U + np.diag(r)) if keep_S else None,
         nis=float(nut @ nut - white @ white),
-        log_det_S=float(np.sum(np.log(r)) + 2.0 * np.sum(np.log(np.diag(L)))),
+        log_det_S=float(np.sum(np.log(r)) + 2.0 * np.sum(np.log(np.diag(LG)))),
         dof=int(nu.size),
         n_gated=n_gated,
     )

@@ -71,17 +71,34 @@ def radtan_distort(dist: np.ndarray, x: np.ndarray, y: np.ndarray, jacobians: bo
 
 
 def radtan_undistort(dist: np.ndarray, m: np.ndarray, iterations: int = 30):
-    """Invert :func:`radtan_distort` by Newton's method from ``(x, y) = m``; unit rays out."""
-    x, y = m[..., 0].copy(), m[..., 1].copy()
+    """Invert :func:`radtan_distort` by Newton's method from ``(x, y) = m``; unit rays out.
+
+    Each point iterates until its step is below 1e-15 (relative; Newton's quadratic convergence
+    makes that a few steps), at most ``iterations`` times: the converged points leave the set,
+    so one point that does not converge costs only its own iterations."""
+    shape = m.shape[:-1]
+    mp = m.reshape(-1, 2)
+    dp = np.broadcast_to(np.asarray(dist, dtype=float)[..., None, :], shape + dist.shape[-1:]).reshape(mp.shape[0], -1)
+    x, y = mp[:, :1].copy(), mp[:, 1:].copy()  # (P, 1): broadcast against dp's columns (P, 1)
+    act = np.arange(mp.shape[0])
     for _ in range(iterations):
-        mm, J, _ = radtan_distort(dist, x, y, True)
-        r = mm - m
-        det = J[..., 0, 0] * J[..., 1, 1] - J[..., 0, 1] * J[..., 1, 0]
+        if act.size == 0:
+            break
+        xa, ya = x[act], y[act]
+        mm, J, _ = radtan_distort(dp[act], xa, ya, True)
+        r = mm[:, 0] - mp[act]
+        J = J[:, 0]
+        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
         det = np.where(np.abs(det) < 1e-12, 1e-12, det)
-        dx = (J[..., 1, 1] * r[..., 0] - J[..., 0, 1] * r[..., 1]) / det
-        dy = (-J[..., 1, 0] * r[..., 0] + J[..., 0, 0] * r[..., 1]) / det
-        x -= dx
-        y -= dy
+        dx = (J[:, 1, 1] * r[:, 0] - J[:, 0, 1] * r[:, 1]) / det
+        dy = (-J[:, 1, 0] * r[:, 0] + J[:, 0, 0] * r[:, 1]) / det
+        x[act, 0] = xa[:, 0] - dx
+        y[act, 0] = ya[:, 0] - dy
+        moving = (np.abs(dx) > 1e-15 * np.maximum(1.0, np.abs(xa[:, 0]))) | (
+            np.abs(dy) > 1e-15 * np.maximum(1.0, np.abs(ya[:, 0]))
+        )
+        act = act[moving | ~np.isfinite(dx + dy)]
+    x, y = x.reshape(shape), y.reshape(shape)
     mm, _, _ = radtan_distort(dist, x, y, False)
     converged = np.all(np.abs(mm - m) < 1e-9 * np.maximum(1.0, np.abs(m)), axis=-1)
     valid = converged & monotone_up_to(radial_slope, dist, x * x + y * y)
