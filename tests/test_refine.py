@@ -7,6 +7,7 @@ from graycal.errors import InputError
 from graycal.estimate.batch.problem import RefineProblem, knots_for_rate
 from graycal.estimate.filter.calib_filter import FilterOptions, run_calibration_filter
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
+from graycal.geometry import so3
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
 from tests.test_calib_filter import error_ratios, perturbed_start
@@ -230,3 +231,44 @@ def test_a_reweighting_pass_starts_from_the_reweighted_jacobian_equal_to_a_fresh
         prob.sigma_g, prob.sigma_a = prob.sigma_g * step.get("gyro", 1.0), prob.sigma_a * step.get("accel", 1.0)
         fresh = prob.jacobian(z).tocsr()
         assert abs(J.tocsr() - fresh).max() <= 1e-12 * abs(fresh).max()
+
+
+def test_a_short_first_solve_reaches_the_same_reweighted_solution_in_fewer_iterations():
+    """``RefineOptions.first_iterations``: with variance components and outlier passes after it,
+    the first solve (at the start's weights, here pixel noise 3x too large and IMU densities
+    2x too small) stops after 2 steps; the passes and the last full solve must land on the
+    converged first solve's answer: every parameter within 0.02 sigma, the same noise."""
+    from dataclasses import replace
+
+    from graycal.estimate.batch.refine import RefineOptions, refine
+
+    rec, truth = simulate(REFERENCE.replace(duration_s=12.0), seed=8)
+    start = perturbed_start(truth, np.random.default_rng(2))
+    noise = replace(
+        truth.noise,
+        pixel_noise_std_px=3.0 * truth.noise.pixel_noise_std_px,
+        gyro_noise_density=0.5 * truth.noise.gyro_noise_density,
+        accel_noise_density=0.5 * truth.noise.accel_noise_density,
+    )
+    filt = run_calibration_filter(rec, "cam0", start.cameras["cam0"], start.imu, noise, FilterOptions(keep_S=False))
+    runs = {
+        k: refine(rec, "cam0", filt, noise, start.cameras["cam0"], RefineOptions(first_iterations=k)) for k in (2, 20)
+    }
+    short, full = runs[2], runs[20]
+    assert short.iterations < full.iterations
+    a, b, s = short.calibration.cameras["cam0"], full.calibration.cameras["cam0"], full.calibration.camera_std["cam0"]
+    assert np.all(np.abs(so3.boxminus(a.R_C_I, b.R_C_I)) < 0.02 * s.rotation_rad)
+    assert np.all(np.abs(a.t_C_I - b.t_C_I) < 0.02 * s.translation_m)
+    assert abs(a.timeshift_cam_imu_s - b.timeshift_cam_imu_s) < 0.02 * s.timeshift_cam_imu_s
+    fin = np.isfinite(s.intrinsics)
+    assert np.all(np.abs(a.intrinsics - b.intrinsics)[fin] < 0.02 * s.intrinsics[fin])
+    assert np.all(np.abs(a.distortion - b.distortion) < 0.02 * s.distortion)
+    for sensor in ("gyroscope", "accelerometer"):
+        for part in ("scale", "misalignment", "bias"):
+            d = getattr(getattr(short.calibration.imu, sensor), part) - getattr(
+                getattr(full.calibration.imu, sensor), part
+            )
+            assert np.all(np.abs(d) < 0.02 * getattr(getattr(full.calibration.imu_std, sensor), part)), (sensor, part)
+    for k in ("pixel_noise_std_px", "gyro_noise_density", "accel_noise_density"):
+        assert getattr(short.noise, k) == pytest.approx(getattr(full.noise, k), rel=1e-3), k
+    assert short.noise.pixel_noise_std_px == pytest.approx(truth.noise.pixel_noise_std_px, rel=0.1)

@@ -85,6 +85,9 @@ class RefineOptions:
     loss: str = "linear"  # or "huber", "soft_l1", "cauchy" (robust to outlier corners)
     f_scale: float = 3.0  # robust loss scale, in sigmas
     max_iterations: int = 20  # Levenberg-Marquardt iterations (each one Jacobian and one sparse factorisation)
+    first_iterations: int = (
+        2  # LM steps of the first solve when reweighting passes follow (its weights are the start's)
+    )
     ftol: float = 1e-6  # relative cost decrease that ends the iterations
     knots_per_second: float | None = (
         None  # trajectory spline knots; None: half the IMU rate, at most 100 (knots_for_rate)
@@ -250,7 +253,7 @@ def refine_cameras(
             s.corner_keep = _inliers(e2 * s.sigma_px**2, s.sigma_px, options.outlier_chi2)
     # the first solve goes straight in: a name for it here would keep its Jacobian (130 MB on
     # EuRoC) alive through every pass
-    sol, factor, groups, passes, iterations = _reweight(prob, solve(z0), solve, options)
+    sol, factor, groups, passes, iterations = _reweight(prob, solve(z0, _first_iterations(options)), solve, options)
     cov_cal = None if factor is None else factor.border_covariance()
     if cov_cal is None or not np.all(np.isfinite(cov_cal)) or np.any(np.diag(cov_cal) <= 0):
         raise EstimationError(
@@ -405,6 +408,16 @@ def _information_factor(information: NormalSystem) -> BandedBorderFactor:
     return BandedBorderFactor.from_system(information.plus_diagonal(ridge))
 
 
+def _first_iterations(options: RefineOptions) -> int:
+    """LM steps of the first solve. When reweighting passes follow (variance components or
+    outlier rejection), its weights are the starting guess's and the passes change them, so
+    converging it is wasted work: ``first_iterations`` steps, after which every pass takes its
+    own and the last solve runs to convergence (:func:`_reweight`). Without passes it is the
+    only solve: ``max_iterations``."""
+    passes = options.max_reweightings > 0 and (_vce_groups(options) or options.outlier_chi2 > 0)
+    return min(options.first_iterations, options.max_iterations) if passes else options.max_iterations
+
+
 def _vce_groups(options: RefineOptions) -> tuple[str, ...]:
     """The groups whose noise is re-estimated: VCE needs the plain sum of squares (with a robust
     loss the residuals' weights are not the noise's)."""
@@ -422,7 +435,8 @@ def _reweighted_start(prob: RefineProblem, sol, sigma_px: list, keep: list, imu_
     """The Jacobian at ``sol.x`` under a pass's new weights, from ``sol``'s by reweighting its
     rows (:meth:`BlockJacobian.reweighted`): a corner's rows are ``e · keep / σ_px``, an IMU
     sample's ``e / σ`` (``σ`` times ``imu_step``) - the Jacobian the next solve would otherwise
-    evaluate first. None when it is not in row blocks."""
+    evaluate first. None when it is not in row blocks. ``sol.jacobian`` is reweighted in place
+    (one copy of ``J`` in memory, not two) and must not be used afterwards."""
     if not isinstance(sol.jacobian, BlockJacobian):
         return None
     scales, masks = {}, {}
@@ -431,7 +445,7 @@ def _reweighted_start(prob: RefineProblem, sol, sigma_px: list, keep: list, imu_
         scales[g], masks[g] = s.sigma_px / sp, k
     for g, st in imu_step.items():
         scales[g] = 1.0 / st
-    return sol.jacobian.reweighted(scales, masks)
+    return sol.jacobian.reweighted(scales, masks, in_place=True)
 
 
 def _reweight(prob: RefineProblem, sol, solve, options: RefineOptions):

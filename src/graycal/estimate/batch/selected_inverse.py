@@ -97,9 +97,9 @@ def exact_traces(systems: dict, factor) -> dict[str, float]:
     factor of ``A`` (module docstring); the drop-in for ``normal_equations.hutchinson_traces``."""
     Z11, A12, S_inv = band_of_inverse(factor)
     u = Z11.shape[0] - 1
-    weight = np.full((u + 1, 1), 2.0)
-    weight[u] = 1.0  # the diagonal once, each off-diagonal entry of the symmetric band twice
-    Zw = Z11 * weight
+    # each off-diagonal entry of the symmetric band twice, the diagonal (row u) once; vdot forms
+    # no product array (the peak memory of a pass is here)
     return {
-        name: float(np.sum(Zw * H.ab) + 2.0 * np.sum(A12 * H.C) + np.sum(S_inv * H.D)) for name, H in systems.items()
+        name: float(2.0 * np.vdot(Z11, H.ab) - np.vdot(Z11[u], H.ab[u]) + 2.0 * np.vdot(A12, H.C) + np.vdot(S_inv, H.D))
+        for name, H in systems.items()
     }
