@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from graycal._numba import HAVE_NUMBA, njit  # noqa: F401  (HAVE_NUMBA: the callers' switch)
+from graycal.estimate.filter.ukf_kernels import forward_rows
 
 # Where the motion blocks sit (MOTION_BLOCKS order, order-4 chains; ``_ImuKernel`` asserts
 # these against the layout). Storage: p 0, v 3, a 6, j 9, R_W_I 12..20 (row-major), omega 21,
@@ -285,8 +286,8 @@ def imu_step(
     C = Pr @ _cho_solve(L, Cr)  # P_{:,r} P_rr⁻¹ C_r
     S = 0.5 * (S + S.T)
     Ls = np.linalg.cholesky(S)
-    W = _lower_solve(Ls, np.ascontiguousarray(C.T))  # Ls⁻¹ Cᵀ: K ν = Wᵀ Ls⁻¹ ν, K S Kᵀ = Wᵀ W
-    wn = np.ascontiguousarray(_lower_solve(Ls, nu.reshape(-1, 1))[:, 0])
+    W = forward_rows(Ls, np.ascontiguousarray(C.T))  # Ls⁻¹ Cᵀ: K ν = Wᵀ Ls⁻¹ ν, K S Kᵀ = Wᵀ W
+    wn = np.ascontiguousarray(forward_rows(Ls, nu.reshape(-1, 1))[:, 0])
     WT = np.ascontiguousarray(W.T)
     dx = WT @ wn
     _boxplus_all(xa, dx, blk_kind, blk_s, blk_t, blk_n)
@@ -299,23 +300,9 @@ def imu_step(
 
 
 @njit(cache=True)
-def _lower_solve(L, B):
-    """``L⁻¹ B`` for a lower-triangular ``L`` (forward substitution, B (n, p))."""
-    n, p = B.shape
-    X = np.empty((n, p))
-    for i in range(n):
-        for c in range(p):
-            v = B[i, c]
-            for j in range(i):
-                v -= L[i, j] * X[j, c]
-            X[i, c] = v / L[i, i]
-    return X
-
-
-@njit(cache=True)
 def _cho_solve(L, B):
     """``(L Lᵀ)⁻¹ B`` for a lower Cholesky factor ``L``."""
-    Y = _lower_solve(L, B)
+    Y = forward_rows(L, B)
     n, p = Y.shape
     X = np.empty((n, p))
     for i in range(n - 1, -1, -1):

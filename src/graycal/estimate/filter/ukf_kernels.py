@@ -27,8 +27,9 @@ from graycal._numba import njit
 
 
 @njit(cache=True)
-def _forward_rows(L, B):
-    """``L⁻¹ B`` for a lower-triangular ``L`` (n, n) and ``B`` (n, p), row by row."""
+def forward_rows(L, B):
+    """``L⁻¹ B`` for a lower-triangular ``L`` (n, n) and ``B`` (n, p), row by row (the inner
+    loop over ``B``'s contiguous rows); the filter's other kernels use it too."""
     n, p = B.shape
     X = np.empty((n, p))
     for i in range(n):
@@ -39,9 +40,8 @@ def _forward_rows(L, B):
             if lij != 0.0:
                 for c in range(p):
                     X[i, c] -= lij * X[j, c]
-        inv = 1.0 / L[i, i]
         for c in range(p):
-            X[i, c] *= inv
+            X[i, c] /= L[i, i]
     return X
 
 
@@ -153,13 +153,13 @@ def low_rank_update(Z, Dr, L, r_idx, P, wm, wc, z, r, threshold, max_whole_frame
     Pr = np.empty((nr, n))  # P_{r,:}
     for a in range(nr):
         Pr[a] = P[r_idx[a]]
-    Bt = _forward_rows(L, Pr)  # L⁻¹ P_{r,:}
-    Y = _forward_rows(L, np.ascontiguousarray(A.T))  # L⁻¹ Aᵀ
+    Bt = forward_rows(L, Pr)  # L⁻¹ P_{r,:}
+    Y = forward_rows(L, np.ascontiguousarray(A.T))  # L⁻¹ Aᵀ
     T = np.dot(np.ascontiguousarray(Bt.T), Y)  # (n, k)
     Unu = np.dot(Ut, nut)
     white = _forward_vector(LG, Unu)
     dx = np.dot(T, _backward_vector(LG, white))
-    W = _forward_rows(LG, np.ascontiguousarray(T.T))  # L_G⁻¹ Tᵀ
+    W = forward_rows(LG, np.ascontiguousarray(T.T))  # L_G⁻¹ Tᵀ
     P_new = P - (np.dot(T, np.ascontiguousarray(T.T)) - np.dot(np.ascontiguousarray(W.T), W))
     P_new = 0.5 * (P_new + P_new.T)
     log_det = log_r
