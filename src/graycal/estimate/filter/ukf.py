@@ -341,9 +341,12 @@ def _update_low_rank(
     Z = h(SigmaPoints(layout, x, D))
     if HAVE_NUMBA and not keep_S and (gate is None or isinstance(gate, PairGate)):
         threshold, whole = (np.inf, np.inf) if gate is None else (gate.threshold, gate.max_whole_frame_px)
-        dx, P_new, nu, rows, nis, log_det = ukf_kernels.low_rank_update(
-            np.ascontiguousarray(Z, dtype=float), Dr, L, r_idx, P, w.wm, w.wc, z, r, threshold, whole
-        )
+        try:
+            dx, P_new, nu, rows, nis, log_det = ukf_kernels.low_rank_update(
+                np.ascontiguousarray(Z, dtype=float), Dr, L, r_idx, P, w.wm, w.wc, z, r, threshold, whole
+            )
+        except np.linalg.LinAlgError:  # non-finite predictions: the twin's robust factor decides
+            return _low_rank_numpy(x, P, z, Z, Dr, L, r_idx, r, w, t_s, gate, keep_S, plus)
         n_gated = int(rows.size - np.count_nonzero(rows))
         if nu.size == 0:
             return x, P, StepRecord(t_s, x, nu, None, 0.0, 0.0, 0, n_gated)
