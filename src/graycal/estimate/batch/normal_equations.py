@@ -160,7 +160,11 @@ def band_matvec(ab: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class NormalSystem:
-    """``A = [[B, C], [Cᵀ, D]]`` with ``B`` in LAPACK upper band storage ``ab (u + 1, m)``."""
+    """``A = [[B, C], [Cᵀ, D]]`` with ``B`` in LAPACK upper band storage ``ab (u + 1, m)``.
+
+    ``ab`` may be in either memory order. The Jacobian's systems hold it column-major (the
+    transpose of the kernels' ``(m, u + 1)`` sums, LAPACK's own layout), so no 12-MB transpose
+    is made per system; every method here keeps the order it is given."""
 
     ab: np.ndarray
     C: np.ndarray  # (m, nc)
@@ -180,7 +184,7 @@ class NormalSystem:
 
     def plus_diagonal(self, d: np.ndarray) -> NormalSystem:
         """``A + diag(d)``."""
-        ab = self.ab.copy()
+        ab = self.ab.copy(order="K")
         ab[-1] += d[: self.m]
         return NormalSystem(ab, self.C, self.D + np.diag(d[self.m :]))
 
@@ -341,7 +345,7 @@ class BlockJacobian:
                 Dk -= Jd.T @ Jd
             D[np.ix_(b.cols, b.cols)] += Dk
             g[m + b.cols] += Jc2.T @ fb.reshape(-1)
-        return NormalSystem(np.ascontiguousarray(abT.T), C, D), g
+        return NormalSystem(abT.T, C, D), g  # the kernels' (m, u + 1) sums: ab column-major, no copy
 
     def normal_equations(self, f: np.ndarray, w: np.ndarray | None = None) -> tuple[NormalSystem, np.ndarray]:
         """``A = Jᵀ W J`` and ``g = Jᵀ W f`` (``W = diag(w)``, identity for ``w=None``), as the

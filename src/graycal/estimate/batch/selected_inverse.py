@@ -31,14 +31,15 @@ from graycal._numba import njit
 
 
 @njit(cache=True)
-def _takahashi_band(Lb):  # pragma: no cover - compiled
-    """Band of ``(L Lᵀ)⁻¹`` in lower storage ``Z[d, j] = (L Lᵀ)⁻¹[j + d, j]`` from the lower
-    band factor ``Lb[d, j] = L[j + d, j]`` (LAPACK ``pbtrf`` lower storage)."""
-    u1, m = Lb.shape
+def _takahashi_band(LbT):  # pragma: no cover - compiled
+    """Band of ``(L Lᵀ)⁻¹``, transposed lower storage ``ZT[j, d] = (L Lᵀ)⁻¹[j + d, j]``, from the
+    transposed lower band factor ``LbT[j, d] = L[j + d, j]`` (``LbT = Lb.T``, ``Lb`` LAPACK
+    ``pbtrf``'s lower storage): column ``j`` of both is one contiguous row here."""
+    m, u1 = LbT.shape
     u = u1 - 1
-    Z = np.zeros((u1, m))
+    Z = np.zeros((m, u1))
     for j in range(m - 1, -1, -1):
-        ljj = Lb[0, j]
+        ljj = LbT[j, 0]
         top = min(u, m - 1 - j)
         for di in range(top, 0, -1):  # Z[j + di, j]
             i = j + di
@@ -47,59 +48,66 @@ def _takahashi_band(Lb):  # pragma: no cover - compiled
                 k = j + dk
                 # Z[i, k] with both in (j, j + u]: symmetric band lookup
                 if i >= k:
-                    s += Lb[dk, j] * Z[i - k, k]
+                    s += LbT[j, dk] * Z[k, i - k]
                 else:
-                    s += Lb[dk, j] * Z[k - i, i]
-            Z[di, j] = -s / ljj
+                    s += LbT[j, dk] * Z[i, k - i]
+            Z[j, di] = -s / ljj
         s = 0.0
         for dk in range(1, top + 1):
-            s += Lb[dk, j] * Z[dk, j]
-        Z[0, j] = 1.0 / (ljj * ljj) - s / ljj
+            s += LbT[j, dk] * Z[j, dk]
+        Z[j, 0] = 1.0 / (ljj * ljj) - s / ljj
     return Z
 
 
 @njit(cache=True)
 def _low_rank_band(Y, X, u):  # pragma: no cover - compiled
-    """Band of ``Y Xᵀ`` (symmetric for ``Y = X S⁻¹``) in lower storage ``[d, j] = (Y Xᵀ)[j + d, j]``."""
+    """Band of ``Y Xᵀ`` (symmetric for ``Y = X S⁻¹``), transposed lower storage
+    ``[j, d] = (Y Xᵀ)[j + d, j]``."""
     m, nc = X.shape
-    out = np.zeros((u + 1, m))
+    out = np.zeros((m, u + 1))
     for j in range(m):
         for d in range(min(u, m - 1 - j) + 1):
             i = j + d
             s = 0.0
             for c in range(nc):
                 s += Y[i, c] * X[j, c]
-            out[d, j] = s
+            out[j, d] = s
     return out
 
 
+@njit(cache=True)
+def _band_dot(ZT, abT):  # pragma: no cover - compiled
+    """``Σ_ij Z_ij H_ij`` over the symmetric band: ``ZT[j, d] = Z[j + d, j]`` (transposed lower
+    storage) against ``abT = H.ab.T`` (``H.ab[u + i - j, j] = H[i, j]``, upper storage), each
+    off-diagonal entry twice."""
+    m, u1 = ZT.shape
+    u = u1 - 1
+    s = 0.0
+    for j in range(m):
+        s += ZT[j, 0] * abT[j, u]
+        for d in range(1, min(u, m - 1 - j) + 1):
+            s += 2.0 * ZT[j, d] * abT[j + d, u - d]  # H[j + d, j] = H.ab[u - d, j + d]
+    return s
+
+
 def band_of_inverse(factor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(Z11, A12, S⁻¹)`` of the factorised ``A`` (module docstring): the band of ``(A⁻¹)₁₁`` in
-    *upper* storage ``Z11[u + i - j, j] = (A⁻¹)_ij`` (``i <= j``, as ``NormalSystem.ab``), the
-    border's columns ``(A⁻¹)₁₂ = -X S⁻¹`` (m, nc) and ``(A⁻¹)₂₂ = S⁻¹``.
+    """``(ZT, A12, S⁻¹)`` of the factorised ``A`` (module docstring): the band of ``(A⁻¹)₁₁`` in
+    transposed lower storage ``ZT[j, d] = (A⁻¹)[j + d, j]`` (m, u + 1), the border's columns
+    ``(A⁻¹)₁₂ = -X S⁻¹`` (m, nc) and ``(A⁻¹)₂₂ = S⁻¹``.
     ``factor``: a ``sparse_lm.BandedBorderFactor``."""
-    Lb = np.ascontiguousarray(factor.L)
-    u = Lb.shape[0] - 1
+    LbT = factor.L.T  # pbtrf's column-major band: C-contiguous transposed
+    u = LbT.shape[1] - 1
     X = factor.border_solution()  # B⁻¹ C
     S_inv = factor.border_covariance()
     Y = np.ascontiguousarray(X @ S_inv)
-    lower = _takahashi_band(Lb) + _low_rank_band(Y, X, u)
-    A12 = -Y
-    m = lower.shape[1]
-    upper = np.zeros_like(lower)
-    for d in range(u + 1):  # (A⁻¹)[j - d, j] = lower[d, j - d]
-        upper[u - d, d:] = lower[d, : m - d]
-    return upper, A12, S_inv
+    return _takahashi_band(LbT) + _low_rank_band(Y, X, u), -Y, S_inv
 
 
 def exact_traces(systems: dict, factor) -> dict[str, float]:
     """``tr(A⁻¹ H_k)`` for every group's ``H_k`` (``NormalSystem`` on ``A``'s pattern) from the
-    factor of ``A`` (module docstring); the drop-in for ``normal_equations.hutchinson_traces``."""
-    Z11, A12, S_inv = band_of_inverse(factor)
-    u = Z11.shape[0] - 1
-    # each off-diagonal entry of the symmetric band twice, the diagonal (row u) once; vdot forms
-    # no product array (the peak memory of a pass is here)
+    factor of ``A`` (module docstring)."""
+    ZT, A12, S_inv = band_of_inverse(factor)
     return {
-        name: float(2.0 * np.vdot(Z11, H.ab) - np.vdot(Z11[u], H.ab[u]) + 2.0 * np.vdot(A12, H.C) + np.vdot(S_inv, H.D))
+        name: float(_band_dot(ZT, H.ab.T) + 2.0 * np.vdot(A12, H.C) + np.vdot(S_inv, H.D))
         for name, H in systems.items()
     }

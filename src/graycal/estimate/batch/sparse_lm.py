@@ -26,10 +26,11 @@ from typing import Callable
 
 import numpy as np
 from scipy import sparse
-from scipy.linalg import cho_factor, cho_solve, cholesky_banded
-from scipy.linalg.lapack import dtbtrs
+from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg.lapack import dpbtrf, dtbtrs
 from scipy.sparse.linalg import splu
 
+from graycal._numba import njit
 from graycal.estimate.batch.normal_equations import BlockJacobian, NormalSystem
 
 LOSSES = ("linear", "huber", "soft_l1", "cauchy")
@@ -80,6 +81,20 @@ class LMResult:
     jacobian: sparse.csr_matrix | BlockJacobian | None = None  # J at x (unweighted)
 
 
+@njit(cache=True)
+def _lower_band_T(abT):  # pragma: no cover - compiled
+    """The transposed LAPACK lower band ``LT[j, k] = B[j + k, j]`` (m, u + 1) from the transposed
+    upper band ``abT = ab.T`` (``ab[u + i - j, j] = B[i, j]``). A NaN or infinity in ``B`` ends
+    in LAPACK's refusal (``LinAlgError``; ``cholesky_banded`` raised a ``ValueError`` first)."""
+    m, u1 = abT.shape
+    u = u1 - 1
+    LT = np.zeros((m, u1))
+    for j in range(m):
+        for k in range(min(u, m - 1 - j) + 1):
+            LT[j, k] = abT[j + k, u - k]  # B[j + k, j] = B[j, j + k] = ab[u - k, j + k]
+    return LT
+
+
 class BandedBorderFactor:
     """Cholesky factorisation of a symmetric positive definite ``A = [[B, C], [Cᵀ, D]]`` whose
     leading ``m x m`` block ``B`` is banded (half-bandwidth ``u``) and whose border ``C, D``
@@ -111,12 +126,13 @@ class BandedBorderFactor:
         return self
 
     def _factor(self, ab: np.ndarray, C: np.ndarray, D: np.ndarray) -> None:
-        u, m = ab.shape[0] - 1, ab.shape[1]
-        self.m = m
-        lower = np.zeros((u + 1, m))
-        for k in range(u + 1):  # B[j + k, j]: upper storage's row u - k, shifted by k
-            lower[k, : m - k] = ab[u - k, k:]
-        self.L = cholesky_banded(lower, lower=True)
+        self.m = ab.shape[1]
+        # LAPACK lower band storage, column-major, from the upper one in one compiled pass
+        # (no transposed copies of the 12-MB band), factorised in place
+        L, info = dpbtrf(_lower_band_T(ab.T).T, lower=1, overwrite_ab=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"banded information matrix is not positive definite (leading minor {info})")
+        self.L = L
         self.W = self._triangular(C, "N")
         S = D - self.W.T @ self.W
         self.S = cho_factor(0.5 * (S + S.T))
