@@ -674,6 +674,16 @@ def _camera_update(
     return P
 
 
+def _scalar_reader(layout: StateLayout, name: str) -> Callable[[np.ndarray], float]:
+    """``x -> float(layout.get(x, name)[0])`` for a one-value block, without a block view per
+    call: its storage index for an estimated block, its value for a fixed one."""
+    if name in layout:
+        i = layout.storage_slice(name).start
+        return lambda x: float(x[i])
+    v = float(np.asarray(layout.get(np.zeros(layout.storage_size), name))[0])
+    return lambda x: v
+
+
 def _filter_frames(run: _Run, options: FilterOptions, progress) -> tuple[np.ndarray, _Trace]:
     """The time loop: IMU samples and frames in time order (a frame at its reference row's
     time under the current time delay and line delay). Returns the final ``P`` and the trace."""
@@ -682,10 +692,10 @@ def _filter_frames(run: _Run, options: FilterOptions, progress) -> tuple[np.ndar
     t_state = run.motion.t_s
     j = int(np.searchsorted(imu.t_s, t_state, side="right"))  # next IMU sample
     k, n_frames = run.motion.frame, stream.n_frames
-    while k < n_frames:
-        dt = float(layout.get(st.x, "timeshift_cam_imu_s")[0])
-        ld = float(layout.get(st.x, "line_delay_s")[0])
-        t_frame = float(row_time_s(stream.t_s[k], run.row_ref, dt, ld))
+    timeshift, line_delay = _scalar_reader(layout, "timeshift_cam_imu_s"), _scalar_reader(layout, "line_delay_s")
+    t_cam = stream.t_s.tolist()
+    while k < n_frames:  # once per IMU sample and frame: scalar reads, no block views
+        t_frame = t_cam[k] + timeshift(st.x) + run.row_ref * line_delay(st.x)  # rolling_shutter.row_time_s
         if j < imu.t_s.size and imu.t_s[j] <= t_frame:
             dt_step = float(imu.t_s[j]) - t_state
             t_state = max(t_state, float(imu.t_s[j]))
