@@ -19,7 +19,7 @@ Takahashi's recursion, ``O(m u²)``: with ``Z = B⁻¹``, from the last column b
 
 (every ``Z_ik`` it reads lies inside the band), and the band of ``X S⁻¹ Xᵀ`` is
 ``Σ_c (X S⁻¹)_ic X_jc`` for ``|i - j| <= u``. Against Hutchinson's estimator with 64 probes
-(``normal_equations.hutchinson_traces``, 64 solves and 64 products with every ``H_k``) this is
+(used by the refinement until session 11: 64 solves and 64 products with every ``H_k``) this is
 exact and, on EuRoC (m = 43 k, u = 35), several times cheaper.
 """
 
