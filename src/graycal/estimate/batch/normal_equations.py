@@ -277,22 +277,16 @@ class SplineRowBlocks(_Rows):
         return np.einsum("kj,kae->kaje", self.w, self.V).reshape(K, R, self.w.shape[1] * E)
 
 
-def _reweighted_block(b: RowBlocks | SplineRowBlocks, scale: float, mask: np.ndarray | None, in_place: bool):
-    """One block of :meth:`BlockJacobian.reweighted`."""
+def _reweighted_block(b: RowBlocks | SplineRowBlocks, scale: float, mask: np.ndarray | None):
+    """One block of :meth:`BlockJacobian.reweighted`: its rows scaled in place, a spline block's
+    mask replaced."""
     spline = isinstance(b, SplineRowBlocks)
     if mask is not None and not spline:
         raise ValueError("masks apply to spline row blocks (corners) only")
-    names = ("V_all", "Jc_all") if spline else ("Jm", "Jc")
-    if in_place:
-        if scale != 1.0:
-            for name in names:
-                getattr(b, name)[...] *= scale
-        scaled = {}
-    else:
-        scaled = {name: getattr(b, name) * scale for name in names}
-    if spline:
-        scaled["mask"] = b.mask if mask is None else mask
-    return replace(b, **scaled) if scaled else b
+    if scale != 1.0:
+        for name in ("V_all", "Jc_all") if spline else ("Jm", "Jc"):
+            getattr(b, name)[...] *= scale
+    return replace(b, mask=b.mask if mask is None else mask) if spline else b
 
 
 class BlockJacobian:
@@ -373,18 +367,16 @@ class BlockJacobian:
             return cached[1]
         return {name: self._system(blocks, f, None)[0] for name, blocks in self.groups.items()}
 
-    def reweighted(
-        self, scales: dict[str, float], masks: dict[str, np.ndarray], in_place: bool = False
-    ) -> BlockJacobian:
+    def reweighted(self, scales: dict[str, float], masks: dict[str, np.ndarray]) -> BlockJacobian:
         """The Jacobian at the same point under new weights: group ``name``'s rows times
         ``scales[name]`` (e.g. ``σ_old / σ_new``), and with ``masks[name]`` (K,) of 0/1 a new
         mask of a :class:`SplineRowBlocks` group (corners dropped or re-admitted); groups not
         named and the prior rows unchanged. Residuals
         ``res = e · keep / σ`` have exactly this Jacobian, so it need not be evaluated again.
-        ``in_place``: the rows are scaled in this Jacobian's own arrays, which the result shares
-        (no second copy of ``J``; this one is consumed and must not be used afterwards)."""
+        The rows are scaled in this Jacobian's own arrays, which the result shares (no second
+        copy of ``J``): with any scale other than 1 this one is consumed."""
         groups = {
-            name: [_reweighted_block(b, scales.get(name, 1.0), masks.get(name), in_place) for b in blocks]
+            name: [_reweighted_block(b, scales.get(name, 1.0), masks.get(name)) for b in blocks]
             if name in scales or name in masks
             else blocks
             for name, blocks in self.groups.items()

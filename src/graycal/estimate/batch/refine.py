@@ -445,7 +445,7 @@ def _reweighted_start(prob: RefineProblem, sol, sigma_px: list, keep: list, imu_
         scales[g], masks[g] = s.sigma_px / sp, k
     for g, st in imu_step.items():
         scales[g] = 1.0 / st
-    return sol.jacobian.reweighted(scales, masks, in_place=True)
+    return sol.jacobian.reweighted(scales, masks)
 
 
 def _reweight(prob: RefineProblem, sol, solve, options: RefineOptions):

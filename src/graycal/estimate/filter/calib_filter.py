@@ -695,7 +695,7 @@ def _filter_frames(run: _Run, options: FilterOptions, progress) -> tuple[np.ndar
     timeshift, line_delay = _scalar_reader(layout, "timeshift_cam_imu_s"), _scalar_reader(layout, "line_delay_s")
     t_cam = stream.t_s.tolist()
     while k < n_frames:  # once per IMU sample and frame: scalar reads, no block views
-        t_frame = t_cam[k] + timeshift(st.x) + run.row_ref * line_delay(st.x)  # rolling_shutter.row_time_s
+        t_frame = float(row_time_s(t_cam[k], run.row_ref, timeshift(st.x), line_delay(st.x)))
         if j < imu.t_s.size and imu.t_s[j] <= t_frame:
             dt_step = float(imu.t_s[j]) - t_state
             t_state = max(t_state, float(imu.t_s[j]))

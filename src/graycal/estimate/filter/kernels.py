@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from graycal._numba import HAVE_NUMBA, njit  # noqa: F401  (HAVE_NUMBA: the callers' switch)
-from graycal.estimate.filter.ukf_kernels import forward_rows
+from graycal.estimate.filter.ukf_kernels import backward_rows, forward_rows
 
 # Where the motion blocks sit (MOTION_BLOCKS order, order-4 chains; ``_ImuKernel`` asserts
 # these against the layout). Storage: p 0, v 3, a 6, j 9, R_W_I 12..20 (row-major), omega 21,
@@ -302,16 +302,7 @@ def imu_step(
 @njit(cache=True)
 def _cho_solve(L, B):
     """``(L Lᵀ)⁻¹ B`` for a lower Cholesky factor ``L``."""
-    Y = forward_rows(L, B)
-    n, p = Y.shape
-    X = np.empty((n, p))
-    for i in range(n - 1, -1, -1):
-        for c in range(p):
-            v = Y[i, c]
-            for j in range(i + 1, n):
-                v -= L[j, i] * X[j, c]
-            X[i, c] = v / L[i, i]
-    return X
+    return backward_rows(L, forward_rows(L, B))
 
 
 @njit(cache=True)

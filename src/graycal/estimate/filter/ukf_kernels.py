@@ -46,29 +46,22 @@ def forward_rows(L, B):
 
 
 @njit(cache=True)
-def _forward_vector(L, b):
-    """``L⁻¹ b`` for a lower-triangular ``L`` and a vector ``b``."""
-    n = b.size
-    x = np.empty(n)
-    for i in range(n):
-        v = b[i]
-        for j in range(i):
-            v -= L[i, j] * x[j]
-        x[i] = v / L[i, i]
-    return x
-
-
-@njit(cache=True)
-def _backward_vector(L, b):
-    """``L⁻ᵀ b`` for a lower-triangular ``L`` and a vector ``b``."""
-    n = b.size
-    x = np.empty(n)
+def backward_rows(L, B):
+    """``L⁻ᵀ B`` for a lower-triangular ``L`` (n, n) and ``B`` (n, p), row by row (as
+    :func:`forward_rows`, from the last row up)."""
+    n, p = B.shape
+    X = np.empty((n, p))
     for i in range(n - 1, -1, -1):
-        v = b[i]
+        for c in range(p):
+            X[i, c] = B[i, c]
         for j in range(i + 1, n):
-            v -= L[j, i] * x[j]
-        x[i] = v / L[i, i]
-    return x
+            lji = L[j, i]
+            if lji != 0.0:
+                for c in range(p):
+                    X[i, c] -= lji * X[j, c]
+        for c in range(p):
+            X[i, c] /= L[i, i]
+    return X
 
 
 @njit(cache=True)
@@ -157,8 +150,9 @@ def low_rank_update(Z, Dr, L, r_idx, P, wm, wc, z, r, threshold, max_whole_frame
     Y = forward_rows(L, np.ascontiguousarray(A.T))  # L⁻¹ Aᵀ
     T = np.dot(np.ascontiguousarray(Bt.T), Y)  # (n, k)
     Unu = np.dot(Ut, nut)
-    white = _forward_vector(LG, Unu)
-    dx = np.dot(T, _backward_vector(LG, white))
+    white = forward_rows(LG, Unu.reshape(-1, 1))
+    dx = np.dot(T, backward_rows(LG, white)[:, 0])
+    white = white[:, 0]
     W = forward_rows(LG, np.ascontiguousarray(T.T))  # L_G⁻¹ Tᵀ
     P_new = P - (np.dot(T, np.ascontiguousarray(T.T)) - np.dot(np.ascontiguousarray(W.T), W))
     P_new = 0.5 * (P_new + P_new.T)
