@@ -19,23 +19,23 @@ CAM = make_camera("pinhole-radial", (700.0, 640.0, 480.0), (0.1, -0.1))
 RES = (1280, 960)
 
 
-def _views(target, n, seed, roll_sigma=0.7):
+def _views(target, n, seed, roll_sigma=0.7, cam=CAM, res=RES, distance_m=(0.6, 1.0)):
     """Static renders of ``target`` from random poses in front of its face, with true corners."""
     rng = np.random.default_rng(seed)
-    renderer = RollingShutterRenderer(CAM, RES, target_texture(target, 0.0004), RenderOptions())
+    renderer = RollingShutterRenderer(cam, res, target_texture(target, 0.0004), RenderOptions())
     ids, p_W = target.points_W()
     w, h = target.size_m()
     R0 = np.eye(3) if target.face_z_sign < 0 else np.diag([1.0, -1.0, -1.0])
     for _ in range(n):
         R = R0 @ so3.exp(rng.normal(0.0, 1.0, 3) * np.array([0.35, 0.35, roll_sigma]))
         c = np.array([w / 2, h / 2, 0.0]) + R @ np.array(
-            [rng.normal(0, 0.1), rng.normal(0, 0.1), -rng.uniform(0.6, 1.0)]
+            [rng.normal(0, 0.1), rng.normal(0, 0.1), -rng.uniform(*distance_m)]
         )
         img = renderer.render(
             lambda t: (np.repeat(R[None], t.size, 0), np.repeat(c[None], t.size, 0)), 0.0, 0.0, 0.0, rng
         )
-        uv, valid = CAM.project((p_W - c) @ R)
-        inside = valid & (uv[:, 0] > 3) & (uv[:, 0] < RES[0] - 4) & (uv[:, 1] > 3) & (uv[:, 1] < RES[1] - 4)
+        uv, valid = cam.project((p_W - c) @ R)
+        inside = valid & (uv[:, 0] > 3) & (uv[:, 0] < res[0] - 4) & (uv[:, 1] > 3) & (uv[:, 1] < res[1] - 4)
         yield img, uv, inside
 
 
@@ -55,6 +55,27 @@ def test_aprilgrid_rendered_corners_ids_and_subpixel_accuracy():
     e, found, visible = _errors(t, _views(t, 4, seed=3))
     assert found >= 0.95 * visible
     assert np.median(e) < 0.1 and np.percentile(e, 95) < 0.2 and e.max() < 1.0  # a wrong id would be >= 10 px off
+
+
+def test_aprilgrid_corners_under_a_fisheye_lens_are_not_pushed_outward():
+    """An equidistant 190-px fisheye bends the tags' sides; straight edge lines put the corners
+    0.03-0.23 px outside the true ones (radially, growing toward the border), which moved a
+    fisheye calibration's focal length by 23 sigma. The frame's plumb-line map straightens the
+    sides first: the radial error averages to zero and the median stays at the pinhole's."""
+    cam = make_camera("pinhole-equi", (190.0, 190.0, 254.9, 256.9), (0.0034, 0.0007, -0.0021, 0.0002))
+    t = AprilGrid(6, 6, 0.088, 0.3)
+    radial, errs, found, visible = [], [], 0, 0
+    for img, uv, inside in _views(t, 6, seed=11, cam=cam, res=(512, 512), distance_m=(0.35, 0.6)):
+        ids, pix = detect_corners(t, img)
+        d, r = pix - uv[ids], uv[ids] - np.array([254.9, 256.9])
+        far = np.linalg.norm(r, axis=1) > 60.0
+        radial.append(((d * r).sum(axis=1) / np.linalg.norm(r, axis=1))[far])
+        errs.append(np.linalg.norm(d, axis=1))
+        found, visible = found + ids.size, visible + int(inside.sum())
+    radial, errs = np.concatenate(radial), np.concatenate(errs)
+    assert found >= 0.85 * visible and radial.size > 300  # the border's most distorted tags are missed
+    # measured: -0.006 px and 0.014 px; straight edge lines gave +0.12 px and 0.10 px
+    assert abs(radial.mean()) < 0.015 and np.median(errs) < 0.03, (radial.mean(), np.median(errs))
 
 
 def test_checkerboard_rendered_orientation_under_any_roll():

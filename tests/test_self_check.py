@@ -225,3 +225,27 @@ def test_a_significant_but_negligible_fixed_block_passes():
     moved = dict(check, shift={"rotation_deg": 0.0038, "translation_mm": 2.5, "timeshift_ms": 0.03})
     (reason,) = self_check(_result(fixed_block_checks=[moved]), "cam0").reasons
     assert "fixed line_delay_s" in reason and "translation 2.5 mm" in reason
+
+
+def test_a_fixed_block_shift_well_inside_the_estimates_own_sigma_passes():
+    """Rendered rolling-shutter images (0.017-px corners, residuals correlated in time, the
+    1-sigma inflated 8.7x): the true principal point held fixed is "contradicted" (chi2 194)
+    with a 1.01-mm shift of a translation known to 7 mm. Beyond the absolute limit but 0.15 of
+    the 1-sigma: it passes; the same shift against a 1-mm 1-sigma fails."""
+    check = {
+        "camera": "cam0",
+        "block": "principal_point",
+        "value": [320.0, 240.0],
+        "chi2": 194.0,
+        "dof": 2,
+        "p_value": 8.9e-43,
+        "preferred": [320.0, 240.0],
+        "shift": {"rotation_deg": 0.0031, "translation_mm": 1.01, "timeshift_ms": 0.03},
+    }
+    loose = _result(fixed_block_checks=[check])
+    std = loose.camera_std["cam0"]
+    loose = dc.replace(loose, camera_std={"cam0": dc.replace(std, translation_m=np.array([6.8e-3, 6.7e-3, 7.2e-3]))})
+    assert self_check(loose, "cam0").passed
+    tight = dc.replace(loose, camera_std={"cam0": dc.replace(std, translation_m=np.full(3, 1e-3))})
+    (reason,) = self_check(tight, "cam0").reasons
+    assert "fixed principal_point" in reason

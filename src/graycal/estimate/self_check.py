@@ -65,6 +65,7 @@ class SelfCheckOptions:
     fixed_shift_rotation_deg: float = 0.05
     fixed_shift_translation_mm: float = 1.0
     fixed_shift_timeshift_ms: float = 0.2
+    fixed_shift_sigmas: float = 0.5  # ... and by more than this many of the estimate's own 1-sigma
 
 
 @dataclass(frozen=True)
@@ -234,11 +235,15 @@ def _delay_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
     return out
 
 
-def _fixed_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
+def _fixed_reasons(cal: Calibration, d: dict, o: SelfCheckOptions) -> list[str]:
     """A block held fixed (by the camera model's default or ``--fix``) that the refinement's
     residuals contradict (``batch.fixed_check``: p-value below ``fixed_block_p_value``) and whose
     freeing would move the extrinsics or the delay by a practical amount (the ``fixed_shift_*``
-    limits): the result is then biased however small its 1-sigma."""
+    limits) that is also more than ``fixed_shift_sigmas`` of the estimate's own reported
+    1-sigma (the smallest of its components): the result is then biased beyond what its
+    1-sigma admits. (A shift well inside the 1-sigma is not: the score test uses the
+    white-noise information, which overstates ``chi2`` when the residuals are correlated in
+    time, and a 1-mm shift of a translation known to 7 mm changes nothing a user can see.)"""
     out = []
     limits = {
         "rotation_deg": o.fixed_shift_rotation_deg,
@@ -247,7 +252,10 @@ def _fixed_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
     }
     for t in d.get("fixed_block_checks") or []:
         shift = t.get("shift") or {k: float("inf") for k in limits}
-        if t["p_value"] < o.fixed_block_p_value and any(shift[k] > v for k, v in limits.items()):
+        sigma = _extrinsic_sigmas(cal, t.get("camera"))
+        if t["p_value"] < o.fixed_block_p_value and any(
+            shift[k] > max(v, o.fixed_shift_sigmas * sigma[k]) for k, v in limits.items()
+        ):
             fmt = lambda v: ", ".join(f"{x:.4g}" for x in v)  # noqa: E731
             moved = ", ".join(f"{k.rsplit('_', 1)[0]} {shift[k]:.3g} {k.rsplit('_', 1)[1]}" for k in limits)
             out.append(
@@ -256,6 +264,24 @@ def _fixed_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
                 f"which would move {moved} - estimate it (--fix none, or --fix without {t['block']})"
             )
     return out
+
+
+def _extrinsic_sigmas(cal: Calibration, camera) -> dict[str, float]:
+    """The smallest reported 1-sigma of the camera's rotation [deg], translation [mm] and delay
+    [ms] (0 where unknown or fixed, so that only the absolute limits apply)."""
+    std = cal.camera_std.get(camera) if camera is not None else None
+
+    def smallest(x, scale):
+        x = None if x is None else np.asarray(x, dtype=float)
+        return 0.0 if x is None or not np.all(np.isfinite(x)) else float(scale * np.min(x))
+
+    if std is None:
+        return {"rotation_deg": 0.0, "translation_mm": 0.0, "timeshift_ms": 0.0}
+    return {
+        "rotation_deg": smallest(std.rotation_rad, 180.0 / np.pi),
+        "translation_mm": smallest(std.translation_m, 1e3),
+        "timeshift_ms": smallest(std.timeshift_cam_imu_s, 1e3),
+    }
 
 
 def self_check(cal: Calibration, camera: str, options: SelfCheckOptions = SelfCheckOptions()) -> SelfCheck:
@@ -267,6 +293,6 @@ def self_check(cal: Calibration, camera: str, options: SelfCheckOptions = SelfCh
         + _residual_reasons(d, options)
         + _stage_reasons(cal, camera, d, options)
         + _delay_reasons(d, options)
-        + _fixed_reasons(d, options)
+        + _fixed_reasons(cal, d, options)
     )
     return SelfCheck(not reasons, tuple(reasons))

@@ -7,19 +7,25 @@
 2. **Sub-pixel, from the tag's edges.** aruco's corners come from a polygon fit of the
    thresholded contour and are ~0.5-2 px off. A tag corner is an L-junction, on which
    ``cv2.cornerSubPix`` (made for X-junctions) is biased by ~0.2 px on rendered tags, so each
-   corner is instead the intersection of two straight lines fitted (total least squares) to
-   sub-pixel points of the tag's outer edges: along ``n_edge_samples`` normals of each side
-   (10 % .. 90 % of its length, ``±reach`` px, ``reach = clip(0.1 * edge, 1.5, 3)``) the image is
-   sampled every 0.25 px and the edge point is the centroid of the absolute intensity
-   derivative within 1.5 px of its maximum (the derivative's peak alone snaps to the pixel
-   grid by up to 0.25 px). Measured on rendered tags: median 0.03 px, 95th percentile 0.08 px,
-   against 0.19 / 0.28 px for ``cornerSubPix``. A corner that moved more than
-   ``max_refine_shift_px`` (plus 5 % of the edge) is dropped.
+   corner is instead the intersection of two lines fitted (total least squares) to sub-pixel
+   points of the tag's outer edges: along ``n_edge_samples`` normals of each side (10 % .. 90 %
+   of its length) the image is sampled every 0.25 px and the edge point is the centroid of the
+   absolute intensity derivative within ``clip(0.075 * edge, 1, 1.5)`` px of its maximum, found
+   over ``±reach`` (``reach = clip(0.1 * edge, 1.5, 3)``) and again on a profile centred on that
+   first point, so that the window is never cut by the profile's end (the derivative's peak
+   alone snaps to the pixel grid by up to 0.25 px). A lens bends the sides: the points are
+   first straightened by the frame's radial map (``plumb_line``: two parameters fitted to all
+   the frame's sides), the lines fitted there and their intersections mapped back; straight
+   lines in the image put a 190-px fisheye's corners 0.03-0.23 px outside the true ones.
+   Measured on rendered tags (pinhole, 4 views): median 0.011 px, 95th percentile 0.044 px
+   (straight lines: 0.027 / 0.077; ``cornerSubPix``: 0.19 / 0.28). A corner that moved more
+   than ``max_refine_shift_px`` (plus 5 % of the edge) is dropped.
 3. **Grid consistency.** For every tag with at least two found neighbours (3 x 3 neighbourhood)
    the homography ``H`` from ``W`` to the image fitted to the *neighbours'* refined corners
    predicts the tag's own corners; a corner further than ``consistency_px`` (plus 3 % of the
    edge) from its prediction is dropped. Leaving the tag out of its own fit makes the check
    independent of its errors; over a 3 x 3 neighbourhood lens distortion is nearly a homography.
+   The homographies of all tags are one batched linear solve (``_neighbour_predictions``).
 4. **Missing tags.** The grid is known, so a tag aruco missed is predicted from the homography
    of up to eight found tags nearest to it (grid distance), *verified* by reading its 10 x 10
    cells through that homography against the marker's known pattern (at most
@@ -35,6 +41,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from graycal.targets.plumb_line import RadialMap, fit_radial_map, side_lines
 from graycal.targets.target import AprilGrid
 
 KALIBR_FROM_ARUCO = (1, 0, 3, 2)
@@ -103,25 +110,88 @@ def _edge_px(quad: np.ndarray):
     return np.mean(np.linalg.norm(quad - np.roll(quad, 1, axis=-2), axis=-1), axis=-1)
 
 
+def _centroid(der: np.ndarray, peak: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid (in sample units, ``j + 0.5``) of ``der`` (..., J) over ``peak ± half`` (both
+    (..., 1); the window must lie inside the profile where ``half >= 0``), and whether it had
+    weight."""
+    step = np.arange(-int(np.max(half)), int(np.max(half)) + 1)
+    idx = np.clip(peak + step, 0, der.shape[-1] - 1)
+    wt = np.where(np.abs(step) <= half, np.take_along_axis(der, idx, axis=-1), 0.0)
+    total = wt.sum(axis=-1)
+    ok = total > 1e-6
+    return (wt * (idx + 0.5)).sum(axis=-1) / np.where(ok, total, 1.0), ok
+
+
+def _corners_of_sides(lens: RadialMap, e: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Corner ``k`` (T, 4, 2) [px] where the lines of sides ``k - 1`` and ``k`` meet, the lines
+    fitted to the edge points ``e`` (T, 4, n, 2) straightened by ``lens``, and whether the two
+    lines are far from parallel."""
+    c, direction, _ = side_lines(lens.straighten(e), m)
+    c1, d1 = np.roll(c, 1, axis=1), np.roll(direction, 1, axis=1)  # corner k: sides k - 1 and k
+    A = np.stack([d1, -direction], axis=-1)  # (T, 4, 2, 2)
+    good = np.abs(np.linalg.det(A)) >= 1e-3
+    A = np.where(good[..., None, None], A, np.eye(2))
+    t = np.linalg.solve(A, (c - c1)[..., None])[..., 0, 0]
+    return lens.to_pixels(c1 + t[..., None] * d1), good
+
+
 class _FrameDetector:
     def __init__(self, t: AprilGrid, gray: np.ndarray, o: AprilGridDetectOptions):
         self.t, self.gray, self.o = t, gray, o
         self.gray_f = gray.astype(np.float32)
         self.h, self.w = gray.shape[:2]
         self.n_tags = t.tag_rows * t.tag_cols
+        self.lens: RadialMap | None = None  # the frame's curvature (plumb_line), from the first refinement
 
     def refine(self, quad: np.ndarray) -> np.ndarray:
         """One tag's corners from its edge lines (:meth:`refine_many`)."""
         return self.refine_many(quad[None])[0]
 
+    def _derivative(self, base, normal, start, J: int) -> np.ndarray:
+        """``|d I / d o|`` (T, 4, n, J - 1) along each normal ``base + o normal``, sampled every
+        0.25 px from ``o = start`` (T, 4, n); index ``j`` sits at ``start + 0.25 (j + 0.5)``."""
+        T, n = base.shape[0], base.shape[2]
+        off = start[..., None] + _PROFILE_STEP_PX * np.arange(J)  # (T, 4, n, J)
+        x = (base[..., 0, None] + off * normal[:, :, None, 0, None]).astype(np.float32)
+        y = (base[..., 1, None] + off * normal[:, :, None, 1, None]).astype(np.float32)
+        vals = cv2.remap(self.gray_f, x.reshape(-1, J), y.reshape(-1, J), cv2.INTER_LINEAR).reshape(T, 4, n, J)
+        return np.abs(np.diff(vals, axis=3))
+
+    def _edge_offsets(self, base, normal, reach, w):
+        """The edge point on each normal ``base + o normal`` (T, 4, n): its offset ``o`` [px] and
+        whether it was found. The edge point is the centroid of the derivative over a window of
+        ``w`` samples (T,) on either side of its peak, taken twice: over ``±reach`` (T,), the
+        window cut to what the profile's ends allow on both sides alike, then on a second
+        profile centred on that first point, whose peak (within 0.5 px of it) has the whole
+        window. Cut by the profile's end on one side, the centroid leaned toward the other
+        (measured on 15-20-px tags, whose reach is 1.5-2 px: +0.04 px outward), and a window
+        on the first profile's grid snaps toward it (pixel-noise rms 0.024 against 0.020 px)."""
+        T, n = base.shape[0], base.shape[2]
+        n_off = np.floor((2.0 * reach + 1e-9) / _PROFILE_STEP_PX).astype(int) + 1  # samples per normal
+        start = np.broadcast_to(-reach[:, None, None], (T, 4, n))
+        der = self._derivative(base, normal, start, int(n_off.max()))
+        last = (n_off - 2)[:, None, None, None]
+        valid = np.arange(der.shape[3]) <= last
+        peak = np.argmax(np.where(valid, der, -1.0), axis=3)[..., None]
+        first, ok = _centroid(
+            np.where(valid, der, 0.0), peak, np.minimum(w[:, None, None, None], np.minimum(peak, last - peak))
+        )
+        first = start + _PROFILE_STEP_PX * first
+        half = int(w.max()) + 2
+        start = first - _PROFILE_STEP_PX * (half + 0.5)
+        der = self._derivative(base, normal, start, 2 * half + 2)  # index `half` at `first`
+        peak = half - 2 + np.argmax(der[..., half - 2 : half + 3], axis=3)[..., None]
+        pos, ok2 = _centroid(der, peak, w[:, None, None, None])
+        return start + _PROFILE_STEP_PX * pos, ok & ok2
+
     def refine_many(self, quads: np.ndarray) -> np.ndarray:
         """Corners ``(T, 4, 2)`` from each tag's edge lines; NaN where moved too far or where a
         side gave fewer than 4 edge points (module docstring, 2). All tags' sides at once: per
-        side ``n`` normals sampled every 0.25 px over ``±reach`` (one ``remap``), the edge point
-        on each normal the centroid of the absolute derivative within 1.5 px of its peak, a
-        total-least-squares line through a side's points (the principal axis of their
-        scatter) and each corner the intersection of its two sides' lines."""
-        T, n = quads.shape[0], self.o.n_edge_samples
+        side ``n`` normals, the edge point on each (:meth:`_edge_offsets`), the frame's lens
+        curvature from all of them on the first call (``plumb_line``), a total-least-squares
+        line through each side's straightened points and each corner the intersection of its
+        two sides' lines, mapped back to the image."""
+        n = self.o.n_edge_samples
         edge = _edge_px(quads)  # (T,)
         reach = np.clip(0.1 * edge, 1.5, 3.0)
         margin = (reach + 2.0)[:, None]
@@ -136,36 +206,22 @@ class _FrameDetector:
         d = (p1 - p0) / np.linalg.norm(p1 - p0, axis=2, keepdims=True)
         normal = np.stack([-d[..., 1], d[..., 0]], axis=-1)  # (T, 4, 2)
         base = p0[:, :, None, :] + np.linspace(0.1, 0.9, n)[None, None, :, None] * (p1 - p0)[:, :, None, :]
-        n_off = np.floor((2.0 * reach + 1e-9) / _PROFILE_STEP_PX).astype(int) + 1  # samples per normal
-        J = int(n_off.max())
-        off = -reach[:, None] + _PROFILE_STEP_PX * np.arange(J)  # (T, J)
-        pts = base[:, :, :, None, :] + off[:, None, None, :, None] * normal[:, :, None, None, :]
-        flat = pts.reshape(-1, J, 2).astype(np.float32)
-        vals = cv2.remap(self.gray_f, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR).reshape(T, 4, n, J)
-        der = np.abs(np.diff(vals, axis=3))  # (T, 4, n, J - 1)
-        last = (n_off - 2)[:, None, None, None]  # the last valid derivative index per tag
-        j = np.arange(J - 1)
-        der = np.where(j <= last, der, -1.0)  # beyond a tag's own reach: never the peak
-        w = int(round(1.5 / _PROFILE_STEP_PX))
-        idx = np.clip(np.argmax(der, axis=3)[..., None] + np.arange(-w, w + 1), 0, last)
-        wt = np.take_along_axis(der, idx, axis=3)
-        total = wt.sum(axis=3)
-        ok = total > 1e-6  # (T, 4, n)
-        pos = off[:, 0, None, None] + _PROFILE_STEP_PX * (wt * (idx + 0.5)).sum(axis=3) / np.where(ok, total, 1.0)
+        # the centroid's window: 1.5 px, narrower on tags under 20 px, whose 2-cell black border
+        # (0.2 of the edge) brings the inner edge within reach (measured on 12-15-px tags:
+        # -0.04 px inward with 1.5 px)
+        w = np.round(np.clip(0.075 * edge, 1.0, 1.5) / _PROFILE_STEP_PX).astype(int)
+        pos, ok = self._edge_offsets(base, normal, reach, w)
         e = base + pos[..., None] * normal[:, :, None, :]  # (T, 4, n, 2)
         m = ok.astype(float)
         count = m.sum(axis=2)  # (T, 4)
-        c = (m[..., None] * e).sum(axis=2) / np.maximum(count, 1.0)[..., None]
-        q = (e - c[:, :, None, :]) * m[..., None]
-        scatter = np.einsum("tank,tanl->takl", q, q)
-        direction = np.linalg.eigh(scatter)[1][..., :, 1]  # the principal axis (largest eigenvalue)
-        c1, d1 = np.roll(c, 1, axis=1), np.roll(direction, 1, axis=1)  # corner k: sides k - 1 and k
-        A = np.stack([d1, -direction], axis=-1)  # (T, 4, 2, 2)
-        det = np.linalg.det(A)
-        good = (np.abs(det) >= 1e-3) & (count >= 4).all(axis=1, keepdims=True) & inside[:, None]
-        A = np.where(good[..., None, None], A, np.eye(2))
-        t = np.linalg.solve(A, (c - c1)[..., None])[..., 0, 0]
-        ref = c1 + t[..., None] * d1
+        if self.lens is None:  # the first call: every tag aruco found
+            self.lens = fit_radial_map(e, m, self.w, self.h)
+        covered = self.lens.covers(e)  # (T,): a tag beyond the radius the map was fitted on
+        ref, good = _corners_of_sides(self.lens, e, m)
+        if not covered.all():
+            ref_s, good_s = _corners_of_sides(self.lens.identity(), e, m)
+            ref, good = np.where(covered[:, None, None], ref, ref_s), np.where(covered[:, None], good, good_s)
+        good &= (count >= 4).all(axis=1, keepdims=True) & inside[:, None]
         ref = np.where(good.all(axis=1)[:, None, None], ref, np.nan)
         moved = np.linalg.norm(ref - quads, axis=2) > self.o.max_refine_shift_px + 0.05 * edge[:, None]
         return np.where(moved[..., None], np.nan, ref)
@@ -228,16 +284,62 @@ class _FrameDetector:
     def check(self, found: dict) -> dict[int, np.ndarray]:
         """Drop corners that disagree with their neighbours' homography (module docstring, 3)."""
         good = {k: q for k, q in found.items() if np.isfinite(q).all()}
+        tags = list(found)
+        nbs = [self.neighbours(tag, good, 1) for tag in tags]
+        pred = _neighbour_predictions(self.t, tags, nbs, good)
         out = {}
-        for tag, quad in found.items():
-            nb = self.neighbours(tag, good, 1)
-            H = _homography(self.t, nb, good)
-            if H is not None:
-                pred = _apply(H, _tag_points_W(self.t, tag))
-                limit = self.o.consistency_px + 0.03 * _edge_px(pred)
-                quad = np.where((np.linalg.norm(quad - pred, axis=1) <= limit)[:, None], quad, np.nan)
+        for i, (tag, quad) in enumerate(found.items()):
+            if np.isfinite(pred[i]).all():
+                limit = self.o.consistency_px + 0.03 * _edge_px(pred[i])
+                quad = np.where((np.linalg.norm(quad - pred[i], axis=1) <= limit)[:, None], quad, np.nan)
             out[tag] = quad
         return out
+
+
+def _neighbour_predictions(t: AprilGrid, tags: list[int], nbs: list[list[int]], good: dict) -> np.ndarray:
+    """Each tag's corners ``(T, 4, 2)`` as the homography of its neighbours' corners (``nbs``,
+    at least two tags; NaN otherwise) predicts them, for all tags at once.
+
+    The homography ``u ~ H p`` (``h_33 = 1``) is the linear least-squares solution of its two
+    equations per point, ``h_1 x + h_2 y + h_3 - u (h_7 x + h_8 y) = u`` and likewise for ``v``,
+    in Hartley-normalised coordinates (each side's points centred, mean distance sqrt 2): one
+    batched 8 x 8 solve instead of an OpenCV call per tag (the check's tolerance is 1 px; the
+    algebraic fit differs from OpenCV's reprojection polish by far less)."""
+    T = len(tags)
+    out = np.full((T, 4, 2), np.nan)
+    K = max((len(n) for n in nbs), default=0)
+    if T == 0 or K < 2:
+        return out
+    src, dst, w = np.zeros((T, 4 * K, 2)), np.zeros((T, 4 * K, 2)), np.zeros((T, 4 * K))
+    for i, nb in enumerate(nbs):
+        if len(nb) >= 2:
+            src[i, : 4 * len(nb)] = np.concatenate([_tag_points_W(t, k) for k in nb])
+            dst[i, : 4 * len(nb)] = np.concatenate([good[k] for k in nb])
+            w[i, : 4 * len(nb)] = 1.0
+    use = w.sum(axis=1) >= 8
+    n = np.maximum(w.sum(axis=1), 1.0)[:, None]
+
+    def normaliser(x):
+        c = (w[..., None] * x).sum(axis=1) / n
+        d = (w * np.linalg.norm(x - c[:, None], axis=2)).sum(axis=1, keepdims=True) / n
+        return c, np.sqrt(2.0) / np.maximum(d, 1e-12)
+
+    cs, ss = normaliser(src)
+    cd, sd = normaliser(dst)
+    p = (src - cs[:, None]) * ss[..., None]
+    u = (dst - cd[:, None]) * sd[..., None]
+    x, y, one, zero = p[..., 0], p[..., 1], np.ones_like(w), np.zeros_like(w)
+    rows_u = np.stack([x, y, one, zero, zero, zero, -u[..., 0] * x, -u[..., 0] * y], axis=-1)
+    rows_v = np.stack([zero, zero, zero, x, y, one, -u[..., 1] * x, -u[..., 1] * y], axis=-1)
+    A = np.concatenate([rows_u, rows_v], axis=1) * np.concatenate([w, w], axis=1)[..., None]
+    b = np.concatenate([u[..., 0], u[..., 1]], axis=1) * np.concatenate([w, w], axis=1)
+    N = np.einsum("tki,tkj->tij", A, A) + np.where(use, 0.0, 1.0)[:, None, None] * np.eye(8)
+    h = np.linalg.solve(N, np.einsum("tki,tk->ti", A, b)[..., None])[..., 0]
+    H = np.concatenate([h, np.ones((T, 1))], axis=1).reshape(T, 3, 3)
+    own = (np.stack([_tag_points_W(t, k) for k in tags]) - cs[:, None]) * ss[..., None]
+    q = np.einsum("tij,tkj->tki", H, np.concatenate([own, np.ones((T, 4, 1))], axis=2))
+    pred = q[..., :2] / q[..., 2:3] / sd[..., None] + cd[:, None]
+    return np.where(use[:, None, None], pred, np.nan)
 
 
 def detect_aprilgrid(
