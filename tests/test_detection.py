@@ -78,6 +78,33 @@ def test_aprilgrid_corners_under_a_fisheye_lens_are_not_pushed_outward():
     assert abs(radial.mean()) < 0.015 and np.median(errs) < 0.03, (radial.mean(), np.median(errs))
 
 
+def test_the_batched_homography_check_predicts_what_findhomography_does():
+    """The grid check's neighbour homographies, all tags in one batched solve, against one
+    ``cv2.findHomography`` per tag on the same refined corners (3 views of the distorted pinhole)."""
+    from graycal.targets import aprilgrid as ag
+
+    t = AprilGrid(6, 6, 0.088, 0.3)
+    n_checked = 0
+    for img, _, _ in _views(t, 3, seed=3):
+        det = ag._FrameDetector(t, img, ag.AprilGridDetectOptions())
+        seen = {}
+        check = det.check
+        det.check = lambda found: check(seen.setdefault("found", {k: v.copy() for k, v in found.items()}))
+        det.run()
+        good = {k: q for k, q in seen["found"].items() if np.isfinite(q).all()}
+        tags = list(seen["found"])
+        nbs = [det.neighbours(k, good, 1) for k in tags]
+        pred = ag._neighbour_predictions(t, tags, nbs, good)
+        for i, k in enumerate(tags):
+            H = ag._homography(t, nbs[i], good)
+            if H is None:
+                assert np.isnan(pred[i]).all()
+                continue
+            np.testing.assert_allclose(pred[i], ag._apply(H, ag._tag_points_W(t, k)), atol=1e-3)
+            n_checked += 1
+    assert n_checked > 60
+
+
 def test_checkerboard_rendered_orientation_under_any_roll():
     t = Checkerboard(4, 5, 0.15, 0.15)
     e, found, visible = _errors(t, _views(t, 6, seed=5, roll_sigma=2.0))  # rolls well past 90 deg

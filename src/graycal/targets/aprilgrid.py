@@ -302,9 +302,11 @@ def _neighbour_predictions(t: AprilGrid, tags: list[int], nbs: list[list[int]], 
 
     The homography ``u ~ H p`` (``h_33 = 1``) is the linear least-squares solution of its two
     equations per point, ``h_1 x + h_2 y + h_3 - u (h_7 x + h_8 y) = u`` and likewise for ``v``,
-    in Hartley-normalised coordinates (each side's points centred, mean distance sqrt 2): one
-    batched 8 x 8 solve instead of an OpenCV call per tag (the check's tolerance is 1 px; the
-    algebraic fit differs from OpenCV's reprojection polish by far less)."""
+    in Hartley-normalised coordinates (each side's points centred, mean distance sqrt 2), then
+    three Gauss-Newton steps on the reprojection error, as ``cv2.findHomography`` polishes its
+    own: batched 8 x 8 solves instead of an OpenCV call per tag. Measured against
+    ``findHomography`` on 6 rendered views of a distorted pinhole: predictions within 2e-4 px
+    (the algebraic solution alone: 0.34 px; the check's tolerance is 1 px plus 3 % of the edge)."""
     T = len(tags)
     out = np.full((T, 4, 2), np.nan)
     K = max((len(n) for n in nbs), default=0)
@@ -335,6 +337,17 @@ def _neighbour_predictions(t: AprilGrid, tags: list[int], nbs: list[list[int]], 
     b = np.concatenate([u[..., 0], u[..., 1]], axis=1) * np.concatenate([w, w], axis=1)
     N = np.einsum("tki,tkj->tij", A, A) + np.where(use, 0.0, 1.0)[:, None, None] * np.eye(8)
     h = np.linalg.solve(N, np.einsum("tki,tk->ti", A, b)[..., None])[..., 0]
+    ridge = np.where(use, 1e-12, 1.0)[:, None, None] * np.eye(8)
+    for _ in range(3):  # Gauss-Newton on the reprojection error, as findHomography's polish
+        den = h[:, None, 6] * x + h[:, None, 7] * y + 1.0
+        pu = (h[:, None, 0] * x + h[:, None, 1] * y + h[:, None, 2]) / den
+        pv = (h[:, None, 3] * x + h[:, None, 4] * y + h[:, None, 5]) / den
+        Ju = np.stack([x, y, one, zero, zero, zero, -pu * x, -pu * y], axis=-1) / den[..., None]
+        Jv = np.stack([zero, zero, zero, x, y, one, -pv * x, -pv * y], axis=-1) / den[..., None]
+        Jr = np.concatenate([Ju, Jv], axis=1) * np.concatenate([w, w], axis=1)[..., None]
+        r = np.concatenate([u[..., 0] - pu, u[..., 1] - pv], axis=1) * np.concatenate([w, w], axis=1)
+        N = np.einsum("tki,tkj->tij", Jr, Jr) + ridge
+        h = h + np.linalg.solve(N, np.einsum("tki,tk->ti", Jr, r)[..., None])[..., 0]
     H = np.concatenate([h, np.ones((T, 1))], axis=1).reshape(T, 3, 3)
     own = (np.stack([_tag_points_W(t, k) for k in tags]) - cs[:, None]) * ss[..., None]
     q = np.einsum("tij,tkj->tki", H, np.concatenate([own, np.ones((T, 4, 1))], axis=2))
