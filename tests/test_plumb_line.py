@@ -35,14 +35,14 @@ def test_the_map_and_its_inverse_agree():
     rng = np.random.default_rng(0)
     ang, rad = rng.uniform(0, 2 * np.pi, 200), 0.75 * 0.5 * np.hypot(W, H) * np.sqrt(rng.uniform(0, 1, 200))
     x = 255.5 + rad[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    for a, q in ((1.9, -0.2), (-0.5, 0.3), (0.4, 0.0), (0.0, 0.0)):
-        m = RadialMap(a, q, np.array([255.5, 255.5]), 0.5 * np.hypot(W, H))
+    for a, q, s in ((1.9, -0.2, 0.1), (-0.5, 0.3, 0.0), (0.4, 0.0, -0.05), (0.0, 0.0, 0.0)):
+        m = RadialMap(a, q, s, np.array([255.5, 255.5]), 0.5 * np.hypot(W, H))
         np.testing.assert_allclose(m.to_pixels(m.straighten(x)), x, atol=1e-9)
 
 
 def test_an_equidistant_fisheye_is_recovered_and_its_sides_become_straight():
     """For an equidistant lens ``tan(a r) / a`` with ``a = rho / f`` is exact: the fit finds a
-    map equal to it within 1 % over the radii it saw (``a`` and ``q`` trade off a little), and
+    map equal to it within 1 % over the radii it saw (``a``, ``q`` and ``s`` trade off a little), and
     what is left across each straightened side is the pixel noise."""
     cam = make_camera("pinhole-equi", (190.0, 190.0, 255.5, 255.5), (0.0, 0.0, 0.0, 0.0))
     rho = 0.5 * np.hypot(W, H)
@@ -50,7 +50,7 @@ def test_an_equidistant_fisheye_is_recovered_and_its_sides_become_straight():
         e, m = _sides(cam, seed=seed, spread=1.0)
         lens = fit_radial_map(e, m, W, H)
         r = np.linspace(0.02, lens.r_fit, 50)
-        exact = RadialMap(rho / 190.0, 0.0, lens.o, rho)
+        exact = RadialMap(rho / 190.0, 0.0, 0.0, lens.o, rho)
         assert lens.r_fit > 0.4 and np.max(np.abs(lens.g(r)[0] / exact.g(r)[0] - 1.0)) < 0.01, (lens.a, lens.q)
         zx, zy, rr = lens.normalised(e)
         rms = np.sqrt(np.mean(lens.residuals_px(zx, zy, rr, m) ** 2))
@@ -65,4 +65,4 @@ def test_straight_sides_keep_the_identity():
     for seed in range(3):
         e, m = _sides(cam, seed=seed)
         lens = fit_radial_map(e, m, W, H)
-        assert lens.a == 0.0 and lens.q == 0.0, (seed, lens.a, lens.q)
+        assert lens.a == lens.q == lens.s == 0.0, (seed, lens.a, lens.q, lens.s)

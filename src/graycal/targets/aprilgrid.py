@@ -14,7 +14,7 @@
    over ``±reach`` (``reach = clip(0.1 * edge, 1.5, 3)``) and again on a profile centred on that
    first point, so that the window is never cut by the profile's end (the derivative's peak
    alone snaps to the pixel grid by up to 0.25 px). A lens bends the sides: the points are
-   first straightened by the frame's radial map (``plumb_line``: two parameters fitted to all
+   first straightened by the frame's radial map (``plumb_line``: three parameters fitted to all
    the frame's sides), the lines fitted there and their intersections mapped back; straight
    lines in the image put a 190-px fisheye's corners 0.03-0.23 px outside the true ones.
    Measured on rendered tags (pinhole, 4 views): median 0.011 px, 95th percentile 0.044 px

@@ -6,35 +6,40 @@ fitted to the edge points sits 0.03-0.23 px outside the true corner, growing wit
 from the image centre (measured on rendered 512x512 frames); that bias does not average out and
 moved a fisheye calibration's focal length by 23 of its sigmas. A parabola per side removes the
 bias but extrapolates to the corner and nearly doubles the corner noise. Instead a radial map
-with two parameters per frame, fitted to *all* the frame's sides, straightens them first:
+with three parameters per frame, fitted to *all* the frame's sides, straightens them first:
 
 - pixels are normalised about the image centre ``o`` by the half-diagonal ``rho``:
   ``z = (x - o) / rho``, ``r = |z|``;
-- the radial map ``r_u = g(r) = T_a(r) + q r^5`` sends ``z`` to ``z_u = z g(r) / r``, with
-  ``T_a(r) = tan(a r) / a`` for ``a > 0`` (barrel; exact for an equidistant lens with
-  ``a = rho / f`` and ``q = 0``), ``tanh(|a| r) / |a|`` for ``a < 0`` (pincushion) and ``r`` for
-  ``a = 0``. ``q`` takes the sign change of an ordinary lens (``k1 > 0``, ``k2 < 0``: pincushion
-  at the centre, barrel at the border), which one parameter cannot: the border sides of such a
-  frame then pulled ``a`` away from what the central ones needed;
-- ``(p, q)``, ``p = a |a|`` (the bow grows with ``a^2``, so the residuals are nearly linear in
-  ``p``), minimise the squared distances of all edge points from their side's straight line in
-  ``z_u``, each distance taken back to image pixels through the map's local Jacobian
+- the radial map ``r_u = g(r) = T_a(r) + (q + s r^2) r^5`` sends ``z`` to ``z_u = z g(r) / r``,
+  with ``T_a(r) = tan(a r) / a`` for ``a > 0`` (barrel; exact for an equidistant lens with
+  ``a = rho / f`` and ``q = s = 0``), ``tanh(|a| r) / |a|`` for ``a < 0`` (pincushion) and ``r``
+  for ``a = 0``. ``q`` takes the sign change of an ordinary lens (``k1 > 0``, ``k2 < 0``:
+  pincushion at the centre, barrel at the border), which ``a`` alone cannot: the border sides
+  of such a frame then pulled ``a`` away from what the central ones needed. ``s`` follows a
+  strong barrel lens to its border (EuRoC-like ``k1 = -0.28, k2 = 0.07``: the corners beyond
+  350 px from the centre were 0.064 px inside the true ones with ``(a, q)``, 0.020 with
+  ``(a, q, s)``);
+- ``(p, q, s)``, ``p = a |a|`` (the bow grows with ``a^2``, so the residuals are nearly linear
+  in ``p``), minimise the squared distances of all edge points from their side's straight line
+  in ``z_u``, each distance taken back to image pixels through the map's local Jacobian
   (:meth:`RadialMap.residuals_px`; in ``z_u`` itself the map's magnification would favour the
   map that shrinks the points, and its anisotropy biased a one-parameter ``a`` low by 12 % when
-  tried). Gauss-Newton from ``(0, 0)`` (forward differences; at most 5 steps, ending when the
-  cost falls by less than 1e-4 of itself), halving a step that does not lower the cost or that
+  tried). Gauss-Newton from zero (forward differences; at most 5 steps, ending when the cost
+  falls by less than 1e-4 of itself), halving a step that does not lower the cost or that
   leaves the map's domain (``a r < 0.98 pi / 2`` and ``g' > 0`` out to 1.1 times the largest
   edge point's radius);
 - the map is kept only if it lowers the cost by more than 30 of the straight fit's residual
-  variances (a 5-sigma change for two parameters); otherwise the frame is treated as straight;
+  variances (a 5-sigma change for three parameters); otherwise the frame is treated as
+  straight;
 - a side whose ``lambda_min / lambda_max`` (its points' scatter across over along it) before
   straightening is over 30 times the frame's median is left out of the fit: its points strayed
   onto another edge (measured: such sides are 200-1500 times the median, a real bow under 25).
 
 The lines are then fitted to ``z_u`` and their intersections mapped back (:meth:`to_pixels`,
 Newton on ``g(r) = r_u``). A tag found later (predicted from the grid) that reaches beyond 1.1
-times the largest radius the map was fitted on is fitted with straight lines, as before. What two parameters leave (another lens family, the principal point
-away from the image centre) is a small part of an already small bow.
+times the largest radius the map was fitted on is fitted with straight lines, as before. What
+three parameters leave (another lens family, the principal point away from the image centre)
+is a small part of an already small bow.
 """
 
 from __future__ import annotations
@@ -47,18 +52,19 @@ _KEEP_CHI2 = 30.0
 
 
 class RadialMap:
-    """``z <-> z_u`` of the module docstring for ``(a, q)`` about centre ``o`` [px], scale ``rho`` [px]."""
+    """``z <-> z_u`` of the module docstring for ``(a, q, s)`` about centre ``o`` [px], scale
+    ``rho`` [px]; ``r_fit``: the largest normalised radius of the points it was fitted to."""
 
-    def __init__(self, a: float, q: float, o: np.ndarray, rho: float, r_fit: float = np.inf):
-        self.a, self.q, self.o, self.rho = float(a), float(q), np.asarray(o, dtype=float), float(rho)
-        self.r_fit = float(r_fit)  # the largest normalised radius of the points it was fitted to
+    def __init__(self, a: float, q: float, s: float, o: np.ndarray, rho: float, r_fit: float = np.inf):
+        self.a, self.q, self.s = float(a), float(q), float(s)
+        self.o, self.rho, self.r_fit = np.asarray(o, dtype=float), float(rho), float(r_fit)
 
     def identity(self) -> RadialMap:
-        return RadialMap(0.0, 0.0, self.o, self.rho)
+        return RadialMap(0.0, 0.0, 0.0, self.o, self.rho)
 
     def covers(self, x_px: np.ndarray) -> np.ndarray:
         """Per leading index of ``x_px`` (T, ..., 2): every point within 1.1 times the fitted
-        radius (beyond it ``q r^5`` is an extrapolation and ``tan`` may near its pole)."""
+        radius (beyond it the polynomial is an extrapolation and ``tan`` may near its pole)."""
         r = np.linalg.norm((x_px - self.o) / self.rho, axis=-1)
         return (r <= 1.1 * self.r_fit).reshape(r.shape[0], -1).all(axis=1)
 
@@ -73,8 +79,9 @@ class RadialMap:
             tv, ts = t / -a, 1.0 - t * t
         else:
             tv, ts = r, np.ones_like(r)
-        r4 = r**4
-        return tv + self.q * r4 * r, ts + 5.0 * self.q * r4
+        r2 = r * r
+        r4 = r2 * r2
+        return tv + (self.q + self.s * r2) * r4 * r, ts + (5.0 * self.q + 7.0 * self.s * r2) * r4
 
     def valid(self, r_max: float) -> bool:
         """The map is one-to-one up to 1.1 times radius ``r_max`` (and ``tan`` short of its pole)."""
@@ -91,7 +98,7 @@ class RadialMap:
     def to_pixels(self, z_u: np.ndarray) -> np.ndarray:
         """``z_u (..., 2)`` -> pixels (the inverse of :meth:`straighten`): Newton on ``g(r) = r_u``,
         8 steps from ``T_a^{-1}(r_u)`` (``atan(a r_u) / a``, ``atanh``, or ``r_u``), the inverse
-        without ``q r^5``, a small term where the map was fitted."""
+        without the polynomial, a small term where the map was fitted."""
         r_u = np.maximum(np.linalg.norm(z_u, axis=-1), 1e-12)
         a = self.a
         if a > 0:
@@ -152,7 +159,7 @@ def fit_radial_map(e_px: np.ndarray, m: np.ndarray, width: int, height: int, ite
     map where the data do not call for another (module docstring)."""
     o = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
     rho = 0.5 * float(np.hypot(width, height))
-    straight = RadialMap(0.0, 0.0, o, rho)
+    straight = RadialMap(0.0, 0.0, 0.0, o, rho)
     use = m.sum(axis=-1) >= 5
     if use.sum() < 8:
         return straight
@@ -163,19 +170,19 @@ def fit_radial_map(e_px: np.ndarray, m: np.ndarray, width: int, height: int, ite
     r_max = float(np.max(np.linalg.norm((e - o) / rho, axis=-1)))
 
     def make(x):
-        return RadialMap(np.sign(x[0]) * np.sqrt(abs(x[0])), x[1], o, rho, r_max)
+        return RadialMap(np.sign(x[0]) * np.sqrt(abs(x[0])), x[1], x[2], o, rho, r_max)
 
-    zx, zy, r = RadialMap(0.0, 0.0, o, rho).normalised(e)
+    zx, zy, r = straight.normalised(e)
 
     def resid(x):
         return make(x).residuals_px(zx, zy, r, w).ravel()
 
-    x = np.zeros(2)
+    x = np.zeros(3)
     f = resid(x)
     cost0 = cost = float(f @ f)
     dof = max(float(w.sum()) - 2.0 * w.shape[0] - 2.0, 1.0)
     for _ in range(iterations):
-        J = np.stack([(resid(x + dx) - f) / 1e-4 for dx in np.eye(2) * 1e-4], axis=1)
+        J = np.stack([(resid(x + dx) - f) / 1e-4 for dx in np.eye(x.size) * 1e-4], axis=1)
         step = -np.linalg.lstsq(J, f, rcond=None)[0]
         for _ in range(8):
             xn = x + step
