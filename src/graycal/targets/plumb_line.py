@@ -180,7 +180,7 @@ def fit_radial_map(e_px: np.ndarray, m: np.ndarray, width: int, height: int, ite
     x = np.zeros(3)
     f = resid(x)
     cost0 = cost = float(f @ f)
-    dof = max(float(w.sum()) - 2.0 * w.shape[0] - 2.0, 1.0)
+    dof = max(float(w.sum()) - 2.0 * w.shape[0] - 3.0, 1.0)
     for _ in range(iterations):
         J = np.stack([(resid(x + dx) - f) / 1e-4 for dx in np.eye(x.size) * 1e-4], axis=1)
         step = -np.linalg.lstsq(J, f, rcond=None)[0]
