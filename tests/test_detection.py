@@ -54,7 +54,10 @@ def test_aprilgrid_rendered_corners_ids_and_subpixel_accuracy():
     t = AprilGrid(6, 6, 0.088, 0.3)
     e, found, visible = _errors(t, _views(t, 4, seed=3))
     assert found >= 0.95 * visible
-    assert np.median(e) < 0.1 and np.percentile(e, 95) < 0.2 and e.max() < 1.0  # a wrong id would be >= 10 px off
+    # measured: median 0.011 px, 95th percentile 0.044 px (straight edge lines in the distorted
+    # image: 0.027 / 0.077); one corner is 1.0 px off with either (view 0, id 126); a wrong id
+    # would be >= 10 px off
+    assert np.median(e) < 0.02 and np.percentile(e, 95) < 0.06 and e.max() < 1.5, (np.median(e), np.percentile(e, 95))
 
 
 def test_aprilgrid_corners_under_a_fisheye_lens_are_not_pushed_outward():
