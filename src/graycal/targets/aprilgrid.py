@@ -331,23 +331,25 @@ def _neighbour_predictions(t: AprilGrid, tags: list[int], nbs: list[list[int]], 
     p = (src - cs[:, None]) * ss[..., None]
     u = (dst - cd[:, None]) * sd[..., None]
     x, y, one, zero = p[..., 0], p[..., 1], np.ones_like(w), np.zeros_like(w)
-    rows_u = np.stack([x, y, one, zero, zero, zero, -u[..., 0] * x, -u[..., 0] * y], axis=-1)
-    rows_v = np.stack([zero, zero, zero, x, y, one, -u[..., 1] * x, -u[..., 1] * y], axis=-1)
-    A = np.concatenate([rows_u, rows_v], axis=1) * np.concatenate([w, w], axis=1)[..., None]
-    b = np.concatenate([u[..., 0], u[..., 1]], axis=1) * np.concatenate([w, w], axis=1)
-    N = np.einsum("tki,tkj->tij", A, A) + np.where(use, 0.0, 1.0)[:, None, None] * np.eye(8)
-    h = np.linalg.solve(N, np.einsum("tki,tk->ti", A, b)[..., None])[..., 0]
-    ridge = np.where(use, 1e-12, 1.0)[:, None, None] * np.eye(8)
+    ww = np.concatenate([w, w], axis=1)
+
+    def rows(pu, pv, den):
+        """``d(u, v) / dh`` at predictions ``(pu, pv)`` with denominator ``den``; at ``(u, v)``
+        and ``den = 1`` these are the algebraic equations' rows."""
+        ru = np.stack([x, y, one, zero, zero, zero, -pu * x, -pu * y], axis=-1)
+        rv = np.stack([zero, zero, zero, x, y, one, -pv * x, -pv * y], axis=-1)
+        return np.concatenate([ru, rv], axis=1) / np.concatenate([den, den], axis=1)[..., None] * ww[..., None]
+
+    def solve(Jr, r):
+        N = np.einsum("tki,tkj->tij", Jr, Jr) + np.where(use, 1e-12, 1.0)[:, None, None] * np.eye(8)
+        return np.linalg.solve(N, np.einsum("tki,tk->ti", Jr, r)[..., None])[..., 0]
+
+    h = solve(rows(u[..., 0], u[..., 1], one), np.concatenate([u[..., 0], u[..., 1]], axis=1) * ww)
     for _ in range(3):  # Gauss-Newton on the reprojection error, as findHomography's polish
         den = h[:, None, 6] * x + h[:, None, 7] * y + 1.0
         pu = (h[:, None, 0] * x + h[:, None, 1] * y + h[:, None, 2]) / den
         pv = (h[:, None, 3] * x + h[:, None, 4] * y + h[:, None, 5]) / den
-        Ju = np.stack([x, y, one, zero, zero, zero, -pu * x, -pu * y], axis=-1) / den[..., None]
-        Jv = np.stack([zero, zero, zero, x, y, one, -pv * x, -pv * y], axis=-1) / den[..., None]
-        Jr = np.concatenate([Ju, Jv], axis=1) * np.concatenate([w, w], axis=1)[..., None]
-        r = np.concatenate([u[..., 0] - pu, u[..., 1] - pv], axis=1) * np.concatenate([w, w], axis=1)
-        N = np.einsum("tki,tkj->tij", Jr, Jr) + ridge
-        h = h + np.linalg.solve(N, np.einsum("tki,tk->ti", Jr, r)[..., None])[..., 0]
+        h = h + solve(rows(pu, pv, den), np.concatenate([u[..., 0] - pu, u[..., 1] - pv], axis=1) * ww)
     H = np.concatenate([h, np.ones((T, 1))], axis=1).reshape(T, 3, 3)
     own = (np.stack([_tag_points_W(t, k) for k in tags]) - cs[:, None]) * ss[..., None]
     q = np.einsum("tij,tkj->tki", H, np.concatenate([own, np.ones((T, 4, 1))], axis=2))

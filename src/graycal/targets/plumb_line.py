@@ -126,11 +126,9 @@ class RadialMap:
         gv, slope = self.g(r)
         h = gv / r
         ux, uy = zx * h, zy * h
-        count = np.maximum(m.sum(axis=-1), 1.0)[..., None]
-        cx, cy = (m * ux).sum(-1)[..., None] / count, (m * uy).sum(-1)[..., None] / count
-        qx, qy = (ux - cx) * m, (uy - cy) * m
-        sxx, syy, sxy = (qx * qx).sum(-1), (qy * qy).sum(-1), (qx * qy).sum(-1)
-        theta = (0.5 * np.arctan2(2.0 * sxy, sxx - syy))[..., None]  # the line's direction
+        (cx, cy), theta, _ = _tls(ux, uy, m)
+        qx, qy = (ux - cx[..., None]) * m, (uy - cy[..., None]) * m
+        theta = theta[..., None]
         nx, ny = -np.sin(theta), np.cos(theta)
         res = qx * nx + qy * ny
         radial = (slope - h) * (zx * nx + zy * ny) / r
@@ -138,19 +136,25 @@ class RadialMap:
         return self.rho * res / np.hypot(jx, jy)
 
 
-def side_lines(z: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Total-least-squares line of each side: its centroid ``c``, unit direction ``d`` (the
-    principal axis of the points' scatter) and ``lambda_min / lambda_max`` of that scatter.
-    ``z`` (..., n, 2) points, ``m`` (..., n) weights 0 or 1."""
+def _tls(x: np.ndarray, y: np.ndarray, m: np.ndarray):
+    """Total-least-squares line of points ``(x, y)`` (..., n) with weights ``m`` (0 or 1): its
+    centroid ``(c_x, c_y)``, the angle ``theta`` of its direction (the principal axis of the
+    scatter: ``theta = atan2(2 s_xy, s_xx - s_yy) / 2``) and ``lambda_min / lambda_max`` of the
+    scatter, each (...)."""
     count = np.maximum(m.sum(axis=-1), 1.0)
-    c = (m[..., None] * z).sum(axis=-2) / count[..., None]
-    q = (z - c[..., None, :]) * m[..., None]
-    sxx, syy, sxy = (q[..., 0] ** 2).sum(-1), (q[..., 1] ** 2).sum(-1), (q[..., 0] * q[..., 1]).sum(-1)
+    cx, cy = (m * x).sum(-1) / count, (m * y).sum(-1) / count
+    qx, qy = (x - cx[..., None]) * m, (y - cy[..., None]) * m
+    sxx, syy, sxy = (qx * qx).sum(-1), (qy * qy).sum(-1), (qx * qy).sum(-1)
     half_tr, diff = 0.5 * (sxx + syy), np.hypot(0.5 * (sxx - syy), sxy)
-    lo, hi = half_tr - diff, half_tr + diff
-    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # the largest eigenvalue's axis
-    d = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
-    return c, d, lo / np.maximum(hi, 1e-300)
+    ratio = (half_tr - diff) / np.maximum(half_tr + diff, 1e-300)
+    return (cx, cy), 0.5 * np.arctan2(2.0 * sxy, sxx - syy), ratio
+
+
+def side_lines(z: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_tls` of each side's points ``z`` (..., n, 2): centroid ``c`` (..., 2), unit
+    direction ``d`` (..., 2) and ``lambda_min / lambda_max``."""
+    (cx, cy), theta, ratio = _tls(z[..., 0], z[..., 1], m)
+    return np.stack([cx, cy], axis=-1), np.stack([np.cos(theta), np.sin(theta)], axis=-1), ratio
 
 
 def fit_radial_map(e_px: np.ndarray, m: np.ndarray, width: int, height: int, iterations: int = 5) -> RadialMap:
