@@ -8,13 +8,17 @@ renders one like it: 512x512 equidistant fisheye (``pinhole-equi``, focal 190 px
 shutter, 20 Hz, 200-Hz IMU, a 6x6 Kalibr AprilGrid of 88-mm tags, 1038 frames. The images go
 to a temporary ASL folder as PNG (rendering is not timed), then ``graycal calibrate`` runs on
 it as a user would type it, in a child process: its wall time, the stages it prints and its peak memory (the child's, not this script's) are printed.
+
+The child's peak is its own high-water mark (``VmHWM``, read at its exit by :data:`PEAK_PROBE`),
+or a detection worker's if larger. Not ``RUSAGE_CHILDREN`` of this script: a child started by
+``fork``/``vfork`` inherits the starter's high-water mark across ``exec``, so that would report
+this script's own peak after rendering (511 MB, while the calibration's was 482 MB).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -27,6 +31,17 @@ from graycal.sim.scenario import scenario_from_dict
 from graycal.sim.simulate import render_recording, simulate
 
 RATE_HZ = 20.0
+PEAK_PROBE = """
+import atexit, resource, sys
+def _peak():
+    hwm = next(int(ln.split()[1]) for ln in open("/proc/self/status") if ln.startswith("VmHWM"))
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    sys.stderr.write(f"PEAK_KB {max(hwm, kids)}\\n")
+atexit.register(_peak)
+sys.argv = ["graycal", *sys.argv[1:]]
+from graycal.cli import main
+main()
+"""  # the CLI as `python -m graycal.cli` runs it, printing its peak resident memory at exit
 
 
 def scenario(frames: int):
@@ -64,11 +79,12 @@ def main() -> None:
             write_asl_folder(rec, ds, truth, overwrite=True)
         print(f"rendered {args.frames} frames in {tr.s:.0f} s (not timed below)", flush=True)
         out = Path(d) / "out"
-        cmd = [sys.executable, "-m", "graycal.cli", "calibrate", str(ds), "--out", str(out)]
+        cmd = [sys.executable, "-c", PEAK_PROBE, "calibrate", str(ds), "--out", str(out)]
         cmd += ["--camera-model", "pinhole-equi", "--fix", "line_delay_s"]
         with Timer() as t:
             run = subprocess.run(cmd, capture_output=True, text=True, env=os.environ | {"COLUMNS": "200"})
-        peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+        kb = [int(ln.split()[1]) for ln in run.stderr.splitlines() if ln.startswith("PEAK_KB ")]
+        peak = kb[-1] / 1024.0 if kb else float("nan")
         rc = run.returncode
         stages = "; ".join(
             ln.strip() for ln in run.stdout.splitlines() if ln.strip().startswith(("stages:", "detecting"))

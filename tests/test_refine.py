@@ -196,7 +196,7 @@ def test_banded_normal_equations_equal_the_sparse_products(shutter):
     np.testing.assert_allclose(A.to_sparse().toarray(), A_ref, rtol=1e-10, atol=1e-9 * np.abs(A_ref).max())
     np.testing.assert_allclose(g, Jd.T @ f, rtol=1e-10, atol=1e-9 * np.abs(g).max())
     A, _ = BJ.normal_equations(f)
-    factor = factorise(A.plus_diagonal(np.r_[np.full(A.m, 1e-6), np.zeros(prob.nc)]))
+    factor = factorise(A, diagonal=np.r_[np.full(A.m, 1e-6), np.zeros(prob.nc)])
     ours = exact_traces(BJ.group_systems(f), factor)
     A_inv = np.linalg.inv((A.to_sparse() + sparse.diags(np.r_[np.full(A.m, 1e-6), np.zeros(prob.nc)])).toarray())
     rows = prob.group_rows()
@@ -272,3 +272,48 @@ def test_a_short_first_solve_reaches_the_same_reweighted_solution_in_fewer_itera
     for k in ("pixel_noise_std_px", "gyro_noise_density", "accel_noise_density"):
         assert getattr(short.noise, k) == pytest.approx(getattr(full.noise, k), rel=1e-3), k
     assert short.noise.pixel_noise_std_px == pytest.approx(truth.noise.pixel_noise_std_px, rel=0.1)
+
+
+def test_fixed_block_test_borders_the_solution_factor_and_chunked_jacobian_is_the_one_piece_one(monkeypatch):
+    """``fixed_check``: the score test of the blocks held fixed (line delay, principal point),
+    computed by bordering the information's own factor with the blocks' columns ``F``, equals
+    the dense computation with the extended information ``[J F]ᵀ [J F]`` (statistic, preferred
+    value, shift of the extrinsics and delay); and the Jacobian evaluated 97 corners at a time
+    (``CornerSet.local_jacobian``) is the one-piece one."""
+    from graycal.estimate.batch import corner_set
+    from graycal.estimate.batch.fixed_check import _fixed_columns, fixed_block_tests
+    from graycal.estimate.batch.problem import block_key
+    from graycal.estimate.batch.refine import _information_factor
+    from graycal.sim.scenario import scenario_from_dict
+
+    rec, truth = simulate(scenario_from_dict({"duration_s": 4.0, "camera": {"line_delay_s": 0.0}}), seed=3)
+    opts = FilterOptions(keep_S=False, fixed=("line_delay_s", "principal_point"))
+    filt = run_calibration_filter(rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, opts)
+    prob = RefineProblem(rec, {"cam0": filt}, truth.noise, None, None)
+    z = np.random.default_rng(2).normal(0.0, 1e-4, prob.n_motion + prob.nc)
+    J = prob.jacobian(z)
+    monkeypatch.setattr(corner_set, "PROJECT_CHUNK", 97)
+    assert prob.sets[0].uv.shape[0] > 5 * 97
+    whole, chunked = J.groups["corners"][0], prob.jacobian(z).groups["corners"][0]
+    for name in ("start", "w", "V_all", "Jc_all"):
+        np.testing.assert_array_equal(getattr(chunked, name), getattr(whole, name))
+    f = prob.residuals(z)
+    A, _ = J.normal_equations(f)
+    tests = fixed_block_tests(prob, z, f, J, _information_factor(A))
+    F, where = _fixed_columns(prob, z, J.n_rows)
+    assert [(t["camera"], t["block"]) for t in tests] == [(c, b) for c, b, _, _ in where]
+    assert {t["block"] for t in tests} == {"line_delay_s", "principal_point"}
+    JF = np.hstack([J.tocsr().toarray(), F])
+    n = J.shape[1]
+    ridge = np.r_[np.full(A.m, 1e-9 * float(np.mean(A.ab[-1]))), np.zeros(JF.shape[1] - A.m)]
+    cov = np.linalg.inv(JF.T @ JF + np.diag(ridge))
+    g = JF.T @ f
+    for t, (cam, block, j, size) in zip(tests, where):
+        idx = n + np.arange(j, j + size)
+        C, gf = cov[np.ix_(idx, idx)], g[idx]
+        assert t["chi2"] == pytest.approx(float(gf @ C @ gf), rel=1e-6)
+        np.testing.assert_allclose(t["preferred"], np.asarray(t["value"]) - C @ gf, rtol=1e-6, atol=1e-12)
+        d_e = -cov[np.ix_(J.n_motion + np.arange(prob.nc), idx)] @ gf
+        for shift, name, scale in (("translation_mm", "t_C_I", 1e3), ("timeshift_ms", "timeshift_cam_imu_s", 1e3)):
+            ref = scale * np.max(np.abs(d_e[prob.cal_layout.tangent_slice(block_key(cam, name))]))
+            assert t["shift"][shift] == pytest.approx(ref, rel=1e-5, abs=1e-12)

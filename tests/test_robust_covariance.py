@@ -120,7 +120,7 @@ def test_spline_row_blocks_with_dropped_corners_equal_the_dense_products():
     Js = J.tocsr().toarray()
     A, _ = J.normal_equations(np.zeros(J.n_rows))
     ridge = np.r_[np.full(A.m, 1e-6 * float(np.mean(A.ab[-1]))), np.zeros(prob.nc)]
-    factor = BandedBorderFactor.from_system(A.plus_diagonal(ridge))
+    factor = BandedBorderFactor.from_system(A, ridge)
     H = Js.T @ Js + np.diag(ridge)
     A_m, A_c = factor.border_columns()
     Ainv = np.linalg.inv(H)[:, J.n_motion :]

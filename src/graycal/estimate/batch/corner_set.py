@@ -11,6 +11,8 @@ the joint values (``problem.RefineProblem.camera_view``).
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from graycal.data.recording import Recording
@@ -27,6 +29,8 @@ from graycal.estimate.filter.calib_filter import FilterResult
 from graycal.geometry import so3
 from graycal.models.camera import camera_model_class
 from graycal.models.rolling_shutter import row_time_s
+
+PROJECT_CHUNK = 16384  # corners per call of a camera model's numpy projection (CornerSet.project)
 
 
 class CornerSet:
@@ -108,10 +112,30 @@ class CornerSet:
                 params, len(self.cam_cls.intrinsic_names) - 2, np.ascontiguousarray(p_C), local, out[0], out[2], out[3]
             )
         else:
-            out = self.cam_cls.project_params(params, p_C, jacobians=local, validity=False)
+            out = self._project_in_chunks(params, p_C, local)
         w = (self.corner_keep if keep is None else keep) / self.sigma_px
         res = ((out[0] - self.uv) * w[:, None]).reshape(-1)
-        return (res, out[2] * w[:, None, None], out[3] * w[:, None, None]) if local else res
+        if not local:
+            return res
+        J_p, J_par = out[2], out[3]
+        J_p *= w[:, None, None]  # fresh arrays of the model's: whitened in place, not copied
+        J_par *= w[:, None, None]
+        return res, J_p, J_par
+
+    def _project_in_chunks(self, params: np.ndarray, p_C: np.ndarray, local: bool):
+        """The model's numpy projection ``(uv, None, J_p, J_par)`` of ``p_C (N, 3)``,
+        :data:`PROJECT_CHUNK` corners at a time into whole-length outputs: the model's
+        temporaries (a dozen arrays of N x 3 for the equidistant model) stay a few MB instead of
+        growing with the recording."""
+        N, P = p_C.shape[0], params.size
+        uv, J_p, J_par = np.empty((N, 2)), np.empty((N if local else 0, 2, 3)), np.empty((N if local else 0, 2, P))
+        for a in range(0, N, PROJECT_CHUNK):
+            b = min(N, a + PROJECT_CHUNK)
+            out = self.cam_cls.project_params(params, p_C[a:b], jacobians=local, validity=False)
+            uv[a:b] = out[0]
+            if local:
+                J_p[a:b], J_par[a:b] = out[2], out[3]
+        return uv, None, J_p, J_par
 
     def residuals(self, c_r, c_p, c: dict, local: bool = False, keep: np.ndarray | None = None):
         """Whitened residuals (2 N,); with ``local`` also their derivatives ``V = [∂res/∂r, ∂res/∂p]``
@@ -134,6 +158,36 @@ class CornerSet:
             V = np.concatenate([JRxp @ g["Jr"], -JR @ np.swapaxes(g["R"], 1, 2)], axis=2)
             d_t = np.einsum("nij,nj->ni", JR, g["dpdt"])
         return res, V, iw, {"p_I": g["p_I"], "J_p": J_p, "J_par": J_par, "JRxp": JRxp, "d_t": d_t}
+
+    def _chunks(self):
+        """``(rows, part)`` over consecutive ranges of :data:`PROJECT_CHUNK` corners: ``part`` is
+        this set restricted to them (views of its arrays, no copies)."""
+        N = self.uv.shape[0]
+        for a in range(0, N, PROJECT_CHUNK):
+            rows = slice(a, min(N, a + PROJECT_CHUNK))
+            part = copy.copy(self)
+            for name in ("uv", "p_W", "t_cam", "corner_keep", "corner_frame"):
+                setattr(part, name, getattr(self, name)[rows])
+            part.n_rows = 2 * (rows.stop - rows.start)
+            yield rows, part
+
+    def local_jacobian(
+        self, c_r, c_p, c: dict, tmap: dict, masked: bool = False, slices: dict | None = None, width: int | None = None
+    ):
+        """Every corner's ``V`` (N, 2, 6), spline weights ``(i, w)`` and calibration columns
+        (N, 2, |cols|) (:meth:`residuals`, :meth:`calibration_columns`; ``slices``, ``width``
+        as there), dropped corners' rows as they would be if kept unless ``masked``. Evaluated
+        :data:`PROJECT_CHUNK` corners at a time into the whole-length arrays, so the
+        temporaries (the rotations, the projection's Jacobians, about 100 doubles per corner)
+        stay a few MB instead of 100 on a long recording."""
+        N, k1 = self.uv.shape[0], self.spline.degree + 1
+        width = self.cols.size if width is None else width
+        V, i, w, Jc = np.empty((N, 2, 6)), np.empty(N, np.int64), np.empty((N, k1)), np.empty((N, 2, width))
+        for rows, part in self._chunks():
+            keep = part.corner_keep if masked else np.ones_like(part.corner_keep)
+            _, V[rows], (i[rows], w[rows]), at = part.residuals(c_r, c_p, c, local=True, keep=keep)
+            Jc[rows] = part.calibration_columns(c, tmap, at, slices, width)
+        return V, (i, w), Jc
 
     def chi2(self, c_r, c_p, c: dict) -> np.ndarray:
         """``|uv_model - uv|² / σ_px²`` of every corner, dropped ones included (N,)."""

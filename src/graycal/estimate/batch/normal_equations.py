@@ -18,9 +18,8 @@ recording ``J`` has 27 M non-zeros, whose sparse ``JᵀJ`` cost more than the so
 
 from __future__ import annotations
 
-import operator
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
-from functools import reduce
 
 import numpy as np
 from scipy import sparse
@@ -182,18 +181,9 @@ class NormalSystem:
     def diagonal(self) -> np.ndarray:
         return np.concatenate([self.ab[-1], np.diag(self.D)])
 
-    def plus_diagonal(self, d: np.ndarray) -> NormalSystem:
-        """``A + diag(d)``."""
-        ab = self.ab.copy(order="K")
-        ab[-1] += d[: self.m]
-        return NormalSystem(ab, self.C, self.D + np.diag(d[self.m :]))
-
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
         x1, x2 = x[: self.m], x[self.m :]
         return np.concatenate([band_matvec(self.ab, x1) + self.C @ x2, self.C.T @ x1 + self.D @ x2])
-
-    def __add__(self, other: NormalSystem) -> NormalSystem:
-        return NormalSystem(self.ab + other.ab, self.C + other.C, self.D + other.D)
 
     def to_sparse(self) -> sparse.csc_matrix:
         """The full symmetric matrix (tests, small problems)."""
@@ -305,12 +295,17 @@ class BlockJacobian:
         self.groups, self.prior = groups, prior
         self.shape = (n_rows, n_motion + nc)
 
-    def _system(self, blocks: list[RowBlocks], f: np.ndarray, w: np.ndarray | None) -> tuple[NormalSystem, np.ndarray]:
+    def _zeros(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Empty sums ``(abT, C, D, g)``: the band in the kernels' ``(m, u + 1)`` layout, the border,
+        the calibration block and the gradient."""
         m, nc = self.n_motion, self.nc
-        abT = np.zeros((m, BAND_WIDTH))
-        C = np.zeros((m, nc))
-        D = np.zeros((nc, nc))
-        g = np.zeros(m + nc)
+        return np.zeros((m, BAND_WIDTH)), np.zeros((m, nc)), np.zeros((nc, nc)), np.zeros(m + nc)
+
+    def _add_group(self, blocks: list[RowBlocks], f: np.ndarray, w: np.ndarray | None, sums: tuple) -> None:
+        """``Σ J_kᵀ W J_k`` and ``Σ J_kᵀ W f_k`` of one group's blocks added to ``sums``
+        (:meth:`_zeros`), in place."""
+        abT, C, D, g = sums
+        m = self.n_motion
         for b in blocks:
             fb = b.take(f)
             spline = isinstance(b, SplineRowBlocks)
@@ -339,33 +334,33 @@ class BlockJacobian:
                 Dk -= Jd.T @ Jd
             D[np.ix_(b.cols, b.cols)] += Dk
             g[m + b.cols] += Jc2.T @ fb.reshape(-1)
-        return NormalSystem(abT.T, C, D), g  # the kernels' (m, u + 1) sums: ab column-major, no copy
 
     def normal_equations(self, f: np.ndarray, w: np.ndarray | None = None) -> tuple[NormalSystem, np.ndarray]:
-        """``A = Jᵀ W J`` and ``g = Jᵀ W f`` (``W = diag(w)``, identity for ``w=None``), as the
-        sum of the groups' systems (kept for :meth:`group_systems` when ``W = I``)."""
-        parts = {name: self._system(blocks, f, w) for name, blocks in self.groups.items()}
-        if w is None:
-            self._groups_at = (f, {name: s for name, (s, _) in parts.items()})
-        systems = [s for s, _ in parts.values()]
-        A = reduce(operator.add, systems)
-        g = sum(gk for _, gk in parts.values())
+        """``A = Jᵀ W J`` and ``g = Jᵀ W f`` (``W = diag(w)``, identity for ``w=None``): every
+        group accumulated into one set of sums, so that no group's system is held beside ``A``
+        (on the fisheye stand-in each is 18 MB)."""
+        sums = self._zeros()
+        for blocks in self.groups.values():
+            self._add_group(blocks, f, w, sums)
+        abT, C, D, g = sums
         if self.prior is not None:
             row0, Jp = self.prior
             fp = f[row0 : row0 + Jp.shape[0]]
             if w is not None:
                 s = np.sqrt(w[row0 : row0 + Jp.shape[0]])
                 Jp, fp = Jp * s[:, None], fp * s
-            A = NormalSystem(A.ab, A.C, A.D + Jp.T @ Jp)
+            D += Jp.T @ Jp
             g[self.n_motion :] += Jp.T @ fp
-        return A, g
+        return NormalSystem(abT.T, C, D), g  # the kernels' (m, u + 1) sums: ab column-major, no copy
 
-    def group_systems(self, f: np.ndarray) -> dict[str, NormalSystem]:
-        """``H_k = J_kᵀ J_k`` of every group (the variance components' traces)."""
-        cached = getattr(self, "_groups_at", None)
-        if cached is not None and cached[0] is f:
-            return cached[1]
-        return {name: self._system(blocks, f, None)[0] for name, blocks in self.groups.items()}
+    def group_systems(self, f: np.ndarray) -> Iterator[tuple[str, NormalSystem]]:
+        """``(name, H_k = J_kᵀ J_k)`` of every group (the variance components' traces), assembled
+        one at a time as they are asked for: one group's system in memory at once."""
+        for name, blocks in self.groups.items():
+            sums = self._zeros()
+            self._add_group(blocks, f, None, sums)
+            abT, C, D, _ = sums
+            yield name, NormalSystem(abT.T, C, D)
 
     def reweighted(self, scales: dict[str, float], masks: dict[str, np.ndarray]) -> BlockJacobian:
         """The Jacobian at the same point under new weights: group ``name``'s rows times

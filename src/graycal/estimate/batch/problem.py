@@ -373,8 +373,7 @@ class RefineProblem:
         evaluation per corner): every corner's rows, the dropped ones masked out."""
         view = self.camera_view(vals, s.camera)
         cam_tmap = {n: tmap[block_key(s.camera, n)] for n in ("R_C_I",) if block_key(s.camera, n) in tmap}
-        _, V, iw, at = s.residuals(c_r, c_p, view, local=True, keep=np.ones_like(s.corner_keep))
-        d_cam = s.calibration_columns(view, cam_tmap, at)
+        V, iw, d_cam = s.local_jacobian(c_r, c_p, view, cam_tmap)
         keep = s.corner_keep
         mask = None if np.all(keep == 1.0) else keep.copy()
         return [SplineRowBlocks(s.row0, 2, 0, iw[0], iw[1], V, d_cam, s.cols, mask)]

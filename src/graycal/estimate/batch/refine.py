@@ -63,7 +63,7 @@ from graycal.estimate.batch.problem import RefineProblem, block_key, corner_grou
 from graycal.estimate.batch.rig import rig_links
 from graycal.estimate.batch.robust_covariance import CovarianceInflation, time_cluster_inflation
 from graycal.estimate.batch.selected_inverse import exact_traces
-from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
+from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt, robust_weights
 from graycal.estimate.batch.variance_components import group_variances
 from graycal.estimate.camera_pool import serial_map
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
@@ -265,8 +265,9 @@ def refine_cameras(
     if options.correlation_window_s > 0 and options.loss == "linear" and isinstance(sol.jacobian, BlockJacobian):
         inflation = time_cluster_inflation(sol.jacobian, f, factor, prob.knots_per_second, options.correlation_window_s)
         cov_cal = inflation.apply(cov_cal)
+    weights = None if options.loss == "linear" else robust_weights(f, options.loss, options.f_scale)
+    fixed_tests = tuple(fixed_block_tests(prob, sol.x, f, sol.jacobian, factor, weights))
     factor = None
-    fixed_tests = tuple(fixed_block_tests(prob, sol.x, f, sol.jacobian, _information_factor))
     _, _, vals = prob.split(sol.x)
     cal = _calibration(prob, filters, templates, vals, cov_cal)
     r_imu = f[prob.n_cam : prob.n_cam + prob.n_imu].reshape(-1, 6)
@@ -405,7 +406,7 @@ def _information_factor(information: NormalSystem) -> BandedBorderFactor:
         np.full(information.m, 1e-9 * float(np.mean(information.ab[-1]))),
         np.zeros(information.shape[0] - information.m),
     ]
-    return BandedBorderFactor.from_system(information.plus_diagonal(ridge))
+    return BandedBorderFactor.from_system(information, ridge)
 
 
 def _first_iterations(options: RefineOptions) -> int:
@@ -471,6 +472,7 @@ def _reweight(prob: RefineProblem, sol, solve, options: RefineOptions):
             factor = _information_factor(sol.information)
         except np.linalg.LinAlgError:
             return sol, None, {}, passes, iterations
+        sol = replace(sol, information=None)  # the factor holds what is needed of it (18 MB on the fisheye stand-in)
         traces = exact_traces(sol.jacobian.group_systems(sol.fun), factor)
         groups = group_variances(sol.fun, None, prob.group_rows(), factor.solve, traces=traces)
         step = {

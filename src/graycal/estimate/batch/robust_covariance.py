@@ -139,21 +139,26 @@ _NONE2 = np.zeros((0, 0))
 def _blocks(jac: BlockJacobian):
     """Every row block as ``(block, start, Jm, w, V, Jc)``, contiguous: a spline block's motion
     part stays factored (``w``, ``V``, with ``Jm`` a placeholder), a row block's ``Jm`` with
-    ``w`` and ``V`` empty; dropped corners' rows are zero."""
+    ``w`` and ``V`` empty. Dropped corners' rows are as they are, not zero (no masked copies
+    of ``V`` and ``Jc``): products ``Jᵀ x`` need ``x`` zero there, products ``J d`` are
+    zeroed there afterwards (:func:`_zero_dropped`)."""
     for blocks in jac.groups.values():
         for b in blocks:
             start = b.start.astype(np.int64)
             if isinstance(b, SplineRowBlocks):
-                parts = (_NONE3, np.ascontiguousarray(b.w), np.ascontiguousarray(b.V))
+                parts = (_NONE3, np.ascontiguousarray(b.w), np.ascontiguousarray(b.V_all))
+                Jc = b.Jc_all
             else:
-                parts = (np.ascontiguousarray(b.Jm), _NONE2, _NONE3)
-            yield b, start, *parts, np.ascontiguousarray(b.Jc)
+                parts, Jc = (np.ascontiguousarray(b.Jm), _NONE2, _NONE3), b.Jc
+            yield b, start, *parts, np.ascontiguousarray(Jc)
 
 
 def _gradients(jac: BlockJacobian, f: np.ndarray, knots_per_cluster: int, n_clusters: int):
     """``Jᵀ f`` per time cluster of ``knots_per_cluster`` control points over the measurement rows,
     for each column of ``f (n_rows, P)``: motion part ``(P, clusters, 6 (knots_per_cluster + 6))``
-    from each cluster's first control point on, calibration part ``(P, clusters, nc)``."""
+    from each cluster's first control point on, calibration part ``(P, clusters, nc)``. ``f``
+    must be zero on dropped corners' rows (residuals are; so are the white draws and the
+    fixed blocks' columns)."""
     P = f.shape[1]
     base = knots_per_cluster * np.arange(n_clusters, dtype=np.int64)
     g_m = np.zeros((P, n_clusters, 6 * (knots_per_cluster + 6)))
@@ -163,6 +168,18 @@ def _gradients(jac: BlockJacobian, f: np.ndarray, knots_per_cluster: int, n_clus
         cl = start // knots_per_cluster
         _cluster_gradients(cl, base, start, Jm, w, V, Jc, b.cols.astype(np.int64), fb, g_m, g_c)
     return g_m, g_c
+
+
+def transpose_times(jac: BlockJacobian, x: np.ndarray) -> np.ndarray:
+    """``Jᵀ x`` (n_motion + nc, P) for ``x (n_rows, P)``, prior rows included; ``x`` zero on
+    dropped corners' rows (:func:`_gradients`)."""
+    m = jac.n_motion
+    g_m, g_c = _gradients(jac, x, m // 6 + 6, 1)  # one cluster over every control point
+    g_m, g_c = g_m[:, 0, :m].T, g_c[:, 0].T
+    if jac.prior is not None:
+        row0, Jp = jac.prior
+        g_c = g_c + Jp.T @ x[row0 : row0 + Jp.shape[0]]
+    return np.concatenate([g_m, g_c])
 
 
 def _scores(jac: BlockJacobian, f: np.ndarray, A_m, A_c, knots_per_cluster: int, n_clusters: int) -> np.ndarray:
@@ -180,28 +197,29 @@ def _scores(jac: BlockJacobian, f: np.ndarray, A_m, A_c, knots_per_cluster: int,
     return G
 
 
-def _white_residuals(jac: BlockJacobian, factor: BandedBorderFactor, eps: np.ndarray) -> np.ndarray:
-    """``ε - J H⁻¹ Jᵀ ε`` for the draws ``ε (n_rows, P)`` (dropped corners' rows set to 0 first,
-    in place)."""
-    m, P = jac.n_motion, eps.shape[1]
+def _zero_dropped(jac: BlockJacobian, x: np.ndarray) -> None:
+    """Rows of dropped corners in ``x (n_rows, P)`` set to 0, in place."""
     for blocks in jac.groups.values():
         for b in blocks:
             if isinstance(b, SplineRowBlocks) and b.mask is not None:
-                b.take(eps)[...] *= b.mask[:, None, None]  # dropped corners get no noise
-    whole = m // 6 + 6  # one cluster over every control point: the plain gradient
-    g_m, g_c = _gradients(jac, eps, whole, 1)
-    g_m, g_c = g_m[:, 0, :m].T, g_c[:, 0].T
-    if jac.prior is not None:
-        row0, Jp = jac.prior
-        g_c = g_c + Jp.T @ eps[row0 : row0 + Jp.shape[0]]
-    delta = factor.solve(np.concatenate([g_m, g_c]))
+                b.take(x)[...] *= b.mask[:, None, None]
+
+
+def _white_residuals(jac: BlockJacobian, factor: BandedBorderFactor, eps: np.ndarray) -> np.ndarray:
+    """``ε - J H⁻¹ Jᵀ ε`` for the draws ``ε (n_rows, P)``, in place; dropped corners' rows are
+    0 (they get no noise, and ``J``'s rows there are not the masked ones)."""
+    m, P = jac.n_motion, eps.shape[1]
+    _zero_dropped(jac, eps)
+    delta = factor.solve(transpose_times(jac, eps))
     d_m, d_c = np.ascontiguousarray(delta[:m]), np.ascontiguousarray(delta[m:])
     out = eps
     for b, start, Jm, w, V, Jc in _blocks(jac):
         Jd = np.zeros((*Jc.shape[:2], P))
         _rows_times(start, Jm, w, V, Jc, b.cols.astype(np.int64), d_m, d_c, Jd)
         b.take(out)[...] -= Jd
+    _zero_dropped(jac, out)
     if jac.prior is not None:
+        row0, Jp = jac.prior
         out[row0 : row0 + Jp.shape[0]] -= Jp @ d_c
     return out
 
@@ -233,8 +251,10 @@ def time_cluster_inflation(
     A_m, A_c = factor.border_columns()
     kpc = max(1, int(round(window_s * knots_per_second)))
     n_clusters = (m // 6) // kpc + 1
-    eps = np.random.default_rng(seed).standard_normal((jac.n_rows, n_probes))
-    f_all = np.column_stack([f, _white_residuals(jac, factor, eps)])
+    f_all = np.empty((jac.n_rows, 1 + n_probes))  # the data's residuals, then the white draws' (made in place)
+    f_all[:, 0] = f
+    f_all[:, 1:] = np.random.default_rng(seed).standard_normal((jac.n_rows, n_probes))
+    _white_residuals(jac, factor, f_all[:, 1:])
     G = _scores(jac, f_all, A_m, A_c, kpc, n_clusters)  # the data's scores, then the white draws'
     prior = np.zeros(A_c.shape[1])
     if jac.prior is not None:

@@ -60,19 +60,18 @@ def _takahashi_band(LbT):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _low_rank_band(Y, X, u):  # pragma: no cover - compiled
-    """Band of ``Y Xᵀ`` (symmetric for ``Y = X S⁻¹``), transposed lower storage
-    ``[j, d] = (Y Xᵀ)[j + d, j]``."""
+def _add_low_rank_band(Z, Y, X):  # pragma: no cover - compiled
+    """``Z += band of Y Xᵀ`` (symmetric for ``Y = X S⁻¹``) in transposed lower storage
+    ``Z[j, d] += (Y Xᵀ)[j + d, j]``, in place."""
     m, nc = X.shape
-    out = np.zeros((m, u + 1))
+    u = Z.shape[1] - 1
     for j in range(m):
         for d in range(min(u, m - 1 - j) + 1):
             i = j + d
             s = 0.0
             for c in range(nc):
                 s += Y[i, c] * X[j, c]
-            out[j, d] = s
-    return out
+            Z[j, d] += s
 
 
 @njit(cache=True)
@@ -93,21 +92,26 @@ def _band_dot(ZT, abT):  # pragma: no cover - compiled
 def band_of_inverse(factor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(ZT, A12, S⁻¹)`` of the factorised ``A`` (module docstring): the band of ``(A⁻¹)₁₁`` in
     transposed lower storage ``ZT[j, d] = (A⁻¹)[j + d, j]`` (m, u + 1), the border's columns
-    ``(A⁻¹)₁₂ = -X S⁻¹`` (m, nc) and ``(A⁻¹)₂₂ = S⁻¹``.
+    ``(A⁻¹)₁₂ = -X S⁻¹`` (m, nc) and ``(A⁻¹)₂₂ = S⁻¹``. Three ``m``-row arrays at once at
+    most (``X``, ``X S⁻¹`` and the band: the low-rank part is added in place).
     ``factor``: a ``sparse_lm.BandedBorderFactor``."""
-    LbT = factor.L.T  # pbtrf's column-major band: C-contiguous transposed
-    u = LbT.shape[1] - 1
     X = factor.border_solution()  # B⁻¹ C
     S_inv = factor.border_covariance()
     Y = np.ascontiguousarray(X @ S_inv)
-    return _takahashi_band(LbT) + _low_rank_band(Y, X, u), -Y, S_inv
+    ZT = _takahashi_band(factor.L.T)  # pbtrf's column-major band: C-contiguous transposed
+    _add_low_rank_band(ZT, Y, X)
+    del X
+    Y *= -1.0
+    return ZT, Y, S_inv
 
 
-def exact_traces(systems: dict, factor) -> dict[str, float]:
-    """``tr(A⁻¹ H_k)`` for every group's ``H_k`` (``NormalSystem`` on ``A``'s pattern) from the
-    factor of ``A`` (module docstring)."""
+def exact_traces(systems, factor) -> dict[str, float]:
+    """``tr(A⁻¹ H_k)`` for every ``(name, H_k)`` of ``systems`` (``NormalSystem`` on ``A``'s
+    pattern; an iterable, consumed one system at a time) from the factor of ``A`` (module
+    docstring)."""
     ZT, A12, S_inv = band_of_inverse(factor)
-    return {
-        name: float(_band_dot(ZT, H.ab.T) + 2.0 * np.vdot(A12, H.C) + np.vdot(S_inv, H.D))
-        for name, H in systems.items()
-    }
+    out = {}
+    for name, H in systems:
+        out[name] = float(_band_dot(ZT, H.ab.T) + 2.0 * np.vdot(A12, H.C) + np.vdot(S_inv, H.D))
+        del H  # before the next system is assembled
+    return out

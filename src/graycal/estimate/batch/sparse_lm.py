@@ -119,17 +119,23 @@ class BandedBorderFactor:
         self._factor(ab, A[:m, m:].toarray(), A[m:, m:].toarray())
 
     @classmethod
-    def from_system(cls, A: NormalSystem) -> BandedBorderFactor:
-        """The factor of a :class:`normal_equations.NormalSystem` (already in band storage)."""
+    def from_system(cls, A: NormalSystem, diagonal: np.ndarray | None = None) -> BandedBorderFactor:
+        """The factor of a :class:`normal_equations.NormalSystem` (already in band storage), of
+        ``A + diag(diagonal)`` if given (added in the factor's own copy of the band: ``A`` is
+        not copied or changed)."""
         self = cls.__new__(cls)
-        self._factor(A.ab, A.C, A.D)
+        self._factor(A.ab, A.C, A.D, diagonal)
         return self
 
-    def _factor(self, ab: np.ndarray, C: np.ndarray, D: np.ndarray) -> None:
-        self.m = ab.shape[1]
+    def _factor(self, ab: np.ndarray, C: np.ndarray, D: np.ndarray, diagonal: np.ndarray | None = None) -> None:
+        self.m = m = ab.shape[1]
         # LAPACK lower band storage, column-major, from the upper one in one compiled pass
         # (no transposed copies of the 12-MB band), factorised in place
-        L, info = dpbtrf(_lower_band_T(ab.T).T, lower=1, overwrite_ab=1)
+        LT = _lower_band_T(ab.T)
+        if diagonal is not None:
+            LT[:, 0] += diagonal[:m]
+            D = D + np.diag(diagonal[m:])
+        L, info = dpbtrf(LT.T, lower=1, overwrite_ab=1)
         if info != 0:
             raise np.linalg.LinAlgError(f"banded information matrix is not positive definite (leading minor {info})")
         self.L = L
@@ -180,17 +186,15 @@ class _SparseLU:
         return self.lu.solve(g)
 
 
-def factorise(M: sparse.spmatrix | NormalSystem, banded: tuple[int, int] | None = None):
-    """A factor of the symmetric ``M`` with ``.solve``: banded-plus-border Cholesky if ``M`` is
-    a :class:`NormalSystem` or ``banded = (m, u)`` is given, else a sparse LU with a symmetric
-    fill-reducing ordering."""
+def factorise(M: sparse.spmatrix | NormalSystem, banded: tuple[int, int] | None = None, diagonal=None):
+    """A factor of the symmetric ``M + diag(diagonal)`` (``diagonal`` None: of ``M``) with
+    ``.solve``: banded-plus-border Cholesky if ``M`` is a :class:`NormalSystem` or
+    ``banded = (m, u)`` is given, else a sparse LU with a symmetric fill-reducing ordering."""
     if isinstance(M, NormalSystem):
-        return BandedBorderFactor.from_system(M)
+        return BandedBorderFactor.from_system(M, diagonal)
+    if diagonal is not None:
+        M = M + sparse.diags(diagonal)
     return BandedBorderFactor(M, *banded) if banded is not None else _SparseLU(M)
-
-
-def _plus_diagonal(A, d: np.ndarray):
-    return A.plus_diagonal(d) if isinstance(A, NormalSystem) else A + sparse.diags(d)
 
 
 def _normal_equations(J, f: np.ndarray, loss: str, f_scale: float):
@@ -243,7 +247,7 @@ def levenberg_marquardt(
         accepted = False
         for _ in range(12):
             try:
-                step = -factorise(_plus_diagonal(A, lam * d), banded).solve(g)
+                step = -factorise(A, banded, lam * d).solve(g)
             except (RuntimeError, np.linalg.LinAlgError):
                 lam, nu = lam * nu, 2.0 * nu
                 continue
