@@ -292,7 +292,7 @@ def test_fixed_block_test_borders_the_solution_factor_and_chunked_jacobian_is_th
     prob = RefineProblem(rec, {"cam0": filt}, truth.noise, None, None)
     z = np.random.default_rng(2).normal(0.0, 1e-4, prob.n_motion + prob.nc)
     J = prob.jacobian(z)
-    monkeypatch.setattr(corner_set, "PROJECT_CHUNK", 97)
+    monkeypatch.setattr(corner_set, "CORNER_CHUNK", 97)
     assert prob.sets[0].uv.shape[0] > 5 * 97
     whole, chunked = J.groups["corners"][0], prob.jacobian(z).groups["corners"][0]
     for name in ("start", "w", "V_all", "Jc_all"):

@@ -30,7 +30,7 @@ from graycal.geometry import so3
 from graycal.models.camera import camera_model_class
 from graycal.models.rolling_shutter import row_time_s
 
-PROJECT_CHUNK = 16384  # corners per call of a camera model's numpy projection (CornerSet.project)
+CORNER_CHUNK = 16384  # corners per piece of the Jacobian (local_jacobian) and of a numpy projection (project)
 
 
 class CornerSet:
@@ -124,13 +124,13 @@ class CornerSet:
 
     def _project_in_chunks(self, params: np.ndarray, p_C: np.ndarray, local: bool):
         """The model's numpy projection ``(uv, None, J_p, J_par)`` of ``p_C (N, 3)``,
-        :data:`PROJECT_CHUNK` corners at a time into whole-length outputs: the model's
+        :data:`CORNER_CHUNK` corners at a time into whole-length outputs: the model's
         temporaries (a dozen arrays of N x 3 for the equidistant model) stay a few MB instead of
         growing with the recording."""
         N, P = p_C.shape[0], params.size
         uv, J_p, J_par = np.empty((N, 2)), np.empty((N if local else 0, 2, 3)), np.empty((N if local else 0, 2, P))
-        for a in range(0, N, PROJECT_CHUNK):
-            b = min(N, a + PROJECT_CHUNK)
+        for a in range(0, N, CORNER_CHUNK):
+            b = min(N, a + CORNER_CHUNK)
             out = self.cam_cls.project_params(params, p_C[a:b], jacobians=local, validity=False)
             uv[a:b] = out[0]
             if local:
@@ -160,11 +160,11 @@ class CornerSet:
         return res, V, iw, {"p_I": g["p_I"], "J_p": J_p, "J_par": J_par, "JRxp": JRxp, "d_t": d_t}
 
     def _chunks(self):
-        """``(rows, part)`` over consecutive ranges of :data:`PROJECT_CHUNK` corners: ``part`` is
+        """``(rows, part)`` over consecutive ranges of :data:`CORNER_CHUNK` corners: ``part`` is
         this set restricted to them (views of its arrays, no copies)."""
         N = self.uv.shape[0]
-        for a in range(0, N, PROJECT_CHUNK):
-            rows = slice(a, min(N, a + PROJECT_CHUNK))
+        for a in range(0, N, CORNER_CHUNK):
+            rows = slice(a, min(N, a + CORNER_CHUNK))
             part = copy.copy(self)
             for name in ("uv", "p_W", "t_cam", "corner_keep", "corner_frame"):
                 setattr(part, name, getattr(self, name)[rows])
@@ -177,7 +177,7 @@ class CornerSet:
         """Every corner's ``V`` (N, 2, 6), spline weights ``(i, w)`` and calibration columns
         (N, 2, |cols|) (:meth:`residuals`, :meth:`calibration_columns`; ``slices``, ``width``
         as there), dropped corners' rows as they would be if kept unless ``masked``. Evaluated
-        :data:`PROJECT_CHUNK` corners at a time into the whole-length arrays, so the
+        :data:`CORNER_CHUNK` corners at a time into the whole-length arrays, so the
         temporaries (the rotations, the projection's Jacobians, about 100 doubles per corner)
         stay a few MB instead of 100 on a long recording."""
         N, k1 = self.uv.shape[0], self.spline.degree + 1

@@ -6,9 +6,10 @@ With the whitened residuals ``f``, the Jacobian ``J`` of the estimated variables
 blocks' columns ``F`` (the same analytic columns the blocks would have if estimated) and the
 extended information ``A_x = [[A, B], [Bᵀ, D]]`` (``A = Jᵀ J`` the solution's information,
 ``B = Jᵀ F``, ``D = Fᵀ F``): at the constrained optimum the gradient ``Jᵀ f`` is zero, and with
-``g_f = Fᵀ f`` and the Schur complement ``S = D - Bᵀ A⁻¹ B`` (``(A_x⁻¹)_ff = S⁻¹``)
+``g_f = Fᵀ f`` and the Schur complement ``S = D - Bᵀ A⁻¹ B`` (``(A_x⁻¹)_ff = S⁻¹``), for each
+fixed block ``b`` (its entries of ``g_f`` and of ``S⁻¹``; all fixed blocks freed together)
 
-    T = g_fᵀ (S⁻¹)_ff g_f  ~  χ²(dim f)   if the fixed value is right,
+    T_b = g_bᵀ (S⁻¹)_bb g_b  ~  χ²(dim b)   if the fixed value is right,
 
 and ``δ = -A_x⁻¹ [0; g_f]`` is the Gauss-Newton step freeing the blocks would take:
 ``δ_f = -S⁻¹ g_f`` on the blocks themselves (the value the data prefer, to first order) and
