@@ -161,7 +161,8 @@ class CornerSet:
 
     def _chunks(self):
         """``(rows, part)`` over consecutive ranges of :data:`CORNER_CHUNK` corners: ``part`` is
-        this set restricted to them (views of its arrays, no copies)."""
+        this set restricted to them (a shallow copy with views of its per-corner arrays, no
+        copies). A per-corner array added to the set must be added to the names below."""
         N = self.uv.shape[0]
         for a in range(0, N, CORNER_CHUNK):
             rows = slice(a, min(N, a + CORNER_CHUNK))
