@@ -301,14 +301,14 @@ def test_fixed_block_test_borders_the_solution_factor_and_chunked_jacobian_is_th
     A, _ = J.normal_equations(f)
     tests = fixed_block_tests(prob, z, f, J, _information_factor(A))
     F, where = _fixed_columns(prob, z, J.n_rows)
-    assert [(t["camera"], t["block"]) for t in tests] == [(c, b) for c, b, _, _ in where]
+    assert [(t["camera"], t["block"]) for t in tests] == [(c, b) for c, b, *_ in where]
     assert {t["block"] for t in tests} == {"line_delay_s", "principal_point"}
     JF = np.hstack([J.tocsr().toarray(), F])
     n = J.shape[1]
     ridge = np.r_[np.full(A.m, 1e-9 * float(np.mean(A.ab[-1]))), np.zeros(JF.shape[1] - A.m)]
     cov = np.linalg.inv(JF.T @ JF + np.diag(ridge))
     g = JF.T @ f
-    for t, (cam, block, j, size) in zip(tests, where):
+    for t, (cam, block, j, size, _) in zip(tests, where):
         idx = n + np.arange(j, j + size)
         C, gf = cov[np.ix_(idx, idx)], g[idx]
         assert t["chi2"] == pytest.approx(float(gf @ C @ gf), rel=1e-6)

@@ -38,7 +38,8 @@ TESTED = ("principal_point", "focal", "distortion", "line_delay_s", "timeshift_c
 
 def _fixed_columns(prob: RefineProblem, z: np.ndarray, n_rows: int) -> tuple[np.ndarray, list]:
     """``F (n_rows, w)``: every fixed tested block's whitened columns (zero outside its camera's
-    corner rows; masked like them) and the tests ``(camera, block, first column, size)``."""
+    corner rows; masked like them) and the tests ``(camera, block, first column, size, fixed
+    value)``."""
     c_r, c_p, vals = prob.split(z)
     tmap = prob._tangent_map(z[6 * prob.n :])
     cols, tests, w = [], [], 0
@@ -49,9 +50,9 @@ def _fixed_columns(prob: RefineProblem, z: np.ndarray, n_rows: int) -> tuple[np.
         view = prob.camera_view(vals, s.camera)
         sl, ws = {}, 0
         for n in names:
-            size = int(np.size(vals[block_key(s.camera, n)]))
-            sl[n], ws = slice(ws, ws + size), ws + size
-            tests.append((s.camera, n, w + sl[n].start, size))
+            value = np.asarray(vals[block_key(s.camera, n)], dtype=float).reshape(-1)
+            sl[n], ws = slice(ws, ws + value.size), ws + value.size
+            tests.append((s.camera, n, w + sl[n].start, value.size, value))
         d_fix = s.local_jacobian(c_r, c_p, view, tmap, masked=True, slices=sl, width=ws)[2]
         cols.append((s, d_fix.reshape(-1, ws), w))
         w += ws
@@ -83,8 +84,7 @@ def fixed_block_tests(
     m, nc = J.n_motion, prob.nc
     out = []
     L = prob.cal_layout
-    _, _, vals = prob.split(z)
-    for cam, name, j, size in tests:
+    for cam, name, j, size, value in tests:
         idx = np.arange(j, j + size)
         C, gf = S_inv[np.ix_(idx, idx)], g[idx]
         T = float(gf @ C @ gf)
@@ -94,7 +94,6 @@ def fixed_block_tests(
             k = block_key(cam, block)
             return float(scale * np.max(np.abs(d_e[L.tangent_slice(k)]))) if k in L else 0.0
 
-        value = np.asarray(vals[block_key(cam, name)], dtype=float).reshape(-1)
         out.append(
             {
                 "camera": cam,

@@ -92,15 +92,15 @@ def _band_dot(ZT, abT):  # pragma: no cover - compiled
 def band_of_inverse(factor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(ZT, A12, S⁻¹)`` of the factorised ``A`` (module docstring): the band of ``(A⁻¹)₁₁`` in
     transposed lower storage ``ZT[j, d] = (A⁻¹)[j + d, j]`` (m, u + 1), the border's columns
-    ``(A⁻¹)₁₂ = -X S⁻¹`` (m, nc) and ``(A⁻¹)₂₂ = S⁻¹``. Three ``m``-row arrays at once at
-    most (``X``, ``X S⁻¹`` and the band: the low-rank part is added in place).
+    ``(A⁻¹)₁₂ = -X S⁻¹`` (m, nc) and ``(A⁻¹)₂₂ = S⁻¹``. Three ``m``-row arrays at once
+    (``X``, ``X S⁻¹`` and the band: the low-rank part is added to the band in place, and
+    ``X S⁻¹`` is negated in place).
     ``factor``: a ``sparse_lm.BandedBorderFactor``."""
     X = factor.border_solution()  # B⁻¹ C
     S_inv = factor.border_covariance()
     Y = np.ascontiguousarray(X @ S_inv)
     ZT = _takahashi_band(factor.L.T)  # pbtrf's column-major band: C-contiguous transposed
     _add_low_rank_band(ZT, Y, X)
-    del X
     Y *= -1.0
     return ZT, Y, S_inv
 

@@ -186,7 +186,9 @@ class _SparseLU:
         return self.lu.solve(g)
 
 
-def factorise(M: sparse.spmatrix | NormalSystem, banded: tuple[int, int] | None = None, diagonal=None):
+def factorise(
+    M: sparse.spmatrix | NormalSystem, banded: tuple[int, int] | None = None, diagonal: np.ndarray | None = None
+):
     """A factor of the symmetric ``M + diag(diagonal)`` (``diagonal`` None: of ``M``) with
     ``.solve``: banded-plus-border Cholesky if ``M`` is a :class:`NormalSystem` or
     ``banded = (m, u)`` is given, else a sparse LU with a symmetric fill-reducing ordering."""
