@@ -12,12 +12,25 @@ Every sample of the image is traced back to the target plane at the time of its 
   ``λ = -c_z / (R_W_C r_C)_z`` (only ``λ > 0`` counts), whose intensity is read bilinearly from
   the :class:`~graycal.targets.texture.Texture`; samples off the page see a grey background.
 
-The samples of a pixel are averaged (anti-aliasing), then optional Gaussian blur (``blur_sigma_px``,
-defocus) and motion blur (``exposure_s``: the row integrates ``exposure_samples`` instants
-spread evenly over an exposure centred on its read-out time), then Gaussian read noise in
-digital numbers, and the image is quantised to 8 bits. Intensity maps ``0 -> black_dn`` and
-``1 -> white_dn``. The corners the simulator reports are exactly where these images put them:
-both use the same row-time model.
+The imaging chain, each effect switchable (off by default unless stated):
+
+1. the samples of a pixel are averaged (anti-aliasing), and motion blur (``exposure_s``: the row
+   integrates ``exposure_samples`` instants spread evenly over an exposure centred on its
+   read-out time) is the mean over those instants;
+2. defocus: a Gaussian blur of ``blur_sigma_px``;
+3. vignetting: the scene intensity ``I`` is multiplied by ``1 - vignetting ρ²``, ``ρ`` the
+   distance from the image centre over the half-diagonal;
+4. the sensor's linear signal ``L = black_dn + (white_dn - black_dn) I`` [DN] gets Gaussian
+   read noise (``noise_std_dn``, default 2 DN) plus shot noise of variance
+   ``shot_noise_dn * L`` (photon noise in DN units, 0: off);
+5. the camera's response curve (``gamma``): ``D = 255 (L / 255)^(1 / gamma)``, then 8-bit
+   quantisation;
+6. JPEG compression at ``jpeg_quality`` (1-100, 0: none), decoded again as a reader would.
+
+Every effect above is point-symmetric about a corner except the response curve's and the
+lens's curvature (for a blurred edge ``gamma`` moves the steepest point toward the dark or
+bright side): that is what makes it a test of a corner refinement. The corners the simulator
+reports are exactly where these images put them: both use the same row-time model.
 """
 
 from __future__ import annotations
@@ -46,6 +59,10 @@ class RenderOptions:
     blur_sigma_px: float = 0.0
     exposure_s: float = 0.0
     exposure_samples: int = 3
+    vignetting: float = 0.0  # fractional intensity lost at the image corner
+    shot_noise_dn: float = 0.0  # shot-noise variance per DN of signal
+    gamma: float = 1.0  # response curve D = 255 (L / 255)^(1 / gamma)
+    jpeg_quality: int = 0  # 0: no compression
 
 
 @njit(cache=True)
@@ -175,12 +192,30 @@ class RollingShutterRenderer:
             R_W_C, c_W = pose_W_C(t_rows + shift)
             acc += self._sample(R_W_C, c_W)
         img = (acc / n_exp).reshape(self.height, s, self.width, s).mean(axis=(1, 3))
-        if o.blur_sigma_px > 0:
-            img = cv2.GaussianBlur(img, (0, 0), o.blur_sigma_px)
-        dn = o.black_dn + (o.white_dn - o.black_dn) * img
-        if o.noise_std_dn > 0:
-            dn = dn + rng.normal(0.0, o.noise_std_dn, dn.shape)
-        return np.clip(np.round(dn), 0, 255).astype(np.uint8)
+        return sensor_image(img, o, rng)
+
+
+def sensor_image(img: np.ndarray, o: RenderOptions, rng: np.random.Generator) -> np.ndarray:
+    """Steps 2-6 of the module docstring: the 8-bit frame a camera makes of the scene intensity
+    ``img`` (float, in [0, 1], one value per pixel)."""
+    h, w = img.shape
+    if o.blur_sigma_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), o.blur_sigma_px)
+    if o.vignetting > 0:
+        y, x = np.ogrid[:h, :w]
+        rho2 = ((x - 0.5 * (w - 1)) ** 2 + (y - 0.5 * (h - 1)) ** 2) / (0.25 * (w * w + h * h))
+        img = img * (1.0 - o.vignetting * rho2).astype(np.float32)
+    dn = o.black_dn + (o.white_dn - o.black_dn) * img
+    if o.noise_std_dn > 0 or o.shot_noise_dn > 0:
+        std = np.sqrt(o.noise_std_dn**2 + o.shot_noise_dn * np.maximum(dn, 0.0))
+        dn = dn + rng.normal(0.0, 1.0, dn.shape) * std
+    if o.gamma != 1.0:
+        dn = 255.0 * (np.clip(dn, 0.0, 255.0) / 255.0) ** (1.0 / o.gamma)
+    out = np.clip(np.round(dn), 0, 255).astype(np.uint8)
+    if o.jpeg_quality > 0:
+        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(o.jpeg_quality)])
+        out = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+    return out
 
 
 class RenderedImages(ImageSource):

@@ -100,6 +100,13 @@ class RenderScenario:
     blur_sigma_px: float = 0.0
     exposure_s: float = 0.0
     texture_m_per_px: float = 0.0004
+    black_dn: float = 25.0
+    white_dn: float = 225.0
+    vignetting: float = 0.0
+    shot_noise_dn: float = 0.0
+    gamma: float = 1.0
+    jpeg_quality: int = 0
+    corner_squares: bool = True  # an AprilGrid as Kalibr prints it (targets/texture.py)
 
 
 @dataclass(frozen=True)
@@ -226,6 +233,14 @@ def _validate(sc: Scenario, source) -> None:
             "render noise, blur and exposure must be >= 0",
         ),
         (sc.render.texture_m_per_px > 0, "render.texture_m_per_px must be positive"),
+        (
+            0 <= sc.render.black_dn < sc.render.white_dn <= 255,
+            "render.black_dn and white_dn must satisfy 0 <= black_dn < white_dn <= 255",
+        ),
+        (0 <= sc.render.vignetting < 1, "render.vignetting must be in [0, 1)"),
+        (sc.render.shot_noise_dn >= 0, "render.shot_noise_dn must be >= 0"),
+        (0.1 <= sc.render.gamma <= 10, "render.gamma must be in [0.1, 10]"),
+        (0 <= sc.render.jpeg_quality <= 100, "render.jpeg_quality must be 0 (off) .. 100"),
         (min(sc.imu.accelerometer.scale + sc.imu.gyroscope.scale) > 0, "IMU scales must be positive"),
     ]
     for ok, msg in checks:

@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numpy as np
 
 from graycal.data.recording import CameraStream, CornerObservations, ImuSamples, Recording, seconds_since
@@ -201,10 +203,8 @@ def render_recording(sc: Scenario, rec: Recording, truth: Calibration, seed: int
     from graycal.targets.texture import target_texture
 
     r = sc.render
-    options = RenderOptions(
-        supersample=r.supersample, noise_std_dn=r.noise_std_dn, blur_sigma_px=r.blur_sigma_px, exposure_s=r.exposure_s
-    )
-    texture = target_texture(rec.target, r.texture_m_per_px)
+    options = RenderOptions(**{f.name: getattr(r, f.name) for f in fields(RenderOptions) if hasattr(r, f.name)})
+    texture = target_texture(rec.target, r.texture_m_per_px, r.corner_squares)
     traj = trajectory_of(sc, truth)
     cameras = {}
     for i, (name, stream) in enumerate(rec.cameras.items()):

@@ -5,9 +5,8 @@
    corners in its own order; Kalibr's corner ``k`` (bottom-left, bottom-right, top-right,
    top-left in ``W``) is aruco's corner ``[1, 0, 3, 2][k]``.
 2. **Sub-pixel, from the tag's edges.** aruco's corners come from a polygon fit of the
-   thresholded contour and are ~0.5-2 px off. A tag corner is an L-junction, on which
-   ``cv2.cornerSubPix`` (made for X-junctions) is biased by ~0.2 px on rendered tags, so each
-   corner is instead the intersection of two lines fitted (total least squares) to sub-pixel
+   thresholded contour and are ~0.5-2 px off. A first sub-pixel corner that needs no corner
+   squares (and starts 5) is the intersection of two lines fitted (total least squares) to sub-pixel
    points of the tag's outer edges: along ``n_edge_samples`` normals of each side (10 % .. 90 %
    of its length) the image is sampled every 0.25 px and the edge point is the centroid of the
    absolute intensity derivative within ``clip(0.075 * edge, 1, 1.5)`` px of its maximum, found
@@ -31,6 +30,17 @@
    cells through that homography against the marker's known pattern (at most
    ``max_bit_errors`` wrong cells, black/white contrast of at least 20 DN), then refined and
    checked as in 2 and 3. This recovers small and strongly distorted tags near the border.
+5. **X-junctions** (``corner_refinement = "x-junction"``, the default). On a grid printed by
+   Kalibr every tag corner touches a black corner square: an X-junction. Each corner of 3 is
+   moved to the centre of point symmetry of the image around it (``targets/x_junction.py``),
+   over a disk of radius ``x_radius_fraction`` of its tag's mean side (inside the 0.2-side
+   black border and the 0.3-side square, which are symmetric about the corner), at least
+   1.5 px and at most ``x_radius_max_px``. The centre of symmetry does not move under blur, a response curve or vignetting,
+   which shift the edges of 2 (a tag looks larger or smaller than it is); where the image
+   around a corner is not symmetric (a grid printed without corner squares, an occluded
+   quadrant) the fit fails: in a frame where at least half of the corners are X-junctions such
+   a corner is dropped, in a frame where fewer are (a grid printed without corner squares) every
+   corner keeps its edge-line position. ``"edge-lines"`` skips this step.
 """
 
 from __future__ import annotations
@@ -43,6 +53,7 @@ import numpy as np
 
 from graycal.targets.plumb_line import RadialMap, fit_radial_map, side_lines
 from graycal.targets.target import AprilGrid
+from graycal.targets.x_junction import XJunctionOptions, refine_x_junctions
 
 KALIBR_FROM_ARUCO = (1, 0, 3, 2)
 _PROFILE_STEP_PX = 0.25
@@ -57,6 +68,17 @@ class AprilGridDetectOptions:
     max_bit_errors: int = 3
     min_tag_edge_px: float = 12.0
     tuned_thresholds: bool = False
+    corner_refinement: str = "x-junction"  # or "edge-lines" (module docstring, 5)
+    x_radius_fraction: float = 0.16
+    x_radius_max_px: float = 8.0
+    x_junction: XJunctionOptions = XJunctionOptions()
+
+    def __post_init__(self):
+        if self.corner_refinement not in CORNER_REFINEMENTS:
+            raise ValueError(f"corner_refinement must be one of {', '.join(CORNER_REFINEMENTS)}")
+
+
+CORNER_REFINEMENTS = ("x-junction", "edge-lines")
 
 
 @lru_cache(maxsize=4)
@@ -93,6 +115,7 @@ def _tag_points_W(t: AprilGrid, tag: int) -> np.ndarray:
 
 
 def _homography(t: AprilGrid, tags: list[int], found: dict[int, np.ndarray]) -> np.ndarray | None:
+    """``W -> image`` homography fitted to the corners of two or more tags (else None)."""
     if len(tags) < 2:
         return None
     src = np.concatenate([_tag_points_W(t, k) for k in tags])
@@ -261,25 +284,70 @@ class _FrameDetector:
         found = dict(zip(tags, refined))
         if self.o.predict_missing and len(found) >= 2:
             self.predict(found)
-        return self.check(found)
+        found = self.check(found)
+        if self.o.corner_refinement == "x-junction" and found:
+            found = self.x_junctions(found)
+        return found
+
+    def x_junctions(self, found: dict) -> dict[int, np.ndarray]:
+        """Every finite corner moved to its centre of symmetry where the image around it is an
+        X-junction (module docstring, 5); the others keep their edge-line position."""
+        tags = list(found)
+        quads = np.stack([found[k] for k in tags])  # (T, 4, 2)
+        sides = np.linalg.norm(quads - np.roll(quads, 1, axis=1), axis=2)  # NaN where a corner is
+        known = np.isfinite(sides)
+        edge = np.where(known, sides, 0.0).sum(axis=1) / np.maximum(known.sum(axis=1), 1)
+        finite = np.isfinite(quads).all(axis=2)
+        radius = np.clip(self.o.x_radius_fraction * np.repeat(edge, 4), 1.5, self.o.x_radius_max_px)
+        fit = refine_x_junctions(
+            self.gray, quads.reshape(-1, 2)[finite.ravel()], radius[finite.ravel()], self.o.x_junction
+        )
+        if (
+            2 * int(fit.ok.sum()) < fit.ok.size or not fit.ok.any()
+        ):  # no corner squares on this grid: its corners are L-junctions
+            return found
+        flat = np.full((quads.shape[0] * 4, 2), np.nan)
+        flat[np.flatnonzero(finite.ravel())[fit.ok]] = fit.uv_px[fit.ok]
+        out = flat.reshape(quads.shape)
+        return {k: out[i] for i, k in enumerate(tags)}
 
     def predict(self, found: dict) -> None:
+        """Add the tags aruco missed (module docstring, 4), nearest to the found ones first and
+        again while a pass adds any: a tag's cells are read through the homography of its
+        neighbours or, where that is too far off under a strong lens, through the homography of
+        its own corners once they are refined from that prediction."""
         cols = self.t.tag_cols
-        for tag in range(self.n_tags):
-            if tag in found:
-                continue
-            r, c = divmod(tag, cols)
+        added = True
+        while added:
+            added = False
             good = [k for k in found if np.isfinite(found[k]).all()]
-            good.sort(key=lambda k: max(abs(k // cols - r), abs(k % cols - c)))
-            H = _homography(self.t, good[:8], found)
-            if H is None:
-                continue
-            quad = _apply(H, _tag_points_W(self.t, tag))
-            if _edge_px(quad) < self.o.min_tag_edge_px or not self.verify_cells(tag, H):
-                continue
-            ref = self.refine(quad)
-            if np.isfinite(ref).any():
-                found[tag] = ref
+            if len(good) < 2:
+                return
+            missing = [k for k in range(self.n_tags) if k not in found]
+            gap = {k: min(max(abs(g // cols - k // cols), abs(g % cols - k % cols)) for g in good) for k in missing}
+            for tag in sorted(missing, key=gap.get):
+                r, c = divmod(tag, cols)
+                good = [k for k in found if np.isfinite(found[k]).all()]
+                good.sort(key=lambda k: max(abs(k // cols - r), abs(k % cols - c)))
+                H = _homography(self.t, good[:8], found)
+                if H is None:
+                    continue
+                quad = _apply(H, _tag_points_W(self.t, tag))
+                if _edge_px(quad) < self.o.min_tag_edge_px:
+                    continue
+                ref = self.refine(quad)
+                if self.verify_cells(tag, H) or (
+                    np.isfinite(ref).all()
+                    and self.verify_cells(
+                        tag,
+                        cv2.getPerspectiveTransform(
+                            _tag_points_W(self.t, tag).astype(np.float32), ref.astype(np.float32)
+                        ),
+                    )
+                ):
+                    if np.isfinite(ref).any():
+                        found[tag] = ref
+                        added = True
 
     def check(self, found: dict) -> dict[int, np.ndarray]:
         """Drop corners that disagree with their neighbours' homography (module docstring, 3)."""

@@ -12,7 +12,14 @@ camera in front of it sees it the right way round.
   ``rows + cols`` is odd.
 - aprilgrid: each tag is OpenCV's ``DICT_APRILTAG_36h11`` marker with a 2-cell black border
   (10 x 10 cells over ``tagSize``), turned so that aruco's corner order ``(0, 1, 2, 3)`` lands
-  on Kalibr's ``(1, 0, 3, 2)``: seen from ``-z`` it is the marker mirrored left-right.
+  on Kalibr's ``(1, 0, 3, 2)``: seen from ``-z`` it is the marker mirrored left-right. As
+  Kalibr's target generator prints it (``symmCorners``, on by default), a black square of side
+  ``g = tagSpacing * tagSize`` sits diagonally outside each of a tag's four corners: the squares
+  fill every crossing of the white lanes between the tags, the outer lanes included (lane ``k``
+  spans ``[k p - g, k p)`` in x and in y, ``k = 0 .. tagCols`` / ``tagRows``, ``p`` the pitch),
+  so that every tag corner is an X-junction where the tag's border touches a square at one point.
+  ``corner_squares=False`` draws the grid without them (L-junctions, a target nobody prints;
+  kept to measure what the squares change).
 - charuco: OpenCV's own ``CharucoBoard.generateImage``.
 
 A white margin of one square (or one tag pitch) surrounds every board, as printed.
@@ -70,7 +77,7 @@ def checkerboard_texture(t: Checkerboard, m_per_px: float) -> Texture:
     return _area_sampled(white, -2.0 * sx, -2.0 * sy, (t.cols + 1) * sx, (t.rows + 1) * sy, m_per_px)
 
 
-def aprilgrid_texture(t: AprilGrid, m_per_px: float) -> Texture:
+def aprilgrid_texture(t: AprilGrid, m_per_px: float, corner_squares: bool = True) -> Texture:
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
     p, s = t.pitch_m, t.tag_size_m
     n = t.tag_rows * t.tag_cols
@@ -83,9 +90,20 @@ def aprilgrid_texture(t: AprilGrid, m_per_px: float) -> Texture:
         j, i = np.floor((x - c * p) / (s / 10)).astype(int), np.floor((y - r * p) / (s / 10)).astype(int)
         on_tag = (c >= 0) & (c < t.tag_cols) & (r >= 0) & (r < t.tag_rows) & (j < 10) & (i < 10)
         tag = np.clip(r, 0, t.tag_rows - 1) * t.tag_cols + np.clip(c, 0, t.tag_cols - 1)
-        return np.where(on_tag, cells[tag, np.clip(i, 0, 9), np.clip(j, 0, 9)], True)
+        white = np.where(on_tag, cells[tag, np.clip(i, 0, 9), np.clip(j, 0, 9)], True)
+        if corner_squares:
+            white &= ~(_in_lane(x, p, g, t.tag_cols) & _in_lane(y, p, g, t.tag_rows))
+        return white
 
+    g = p - s  # = tagSpacing * tagSize
     return _area_sampled(white, -p, -p, t.tag_cols * p + s, t.tag_rows * p + s, m_per_px)
+
+
+def _in_lane(x: np.ndarray, p: float, g: float, n: int) -> np.ndarray:
+    """Whether ``x`` lies in one of the ``n + 1`` lanes ``[k p - g, k p)`` between and around
+    ``n`` tags of pitch ``p`` (lane width ``g``)."""
+    k = np.floor((x + g) / p)
+    return (k >= 0) & (k <= n) & (x - k * p < 0.0)
 
 
 def charuco_board(t: Charuco):
@@ -103,10 +121,11 @@ def charuco_texture(t: Charuco, m_per_px: float) -> Texture:
     return Texture(page.astype(np.float32) / 255.0, -n * m, -n * m, m)
 
 
-def target_texture(target: Target, m_per_px: float) -> Texture:
-    """The printed page of ``target`` sampled every ``m_per_px`` metres."""
+def target_texture(target: Target, m_per_px: float, corner_squares: bool = True) -> Texture:
+    """The printed page of ``target`` sampled every ``m_per_px`` metres (``corner_squares``:
+    an AprilGrid's, module docstring)."""
     if isinstance(target, Checkerboard):
         return checkerboard_texture(target, m_per_px)
     if isinstance(target, AprilGrid):
-        return aprilgrid_texture(target, m_per_px)
+        return aprilgrid_texture(target, m_per_px, corner_squares)
     return charuco_texture(target, m_per_px)

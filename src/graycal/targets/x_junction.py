@@ -1,0 +1,163 @@
+"""Sub-pixel X-junction corners by point symmetry.
+
+An X-junction (a checkerboard corner; on a printed Kalibr AprilGrid, a tag corner where the
+tag's black border touches the black square outside it) is point-symmetric about its centre
+``c``: over a neighbourhood ``|d| <= R`` the scene satisfies ``I(c + d) = I(c - d)``. Every
+imaging effect that is itself point-symmetric (defocus and motion blur, the pixel's own area)
+keeps that symmetry, and so does every point-wise response (gamma, a black level, a gain that
+is smooth across the window such as vignetting). The edges of a tag do not: for a blurred edge a
+response curve moves the steepest point toward its dark or bright side, which makes edge-based
+tags look larger or smaller than they are. The centre of symmetry does not move.
+
+The refinement finds ``c`` minimising
+
+    E(c) = Σ_j w_j (I(c + d_j) - I(c - d_j))²
+
+over offsets ``d_j = R u_j`` on a half-disk of a unit grid (``u`` and ``-u`` are one pair),
+``w_j = (1 - |u_j|²)²``, by Gauss-Newton steps ``-(Jᵀ W J)⁻¹ Jᵀ W r`` with
+``J_j ≈ ∇I(c + d_j) - ∇I(c - d_j)``. ``I`` is the image smoothed by a Gaussian of
+``smoothing_px`` (symmetric, so the centre is kept), read at float64 positions through its
+cubic B-spline (``scipy.ndimage``; ``cv2.remap`` rounds positions to 1/32 px, and a bilinear
+read's error depends on where a sample falls between pixels, which pairs of symmetric offsets
+on one grid do not average out: up to 0.04 px on a blurred junction, against 0.01 with the
+spline). The fixed point ``Jᵀ W r = 0`` is where the symmetric reads agree whatever ``J`` is, so
+the gradient only steers: it is read bilinearly from the smoothed image's central differences.
+
+The fit is also a test: ``asymmetry = E / Σ_j w_j ((I(c + d_j) - m)² + (I(c - d_j) - m)²)`` (``m``
+the weighted mean of the reads) is about 0 for an X-junction up to noise and about 0.5 or more
+for an L-junction (one quadrant of the other colour), so a caller can tell a target printed
+without corner squares from one with them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+
+@dataclass(frozen=True)
+class XJunctionOptions:
+    grid: int = 9  # unit-grid points per axis over [-1, 1]
+    smoothing_px: float = 0.7  # Gaussian sigma applied before the reads
+    iterations: int = 10
+    tolerance_px: float = 1e-4  # stop when every step is smaller
+    max_asymmetry: float = 0.15  # above it the corner is no X-junction
+    max_shift_fraction: float = 0.5  # a corner may move at most this fraction of its radius
+
+
+@dataclass(frozen=True, eq=False)
+class XJunctionFit:
+    uv_px: np.ndarray  # (N, 2) the centres of symmetry
+    ok: np.ndarray  # (N,) converged, symmetric and not moved too far
+    asymmetry: np.ndarray  # (N,) E over the window's variance (module docstring)
+    shift_px: np.ndarray  # (N,) distance from the start
+
+
+def _unit_half_disk(grid: int) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets ``u`` (K, 2) on the unit grid's open disk with ``(u_x, u_y) > 0`` lexicographically
+    (one of each pair ``±u``), and their weights ``(1 - |u|²)²``."""
+    g = np.linspace(-1.0, 1.0, grid)
+    U = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    r2 = (U**2).sum(axis=1)
+    half = (U[:, 0] > 1e-12) | ((np.abs(U[:, 0]) <= 1e-12) & (U[:, 1] > 1e-12))
+    keep = half & (r2 < 1.0)
+    return U[keep], (1.0 - r2[keep]) ** 2
+
+
+def _bilinear(images: tuple[np.ndarray, ...], x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
+    """Each of ``images`` (H, W) read bilinearly at float64 positions ``x, y`` (clamped inside)."""
+    h, w = images[0].shape
+    x = np.clip(x, 0.0, w - 1.000001)
+    y = np.clip(y, 0.0, h - 1.000001)
+    x0, y0 = np.floor(x).astype(np.intp), np.floor(y).astype(np.intp)
+    fx, fy = x - x0, y - y0
+    i00 = y0 * w + x0
+    out = []
+    for im in images:
+        flat = im.ravel()
+        a, b = flat[i00], flat[i00 + 1]
+        c, d = flat[i00 + w], flat[i00 + w + 1]
+        out.append((a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy)
+    return out
+
+
+def refine_x_junctions(
+    gray: np.ndarray, uv0_px: np.ndarray, radius_px: np.ndarray, options: XJunctionOptions = XJunctionOptions()
+) -> XJunctionFit:
+    """Centres of symmetry (module docstring) of the X-junctions near ``uv0_px`` (N, 2), each over
+    a disk of ``radius_px`` (N,) that must lie inside the junction's symmetric neighbourhood. A
+    start or radius that is not finite (or a radius <= 0) gives ``ok = False`` and NaN."""
+    uv0 = np.asarray(uv0_px, float).reshape(-1, 2)
+    radius = np.broadcast_to(np.asarray(radius_px, float), uv0.shape[:1])
+    usable = np.isfinite(uv0).all(axis=1) & np.isfinite(radius) & (radius > 0)
+    if not usable.all():
+        fit = _refine(gray, uv0[usable], radius[usable], options)
+        uv, asym, shift = np.full(uv0.shape, np.nan), np.full(usable.size, np.nan), np.full(usable.size, np.nan)
+        ok = np.zeros(usable.size, bool)
+        uv[usable], ok[usable], asym[usable], shift[usable] = fit.uv_px, fit.ok, fit.asymmetry, fit.shift_px
+        return XJunctionFit(uv, ok, asym, shift)
+    return _refine(gray, uv0, radius, options)
+
+
+def _refine(gray: np.ndarray, uv0: np.ndarray, radius: np.ndarray, options: XJunctionOptions) -> XJunctionFit:
+    N = uv0.shape[0]
+    if N == 0:
+        z = np.zeros(0)
+        return XJunctionFit(np.zeros((0, 2)), np.zeros(0, bool), z, z)
+    img = gray.astype(np.float32)
+    if options.smoothing_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), options.smoothing_px)
+    img = img.astype(np.float64)
+    spline = ndimage.spline_filter(img, order=3, mode="mirror")
+    gx = np.zeros_like(img)
+    gy = np.zeros_like(img)
+    gx[:, 1:-1] = 0.5 * (img[:, 2:] - img[:, :-2])
+    gy[1:-1] = 0.5 * (img[2:] - img[:-2])
+    u, w = _unit_half_disk(options.grid)
+    d = radius.reshape(N, 1, 1) * u[None]  # (N, K, 2)
+    c = uv0.copy()
+    h, wd = img.shape
+    for _ in range(options.iterations):
+        (a, ax, ay), (b, bx, by) = (
+            _reads(spline, gx, gy, c[:, None, 0] + s * d[..., 0], c[:, None, 1] + s * d[..., 1]) for s in (1.0, -1.0)
+        )
+        r = a - b
+        J = np.stack([ax - bx, ay - by], axis=-1)  # (N, K, 2)
+        A = np.einsum("k,nki,nkj->nij", w, J, J) + 1e-9 * np.eye(2)
+        g = np.einsum("k,nki,nk->ni", w, J, r)
+        step = -np.linalg.solve(A, g[..., None])[..., 0]
+        step = np.where(np.isfinite(step), step, 0.0)
+        lim = 0.5 * radius.reshape(N, 1)
+        step = np.clip(step, -lim, lim)
+        c = c + step
+        if np.all(np.abs(step) < options.tolerance_px):
+            break
+    a, b = (_spline_read(spline, c[:, None, 0] + s * d[..., 0], c[:, None, 1] + s * d[..., 1]) for s in (1.0, -1.0))
+    m = (w * (a + b)).sum(axis=1, keepdims=True) / (2.0 * w.sum())
+    spread = (w * ((a - m) ** 2 + (b - m) ** 2)).sum(axis=1)
+    asym = (w * (a - b) ** 2).sum(axis=1) / np.maximum(spread, 1e-12)
+    shift = np.linalg.norm(c - uv0, axis=1)
+    reach = radius.reshape(N, 1) + 1.0
+    inside = np.all((c >= reach) & (c <= np.array([wd - 1.0, h - 1.0]) - reach), axis=1)
+    ok = (
+        inside
+        & np.isfinite(c).all(axis=1)
+        & (asym <= options.max_asymmetry)
+        & (shift <= options.max_shift_fraction * radius)
+    )
+    return XJunctionFit(c, ok, asym, shift)
+
+
+def _spline_read(spline: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The image whose cubic B-spline coefficients are ``spline`` at positions ``x, y``."""
+    return ndimage.map_coordinates(spline, [y.ravel(), x.ravel()], order=3, prefilter=False, mode="mirror").reshape(
+        x.shape
+    )
+
+
+def _reads(spline, gx, gy, x, y):
+    """The image (spline) and its gradient (bilinear) at ``x, y``."""
+    return (_spline_read(spline, x, y), *_bilinear((gx, gy), x, y))
