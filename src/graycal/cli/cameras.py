@@ -95,7 +95,7 @@ def _dataset_streams(dataset: Path, target: Path | None, jobs: int, progress, ou
     from graycal.data.readers import read_dataset
     from graycal.workflow import detect_all
 
-    rec = read_dataset(dataset, target)
+    rec = read_dataset(dataset, target, require_imu=False)
     cams = list(rec.cameras)
     rec, _, warnings = detect_all(rec, cams, jobs, progress, out / "corners")
     for w in warnings:

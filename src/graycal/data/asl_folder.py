@@ -135,17 +135,25 @@ def _read_camera(cam_dir: Path, t0_ns: int) -> CameraStream:
     )
 
 
-def read_asl_folder(dataset: str | Path, target_file: str | Path | None = None) -> Recording:
-    """Read a dataset folder into a :class:`Recording` (DatasetError on any problem)."""
+def read_asl_folder(dataset: str | Path, target_file: str | Path | None = None, require_imu: bool = True) -> Recording:
+    """Read a dataset folder into a :class:`Recording` (DatasetError on any problem). With
+    ``require_imu=False`` (a cameras-only calibration) a folder without ``mav0/imu0`` is read
+    with no IMU samples, its time origin the first camera frame."""
     root = Path(dataset)
     if not root.is_dir():
         raise DatasetError(root, "dataset folder not found")
     mav0 = root / "mav0"
     if not mav0.is_dir():
         raise DatasetError(root, "not an ASL/EuRoC dataset folder (no mav0/ inside)")
-    t_ns, gyro, accel = read_imu_csv(mav0 / "imu0" / "data.csv")
-    t0 = int(t_ns[0])
-    imu = ImuSamples(seconds_since(t_ns, t0), gyro, accel)
+    imu_csv = mav0 / "imu0" / "data.csv"
+    has_imu = require_imu or imu_csv.exists()
+    if has_imu:
+        t_ns, gyro, accel = read_imu_csv(imu_csv)
+        t0 = int(t_ns[0])
+        imu = ImuSamples(seconds_since(t_ns, t0), gyro, accel)
+    else:
+        t0 = _first_frame_ns(mav0)
+        imu = ImuSamples(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
     cam_dirs = sorted(
         (p for p in mav0.iterdir() if p.is_dir() and re.fullmatch(r"cam\d+", p.name)), key=lambda p: int(p.name[3:])
     )
@@ -154,7 +162,7 @@ def read_asl_folder(dataset: str | Path, target_file: str | Path | None = None) 
     cameras = {}
     for d in cam_dirs:
         cam = _read_camera(d, t0)
-        if cam.n_frames and (cam.t_s[-1] < imu.t_s[0] - 1.0 or cam.t_s[0] > imu.t_s[-1] + 1.0):
+        if has_imu and cam.n_frames and (cam.t_s[-1] < imu.t_s[0] - 1.0 or cam.t_s[0] > imu.t_s[-1] + 1.0):
             raise DatasetError(d / "data.csv", "frame times do not overlap the IMU's time range")
         cameras[d.name] = cam
     target = None
@@ -162,6 +170,18 @@ def read_asl_folder(dataset: str | Path, target_file: str | Path | None = None) 
     if target_file is not None or tfile.exists():
         target = read_target_yaml(tfile)
     return Recording(t0_ns=t0, imu=imu, cameras=cameras, target=target, source=str(root))
+
+
+def _first_frame_ns(mav0: Path) -> int:
+    """The earliest frame stamp of any ``camN/data.csv`` (the time origin without an IMU)."""
+    stamps = []
+    for d in mav0.iterdir():
+        if d.is_dir() and re.fullmatch(r"cam\d+", d.name) and (d / "data.csv").exists():
+            t_ns, _ = read_csv_columns(d / "data.csv", CAM_HEADER, "is")
+            stamps += [int(t_ns[0])] if t_ns.size else []
+    if not stamps:
+        raise DatasetError(mav0, "no camera folder with frames (mav0/cam0/data.csv, ...)")
+    return min(stamps)
 
 
 def write_asl_folder(

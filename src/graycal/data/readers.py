@@ -25,12 +25,16 @@ class ReaderOptions:
 
 
 def read_dataset(
-    path: str | Path, target_file: str | Path | None = None, options: ReaderOptions = ReaderOptions()
+    path: str | Path,
+    target_file: str | Path | None = None,
+    options: ReaderOptions = ReaderOptions(),
+    require_imu: bool = True,
 ) -> Recording:
     """ASL/EuRoC folder (``mav0/``), per-frame corner files (``imu0.csv`` + ``camN/<ts>.csv``),
     a ROS1/ROS2 bag, or a video file with ``options.imu_file``. A camera whose resolution the
-    format does not state gets it from its first decodable image."""
-    return with_image_resolution(_read_any(path, target_file, options))
+    format does not state gets it from its first decodable image. ``require_imu=False``: an
+    ASL folder may have no ``imu0`` (cameras only)."""
+    return with_image_resolution(_read_any(path, target_file, options, require_imu))
 
 
 def with_image_resolution(rec: Recording) -> Recording:
@@ -48,7 +52,9 @@ def with_image_resolution(rec: Recording) -> Recording:
     return replace(rec, cameras=cams) if changed else rec
 
 
-def _read_any(path: str | Path, target_file: str | Path | None, options: ReaderOptions) -> Recording:
+def _read_any(
+    path: str | Path, target_file: str | Path | None, options: ReaderOptions, require_imu: bool = True
+) -> Recording:
     from graycal.data.asl_folder import read_asl_folder
     from graycal.data.corner_files import is_corner_folder, read_corner_folder
     from graycal.data.rosbag import is_rosbag, read_rosbag
@@ -79,7 +85,7 @@ def _read_any(path: str | Path, target_file: str | Path | None, options: ReaderO
     if not p.is_dir():
         raise DatasetError(p, "not a dataset: expected a folder (mav0/ or corner files), a ROS bag, or a video file")
     if (p / "mav0").is_dir():
-        return read_asl_folder(p, target_file)
+        return read_asl_folder(p, target_file, require_imu)
     if is_corner_folder(p):
         return read_corner_folder(p)
     raise DatasetError(

@@ -25,7 +25,7 @@ from graycal.targets.charuco import detect_charuco
 from graycal.targets.checkerboard import detect_checkerboard
 from graycal.targets.target import AprilGrid, Charuco, Checkerboard, Target
 
-DETECTOR_VERSION = "graycal-detect/2"
+DETECTOR_VERSION = "graycal-detect/3"
 Progress = Callable[[int, int], None]
 
 

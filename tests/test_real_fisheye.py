@@ -1,0 +1,47 @@
+"""Real images of a 195-deg fisheye filming a printed Kalibr AprilGrid (40 frames of TUM VI's
+``calib-imu1`` camera 1, ``tests/data/tumvi-cam1-40``): a cameras-only calibration from an ASL
+folder with no IMU agrees with Kalibr's on these images and with the official calibration."""
+
+from __future__ import annotations
+
+import filecmp
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from graycal.data.calibration_json import read_calibration
+from graycal.evaluate.model_difference import model_difference_px
+
+DATA = Path(__file__).resolve().parent / "data" / "tumvi-cam1-40"
+RES = (512, 512)
+# pinhole-equi [fx, fy, cx, cy], [k1..k4]
+OFFICIAL = ("pinhole-equi", [190.4424, 190.4344, 252.5995, 254.9172], [0.003400, 0.001766, -0.002663, 0.000330])
+KALIBR_HERE = ("pinhole-equi", [190.8178, 190.8211, 252.3754, 254.7561], [-0.000262, 0.007068, -0.005457, 0.000935])
+KALIBR_STEREO_FX = 190.6097
+
+
+def test_the_metric_reproduces_the_published_model_differences():
+    assert abs(model_difference_px(KALIBR_HERE, OFFICIAL, RES) - 0.334) < 0.001
+    assert abs(model_difference_px(KALIBR_HERE, OFFICIAL, RES, 90.0) - 0.58) < 0.005
+    assert model_difference_px(OFFICIAL, OFFICIAL, RES) < 1e-9
+
+
+def test_real_fisheye_cameras_only_agrees_with_kalibr_and_the_official_calibration(tmp_path):
+    ds = tmp_path / "tumvi"
+    shutil.copytree(DATA, ds)
+    assert not (ds / "mav0" / "imu0").exists()
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "graycal.cli", "calibrate-cameras", str(ds), "--camera-model", "pinhole-equi"]
+    r = subprocess.run(cmd + ["--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    c = read_calibration(out / "calibration.json").cameras["cam1"]
+    ours = (c.camera_model, c.intrinsics, c.distortion)
+    # measured: fx 190.82 (Kalibr 190.61-190.82), 0.114 px from Kalibr's model of these images,
+    # 0.440 px from the official one (Kalibr's: 0.334); session 14's edge-line corners, all 1038
+    # frames: fx 191.45, 0.58 / 0.85 px
+    kalibr_mean_fx = 0.5 * (KALIBR_HERE[1][0] + KALIBR_STEREO_FX)
+    assert abs(c.intrinsics[0] - kalibr_mean_fx) < 0.3, c.intrinsics
+    assert model_difference_px(ours, KALIBR_HERE, RES) < 0.2
+    assert model_difference_px(ours, OFFICIAL, RES) < 0.5
+    assert not filecmp.dircmp(DATA / "mav0" / "cam1" / "data", ds / "mav0" / "cam1" / "data").diff_files
