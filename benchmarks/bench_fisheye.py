@@ -5,7 +5,8 @@
 The issue's row is a real 52-s fisheye recording (1038 images, detection + calibration of one
 camera; goal <= 60 s and <= 0.5 GB). That recording is not on this machine, so this script
 renders one like it: 512x512 equidistant fisheye (``pinhole-equi``, focal 190 px), global
-shutter, 20 Hz, 200-Hz IMU, a 6x6 Kalibr AprilGrid of 88-mm tags, 1038 frames. The images go
+shutter, 20 Hz, 200-Hz IMU, a 6x6 Kalibr AprilGrid of 88-mm tags as printed (corner squares),
+1038 frames, with the real images' look (dark, blurred, vignetted, noisy, JPEG-compressed). The images go
 to a temporary ASL folder as PNG (rendering is not timed), then ``graycal calibrate`` runs on
 it as a user would type it, in a child process: its wall time, the stages it prints and its peak memory (the child's, not this script's) are printed.
 
@@ -61,6 +62,18 @@ def scenario(frames: int):
             },
             "imu": {"rate_hz": 200.0, "accel_noise_density": 0.0028, "gyro_noise_density": 0.00016},
             "motion": {"distance_m": 0.6},
+            # the real camera's look: a dark frame with the printed grid's X-junctions, lens blur,
+            # vignetting toward the 195-deg border, sensor noise and 8-bit JPEG
+            "render": {
+                "black_dn": 12.0,
+                "white_dn": 170.0,
+                "blur_sigma_px": 0.7,
+                "vignetting": 0.5,
+                "noise_std_dn": 1.5,
+                "shot_noise_dn": 0.3,
+                "jpeg_quality": 90,
+                "corner_squares": True,
+            },
         }
     )
 

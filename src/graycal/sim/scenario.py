@@ -165,6 +165,10 @@ def _coerce(value, tp, key: str, source):
         if not isinstance(value, str):
             raise ScenarioError(source, f"{key} must be a string, got {value!r}")
         return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(source, f"{key} must be true or false, got {value!r}")
+        return value
     if origin is tuple:
         args = typing.get_args(tp)
         variadic = len(args) == 2 and args[1] is Ellipsis
