@@ -60,9 +60,9 @@ def still_images(folder: Path) -> list[Path]:
     return sorted(p for p in Path(folder).iterdir() if p.is_file() and p.suffix.lower() in STILL_SUFFIXES)
 
 
-def stills_streams(folder: Path, target_file: Path, jobs: int, progress: ProgressFactory) -> dict:
+def stills_streams(folder: Path, target_file: Path, jobs: int, progress: ProgressFactory) -> tuple[dict, object]:
     """``{"cam0": stream}`` from a folder of stills, the target of ``target_file`` detected in
-    each (stamped 1 s apart, so no two count as simultaneous)."""
+    each (stamped 1 s apart, so no two count as simultaneous), and that target."""
     import numpy as np
 
     from graycal.data.images import ImageFiles
@@ -80,7 +80,8 @@ def stills_streams(folder: Path, target_file: Path, jobs: int, progress: Progres
     corners = detect_stream(target, source, jobs, progress(f"detecting the target in {len(paths)} images"))
     if int(corners.counts().sum()) == 0:
         raise DatasetError(folder, f"the {target.kind} target was not found in any of {len(paths)} images")
-    return {"cam0": CameraStream("cam0", np.arange(len(paths), dtype=float), source, corners, res, None, str(folder))}
+    stream = CameraStream("cam0", np.arange(len(paths), dtype=float), source, corners, res, None, str(folder))
+    return {"cam0": stream}, target
 
 
 def merge(runs: list[CameraRun]) -> Calibration:

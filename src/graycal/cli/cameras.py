@@ -13,7 +13,7 @@ import typer
 from graycal.cli.app import app, removed_on_failure
 from graycal.console import console, progress_factory
 from graycal.data.csv_table import check_output_location
-from graycal.errors import DatasetError, InputError
+from graycal.errors import DatasetError, InputError, SelfCheckFailed
 
 
 @app.command("calibrate-cameras")
@@ -74,11 +74,12 @@ def calibrate_cameras_command(
                     raise DatasetError(
                         dataset, "images need a target to detect: pass --target FILE (Kalibr target YAML)"
                     )
-                streams = stills_streams(dataset, target, jobs, progress)
+                streams, board = stills_streams(dataset, target, jobs, progress)
             else:
-                streams = _dataset_streams(dataset, target, jobs, progress, out)
+                streams, board = _dataset_streams(dataset, target, jobs, progress, out)
             models = {c: camera_model or s.camera_model or "pinhole-radtan" for c, s in streams.items()}
-            res = calibrate_cameras(streams, models, opts)
+            per_tag = 4 if getattr(board, "kind", None) == "aprilgrid" else 0
+            res = calibrate_cameras(streams, models, opts, corners_per_tag=per_tag)
         out.mkdir(parents=True, exist_ok=True)
         for name, writer in (
             ("camchain.yaml", lambda p: write_camchain(p, res.calibration.cameras, imu=False)),
@@ -89,9 +90,13 @@ def calibrate_cameras_command(
             os.replace(tmp, out / name)
     _print(res)
     console.print(f"wrote camchain.yaml, calibration.json to {out}")
+    check = res.calibration.diagnostics.get("self_check")
+    if check is not None and not check["passed"]:
+        raise SelfCheckFailed(check["reasons"])
 
 
-def _dataset_streams(dataset: Path, target: Path | None, jobs: int, progress, out: Path) -> dict:
+def _dataset_streams(dataset: Path, target: Path | None, jobs: int, progress, out: Path) -> tuple[dict, object]:
+    """The cameras' streams with their corners, and the recording's target (None if unknown)."""
     from graycal.data.readers import read_dataset
     from graycal.workflow import detect_all
 
@@ -100,7 +105,7 @@ def _dataset_streams(dataset: Path, target: Path | None, jobs: int, progress, ou
     rec, _, warnings = detect_all(rec, cams, jobs, progress, out / "corners")
     for w in warnings:
         console.print(f"[yellow]warning:[/yellow] {w}")
-    return {c: rec.cameras[c] for c in cams}
+    return {c: rec.cameras[c] for c in cams}, rec.target
 
 
 def _print(res) -> None:

@@ -41,6 +41,7 @@ from graycal.errors import InputError, InsufficientDataError
 from graycal.estimate.batch.rig import RigLink, rig_links
 from graycal.estimate.batch.robust_covariance import CovarianceInflation, inflation_from_scores
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
+from graycal.estimate.corner_bias import CornerBias, corner_bias
 from graycal.estimate.filter.motion_init import pnp_pose
 from graycal.estimate.init.initialize import intrinsics_from_corners
 from graycal.estimate.state.calibration_blocks import DEFAULT_FIXED
@@ -180,6 +181,7 @@ class _Problem:
                 "epoch": np.concatenate([np.full(r.size, i) for i, r in rows]),
                 "uv": obs.uv_px[sel],
                 "p_W": obs.p_W_m[sel],
+                "corner_id": obs.corner_id[sel],
                 "keep": np.ones(sel.size),
                 "frames": len(rows),
                 "pose_share": sum(6.0 / len(epochs[i]) for i, _ in rows),  # its share of the epochs' pose variables
@@ -327,9 +329,12 @@ def calibrate_cameras(
     models: dict[str, str],
     options: CamerasOnlyOptions = CamerasOnlyOptions(),
     progress=None,
+    corners_per_tag: int = 0,
 ) -> CamerasOnlyResult:
     """Every camera of ``streams`` (with corners and resolution) and their extrinsics relative
-    to the first (module docstring). ``models``: camera -> camera model name."""
+    to the first (module docstring). ``models``: camera -> camera model name;
+    ``corners_per_tag``: corner ``i`` belongs to tag ``i // corners_per_tag`` (4 on an
+    AprilGrid; 0: a board without tags), for the corner-bias diagnostic."""
     t0 = time.perf_counter()
     cams = list(streams)
     params, poses, fixed = {}, {}, {}
@@ -346,9 +351,31 @@ def calibrate_cameras(
         cov = inflation.apply(cov)
     _, _, est = prob.unpack(sol.x)
     res = _result(prob, streams, models, est, cov, sol.fun, len(epochs), time.perf_counter() - t0)
+    for c, bias in _corner_bias(prob, est, sol.fun, corners_per_tag).items():
+        res.per_camera[c]["corner_bias"] = bias.to_json()
+        if bias.flagged:
+            res.calibration.diagnostics.setdefault("self_check", {"passed": True, "reasons": []})
+            res.calibration.diagnostics["self_check"]["passed"] = False
+            res.calibration.diagnostics["self_check"]["reasons"] += [f"{c}: {r}" for r in bias.reasons()]
     if inflation is not None:
         res.calibration.diagnostics["sigma_inflation"] = _inflation_record(prob, inflation)
     return res
+
+
+def _corner_bias(prob: _Problem, est: dict, f: np.ndarray, corners_per_tag: int) -> dict[str, CornerBias]:
+    """Each camera's :func:`~graycal.estimate.corner_bias.corner_bias` over its kept corners."""
+    out, r0 = {}, 0
+    for c in prob.cams:
+        o = prob.obs[c]
+        N = o["uv"].shape[0]
+        kept = o["keep"] > 0
+        e = -f[r0 : r0 + 2 * N].reshape(N, 2) * prob.sigma[c]  # observed minus model
+        tag = o["corner_id"] // corners_per_tag if corners_per_tag > 0 else None
+        p, _, _ = est[c]
+        k = len(prob.models[c].intrinsic_names)
+        out[c] = corner_bias(e[kept], o["uv"][kept], o["epoch"][kept], None if tag is None else tag[kept], p[k - 2 : k])
+        r0 += 2 * N
+    return out
 
 
 def _inflation_record(prob: _Problem, inflation: CovarianceInflation) -> dict:

@@ -454,6 +454,7 @@ def _refinement_record(
         noise_filter=noise_record(cal.noise, noise_std),
         fixed_block_checks=[t for t in rr.fixed_tests if camera is None or t["camera"] == camera],
         refine_sigma_inflation=_inflation_of(rr.sigma_inflation, camera or options.camera),
+        refine_corner_bias=(rr.per_camera or {}).get(camera or options.camera, {}).get("corner_bias"),
     ).to_json()
 
 

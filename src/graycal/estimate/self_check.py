@@ -31,6 +31,8 @@ diagnostics) and nothing else; its threshold is a field of :class:`SelfCheckOpti
 6. **Time delay determined**: not within ``delay_edge_margin_s`` of the initialisation's search
    bound, and no second delay candidate almost as good (``diagnostics.initialisation.
    delay_candidates``, ratio of gyro-model residuals below ``ambiguous_delay_ratio``).
+7. **No corner-detector bias in the residuals**: no bin of ``diagnostics.refine_corner_bias``
+   (per-tag scale by tag size, radial by image radius; ``estimate.corner_bias``) flagged.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from graycal.estimate.corner_bias import CornerBias
 from graycal.geometry import so3
 from graycal.models.params import Calibration
 
@@ -284,6 +287,11 @@ def _extrinsic_sigmas(cal: Calibration, camera) -> dict[str, float]:
     }
 
 
+def _corner_bias_reasons(d: dict) -> list[str]:
+    record = d.get("refine_corner_bias")
+    return [] if record is None else CornerBias.from_json(record).reasons()
+
+
 def self_check(cal: Calibration, camera: str, options: SelfCheckOptions = SelfCheckOptions()) -> SelfCheck:
     """All checks of the module docstring on one camera-IMU result."""
     d = cal.diagnostics
@@ -294,5 +302,6 @@ def self_check(cal: Calibration, camera: str, options: SelfCheckOptions = SelfCh
         + _stage_reasons(cal, camera, d, options)
         + _delay_reasons(d, options)
         + _fixed_reasons(cal, d, options)
+        + _corner_bias_reasons(d)
     )
     return SelfCheck(not reasons, tuple(reasons))

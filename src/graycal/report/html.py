@@ -93,6 +93,32 @@ def _inflation(d: dict) -> str:
     )
 
 
+def _corner_bias(d: dict) -> str:
+    """The corner-bias diagnostic (``refine_corner_bias``): per-tag scale by tag size and radial
+    offset by image radius of the corners against the calibration, flagged bins marked."""
+    record = d.get("refine_corner_bias")
+    if not record:
+        return ""
+
+    def rows(bins):
+        return "".join(
+            f"<tr><td>{b['lo_px']:g}{'+' if b['hi_px'] is None else '-' + format(b['hi_px'], 'g')}</td>"
+            f"<td>{b['count']}</td><td>{b['mean_px']:+.4f}</td><td>{b['std_error_px']:.4f}</td>"
+            f"<td>{'<b>biased</b>' if b['flagged'] else ''}</td></tr>"
+            for b in bins
+        )
+
+    head = "<tr><th>{}</th><th>{}</th><th>observed - model [px]</th><th>1σ of the mean [px]</th><th></th></tr>"
+    out = (
+        "<h3>Corner-detector bias left in the residuals</h3><p class='meta'>A detector whose tags look larger "
+        "or smaller than they are, or whose corners shift with the image radius, leaves this structure; "
+        "a bin is flagged above 0.02 px and 5σ (docs/detection.md).</p>"
+    )
+    if record["tag_scale"]:
+        out += "<table>" + head.format("tag side [px]", "tags") + rows(record["tag_scale"]) + "</table>"
+    return out + "<table>" + head.format("image radius [px]", "corners") + rows(record["radial"]) + "</table>"
+
+
 def _noise_table(cal) -> str:
     """The final densities with 1-sigma; beside them what the filter ran with (its starting or
     filter-likelihood values) when the refinement re-estimated them."""
@@ -210,6 +236,7 @@ def render_report(cal, runs, rec, truth=None) -> str:
         )
         parts.append(_table(run.calibration, truth, cam))
         parts.append(_inflation(rd))
+        parts.append(_corner_bias(rd))
         parts.append(
             _img(plots.convergence(run.result.history), "Estimates over time with ±3σ (minus the final estimate)")
         )

@@ -312,30 +312,38 @@ class _FrameDetector:
         return {k: out[i] for i, k in enumerate(tags)}
 
     def predict(self, found: dict) -> None:
-        """Add the tags aruco missed (module docstring, 4), nearest to the found ones first and
-        again while a pass adds any: a tag's cells are read through the homography of its
-        neighbours or, where that is too far off under a strong lens, through the homography of
-        its own corners once they are refined from that prediction."""
+        """Add the tags aruco missed (module docstring, 4), in passes while a pass adds any (a
+        tag found in one pass helps predict its neighbours in the next): every missing tag is
+        predicted by the homography of its nearest found tags and refined from there, all in
+        one batch, and kept if its cells read right through that homography or, where that is
+        too far off under a strong lens, through the homography of its own refined corners."""
         cols = self.t.tag_cols
-        added = True
-        while added:
-            added = False
+        tried: dict[int, tuple] = {}  # tag -> the found tags its last prediction used
+        while True:
             good = [k for k in found if np.isfinite(found[k]).all()]
             if len(good) < 2:
                 return
-            missing = [k for k in range(self.n_tags) if k not in found]
-            gap = {k: min(max(abs(g // cols - k // cols), abs(g % cols - k % cols)) for g in good) for k in missing}
-            for tag in sorted(missing, key=gap.get):
+            cand, Hs, quads = [], [], []
+            for tag in range(self.n_tags):
+                if tag in found:
+                    continue
                 r, c = divmod(tag, cols)
-                good = [k for k in found if np.isfinite(found[k]).all()]
-                good.sort(key=lambda k: max(abs(k // cols - r), abs(k % cols - c)))
-                H = _homography(self.t, good[:8], found)
+                near = sorted(good, key=lambda k: max(abs(k // cols - r), abs(k % cols - c)))[:8]
+                if tried.get(tag) == tuple(near):
+                    continue  # the same prediction as in the last pass
+                tried[tag] = tuple(near)
+                H = _homography(self.t, near, found)
                 if H is None:
                     continue
                 quad = _apply(H, _tag_points_W(self.t, tag))
-                if _edge_px(quad) < self.o.min_tag_edge_px:
+                if _edge_px(quad) >= self.o.min_tag_edge_px:
+                    cand.append(tag), Hs.append(H), quads.append(quad)
+            if not cand:
+                return
+            added = False
+            for tag, H, ref in zip(cand, Hs, self.refine_many(np.array(quads))):
+                if not np.isfinite(ref).any():
                     continue
-                ref = self.refine(quad)
                 if self.verify_cells(tag, H) or (
                     np.isfinite(ref).all()
                     and self.verify_cells(
@@ -345,9 +353,10 @@ class _FrameDetector:
                         ),
                     )
                 ):
-                    if np.isfinite(ref).any():
-                        found[tag] = ref
-                        added = True
+                    found[tag] = ref
+                    added = True
+            if not added:
+                return
 
     def check(self, found: dict) -> dict[int, np.ndarray]:
         """Drop corners that disagree with their neighbours' homography (module docstring, 3)."""

@@ -23,6 +23,13 @@ on one grid do not average out: up to 0.04 px on a blurred junction, against 0.0
 spline). The fixed point ``Jᵀ W r = 0`` is where the symmetric reads agree whatever ``J`` is, so
 the gradient only steers: it is read bilinearly from the smoothed image's central differences.
 
+Light that changes across the window (vignetting, uneven illumination) breaks the symmetry: a
+linear gain gradient of 0.3 % per pixel moves the centre by 0.02 px, 1 % by 0.05 px (blurred
+synthetic junctions). Fitting a linear gain field with the centre removes that but doubles the
+error without one (0.008 -> 0.020 px: the field's terms are nearly a shift of the centre), and
+on the real fisheye frames the fitted field's radial part is -0.0004 to -0.0019 per pixel, so it
+is not fitted.
+
 The fit is also a test: ``asymmetry = E / Σ_j w_j ((I(c + d_j) - m)² + (I(c - d_j) - m)²)`` (``m``
 the weighted mean of the reads) is about 0 for an X-junction up to noise and about 0.5 or more
 for an L-junction (one quadrant of the other colour), so a caller can tell a target printed
@@ -107,7 +114,14 @@ def _refine(gray: np.ndarray, uv0: np.ndarray, radius: np.ndarray, options: XJun
     if N == 0:
         z = np.zeros(0)
         return XJunctionFit(np.zeros((0, 2)), np.zeros(0, bool), z, z)
-    img = gray.astype(np.float32)
+    h, wd = gray.shape[:2]
+    # only the corners' bounding box is read: smoothing and the spline cost its area
+    pad = int(np.ceil(radius.max() + 3.0 * options.smoothing_px + 8.0))  # the spline filter decays 0.27x per px
+    x0 = int(max(0, np.floor(uv0[:, 0].min()) - pad))
+    y0 = int(max(0, np.floor(uv0[:, 1].min()) - pad))
+    x1 = int(min(wd, np.ceil(uv0[:, 0].max()) + pad + 1))
+    y1 = int(min(h, np.ceil(uv0[:, 1].max()) + pad + 1))
+    img = gray[y0:y1, x0:x1].astype(np.float32)
     if options.smoothing_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), options.smoothing_px)
     img = img.astype(np.float64)
@@ -116,29 +130,31 @@ def _refine(gray: np.ndarray, uv0: np.ndarray, radius: np.ndarray, options: XJun
     gy = np.zeros_like(img)
     gx[:, 1:-1] = 0.5 * (img[:, 2:] - img[:, :-2])
     gy[1:-1] = 0.5 * (img[2:] - img[:-2])
+    origin = np.array([x0, y0], float)
     u, w = _unit_half_disk(options.grid)
     d = radius.reshape(N, 1, 1) * u[None]  # (N, K, 2)
-    c = uv0.copy()
-    h, wd = img.shape
+    c = uv0 - origin  # in the crop
+    active = np.arange(N)  # corners whose last step was not below the tolerance
     for _ in range(options.iterations):
+        ca, da = c[active], d[active]
         (a, ax, ay), (b, bx, by) = (
-            _reads(spline, gx, gy, c[:, None, 0] + s * d[..., 0], c[:, None, 1] + s * d[..., 1]) for s in (1.0, -1.0)
+            _reads(spline, gx, gy, ca[:, None, 0] + s * da[..., 0], ca[:, None, 1] + s * da[..., 1])
+            for s in (1.0, -1.0)
         )
-        r = a - b
-        J = np.stack([ax - bx, ay - by], axis=-1)  # (N, K, 2)
+        J = np.stack([ax - bx, ay - by], axis=-1)  # (n, K, 2)
         A = np.einsum("k,nki,nkj->nij", w, J, J) + 1e-9 * np.eye(2)
-        g = np.einsum("k,nki,nk->ni", w, J, r)
-        step = -np.linalg.solve(A, g[..., None])[..., 0]
+        step = -np.linalg.solve(A, np.einsum("k,nki,nk->ni", w, J, a - b)[..., None])[..., 0]
         step = np.where(np.isfinite(step), step, 0.0)
-        lim = 0.5 * radius.reshape(N, 1)
-        step = np.clip(step, -lim, lim)
-        c = c + step
-        if np.all(np.abs(step) < options.tolerance_px):
+        lim = 0.5 * radius[active, None]
+        c[active] = ca + np.clip(step, -lim, lim)
+        active = active[np.any(np.abs(step) >= options.tolerance_px, axis=1)]
+        if active.size == 0:
             break
     a, b = (_spline_read(spline, c[:, None, 0] + s * d[..., 0], c[:, None, 1] + s * d[..., 1]) for s in (1.0, -1.0))
     m = (w * (a + b)).sum(axis=1, keepdims=True) / (2.0 * w.sum())
     spread = (w * ((a - m) ** 2 + (b - m) ** 2)).sum(axis=1)
     asym = (w * (a - b) ** 2).sum(axis=1) / np.maximum(spread, 1e-12)
+    c = c + origin
     shift = np.linalg.norm(c - uv0, axis=1)
     reach = radius.reshape(N, 1) + 1.0
     inside = np.all((c >= reach) & (c <= np.array([wd - 1.0, h - 1.0]) - reach), axis=1)

@@ -50,6 +50,9 @@ class CornerSet:
         self.uv = obs.uv_px[sel]
         self.p_W = obs.p_W_m[sel]
         self.corner_frame = np.concatenate([np.full(r.size, i) for i, r in enumerate(rows)])
+        # an AprilGrid's corner 4 tag + k is corner k of its tag (the corner-bias diagnostic); -1: no tags
+        aprilgrid = getattr(rec.target, "kind", None) == "aprilgrid"
+        self.corner_tag = obs.corner_id[sel] // 4 if aprilgrid else np.full(sel.size, -1)
         self.t_cam = cam.t_s[h.frame_index][self.corner_frame]
         self.cam_cls = camera_model_class(filt.calibration.cameras[camera].camera_model)
         self.sigma_px = float(sigma_px)
@@ -167,7 +170,7 @@ class CornerSet:
         for a in range(0, N, CORNER_CHUNK):
             rows = slice(a, min(N, a + CORNER_CHUNK))
             part = copy.copy(self)
-            for name in ("uv", "p_W", "t_cam", "corner_keep", "corner_frame"):
+            for name in ("uv", "p_W", "t_cam", "corner_keep", "corner_frame", "corner_tag"):
                 setattr(part, name, getattr(self, name)[rows])
             part.n_rows = 2 * (rows.stop - rows.start)
             yield rows, part

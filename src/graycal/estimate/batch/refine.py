@@ -66,6 +66,7 @@ from graycal.estimate.batch.selected_inverse import exact_traces
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt, robust_weights
 from graycal.estimate.batch.variance_components import group_variances
 from graycal.estimate.camera_pool import serial_map
+from graycal.estimate.corner_bias import corner_bias
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
@@ -271,7 +272,7 @@ def refine_cameras(
     _, _, vals = prob.split(sol.x)
     cal = _calibration(prob, filters, templates, vals, cov_cal)
     r_imu = f[prob.n_cam : prob.n_cam + prob.n_imu].reshape(-1, 6)
-    per_camera, rms_all, white = _camera_stats(prob, f, groups, options)
+    per_camera, rms_all, white = _camera_stats(prob, f, groups, options, cal)
     final_noise, noise_std = _final_noise(prob, noise, groups, options)
     res_cal = Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, {})
     return RefineResult(
@@ -346,9 +347,10 @@ def _rig(prob: RefineProblem, vals: dict, cov: np.ndarray):
     return rig_links(values, cov, index, prob.cameras)
 
 
-def _camera_stats(prob: RefineProblem, f: np.ndarray, groups: dict, options: RefineOptions):
+def _camera_stats(prob: RefineProblem, f: np.ndarray, groups: dict, options: RefineOptions, cal: Calibration):
     """Per camera: reprojection RMS of the kept corners, frame whiteness, corners kept and
-    rejected, the final corner noise; and the RMS and whiteness over all cameras."""
+    rejected, the final corner noise, the structure a detector bias leaves in the residuals
+    (``corner_bias``, about ``cal``'s principal point); and the RMS and whiteness over all cameras."""
     per, sq, n_all, w_sum, w_frames = {}, 0.0, 0, 0.0, 0
     for s in prob.sets:
         r = f[s.row0 : s.row0 + s.n_rows]
@@ -357,7 +359,10 @@ def _camera_stats(prob: RefineProblem, f: np.ndarray, groups: dict, options: Ref
         white, frames = s.frame_whiteness(r)
         g = groups.get(corner_group(s.camera, prob.cameras))
         vce = "corners" in _vce_groups(options) and g is not None
+        intr = cal.cameras[s.camera].intrinsics
+        bias = corner_bias(-e, s.uv[kept], s.corner_frame[kept], s.corner_tag[kept], intr[-2:])
         per[s.camera] = {
+            "corner_bias": bias.to_json(),
             "reprojection_rms_px": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
             "frame_whiteness": white,
             "corners": int(kept.size),
