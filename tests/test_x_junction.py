@@ -136,3 +136,20 @@ def test_a_grid_printed_without_corner_squares_keeps_its_edge_line_corners():
     a_ids, a_uv = detect_aprilgrid(t, img)
     e_ids, e_uv = detect_aprilgrid(t, img, AprilGridDetectOptions(corner_refinement="edge-lines"))
     assert a_ids.size > 130 and np.array_equal(a_ids, e_ids) and np.array_equal(a_uv, e_uv)
+
+
+def test_the_compiled_gauss_newton_equals_its_numpy_twin():
+    from graycal.targets import x_junction as xj
+
+    rng = np.random.default_rng(0)
+    img = np.cumsum(np.cumsum(rng.normal(0.0, 1.0, (80, 90)), axis=0), axis=1)  # smooth, no symmetry
+    gx, gy = np.zeros_like(img), np.zeros_like(img)
+    gx[:, 1:-1], gy[1:-1] = 0.5 * (img[:, 2:] - img[:, :-2]), 0.5 * (img[2:] - img[:-2])
+    u, w = xj._unit_half_disk(9)
+    c0 = rng.uniform(15.0, 60.0, (50, 2))
+    radius = rng.uniform(1.5, 6.0, 50)
+    d = radius[:, None, None] * u[None]
+    compiled = xj._bilinear_gauss_newton(img, gx, gy, c0, d, w, radius, 8, 1e-3)
+    twin = xj._gauss_newton(c0, d, w, radius, lambda x, y: xj._bilinear((img, gx, gy), x, y), 8, 1e-3)
+    assert np.abs(compiled - c0).max() > 0.5  # the steps moved the corners
+    np.testing.assert_allclose(compiled, twin, atol=1e-9)

@@ -1,6 +1,6 @@
 """Bias and spread of AprilGrid corners on rendered views of the printed grid (issue 28).
 
-    python docs/results/scripts/corner_bias.py [--views 12]
+    python docs/results/scripts/corner_bias.py [--views 12] [pinhole] [fisheye]
 
 For each lens (the 1280x960 pinhole of the detection tests, the 512x512 fisheye stand-in of the
 TUM VI camera) and imaging condition, static views of a 6x6 Kalibr AprilGrid with its corner
@@ -90,6 +90,8 @@ def measure(frames, options) -> str:
                 scale.append(np.mean(np.sum(d[m] * out, axis=1)))
                 size.append(np.mean(np.linalg.norm(q - np.roll(q, 1, axis=0), axis=1)))
     err, off, radial, radius = map(np.concatenate, (err, off, radial, radius))
+    if err.size == 0:
+        return "no corners found"
     scale, size = np.array(scale), np.array(size)
     return (
         f"{err.size} corners, median {np.median(err):.4f} px, p95 {np.percentile(err, 95):.4f} px, "
@@ -102,8 +104,9 @@ def measure(frames, options) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--views", type=int, default=12)
+    ap.add_argument("lens", nargs="*", choices=[[], *LENSES], help="pinhole and/or fisheye (default: both)")
     args = ap.parse_args()
-    for lens in LENSES:
+    for lens in args.lens or LENSES:
         for cond, render in CONDITIONS.items():
             frames = list(views(lens, render, args.views, seed=7))
             for method, options in METHODS.items():

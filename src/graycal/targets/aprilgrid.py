@@ -45,7 +45,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import cv2
@@ -290,8 +290,10 @@ class _FrameDetector:
         return found
 
     def x_junctions(self, found: dict) -> dict[int, np.ndarray]:
-        """Every finite corner moved to its centre of symmetry where the image around it is an
-        X-junction (module docstring, 5); the others keep their edge-line position."""
+        """Every finite corner moved to its centre of symmetry (module docstring, 5). A dozen
+        corners are tried first: where fewer than half of them (or of all) are X-junctions the
+        grid has no corner squares and the edge-line corners are returned as they are; where
+        more are, a corner that is no X-junction is dropped."""
         tags = list(found)
         quads = np.stack([found[k] for k in tags])  # (T, 4, 2)
         sides = np.linalg.norm(quads - np.roll(quads, 1, axis=1), axis=2)  # NaN where a corner is
@@ -299,49 +301,50 @@ class _FrameDetector:
         edge = np.where(known, sides, 0.0).sum(axis=1) / np.maximum(known.sum(axis=1), 1)
         finite = np.isfinite(quads).all(axis=2)
         radius = np.clip(self.o.x_radius_fraction * np.repeat(edge, 4), 1.5, self.o.x_radius_max_px)
-        fit = refine_x_junctions(
-            self.gray, quads.reshape(-1, 2)[finite.ravel()], radius[finite.ravel()], self.o.x_junction
-        )
-        if (
-            2 * int(fit.ok.sum()) < fit.ok.size or not fit.ok.any()
-        ):  # no corner squares on this grid: its corners are L-junctions
+        idx = np.flatnonzero(finite.ravel())
+        uv0 = quads.reshape(-1, 2)[idx]
+        probe = idx[:: max(1, idx.size // 12)][:12]  # a dozen corners tell a grid with corner squares
+        quick = replace(self.o.x_junction, iterations=3, spline_steps=0)
+        test = refine_x_junctions(self.gray, quads.reshape(-1, 2)[probe], radius[probe], quick)
+        if 2 * int(test.ok.sum()) < test.ok.size or not test.ok.any():  # no corner squares: L-junctions
+            return found
+        fit = refine_x_junctions(self.gray, uv0, radius[idx], self.o.x_junction)
+        if 2 * int(fit.ok.sum()) < fit.ok.size:
             return found
         flat = np.full((quads.shape[0] * 4, 2), np.nan)
-        flat[np.flatnonzero(finite.ravel())[fit.ok]] = fit.uv_px[fit.ok]
+        flat[idx[fit.ok]] = fit.uv_px[fit.ok]
         out = flat.reshape(quads.shape)
         return {k: out[i] for i, k in enumerate(tags)}
 
     def predict(self, found: dict) -> None:
-        """Add the tags aruco missed (module docstring, 4), in passes while a pass adds any (a
-        tag found in one pass helps predict its neighbours in the next): every missing tag is
-        predicted by the homography of its nearest found tags and refined from there, all in
-        one batch, and kept if its cells read right through that homography or, where that is
-        too far off under a strong lens, through the homography of its own refined corners."""
+        """Add the tags aruco missed (module docstring, 4), in passes: the first tries every
+        missing tag, each later one the missing neighbours of the tags the pass before added
+        (their prediction now has a nearer base). A tag is predicted by the homography of its
+        nearest found tags, skipped unless it lies inside the image with its edge-point margin,
+        refined from there (all of a pass in one batch) and kept if its cells read right through
+        that homography or, where that is too far off under a strong lens, through the homography
+        of its own refined corners."""
         cols = self.t.tag_cols
-        tried: dict[int, tuple] = {}  # tag -> the found tags its last prediction used
-        while True:
+        todo = [k for k in range(self.n_tags) if k not in found]
+        while todo:
             good = [k for k in found if np.isfinite(found[k]).all()]
             if len(good) < 2:
                 return
             cand, Hs, quads = [], [], []
-            for tag in range(self.n_tags):
-                if tag in found:
-                    continue
+            for tag in todo:
                 r, c = divmod(tag, cols)
                 near = sorted(good, key=lambda k: max(abs(k // cols - r), abs(k % cols - c)))[:8]
-                if tried.get(tag) == tuple(near):
-                    continue  # the same prediction as in the last pass
-                tried[tag] = tuple(near)
                 H = _homography(self.t, near, found)
                 if H is None:
                     continue
                 quad = _apply(H, _tag_points_W(self.t, tag))
-                if _edge_px(quad) >= self.o.min_tag_edge_px:
+                edge = _edge_px(quad)
+                margin = np.clip(0.1 * edge, 1.5, 3.0) + 2.0  # refine_many's
+                inside = np.all((quad >= margin) & (quad <= np.array([self.w - 1.0, self.h - 1.0]) - margin))
+                if edge >= self.o.min_tag_edge_px and inside:
                     cand.append(tag), Hs.append(H), quads.append(quad)
-            if not cand:
-                return
-            added = False
-            for tag, H, ref in zip(cand, Hs, self.refine_many(np.array(quads))):
+            added = []
+            for tag, H, ref in zip(cand, Hs, self.refine_many(np.array(quads)) if cand else []):
                 if not np.isfinite(ref).any():
                     continue
                 if self.verify_cells(tag, H) or (
@@ -354,9 +357,12 @@ class _FrameDetector:
                     )
                 ):
                     found[tag] = ref
-                    added = True
-            if not added:
-                return
+                    added.append(tag)
+            todo = [
+                k
+                for k in range(self.n_tags)
+                if k not in found and any(max(abs(k // cols - a // cols), abs(k % cols - a % cols)) == 1 for a in added)
+            ]
 
     def check(self, found: dict) -> dict[int, np.ndarray]:
         """Drop corners that disagree with their neighbours' homography (module docstring, 3)."""

@@ -44,12 +44,15 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from graycal._numba import HAVE_NUMBA, njit
+
 
 @dataclass(frozen=True)
 class XJunctionOptions:
     grid: int = 9  # unit-grid points per axis over [-1, 1]
     smoothing_px: float = 0.7  # Gaussian sigma applied before the reads
-    iterations: int = 10
+    iterations: int = 8  # on bilinear reads
+    spline_steps: int = 2  # then on the spline's (0: bilinear reads only, no spline: a quick test)
     tolerance_px: float = 1e-4  # stop when every step is smaller
     max_asymmetry: float = 0.15  # above it the corner is no X-junction
     max_shift_fraction: float = 0.5  # a corner may move at most this fraction of its radius
@@ -125,7 +128,7 @@ def _refine(gray: np.ndarray, uv0: np.ndarray, radius: np.ndarray, options: XJun
     if options.smoothing_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), options.smoothing_px)
     img = img.astype(np.float64)
-    spline = ndimage.spline_filter(img, order=3, mode="mirror")
+    spline = ndimage.spline_filter(img, order=3, mode="mirror") if options.spline_steps > 0 else None
     gx = np.zeros_like(img)
     gy = np.zeros_like(img)
     gx[:, 1:-1] = 0.5 * (img[:, 2:] - img[:, :-2])
@@ -134,23 +137,19 @@ def _refine(gray: np.ndarray, uv0: np.ndarray, radius: np.ndarray, options: XJun
     u, w = _unit_half_disk(options.grid)
     d = radius.reshape(N, 1, 1) * u[None]  # (N, K, 2)
     c = uv0 - origin  # in the crop
-    active = np.arange(N)  # corners whose last step was not below the tolerance
-    for _ in range(options.iterations):
-        ca, da = c[active], d[active]
-        (a, ax, ay), (b, bx, by) = (
-            _reads(spline, gx, gy, ca[:, None, 0] + s * da[..., 0], ca[:, None, 1] + s * da[..., 1])
-            for s in (1.0, -1.0)
+    # most of the way on bilinear reads (a quarter of the spline's cost), the last steps on the spline's
+    if HAVE_NUMBA:
+        c = _bilinear_gauss_newton(img, gx, gy, c, d, w, radius, options.iterations, 1e-3)
+    else:
+        c = _gauss_newton(c, d, w, radius, lambda x, y: _bilinear((img, gx, gy), x, y), options.iterations, 1e-3)
+    if spline is not None:
+        c = _gauss_newton(
+            c, d, w, radius, lambda x, y: _reads(spline, gx, gy, x, y), options.spline_steps, options.tolerance_px
         )
-        J = np.stack([ax - bx, ay - by], axis=-1)  # (n, K, 2)
-        A = np.einsum("k,nki,nkj->nij", w, J, J) + 1e-9 * np.eye(2)
-        step = -np.linalg.solve(A, np.einsum("k,nki,nk->ni", w, J, a - b)[..., None])[..., 0]
-        step = np.where(np.isfinite(step), step, 0.0)
-        lim = 0.5 * radius[active, None]
-        c[active] = ca + np.clip(step, -lim, lim)
-        active = active[np.any(np.abs(step) >= options.tolerance_px, axis=1)]
-        if active.size == 0:
-            break
-    a, b = (_spline_read(spline, c[:, None, 0] + s * d[..., 0], c[:, None, 1] + s * d[..., 1]) for s in (1.0, -1.0))
+        read = lambda x, y: _spline_read(spline, x, y)
+    else:
+        read = lambda x, y: _bilinear((img,), x, y)[0]
+    a, b = (read(c[:, None, 0] + s * d[..., 0], c[:, None, 1] + s * d[..., 1]) for s in (1.0, -1.0))
     m = (w * (a + b)).sum(axis=1, keepdims=True) / (2.0 * w.sum())
     spread = (w * ((a - m) ** 2 + (b - m) ** 2)).sum(axis=1)
     asym = (w * (a - b) ** 2).sum(axis=1) / np.maximum(spread, 1e-12)
@@ -165,6 +164,75 @@ def _refine(gray: np.ndarray, uv0: np.ndarray, radius: np.ndarray, options: XJun
         & (shift <= options.max_shift_fraction * radius)
     )
     return XJunctionFit(c, ok, asym, shift)
+
+
+def _gauss_newton(c, d, w, radius, read, iterations: int, tolerance_px: float) -> np.ndarray:
+    """Gauss-Newton steps on ``E`` (module docstring) from ``c`` (N, 2) with the image and its
+    gradient from ``read(x, y) -> (I, I_x, I_y)``; a corner stops once its step is below
+    ``tolerance_px``, and no step is longer than half its radius."""
+    c = c.copy()
+    active = np.arange(c.shape[0])
+    for _ in range(iterations):
+        ca, da = c[active], d[active]
+        (a, ax, ay), (b, bx, by) = (
+            read(ca[:, None, 0] + s * da[..., 0], ca[:, None, 1] + s * da[..., 1]) for s in (1.0, -1.0)
+        )
+        jx, jy, r = ax - bx, ay - by, a - b
+        sxx, sxy, syy = (w * jx * jx).sum(axis=1), (w * jx * jy).sum(axis=1), (w * jy * jy).sum(axis=1)
+        gxr, gyr = (w * jx * r).sum(axis=1), (w * jy * r).sum(axis=1)
+        det = sxx * syy - sxy * sxy
+        ok = det > 1e-12 * np.maximum(sxx * syy, 1e-300)
+        det = np.where(ok, det, 1.0)
+        step = np.stack([-(syy * gxr - sxy * gyr) / det, -(sxx * gyr - sxy * gxr) / det], axis=1)
+        step = np.where(ok[:, None] & np.isfinite(step), step, 0.0)
+        lim = 0.5 * radius[active, None]
+        c[active] = ca + np.clip(step, -lim, lim)
+        active = active[np.any(np.abs(step) >= tolerance_px, axis=1)]
+        if active.size == 0:
+            break
+    return c
+
+
+@njit(cache=True)
+def _bilinear_gauss_newton(img, gx, gy, c0, d, w, radius, iterations, tolerance_px):  # pragma: no cover - numba
+    """:func:`_gauss_newton` on :func:`_bilinear` reads, compiled: the same steps, corner by corner."""
+    h, wd = img.shape
+    N, K = d.shape[0], d.shape[1]
+    c = c0.copy()
+    for n in range(N):
+        for _ in range(iterations):
+            sxx = sxy = syy = gxr = gyr = 0.0
+            for k in range(K):
+                vals = np.zeros((2, 3))
+                for side in range(2):
+                    sgn = 1.0 if side == 0 else -1.0
+                    x = min(max(c[n, 0] + sgn * d[n, k, 0], 0.0), wd - 1.000001)
+                    y = min(max(c[n, 1] + sgn * d[n, k, 1], 0.0), h - 1.000001)
+                    x0, y0 = int(np.floor(x)), int(np.floor(y))
+                    fx, fy = x - x0, y - y0
+                    for q, im in enumerate((img, gx, gy)):
+                        top = im[y0, x0] * (1 - fx) + im[y0, x0 + 1] * fx
+                        bottom = im[y0 + 1, x0] * (1 - fx) + im[y0 + 1, x0 + 1] * fx
+                        vals[side, q] = top * (1 - fy) + bottom * fy
+                jx, jy, r = vals[0, 1] - vals[1, 1], vals[0, 2] - vals[1, 2], vals[0, 0] - vals[1, 0]
+                sxx += w[k] * jx * jx
+                sxy += w[k] * jx * jy
+                syy += w[k] * jy * jy
+                gxr += w[k] * jx * r
+                gyr += w[k] * jy * r
+            det = sxx * syy - sxy * sxy
+            if not det > 1e-12 * max(sxx * syy, 1e-300):
+                break  # the numpy twin's step is 0 here: the corner stays and stops
+            sx = -(syy * gxr - sxy * gyr) / det
+            sy = -(sxx * gyr - sxy * gxr) / det
+            if not (np.isfinite(sx) and np.isfinite(sy)):
+                break
+            lim = 0.5 * radius[n]
+            c[n, 0] += min(max(sx, -lim), lim)
+            c[n, 1] += min(max(sy, -lim), lim)
+            if abs(sx) < tolerance_px and abs(sy) < tolerance_px:
+                break
+    return c
 
 
 def _spline_read(spline: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
