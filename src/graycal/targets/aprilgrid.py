@@ -317,34 +317,36 @@ class _FrameDetector:
         return {k: out[i] for i, k in enumerate(tags)}
 
     def predict(self, found: dict) -> None:
-        """Add the tags aruco missed (module docstring, 4), in passes: the first tries every
-        missing tag, each later one the missing neighbours of the tags the pass before added
-        (their prediction now has a nearer base). A tag is predicted by the homography of its
-        nearest found tags, skipped unless it lies inside the image with its edge-point margin,
-        refined from there (all of a pass in one batch) and kept if its cells read right through
-        that homography or, where that is too far off under a strong lens, through the homography
-        of its own refined corners."""
+        """Add the tags aruco missed (module docstring, 4), in passes while a pass adds any (a
+        tag found in one pass helps predict its neighbours in the next): every missing tag is
+        predicted by the homography of its nearest found tags and refined from there, all in
+        one batch, and kept if its cells read right through that homography or, where that is
+        too far off under a strong lens, through the homography of its own refined corners."""
         cols = self.t.tag_cols
-        todo = [k for k in range(self.n_tags) if k not in found]
-        while todo:
+        tried: dict[int, tuple] = {}  # tag -> the found tags its last prediction used
+        while True:
             good = [k for k in found if np.isfinite(found[k]).all()]
             if len(good) < 2:
                 return
             cand, Hs, quads = [], [], []
-            for tag in todo:
+            for tag in range(self.n_tags):
+                if tag in found:
+                    continue
                 r, c = divmod(tag, cols)
                 near = sorted(good, key=lambda k: max(abs(k // cols - r), abs(k % cols - c)))[:8]
+                if tried.get(tag) == tuple(near):
+                    continue  # the same prediction as in the last pass
+                tried[tag] = tuple(near)
                 H = _homography(self.t, near, found)
                 if H is None:
                     continue
                 quad = _apply(H, _tag_points_W(self.t, tag))
-                edge = _edge_px(quad)
-                margin = np.clip(0.1 * edge, 1.5, 3.0) + 2.0  # refine_many's
-                inside = np.all((quad >= margin) & (quad <= np.array([self.w - 1.0, self.h - 1.0]) - margin))
-                if edge >= self.o.min_tag_edge_px and inside:
+                if _edge_px(quad) >= self.o.min_tag_edge_px:
                     cand.append(tag), Hs.append(H), quads.append(quad)
-            added = []
-            for tag, H, ref in zip(cand, Hs, self.refine_many(np.array(quads)) if cand else []):
+            if not cand:
+                return
+            added = False
+            for tag, H, ref in zip(cand, Hs, self.refine_many(np.array(quads))):
                 if not np.isfinite(ref).any():
                     continue
                 if self.verify_cells(tag, H) or (
@@ -357,12 +359,9 @@ class _FrameDetector:
                     )
                 ):
                     found[tag] = ref
-                    added.append(tag)
-            todo = [
-                k
-                for k in range(self.n_tags)
-                if k not in found and any(max(abs(k // cols - a // cols), abs(k % cols - a % cols)) == 1 for a in added)
-            ]
+                    added = True
+            if not added:
+                return
 
     def check(self, found: dict) -> dict[int, np.ndarray]:
         """Drop corners that disagree with their neighbours' homography (module docstring, 3)."""
