@@ -70,35 +70,47 @@ def _with_tag_scale_bias(rec: Recording, camera: str, bias_px: float) -> Recordi
     return dc.replace(rec, cameras={**rec.cameras, camera: dc.replace(cam, corners=c)})
 
 
-def test_cameras_only_flags_tags_that_look_larger_than_they_are():
+def test_cameras_only_reports_a_tag_scale_bias_by_what_it_did_to_the_calibration():
+    """Every tag 0.07 px too large is flagged and its first-order effect on the focal length
+    matches a refit's (1.05 against 0.97 sigma): a warning. 0.5 px moves it by 7 sigma: the
+    self-check fails. Unbiased corners are not flagged."""
     rec, _ = simulate(APRILGRID.replace(duration_s=20.0), seed=2)
-    cam = {"cam0": rec.cameras["cam0"]}
-    fair = calibrate_cameras(cam, {"cam0": "pinhole-radial"}, corners_per_tag=4)
+    models = {"cam0": "pinhole-radial"}
+    fair = calibrate_cameras({"cam0": rec.cameras["cam0"]}, models, corners_per_tag=4)
     assert "self_check" not in fair.calibration.diagnostics
     assert not fair.per_camera["cam0"]["corner_bias"]["flagged"]
-    biased = _with_tag_scale_bias(rec, "cam0", 0.07)
-    res = calibrate_cameras({"cam0": biased.cameras["cam0"]}, {"cam0": "pinhole-radial"}, corners_per_tag=4)
-    check = res.calibration.diagnostics["self_check"]
-    assert not check["passed"] and any("look 0.0" in r and "larger" in r for r in check["reasons"]), check
+    f0, s0 = fair.calibration.cameras["cam0"].intrinsics[0], fair.calibration.camera_std["cam0"].intrinsics[0]
+    for bias_px, fails in ((0.07, False), (0.5, True)):
+        res = calibrate_cameras(
+            {"cam0": _with_tag_scale_bias(rec, "cam0", bias_px).cameras["cam0"]}, models, corners_per_tag=4
+        )
+        record, d = res.per_camera["cam0"]["corner_bias"], res.calibration.diagnostics
+        moved = abs(res.calibration.cameras["cam0"].intrinsics[0] - f0) / s0
+        assert record["flagged"] and abs(record["shift_sigma"] - moved) < 0.15 * moved + 0.2, (record, moved)
+        if fails:
+            assert not d["self_check"]["passed"] and "moved the calibration" in d["self_check"]["reasons"][0]
+        else:
+            assert "self_check" not in d and any("reported, not failed" in w for w in d["warnings"])
 
 
 def test_the_camera_imu_refinement_reports_the_bias_and_the_self_check_fails_on_it():
     """A 15-s AprilGrid recording calibrated against the IMU from the data alone: the
-    refinement's ``refine_corner_bias`` is clean on the simulated corners and flags the same
-    corners with every tag 0.07 px too large, and only that fails the self-check."""
+    refinement's ``refine_corner_bias`` is clean on the simulated corners; with every tag 0.5 px
+    too large it is flagged, moves the calibration beyond 3 sigma and fails the self-check."""
     from graycal.estimate.batch.refine import VCE_GROUPS
     from graycal.estimate.pipeline import CalibrateOptions, calibrate
 
     opts = CalibrateOptions(variance_components=VCE_GROUPS, jobs=1)
     sc = APRILGRID.replace(duration_s=15.0, camera=dc.replace(APRILGRID.camera, line_delay_s=41.8e-6))
     rec, _ = simulate(sc, seed=5)
-    for bias_px in (0.0, 0.07):
+    for bias_px in (0.0, 0.5):
         cal, _ = calibrate(_with_tag_scale_bias(rec, "cam0", bias_px) if bias_px else rec, opts)
         d = cal.diagnostics
         record = d["refine_corner_bias"]
         reasons = [r for r in d["self_check"]["reasons"] if "corner detector bias" in r]
         assert record["tag_scale"] and record["radial"]
         if bias_px:
-            assert record["flagged"] and reasons and not d["self_check"]["passed"], d["self_check"]
+            assert record["flagged"] and record["shift_sigma"] > 3, record
+            assert reasons and not d["self_check"]["passed"], d["self_check"]
         else:
             assert not record["flagged"] and not reasons, record

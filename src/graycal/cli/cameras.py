@@ -89,6 +89,8 @@ def calibrate_cameras_command(
             writer(tmp)
             os.replace(tmp, out / name)
     _print(res)
+    for w in res.calibration.diagnostics.get("warnings", []):
+        console.print(f"[yellow]warning:[/yellow] {w}")
     console.print(f"wrote camchain.yaml, calibration.json to {out}")
     check = res.calibration.diagnostics.get("self_check")
     if check is not None and not check["passed"]:

@@ -41,7 +41,7 @@ from graycal.errors import InputError, InsufficientDataError
 from graycal.estimate.batch.rig import RigLink, rig_links
 from graycal.estimate.batch.robust_covariance import CovarianceInflation, inflation_from_scores
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
-from graycal.estimate.corner_bias import CornerBias, corner_bias
+from graycal.estimate.corner_bias import CornerBias, bias_pattern, corner_bias
 from graycal.estimate.filter.motion_init import pnp_pose
 from graycal.estimate.init.initialize import intrinsics_from_corners
 from graycal.estimate.state.calibration_blocks import DEFAULT_FIXED
@@ -351,20 +351,26 @@ def calibrate_cameras(
         cov = inflation.apply(cov)
     _, _, est = prob.unpack(sol.x)
     res = _result(prob, streams, models, est, cov, sol.fun, len(epochs), time.perf_counter() - t0)
-    for c, bias in _corner_bias(prob, est, sol.fun, corners_per_tag).items():
+    diag = res.calibration.diagnostics
+    for c, bias in _corner_bias(prob, est, sol.fun, corners_per_tag, sol.jacobian, info, cov).items():
         res.per_camera[c]["corner_bias"] = bias.to_json()
-        if bias.flagged:
-            res.calibration.diagnostics.setdefault("self_check", {"passed": True, "reasons": []})
-            res.calibration.diagnostics["self_check"]["passed"] = False
-            res.calibration.diagnostics["self_check"]["reasons"] += [f"{c}: {r}" for r in bias.reasons()]
+        diag["warnings"] = diag.get("warnings", []) + [f"{c}: {n}" for n in bias.notes()]
+        if bias.reasons():
+            diag.setdefault("self_check", {"passed": True, "reasons": []})
+            diag["self_check"]["passed"] = False
+            diag["self_check"]["reasons"] += [f"{c}: {r}" for r in bias.reasons()]
     if inflation is not None:
         res.calibration.diagnostics["sigma_inflation"] = _inflation_record(prob, inflation)
     return res
 
 
-def _corner_bias(prob: _Problem, est: dict, f: np.ndarray, corners_per_tag: int) -> dict[str, CornerBias]:
-    """Each camera's :func:`~graycal.estimate.corner_bias.corner_bias` over its kept corners."""
-    out, r0 = {}, 0
+def _corner_bias(prob: _Problem, est: dict, f: np.ndarray, corners_per_tag: int, J, info, cov) -> dict[str, CornerBias]:
+    """Each camera's :func:`~graycal.estimate.corner_bias.corner_bias` over its kept corners, with
+    the largest first-order shift of its own intrinsics and extrinsics, in their (inflated)
+    1-sigma, that its flagged bins' displacement causes: ``(JᵀJ)⁻¹ Jᵀ δ`` with ``δ`` whitened as
+    the residual rows are."""
+    out, r0, m = {}, 0, 6 * prob.E
+    sigma = np.sqrt(np.diag(cov))
     for c in prob.cams:
         o = prob.obs[c]
         N = o["uv"].shape[0]
@@ -373,7 +379,24 @@ def _corner_bias(prob: _Problem, est: dict, f: np.ndarray, corners_per_tag: int)
         tag = o["corner_id"] // corners_per_tag if corners_per_tag > 0 else None
         p, _, _ = est[c]
         k = len(prob.models[c].intrinsic_names)
-        out[c] = corner_bias(e[kept], o["uv"][kept], o["epoch"][kept], None if tag is None else tag[kept], p[k - 2 : k])
+        args = (e[kept], o["uv"][kept], o["epoch"][kept], None if tag is None else tag[kept], p[k - 2 : k])
+        bias = corner_bias(*args)
+        if bias.flagged:
+            delta = np.zeros((N, 2))
+            delta[kept] = bias_pattern(bias, *args)
+            v = np.zeros(J.shape[0])
+            v[r0 : r0 + 2 * N] = (delta * (o["keep"] / prob.sigma[c])[:, None]).ravel()
+            shift = info.solve(np.asarray(J.T @ v))[m:]
+            col, free = prob.cols[c]["intr"]
+            own = (
+                np.r_[
+                    np.arange(col, col + free.size),
+                    np.arange(prob.cols[c].get("extr", 0), prob.cols[c].get("extr", 0) + 6 * ("extr" in prob.cols[c])),
+                ]
+                - m
+            )
+            bias = replace(bias, shift_sigma=float(np.max(np.abs(shift[own]) / sigma[own])))
+        out[c] = bias
         r0 += 2 * N
     return out
 

@@ -19,7 +19,17 @@ corners, each direction would contain the noise it is multiplied with (``E[e_k �
 
 A bin is **flagged** when it has enough samples, its mean exceeds ``max_bias_px`` and it is more
 than ``min_z`` standard errors (the sample standard deviation over the root of the count) from
-zero: a bias both large enough to move a calibration and certainly there.
+zero: a bias certainly there and large enough to see. Each bin also carries the **relative**
+scale error it implies, ``s / ρ`` per tag (``ρ`` the corners' mean distance from the tag's
+centre) and ``radial / r`` per corner.
+
+Whether it **matters** is what it did to the calibration: the estimator takes the displacement
+the flagged bins describe (:func:`bias_pattern`, ``δ``) and its first-order response
+``Δθ = (JᵀJ)⁻¹ Jᵀ δ`` (whitened rows, the solution's own factor), and records the largest
+``|Δθ| / σ_θ`` over the camera's calibration parameters as ``shift_sigma``. The self-check fails
+on flagged bins only when that exceeds ``relevance`` (otherwise they are a warning): the same
+relative tag-scale error moved the real fisheye's focal length by 6 of its 1-sigma and EuRoC's
+by 0.8 (its small tags and wide views leave the focal length less exposed to it).
 """
 
 from __future__ import annotations
@@ -36,6 +46,7 @@ RADIUS_EDGES_PX = (0.0, 50.0, 100.0, 150.0, 200.0, 300.0, 450.0, np.inf)
 class CornerBiasOptions:
     max_bias_px: float = 0.02
     min_z: float = 5.0
+    relevance: float = 3.0  # flagged bins fail the self-check when they moved a parameter by more 1-sigma
     min_tags: int = 50  # per tag-size bin
     min_corners: int = 200  # per radius bin
 
@@ -48,13 +59,13 @@ class BiasBin:
     std_error_px: float
     count: int
     flagged: bool
+    relative: float = 0.0  # the mean relative scale error (module docstring)
 
     @classmethod
     def from_json(cls, d: dict) -> BiasBin:
         hi = np.inf if d["hi_px"] is None else float(d["hi_px"])
-        return cls(
-            float(d["lo_px"]), hi, float(d["mean_px"]), float(d["std_error_px"]), int(d["count"]), bool(d["flagged"])
-        )
+        values = (float(d["mean_px"]), float(d["std_error_px"]), int(d["count"]), bool(d["flagged"]))
+        return cls(float(d["lo_px"]), hi, *values, float(d.get("relative", 0.0)))
 
     def to_json(self) -> dict:
         return {
@@ -64,6 +75,7 @@ class BiasBin:
             "std_error_px": self.std_error_px,
             "count": self.count,
             "flagged": self.flagged,
+            "relative": self.relative,
         }
 
 
@@ -71,13 +83,31 @@ class BiasBin:
 class CornerBias:
     tag_scale: tuple[BiasBin, ...]  # by tag side [px]; empty for targets without tags
     radial: tuple[BiasBin, ...]  # by image radius [px]
+    relevance: float = 3.0
+    shift_sigma: float | None = None  # the flagged bins' largest parameter shift in 1-sigma (None: not computed)
 
     @property
     def flagged(self) -> bool:
         return any(b.flagged for b in self.tag_scale + self.radial)
 
+    @property
+    def matters(self) -> bool:
+        """Flagged, and it moved the calibration beyond ``relevance`` 1-sigma (or nobody measured)."""
+        return self.flagged and (self.shift_sigma is None or self.shift_sigma > self.relevance)
+
     def reasons(self) -> list[str]:
-        """One sentence per flagged bin."""
+        """One sentence per flagged bin when the bias matters (module docstring), else none."""
+        moved = "" if self.shift_sigma is None else f"; it moved the calibration by {self.shift_sigma:.1f} sigma"
+        return [s + moved for s in self._sentences()] if self.matters else []
+
+    def notes(self) -> list[str]:
+        """The flagged bins of a bias that does not matter: a warning, not a failure."""
+        if not self.flagged or self.matters:
+            return []
+        tail = f"; it moved the calibration by {self.shift_sigma:.1f} sigma only: reported, not failed"
+        return [s + tail for s in self._sentences()]
+
+    def _sentences(self) -> list[str]:
         out = [
             f"tags of {_span(b)} px look {abs(b.mean_px):.3f} px {'larger' if b.mean_px > 0 else 'smaller'} than the "
             f"calibration predicts ({abs(b.mean_px) / b.std_error_px:.0f} sigma, {b.count} tags): a corner detector bias"
@@ -95,30 +125,78 @@ class CornerBias:
 
     @classmethod
     def from_json(cls, d: dict) -> CornerBias:
-        return cls(tuple(map(BiasBin.from_json, d["tag_scale"])), tuple(map(BiasBin.from_json, d["radial"])))
+        bins = [tuple(map(BiasBin.from_json, d[k])) for k in ("tag_scale", "radial")]
+        return cls(*bins, float(d.get("relevance", 3.0)), d.get("shift_sigma"))
 
     def to_json(self) -> dict:
         return {
             "tag_scale": [b.to_json() for b in self.tag_scale],
             "radial": [b.to_json() for b in self.radial],
             "flagged": self.flagged,
+            "relevance": self.relevance,
+            "shift_sigma": self.shift_sigma,
         }
+
+
+def bias_pattern(bias: CornerBias, observed_minus_model_px, uv_px, frame, tag, principal_point_px) -> np.ndarray:
+    """The displacement (N, 2) [px] the flagged bins of ``bias`` describe, per corner (the same
+    arguments as :func:`corner_bias`): ``mean_px`` outward from the tag's centre for the corners
+    of a complete tag in a flagged tag-size bin, plus ``mean_px`` along the radius for a corner in
+    a flagged radius bin. The calibration's first-order response to it, ``(JᵀJ)⁻¹ Jᵀ δ``, is how
+    far the bias has moved each parameter."""
+    e = np.asarray(observed_minus_model_px, float).reshape(-1, 2)
+    uv = np.asarray(uv_px, float).reshape(-1, 2) - e
+    out = np.zeros_like(uv)
+    rel = uv - np.asarray(principal_point_px, float)[:2]
+    radius = np.linalg.norm(rel, axis=1)
+    for b in bias.radial:
+        if b.flagged:
+            m = (radius >= b.lo_px) & (radius < b.hi_px)
+            out[m] += b.mean_px * rel[m] / np.maximum(radius[m, None], 1e-9)
+    if tag is None or not any(b.flagged for b in bias.tag_scale):
+        return out
+    for idx in _complete_tags(np.asarray(frame), np.asarray(tag)):
+        q = uv[idx]
+        d = q - q.mean(axis=1, keepdims=True)
+        d /= np.maximum(np.linalg.norm(d, axis=2, keepdims=True), 1e-12)
+        side = np.mean(np.linalg.norm(q - np.roll(q, 1, axis=1), axis=2), axis=1)
+        for b in bias.tag_scale:
+            if b.flagged:
+                m = (side >= b.lo_px) & (side < b.hi_px)
+                out[idx[m]] += b.mean_px * d[m]
+    return out
 
 
 def _span(b: BiasBin) -> str:
     return f"{b.lo_px:g}+" if np.isinf(b.hi_px) else f"{b.lo_px:g}-{b.hi_px:g}"
 
 
-def _bins(values: np.ndarray, keys: np.ndarray, edges, min_count: int, o: CornerBiasOptions) -> tuple[BiasBin, ...]:
+def _bins(values, relative, keys, edges, min_count: int, o: CornerBiasOptions) -> tuple[BiasBin, ...]:
     out = []
     for lo, hi in zip(edges[:-1], edges[1:]):
-        v = values[(keys >= lo) & (keys < hi)]
+        m = (keys >= lo) & (keys < hi)
+        v = values[m]
         if v.size < 2:
             continue
         mean, se = float(v.mean()), float(v.std(ddof=1) / np.sqrt(v.size))
         flagged = v.size >= min_count and abs(mean) > o.max_bias_px and abs(mean) > o.min_z * se
-        out.append(BiasBin(float(lo), float(hi), mean, se, int(v.size), bool(flagged)))
+        out.append(BiasBin(float(lo), float(hi), mean, se, int(v.size), bool(flagged), float(relative[m].mean())))
     return tuple(out)
+
+
+def _complete_tags(frame: np.ndarray, tag: np.ndarray) -> list[np.ndarray]:
+    """``[idx]`` with ``idx`` (T, 4) the corner indices of every tag seen with all four corners in
+    a frame (``tag < 0``: none), or ``[]`` when there is none."""
+    if tag.size == 0:
+        return []
+    key = frame.astype(np.int64) * (int(tag.max()) + 2) + tag
+    usable = tag >= 0
+    order = np.argsort(np.where(usable, key, -1), kind="stable")
+    order = order[usable[order]]
+    ks = key[order]
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]]) if ks.size else np.zeros(0, int)
+    four = starts[np.diff(np.r_[starts, ks.size]) == 4]
+    return [order[four[:, None] + np.arange(4)]] if four.size else []
 
 
 def corner_bias(
@@ -136,24 +214,18 @@ def corner_bias(
     rel = uv - np.asarray(principal_point_px, float)[:2]
     radius = np.linalg.norm(rel, axis=1)
     radial = np.sum(e * rel, axis=1) / np.maximum(radius, 1e-9)
-    radial_bins = _bins(radial, radius, RADIUS_EDGES_PX, options.min_corners, options)
+    radial_bins = _bins(radial, radial / np.maximum(radius, 1.0), radius, RADIUS_EDGES_PX, options.min_corners, options)
     if tag is None or e.shape[0] == 0:
-        return CornerBias((), radial_bins)
-    tag = np.asarray(tag)
-    key = np.asarray(frame, np.int64) * (int(tag.max()) + 2) + tag
-    usable = tag >= 0
-    order = np.argsort(np.where(usable, key, -1), kind="stable")
-    order = order[usable[order]]
-    ks = key[order]
-    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]]) if ks.size else np.zeros(0, int)
-    counts = np.diff(np.r_[starts, ks.size])
-    four = starts[counts == 4]
-    if four.size == 0:
-        return CornerBias((), radial_bins)
-    idx = order[four[:, None] + np.arange(4)]  # (T, 4) the corners of each complete tag
+        return CornerBias((), radial_bins, options.relevance)
+    (idx,) = _complete_tags(np.asarray(frame), np.asarray(tag)) or (None,)
+    if idx is None:
+        return CornerBias((), radial_bins, options.relevance)
     q = uv[idx]
     out = q - q.mean(axis=1, keepdims=True)
-    out /= np.maximum(np.linalg.norm(out, axis=2, keepdims=True), 1e-12)
+    rho = np.linalg.norm(out, axis=2, keepdims=True)
+    out /= np.maximum(rho, 1e-12)
     scale = np.mean(np.sum(e[idx] * out, axis=2), axis=1)
+    relative = scale / np.maximum(rho[..., 0].mean(axis=1), 1e-9)
     side = np.mean(np.linalg.norm(q - np.roll(q, 1, axis=1), axis=2), axis=1)
-    return CornerBias(_bins(scale, side, TAG_SIZE_EDGES_PX, options.min_tags, options), radial_bins)
+    tag_bins = _bins(scale, relative, side, TAG_SIZE_EDGES_PX, options.min_tags, options)
+    return CornerBias(tag_bins, radial_bins, options.relevance)

@@ -16,6 +16,7 @@ import numpy as np
 from graycal.data.recording import Recording
 from graycal.errors import GraycalError, InputError
 from graycal.estimate.batch.refine import RefineOptions, refine
+from graycal.estimate.corner_bias import CornerBias
 from graycal.estimate.diagnostics import NoiseIdDiagnostics, RefinementDiagnostics
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.noise_id import MOTION, PARAMETERS, NoiseIdOptions, identify_noise
@@ -550,8 +551,14 @@ def finish_stage(
         list(diag.get("warnings", []))
         + result_warnings(st.result, st.extra, st.options.noise.pixel_noise_std_px, nis_warning=not corners_identified)
         + inflation_warnings(diag.get("refine_sigma_inflation"))
+        + _corner_bias_notes(diag.get("refine_corner_bias"))
     )
     return Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, diag)
+
+
+def _corner_bias_notes(record: dict | None) -> list[str]:
+    """Warnings for a corner bias that is flagged but moved the calibration too little to fail."""
+    return [] if record is None else CornerBias.from_json(record).notes()
 
 
 def _calibrate_from_initial(

@@ -31,8 +31,10 @@ diagnostics) and nothing else; its threshold is a field of :class:`SelfCheckOpti
 6. **Time delay determined**: not within ``delay_edge_margin_s`` of the initialisation's search
    bound, and no second delay candidate almost as good (``diagnostics.initialisation.
    delay_candidates``, ratio of gyro-model residuals below ``ambiguous_delay_ratio``).
-7. **No corner-detector bias in the residuals**: no bin of ``diagnostics.refine_corner_bias``
-   (per-tag scale by tag size, radial by image radius; ``estimate.corner_bias``) flagged.
+7. **No corner-detector bias that matters**: no flagged bin of ``diagnostics.refine_corner_bias``
+   (per-tag scale by tag size, radial by image radius; ``estimate.corner_bias``) when the
+   bias they describe moved a calibration parameter by more than 3 of its 1-sigma (to first
+   order; below that they are warnings).
 """
 
 from __future__ import annotations

@@ -51,9 +51,10 @@ from graycal._numba import HAVE_NUMBA, njit
 class XJunctionOptions:
     grid: int = 9  # unit-grid points per axis over [-1, 1]
     smoothing_px: float = 0.7  # Gaussian sigma applied before the reads
-    iterations: int = 8  # on bilinear reads
+    iterations: int = 8  # at most, on bilinear reads, until a corner's step is below bilinear_tolerance_px
+    bilinear_tolerance_px: float = 1e-3
     spline_steps: int = 2  # then on the spline's (0: bilinear reads only, no spline: a quick test)
-    tolerance_px: float = 1e-4  # stop when every step is smaller
+    tolerance_px: float = 1e-4  # a corner stops its spline steps once its step is smaller
     max_asymmetry: float = 0.15  # above it the corner is no X-junction
     max_shift_fraction: float = 0.5  # a corner may move at most this fraction of its radius
 
@@ -139,9 +140,10 @@ def _refine(gray: np.ndarray, uv0: np.ndarray, radius: np.ndarray, options: XJun
     c = uv0 - origin  # in the crop
     # most of the way on bilinear reads (a quarter of the spline's cost), the last steps on the spline's
     if HAVE_NUMBA:
-        c = _bilinear_gauss_newton(img, gx, gy, c, d, w, radius, options.iterations, 1e-3)
+        c = _bilinear_gauss_newton(img, gx, gy, c, d, w, radius, options.iterations, options.bilinear_tolerance_px)
     else:
-        c = _gauss_newton(c, d, w, radius, lambda x, y: _bilinear((img, gx, gy), x, y), options.iterations, 1e-3)
+        bilinear = lambda x, y: _bilinear((img, gx, gy), x, y)
+        c = _gauss_newton(c, d, w, radius, bilinear, options.iterations, options.bilinear_tolerance_px)
     if spline is not None:
         c = _gauss_newton(
             c, d, w, radius, lambda x, y: _reads(spline, gx, gy, x, y), options.spline_steps, options.tolerance_px

@@ -61,12 +61,12 @@ from graycal.estimate.batch.fixed_check import fixed_block_tests
 from graycal.estimate.batch.normal_equations import BlockJacobian, NormalSystem
 from graycal.estimate.batch.problem import RefineProblem, block_key, corner_group, knots_for_rate
 from graycal.estimate.batch.rig import rig_links
-from graycal.estimate.batch.robust_covariance import CovarianceInflation, time_cluster_inflation
+from graycal.estimate.batch.robust_covariance import CovarianceInflation, time_cluster_inflation, transpose_times
 from graycal.estimate.batch.selected_inverse import exact_traces
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt, robust_weights
 from graycal.estimate.batch.variance_components import group_variances
 from graycal.estimate.camera_pool import serial_map
-from graycal.estimate.corner_bias import corner_bias
+from graycal.estimate.corner_bias import bias_pattern, corner_bias
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
@@ -268,11 +268,12 @@ def refine_cameras(
         cov_cal = inflation.apply(cov_cal)
     weights = None if options.loss == "linear" else robust_weights(f, options.loss, options.f_scale)
     fixed_tests = tuple(fixed_block_tests(prob, sol.x, f, sol.jacobian, factor, weights))
-    factor = None
     _, _, vals = prob.split(sol.x)
     cal = _calibration(prob, filters, templates, vals, cov_cal)
+    biases = _corner_biases(prob, f, cal, sol.jacobian, factor, cov_cal)
+    factor = None
     r_imu = f[prob.n_cam : prob.n_cam + prob.n_imu].reshape(-1, 6)
-    per_camera, rms_all, white = _camera_stats(prob, f, groups, options, cal)
+    per_camera, rms_all, white = _camera_stats(prob, f, groups, options, biases)
     final_noise, noise_std = _final_noise(prob, noise, groups, options)
     res_cal = Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, {})
     return RefineResult(
@@ -347,10 +348,33 @@ def _rig(prob: RefineProblem, vals: dict, cov: np.ndarray):
     return rig_links(values, cov, index, prob.cameras)
 
 
-def _camera_stats(prob: RefineProblem, f: np.ndarray, groups: dict, options: RefineOptions, cal: Calibration):
+def _corner_biases(prob: RefineProblem, f: np.ndarray, cal: Calibration, J, factor, cov_cal) -> dict:
+    """Per camera the structure a detector bias leaves in its kept corners' residuals
+    (``corner_bias``, about ``cal``'s principal point) and, where bins are flagged, the largest
+    first-order shift ``(JᵀJ)⁻¹ Jᵀ δ`` of any calibration parameter, in its (inflated) 1-sigma,
+    that the displacement ``δ`` they describe causes (``δ`` whitened as the residual rows are)."""
+    out = {}
+    sigma = np.sqrt(np.diag(cov_cal))
+    for s in prob.sets:
+        kept = s.corner_keep > 0
+        e = -f[s.row0 : s.row0 + s.n_rows].reshape(-1, 2) * s.sigma_px  # observed minus model
+        args = (e[kept], s.uv[kept], s.corner_frame[kept], s.corner_tag[kept], cal.cameras[s.camera].intrinsics[-2:])
+        bias = corner_bias(*args)
+        if bias.flagged and factor is not None and isinstance(J, BlockJacobian):
+            delta = np.zeros_like(s.uv)
+            delta[kept] = bias_pattern(bias, *args)
+            v = np.zeros(J.n_rows)
+            v[s.row0 : s.row0 + s.n_rows] = (delta * (s.corner_keep / s.sigma_px)[:, None]).ravel()
+            shift = factor.solve(transpose_times(J, v[:, None]))[J.n_motion :, 0]
+            bias = replace(bias, shift_sigma=float(np.max(np.abs(shift) / sigma)))
+        out[s.camera] = bias
+    return out
+
+
+def _camera_stats(prob: RefineProblem, f: np.ndarray, groups: dict, options: RefineOptions, biases: dict):
     """Per camera: reprojection RMS of the kept corners, frame whiteness, corners kept and
-    rejected, the final corner noise, the structure a detector bias leaves in the residuals
-    (``corner_bias``, about ``cal``'s principal point); and the RMS and whiteness over all cameras."""
+    rejected, the final corner noise, the corner-bias record (``biases``, :func:`_corner_biases`);
+    and the RMS and whiteness over all cameras."""
     per, sq, n_all, w_sum, w_frames = {}, 0.0, 0, 0.0, 0
     for s in prob.sets:
         r = f[s.row0 : s.row0 + s.n_rows]
@@ -359,10 +383,8 @@ def _camera_stats(prob: RefineProblem, f: np.ndarray, groups: dict, options: Ref
         white, frames = s.frame_whiteness(r)
         g = groups.get(corner_group(s.camera, prob.cameras))
         vce = "corners" in _vce_groups(options) and g is not None
-        intr = cal.cameras[s.camera].intrinsics
-        bias = corner_bias(-e, s.uv[kept], s.corner_frame[kept], s.corner_tag[kept], intr[-2:])
         per[s.camera] = {
-            "corner_bias": bias.to_json(),
+            "corner_bias": biases[s.camera].to_json(),
             "reprojection_rms_px": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
             "frame_whiteness": white,
             "corners": int(kept.size),
