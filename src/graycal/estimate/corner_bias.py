@@ -101,11 +101,22 @@ class CornerBias:
         return [s + moved for s in self._sentences()] if self.matters else []
 
     def notes(self) -> list[str]:
-        """The flagged bins of a bias that does not matter: a warning, not a failure."""
+        """One warning for a flagged bias that does not matter (not a failure)."""
         if not self.flagged or self.matters:
             return []
-        tail = f"; it moved the calibration by {self.shift_sigma:.1f} sigma only: reported, not failed"
-        return [s + tail for s in self._sentences()]
+        parts = []
+        tags = [b.mean_px for b in self.tag_scale if b.flagged]
+        if tags:
+            lo, hi = min(map(abs, tags)), max(map(abs, tags))
+            way = "larger" if min(tags) > 0 else "smaller" if max(tags) < 0 else "larger or smaller"
+            parts.append(f"tags look {lo:.3f}-{hi:.3f} px {way} than predicted")
+        radial = [b.mean_px for b in self.radial if b.flagged]
+        if radial:
+            parts.append(f"corners sit up to {max(map(abs, radial)):.3f} px off radially")
+        return [
+            f"the corner residuals show a detector bias ({'; '.join(parts)}; report: corner bias) that moved the "
+            f"calibration by {self.shift_sigma:.1f} sigma only: reported, not failed"
+        ]
 
     def _sentences(self) -> list[str]:
         out = [
