@@ -114,6 +114,12 @@ def _corner_bias(d: dict) -> str:
         "or smaller than they are, or whose corners shift with the image radius, leaves this structure; "
         "a bin is flagged above 0.02 px and 5σ (docs/detection.md).</p>"
     )
+    if record.get("shift_sigma") is not None:
+        verdict = "fails the self-check" if record["shift_sigma"] > record.get("relevance", 3.0) else "a warning"
+        out += (
+            f"<p class='meta'>The flagged bins' bias moved the calibration by {record['shift_sigma']:.1f}σ "
+            f"(first order, the largest parameter shift in its 1σ): {verdict}.</p>"
+        )
     if record["tag_scale"]:
         out += "<table>" + head.format("tag side [px]", "tags") + rows(record["tag_scale"]) + "</table>"
     return out + "<table>" + head.format("image radius [px]", "corners") + rows(record["radial"]) + "</table>"
