@@ -27,9 +27,10 @@ Whether it **matters** is what it did to the calibration: the estimator takes th
 the flagged bins describe (:func:`bias_pattern`, ``δ``) and its first-order response
 ``Δθ = (JᵀJ)⁻¹ Jᵀ δ`` (whitened rows, the solution's own factor), and records the largest
 ``|Δθ| / σ_θ`` over the camera's calibration parameters as ``shift_sigma``. The self-check fails
-on flagged bins only when that exceeds ``relevance`` (otherwise they are a warning): the same
-relative tag-scale error moved the real fisheye's focal length by 6 of its 1-sigma and EuRoC's
-by 0.8 (its small tags and wide views leave the focal length less exposed to it).
+on flagged bins only when that exceeds ``relevance`` (otherwise they are a warning). A relative
+tag-scale error of the same order moved the real fisheye's focal length by 6 of its 1-sigma and
+EuRoC's by 0.8 when refitted without it (first order, over every parameter: 4.1 and 1.6-2.0):
+how much a bias matters depends on the views, not on its size alone.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ RADIUS_EDGES_PX = (0.0, 50.0, 100.0, 150.0, 200.0, 300.0, 450.0, np.inf)
 class CornerBiasOptions:
     max_bias_px: float = 0.02
     min_z: float = 5.0
-    relevance: float = 3.0  # flagged bins fail the self-check when they moved a parameter by more 1-sigma
+    relevance: float = 3.0  # flagged bins fail the self-check when they moved a parameter by more 1-sigma than this
     min_tags: int = 50  # per tag-size bin
     min_corners: int = 200  # per radius bin
 
