@@ -35,8 +35,9 @@
    moved to the centre of point symmetry of the image around it (``targets/x_junction.py``),
    over a disk of radius ``x_radius_fraction`` of its tag's mean side (inside the 0.2-side
    black border and the 0.3-side square, which are symmetric about the corner), at least
-   1.5 px and at most ``x_radius_max_px``. The centre of symmetry does not move under blur, a response curve or vignetting,
-   which shift the edges of 2 (a tag looks larger or smaller than it is); where the image
+   1.5 px and at most ``x_radius_max_px``. The centre of symmetry does not move under blur, a
+   response curve or vignetting, which shift the edges of 2 (a tag looks larger or smaller
+   than it is); where the image
    around a corner is not symmetric (a grid printed without corner squares, an occluded
    quadrant) the fit fails: in a frame where at least half of the corners are X-junctions such
    a corner is dropped, in a frame where fewer are (a grid printed without corner squares) every
@@ -165,10 +166,6 @@ class _FrameDetector:
         self.h, self.w = gray.shape[:2]
         self.n_tags = t.tag_rows * t.tag_cols
         self.lens: RadialMap | None = None  # the frame's curvature (plumb_line), from the first refinement
-
-    def refine(self, quad: np.ndarray) -> np.ndarray:
-        """One tag's corners from its edge lines (:meth:`refine_many`)."""
-        return self.refine_many(quad[None])[0]
 
     def _derivative(self, base, normal, start, J: int) -> np.ndarray:
         """``|d I / d o|`` (T, 4, n, J - 1) along each normal ``base + o normal``, sampled every
@@ -342,7 +339,9 @@ class _FrameDetector:
                     continue
                 quad = _apply(H, _tag_points_W(self.t, tag))
                 if _edge_px(quad) >= self.o.min_tag_edge_px:
-                    cand.append(tag), Hs.append(H), quads.append(quad)
+                    cand.append(tag)
+                    Hs.append(H)
+                    quads.append(quad)
             if not cand:
                 return
             added = False
