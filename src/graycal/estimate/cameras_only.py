@@ -41,7 +41,7 @@ from graycal.errors import InputError, InsufficientDataError
 from graycal.estimate.batch.rig import RigLink, rig_links
 from graycal.estimate.batch.robust_covariance import CovarianceInflation, inflation_from_scores
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
-from graycal.estimate.corner_bias import CornerBias, bias_pattern, corner_bias
+from graycal.estimate.corner_bias import CornerBias, corner_bias
 from graycal.estimate.filter.motion_init import pnp_pose
 from graycal.estimate.init.initialize import intrinsics_from_corners
 from graycal.estimate.state.calibration_blocks import DEFAULT_FIXED
@@ -365,38 +365,27 @@ def calibrate_cameras(
 
 
 def _corner_bias(prob: _Problem, est: dict, f: np.ndarray, corners_per_tag: int, J, info, cov) -> dict[str, CornerBias]:
-    """Each camera's :func:`~graycal.estimate.corner_bias.corner_bias` over its kept corners, with
-    the largest first-order shift of its own intrinsics and extrinsics, in their (inflated)
-    1-sigma, that its flagged bins' displacement causes: ``(JᵀJ)⁻¹ Jᵀ δ`` with ``δ`` whitened as
-    the residual rows are."""
+    """Each camera's :func:`~graycal.estimate.corner_bias.corner_bias` over its kept corners; a
+    flagged bias's ``shift_sigma`` from this problem's information ``(JᵀJ)⁻¹ Jᵀ δ`` on the
+    displacement whitened as the residual rows are, in the calibration columns' (inflated) 1-sigma."""
     out, r0, m = {}, 0, 6 * prob.E
     sigma = np.sqrt(np.diag(cov))
     for c in prob.cams:
         o = prob.obs[c]
         N = o["uv"].shape[0]
-        kept = o["keep"] > 0
-        e = -f[r0 : r0 + 2 * N].reshape(N, 2) * prob.sigma[c]  # observed minus model
-        tag = o["corner_id"] // corners_per_tag if corners_per_tag > 0 else None
+        kept = np.flatnonzero(o["keep"] > 0)
+        rows = (r0 + 2 * kept[:, None] + np.arange(2)).ravel()
+
+        def shift_of(delta_px, rows=rows, w=1.0 / prob.sigma[c]):
+            v = np.zeros(J.shape[0])
+            v[rows] = (delta_px * w).ravel()
+            return info.solve(np.asarray(J.T @ v))[m:] / sigma
+
+        e = -f[rows].reshape(-1, 2) * prob.sigma[c]  # observed minus model
+        tag = o["corner_id"][kept] // corners_per_tag if corners_per_tag > 0 else None
         p, _, _ = est[c]
         k = len(prob.models[c].intrinsic_names)
-        args = (e[kept], o["uv"][kept], o["epoch"][kept], None if tag is None else tag[kept], p[k - 2 : k])
-        bias = corner_bias(*args)
-        if bias.flagged:
-            delta = np.zeros((N, 2))
-            delta[kept] = bias_pattern(bias, *args)
-            v = np.zeros(J.shape[0])
-            v[r0 : r0 + 2 * N] = (delta * (o["keep"] / prob.sigma[c])[:, None]).ravel()
-            shift = info.solve(np.asarray(J.T @ v))[m:]
-            col, free = prob.cols[c]["intr"]
-            own = (
-                np.r_[
-                    np.arange(col, col + free.size),
-                    np.arange(prob.cols[c].get("extr", 0), prob.cols[c].get("extr", 0) + 6 * ("extr" in prob.cols[c])),
-                ]
-                - m
-            )
-            bias = replace(bias, shift_sigma=float(np.max(np.abs(shift[own]) / sigma[own])))
-        out[c] = bias
+        out[c] = corner_bias(e, o["uv"][kept], o["epoch"][kept], tag, p[k - 2 : k], shift_of)
         r0 += 2 * N
     return out
 

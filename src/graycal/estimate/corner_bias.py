@@ -35,7 +35,8 @@ how much a bias matters depends on the views, not on its size alone.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -150,33 +151,91 @@ class CornerBias:
         }
 
 
-def bias_pattern(bias: CornerBias, observed_minus_model_px, uv_px, frame, tag, principal_point_px) -> np.ndarray:
-    """The displacement (N, 2) [px] the flagged bins of ``bias`` describe, per corner (the same
-    arguments as :func:`corner_bias`): ``mean_px`` outward from the tag's centre for the corners
-    of a complete tag in a flagged tag-size bin, plus ``mean_px`` along the radius for a corner in
-    a flagged radius bin. The calibration's first-order response to it, ``(JᵀJ)⁻¹ Jᵀ δ``, is how
-    far the bias has moved each parameter."""
-    e = np.asarray(observed_minus_model_px, float).reshape(-1, 2)
-    uv = np.asarray(uv_px, float).reshape(-1, 2) - e
-    out = np.zeros_like(uv)
+@dataclass(frozen=True, eq=False)
+class _Geometry:
+    """Where the model puts the kept corners: ``uv`` (N, 2), their offset ``rel`` from the
+    principal point and ``radius``; the complete tags' corner indices ``idx`` (T, 4), the unit
+    directions ``out`` (T, 4, 2) from each tag's centre to its corners, their mean distance
+    ``rho`` (T,) and the tag's mean ``side`` (T,)."""
+
+    uv: np.ndarray
+    rel: np.ndarray
+    radius: np.ndarray
+    idx: np.ndarray
+    out: np.ndarray
+    rho: np.ndarray
+    side: np.ndarray
+
+
+def _geometry(e: np.ndarray, uv_px, frame, tag, principal_point_px) -> _Geometry:
+    uv = np.asarray(uv_px, float).reshape(-1, 2) - e  # the model's corners (module docstring)
     rel = uv - np.asarray(principal_point_px, float)[:2]
-    radius = np.linalg.norm(rel, axis=1)
+    idx = np.zeros((0, 4), int) if tag is None else _complete_tags(np.asarray(frame), np.asarray(tag))
+    q = uv[idx]
+    out = q - q.mean(axis=1, keepdims=True)
+    rho = np.linalg.norm(out, axis=2, keepdims=True)
+    out = out / np.maximum(rho, 1e-12)
+    side = np.mean(np.linalg.norm(q - np.roll(q, 1, axis=1), axis=2), axis=1)
+    return _Geometry(uv, rel, np.linalg.norm(rel, axis=1), idx, out, rho[..., 0].mean(axis=1), side)
+
+
+def _complete_tags(frame: np.ndarray, tag: np.ndarray) -> np.ndarray:
+    """The corner indices (T, 4) of every tag seen with all four corners in a frame (``tag < 0``:
+    no tag)."""
+    key = frame.astype(np.int64) * (int(tag.max(initial=0)) + 2) + tag
+    usable = tag >= 0
+    order = np.argsort(np.where(usable, key, -1), kind="stable")
+    order = order[usable[order]]
+    ks = key[order]
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]]) if ks.size else np.zeros(0, int)
+    four = starts[np.diff(np.r_[starts, ks.size]) == 4]
+    return order[four[:, None] + np.arange(4)]
+
+
+def _pattern(bias: CornerBias, g: _Geometry) -> np.ndarray:
+    """The displacement (N, 2) [px] the flagged bins of ``bias`` describe: ``mean_px`` outward
+    from the tag's centre for the corners of a complete tag in a flagged tag-size bin, plus
+    ``mean_px`` along the radius for a corner in a flagged radius bin."""
+    out = np.zeros_like(g.uv)
     for b in bias.radial:
         if b.flagged:
-            m = (radius >= b.lo_px) & (radius < b.hi_px)
-            out[m] += b.mean_px * rel[m] / np.maximum(radius[m, None], 1e-9)
-    if tag is None or not any(b.flagged for b in bias.tag_scale):
-        return out
-    for idx in _complete_tags(np.asarray(frame), np.asarray(tag)):
-        q = uv[idx]
-        d = q - q.mean(axis=1, keepdims=True)
-        d /= np.maximum(np.linalg.norm(d, axis=2, keepdims=True), 1e-12)
-        side = np.mean(np.linalg.norm(q - np.roll(q, 1, axis=1), axis=2), axis=1)
-        for b in bias.tag_scale:
-            if b.flagged:
-                m = (side >= b.lo_px) & (side < b.hi_px)
-                out[idx[m]] += b.mean_px * d[m]
+            m = (g.radius >= b.lo_px) & (g.radius < b.hi_px)
+            out[m] += b.mean_px * g.rel[m] / np.maximum(g.radius[m, None], 1e-9)
+    for b in bias.tag_scale:
+        if b.flagged:
+            m = (g.side >= b.lo_px) & (g.side < b.hi_px)
+            out[g.idx[m]] += b.mean_px * g.out[m]
     return out
+
+
+def corner_bias(
+    observed_minus_model_px: np.ndarray,
+    uv_px: np.ndarray,
+    frame: np.ndarray,
+    tag: np.ndarray | None,
+    principal_point_px: np.ndarray,
+    shift_of: Callable[[np.ndarray], np.ndarray] | None = None,
+    options: CornerBiasOptions = CornerBiasOptions(),
+) -> CornerBias:
+    """The module docstring's bins for the kept corners: residuals ``e`` (N, 2), the observed
+    pixels (N, 2), each corner's frame (N,) and tag (N,; None or negative: no tag). Where a bin is
+    flagged and ``shift_of`` is given, ``shift_sigma`` is ``max |shift_of(δ)|``: ``shift_of``
+    maps the displacement ``δ`` (N, 2) [px] of these corners to the first-order shift of every
+    calibration parameter in its 1-sigma (the estimator's own ``(JᵀJ)⁻¹ Jᵀ`` on whitened rows)."""
+    e = np.asarray(observed_minus_model_px, float).reshape(-1, 2)
+    g = _geometry(e, uv_px, frame, tag, principal_point_px)
+    radial = np.sum(e * g.rel, axis=1) / np.maximum(g.radius, 1e-9)
+    radial_bins = _bins(
+        radial, radial / np.maximum(g.radius, 1.0), g.radius, RADIUS_EDGES_PX, options.min_corners, options
+    )
+    tag_bins = ()
+    if g.idx.shape[0]:
+        scale = np.mean(np.sum(e[g.idx] * g.out, axis=2), axis=1)
+        tag_bins = _bins(scale, scale / np.maximum(g.rho, 1e-9), g.side, TAG_SIZE_EDGES_PX, options.min_tags, options)
+    bias = CornerBias(tag_bins, radial_bins, options.relevance)
+    if bias.flagged and shift_of is not None:
+        bias = replace(bias, shift_sigma=float(np.max(np.abs(shift_of(_pattern(bias, g))))))
+    return bias
 
 
 def _span(b: BiasBin) -> str:
@@ -194,50 +253,3 @@ def _bins(values, relative, keys, edges, min_count: int, o: CornerBiasOptions) -
         flagged = v.size >= min_count and abs(mean) > o.max_bias_px and abs(mean) > o.min_z * se
         out.append(BiasBin(float(lo), float(hi), mean, se, int(v.size), bool(flagged), float(relative[m].mean())))
     return tuple(out)
-
-
-def _complete_tags(frame: np.ndarray, tag: np.ndarray) -> list[np.ndarray]:
-    """``[idx]`` with ``idx`` (T, 4) the corner indices of every tag seen with all four corners in
-    a frame (``tag < 0``: none), or ``[]`` when there is none."""
-    if tag.size == 0:
-        return []
-    key = frame.astype(np.int64) * (int(tag.max()) + 2) + tag
-    usable = tag >= 0
-    order = np.argsort(np.where(usable, key, -1), kind="stable")
-    order = order[usable[order]]
-    ks = key[order]
-    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]]) if ks.size else np.zeros(0, int)
-    four = starts[np.diff(np.r_[starts, ks.size]) == 4]
-    return [order[four[:, None] + np.arange(4)]] if four.size else []
-
-
-def corner_bias(
-    observed_minus_model_px: np.ndarray,
-    uv_px: np.ndarray,
-    frame: np.ndarray,
-    tag: np.ndarray | None,
-    principal_point_px: np.ndarray,
-    options: CornerBiasOptions = CornerBiasOptions(),
-) -> CornerBias:
-    """The module docstring's bins for the kept corners: residuals ``e`` (N, 2), the observed
-    pixels (N, 2), each corner's frame (N,) and tag (N,; None or negative: no tag)."""
-    e = np.asarray(observed_minus_model_px, float).reshape(-1, 2)
-    uv = np.asarray(uv_px, float).reshape(-1, 2) - e  # the model's corners
-    rel = uv - np.asarray(principal_point_px, float)[:2]
-    radius = np.linalg.norm(rel, axis=1)
-    radial = np.sum(e * rel, axis=1) / np.maximum(radius, 1e-9)
-    radial_bins = _bins(radial, radial / np.maximum(radius, 1.0), radius, RADIUS_EDGES_PX, options.min_corners, options)
-    if tag is None or e.shape[0] == 0:
-        return CornerBias((), radial_bins, options.relevance)
-    (idx,) = _complete_tags(np.asarray(frame), np.asarray(tag)) or (None,)
-    if idx is None:
-        return CornerBias((), radial_bins, options.relevance)
-    q = uv[idx]
-    out = q - q.mean(axis=1, keepdims=True)
-    rho = np.linalg.norm(out, axis=2, keepdims=True)
-    out /= np.maximum(rho, 1e-12)
-    scale = np.mean(np.sum(e[idx] * out, axis=2), axis=1)
-    relative = scale / np.maximum(rho[..., 0].mean(axis=1), 1e-9)
-    side = np.mean(np.linalg.norm(q - np.roll(q, 1, axis=1), axis=2), axis=1)
-    tag_bins = _bins(scale, relative, side, TAG_SIZE_EDGES_PX, options.min_tags, options)
-    return CornerBias(tag_bins, radial_bins, options.relevance)

@@ -66,7 +66,7 @@ from graycal.estimate.batch.selected_inverse import exact_traces
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt, robust_weights
 from graycal.estimate.batch.variance_components import group_variances
 from graycal.estimate.camera_pool import serial_map
-from graycal.estimate.corner_bias import bias_pattern, corner_bias
+from graycal.estimate.corner_bias import corner_bias
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
@@ -350,24 +350,25 @@ def _rig(prob: RefineProblem, vals: dict, cov: np.ndarray):
 
 def _corner_biases(prob: RefineProblem, f: np.ndarray, cal: Calibration, J, factor, cov_cal) -> dict:
     """Per camera the structure a detector bias leaves in its kept corners' residuals
-    (``corner_bias``, about ``cal``'s principal point) and, where bins are flagged, the largest
-    first-order shift ``(JᵀJ)⁻¹ Jᵀ δ`` of any calibration parameter, in its (inflated) 1-sigma,
-    that the displacement ``δ`` they describe causes (``δ`` whitened as the residual rows are)."""
+    (``corner_bias``, about ``cal``'s principal point); a flagged bias's ``shift_sigma`` from the
+    solution's factor, ``(JᵀJ)⁻¹ Jᵀ δ`` on the displacement whitened as the residual rows are,
+    in the calibration's (inflated) 1-sigma."""
     out = {}
     sigma = np.sqrt(np.diag(cov_cal))
+    usable = factor is not None and isinstance(J, BlockJacobian)
     for s in prob.sets:
-        kept = s.corner_keep > 0
-        e = -f[s.row0 : s.row0 + s.n_rows].reshape(-1, 2) * s.sigma_px  # observed minus model
-        args = (e[kept], s.uv[kept], s.corner_frame[kept], s.corner_tag[kept], cal.cameras[s.camera].intrinsics[-2:])
-        bias = corner_bias(*args)
-        if bias.flagged and factor is not None and isinstance(J, BlockJacobian):
-            delta = np.zeros_like(s.uv)
-            delta[kept] = bias_pattern(bias, *args)
-            v = np.zeros(J.n_rows)
-            v[s.row0 : s.row0 + s.n_rows] = (delta * (s.corner_keep / s.sigma_px)[:, None]).ravel()
-            shift = factor.solve(transpose_times(J, v[:, None]))[J.n_motion :, 0]
-            bias = replace(bias, shift_sigma=float(np.max(np.abs(shift) / sigma)))
-        out[s.camera] = bias
+        kept = np.flatnonzero(s.corner_keep > 0)
+        rows = (s.row0 + 2 * kept[:, None] + np.arange(2)).ravel()
+
+        def shift_of(delta_px, rows=rows, w=1.0 / s.sigma_px):
+            v = np.zeros((J.n_rows, 1))
+            v[rows, 0] = (delta_px * w).ravel()
+            return factor.solve(transpose_times(J, v))[J.n_motion :, 0] / sigma
+
+        e = -f[rows].reshape(-1, 2) * s.sigma_px  # observed minus model
+        intr = cal.cameras[s.camera].intrinsics
+        args = (e, s.uv[kept], s.corner_frame[kept], s.corner_tag[kept], intr[-2:])
+        out[s.camera] = corner_bias(*args, shift_of if usable else None)
     return out
 
 
