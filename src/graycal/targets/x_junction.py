@@ -19,16 +19,13 @@ over offsets ``d_j = R u_j`` on a half-disk of a unit grid (``u`` and ``-u`` are
 ``smoothing_px`` (symmetric, so the centre is kept), read at float64 positions through its
 cubic B-spline (``scipy.ndimage``; ``cv2.remap`` rounds positions to 1/32 px, and a bilinear
 read's error depends on where a sample falls between pixels, which pairs of symmetric offsets
-on one grid do not average out: up to 0.04 px on a blurred junction, against 0.01 with the
-spline). The fixed point ``Jᵀ W r = 0`` is where the symmetric reads agree whatever ``J`` is, so
+on one grid do not average out; docs/detection.md measures both). The fixed point ``Jᵀ W r = 0`` is where the symmetric reads agree whatever ``J`` is, so
 the gradient only steers: it is read bilinearly from the smoothed image's central differences.
 
-Light that changes across the window (vignetting, uneven illumination) breaks the symmetry: a
-linear gain gradient of 0.3 % per pixel moves the centre by 0.02 px, 1 % by 0.05 px (blurred
-synthetic junctions). Fitting a linear gain field with the centre removes that but doubles the
-error without one (0.008 -> 0.020 px: the field's terms are nearly a shift of the centre), and
-on the real fisheye frames the fitted field's radial part is -0.0004 to -0.0019 per pixel, so it
-is not fitted.
+Light that changes across the window (vignetting, uneven illumination) breaks the symmetry
+to first order in its gradient. A linear gain field fitted with the centre would remove that,
+but its terms are nearly a shift of the centre and double the error where there is no gradient,
+while the real fisheye frames have small ones; so it is not fitted (docs/detection.md).
 
 The fit is also a test: ``asymmetry = E / Σ_j w_j ((I(c + d_j) - m)² + (I(c - d_j) - m)²)`` (``m``
 the weighted mean of the reads) is about 0 for an X-junction up to noise and about 0.5 or more
@@ -205,18 +202,20 @@ def _bilinear_gauss_newton(img, gx, gy, c0, d, w, radius, iterations, tolerance_
         for _ in range(iterations):
             sxx = sxy = syy = gxr = gyr = 0.0
             for k in range(K):
-                vals = np.zeros((2, 3))
+                r = jx = jy = 0.0
                 for side in range(2):
                     sgn = 1.0 if side == 0 else -1.0
                     x = min(max(c[n, 0] + sgn * d[n, k, 0], 0.0), wd - 1.000001)
                     y = min(max(c[n, 1] + sgn * d[n, k, 1], 0.0), h - 1.000001)
                     x0, y0 = int(np.floor(x)), int(np.floor(y))
                     fx, fy = x - x0, y - y0
-                    for q, im in enumerate((img, gx, gy)):
-                        top = im[y0, x0] * (1 - fx) + im[y0, x0 + 1] * fx
-                        bottom = im[y0 + 1, x0] * (1 - fx) + im[y0 + 1, x0 + 1] * fx
-                        vals[side, q] = top * (1 - fy) + bottom * fy
-                jx, jy, r = vals[0, 1] - vals[1, 1], vals[0, 2] - vals[1, 2], vals[0, 0] - vals[1, 0]
+                    w00, w01, w10, w11 = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
+                    i = w00 * img[y0, x0] + w01 * img[y0, x0 + 1] + w10 * img[y0 + 1, x0] + w11 * img[y0 + 1, x0 + 1]
+                    ix = w00 * gx[y0, x0] + w01 * gx[y0, x0 + 1] + w10 * gx[y0 + 1, x0] + w11 * gx[y0 + 1, x0 + 1]
+                    iy = w00 * gy[y0, x0] + w01 * gy[y0, x0 + 1] + w10 * gy[y0 + 1, x0] + w11 * gy[y0 + 1, x0 + 1]
+                    r += sgn * i  # I(c + d) - I(c - d) and its derivatives
+                    jx += sgn * ix
+                    jy += sgn * iy
                 sxx += w[k] * jx * jx
                 sxy += w[k] * jx * jy
                 syy += w[k] * jy * jy
