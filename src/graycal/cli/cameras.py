@@ -78,8 +78,7 @@ def calibrate_cameras_command(
             else:
                 streams, board = _dataset_streams(dataset, target, jobs, progress, out)
             models = {c: camera_model or s.camera_model or "pinhole-radtan" for c, s in streams.items()}
-            per_tag = 4 if getattr(board, "kind", None) == "aprilgrid" else 0
-            res = calibrate_cameras(streams, models, opts, corners_per_tag=per_tag)
+            res = calibrate_cameras(streams, models, opts, corners_per_tag=getattr(board, "corners_per_tag", 0))
         out.mkdir(parents=True, exist_ok=True)
         for name, writer in (
             ("camchain.yaml", lambda p: write_camchain(p, res.calibration.cameras, imu=False)),

@@ -60,6 +60,7 @@ class AprilGrid:
 
     kind = "aprilgrid"
     face_z_sign = 1
+    corners_per_tag = 4  # corner id 4 tag + k is corner k of its tag (the targets without tags: 0)
 
     @property
     def pitch_m(self) -> float:

@@ -50,9 +50,9 @@ class CornerSet:
         self.uv = obs.uv_px[sel]
         self.p_W = obs.p_W_m[sel]
         self.corner_frame = np.concatenate([np.full(r.size, i) for i, r in enumerate(rows)])
-        # an AprilGrid's corner 4 tag + k is corner k of its tag (the corner-bias diagnostic); -1: no tags
-        aprilgrid = getattr(rec.target, "kind", None) == "aprilgrid"
-        self.corner_tag = obs.corner_id[sel] // 4 if aprilgrid else np.full(sel.size, -1)
+        # the tag of each corner (the corner-bias diagnostic; the target's corners_per_tag); -1: no tags
+        per_tag = getattr(rec.target, "corners_per_tag", 0)
+        self.corner_tag = obs.corner_id[sel] // per_tag if per_tag else np.full(sel.size, -1)
         self.t_cam = cam.t_s[h.frame_index][self.corner_frame]
         self.cam_cls = camera_model_class(filt.calibration.cameras[camera].camera_model)
         self.sigma_px = float(sigma_px)
