@@ -96,14 +96,16 @@ def test_the_batched_homography_check_predicts_what_findhomography_does():
         det.run()
         good = {k: q for k, q in seen["found"].items() if np.isfinite(q).all()}
         tags = list(seen["found"])
-        nbs = [det.neighbours(k, good, 1) for k in tags]
+        nbs = det.neighbours(tags, good, 1)
         pred = ag._neighbour_predictions(t, tags, nbs, good)
         for i, k in enumerate(tags):
-            H = ag._homography(t, nbs[i], good)
-            if H is None:
+            if len(nbs[i]) < 2:
                 assert np.isnan(pred[i]).all()
                 continue
-            np.testing.assert_allclose(pred[i], ag._apply(H, ag._tag_points_W(t, k)), atol=1e-3)
+            src = np.concatenate([ag._tag_points_W(t, j) for j in nbs[i]])
+            H, _ = cv2.findHomography(src, np.concatenate([good[j] for j in nbs[i]]), 0)
+            own = cv2.perspectiveTransform(ag._tag_points_W(t, k).reshape(-1, 1, 2), H).reshape(-1, 2)
+            np.testing.assert_allclose(pred[i], own, atol=1e-3)
             n_checked += 1
     assert n_checked > 60
 

@@ -138,18 +138,37 @@ def test_a_grid_printed_without_corner_squares_keeps_its_edge_line_corners():
     assert a_ids.size > 130 and np.array_equal(a_ids, e_ids) and np.array_equal(a_uv, e_uv)
 
 
-def test_the_compiled_gauss_newton_equals_its_numpy_twin():
+def test_the_compiled_kernels_equal_their_numpy_twins():
+    """Both Gauss-Newton phases (bilinear reads; spline values with bilinear gradients) and the
+    asymmetry, compiled against numpy, on a smooth image without symmetry, with corners whose
+    reads reach the image border (the spline's mirrored taps)."""
+    from scipy import ndimage
+
     from graycal.targets import x_junction as xj
+    from graycal.targets import x_junction_kernels as kernels
 
     rng = np.random.default_rng(0)
-    img = np.cumsum(np.cumsum(rng.normal(0.0, 1.0, (80, 90)), axis=0), axis=1)  # smooth, no symmetry
-    gx, gy = np.zeros_like(img), np.zeros_like(img)
-    gx[:, 1:-1], gy[1:-1] = 0.5 * (img[:, 2:] - img[:, :-2]), 0.5 * (img[2:] - img[:-2])
+    img = np.cumsum(np.cumsum(rng.normal(0.0, 1.0, (80, 90)), axis=0), axis=1)
+    gx, gy = xj.central_differences(img)
+    spline = ndimage.spline_filter(img, order=3, mode="mirror")
     u, w = xj._unit_half_disk(9)
-    c0 = rng.uniform(15.0, 60.0, (50, 2))
-    radius = rng.uniform(1.5, 6.0, 50)
+    c0 = np.vstack([rng.uniform(15.0, 60.0, (50, 2)), [[3.0, 40.0], [86.0, 2.5]]])
+    radius = np.append(rng.uniform(1.5, 6.0, 50), [4.0, 4.0])
     d = radius[:, None, None] * u[None]
-    compiled = xj._bilinear_gauss_newton(img, gx, gy, c0, d, w, radius, 8, 1e-3)
-    twin = xj._gauss_newton(c0, d, w, radius, lambda x, y: xj._bilinear((img, gx, gy), x, y), 8, 1e-3)
+    bilinear = lambda x, y: xj._bilinear((img, gx, gy), x, y)
+    reads = lambda x, y: xj._reads(spline, gx, gy, x, y)
+    compiled = kernels.gauss_newton(img, gx, gy, c0, d, w, radius, 8, 1e-3, False)
+    twin = xj._gauss_newton(c0, d, w, radius, bilinear, 8, 1e-3)
     assert np.abs(compiled - c0).max() > 0.5  # the steps moved the corners
     np.testing.assert_allclose(compiled, twin, atol=1e-9)
+    compiled_s = kernels.gauss_newton(spline, gx, gy, twin, d, w, radius, 3, 1e-4, True)
+    twin_s = xj._gauss_newton(twin, d, w, radius, reads, 3, 1e-4)
+    assert np.abs(twin_s - twin).max() > 1e-3
+    np.testing.assert_allclose(compiled_s, twin_s, atol=1e-9)
+    for values, spline_read, read in (
+        (img, False, lambda x, y: bilinear(x, y)[0]),
+        (spline, True, lambda x, y: xj._spline_read(spline, x, y)),
+    ):
+        np.testing.assert_allclose(
+            kernels.asymmetry(values, gx, twin_s, d, w, spline_read), xj._asymmetry(twin_s, d, w, read), atol=1e-9
+        )

@@ -24,7 +24,7 @@
    predicts the tag's own corners; a corner further than ``consistency_px`` (plus 3 % of the
    edge) from its prediction is dropped. Leaving the tag out of its own fit makes the check
    independent of its errors; over a 3 x 3 neighbourhood lens distortion is nearly a homography.
-   The homographies of all tags are one batched linear solve (``_neighbour_predictions``).
+   The homographies of all tags are one batched solve (``grid_homography``).
 4. **Missing tags.** The grid is known, so a tag aruco missed is predicted from the homography
    of up to eight found tags nearest to it (grid distance), *verified* by reading its 10 x 10
    cells through that homography against the marker's known pattern (at most
@@ -52,9 +52,10 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from graycal.targets.grid_homography import apply_homographies, fit_homographies
 from graycal.targets.plumb_line import RadialMap, fit_radial_map, side_lines
 from graycal.targets.target import AprilGrid
-from graycal.targets.x_junction import XJunctionOptions, refine_x_junctions
+from graycal.targets.x_junction import JunctionImage, XJunctionOptions, refine_x_junctions
 
 KALIBR_FROM_ARUCO = (1, 0, 3, 2)
 _PROFILE_STEP_PX = 0.25
@@ -106,6 +107,18 @@ def _cells_W(tag_id: int) -> np.ndarray:
 
 
 @lru_cache(maxsize=4096)
+def _cell_centres_W(t: AprilGrid, tag: int) -> np.ndarray:
+    """The centres of a tag's 10 x 10 cells on the board (100, 2; rows along y; read-only)."""
+    s, p = t.tag_size_m, t.pitch_m
+    r, c = divmod(tag, t.tag_cols)
+    g = (np.arange(10) + 0.5) * (s / 10.0)
+    xx, yy = np.meshgrid(c * p + g, r * p + g)
+    out = np.stack([xx.ravel(), yy.ravel()], -1)
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=4096)
 def _tag_points_W(t: AprilGrid, tag: int) -> np.ndarray:
     """A tag's four corners on the board (x, y in W; read-only, cached)."""
     r, c = divmod(tag, t.tag_cols)
@@ -113,20 +126,6 @@ def _tag_points_W(t: AprilGrid, tag: int) -> np.ndarray:
     out = np.array([[c * p, r * p], [c * p + s, r * p], [c * p + s, r * p + s], [c * p, r * p + s]])
     out.flags.writeable = False
     return out
-
-
-def _homography(t: AprilGrid, tags: list[int], found: dict[int, np.ndarray]) -> np.ndarray | None:
-    """``W -> image`` homography fitted to the corners of two or more tags (else None)."""
-    if len(tags) < 2:
-        return None
-    src = np.concatenate([_tag_points_W(t, k) for k in tags])
-    dst = np.concatenate([found[k] for k in tags])
-    H, _ = cv2.findHomography(src, dst, 0)
-    return H
-
-
-def _apply(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    return cv2.perspectiveTransform(xy.reshape(-1, 1, 2).astype(np.float64), H).reshape(-1, 2)
 
 
 def _edge_px(quad: np.ndarray):
@@ -246,26 +245,30 @@ class _FrameDetector:
         moved = np.linalg.norm(ref - quads, axis=2) > self.o.max_refine_shift_px + 0.05 * edge[:, None]
         return np.where(moved[..., None], np.nan, ref)
 
-    def neighbours(self, tag: int, found: dict, radius: int) -> list[int]:
-        """The tags of ``found`` (in its order) within ``radius`` grid steps of ``tag``, itself left out."""
+    def neighbours(self, tags: list[int], found: dict, radius: int) -> list[list[int]]:
+        """For each of ``tags``, the tags of ``found`` (in its order) within ``radius`` grid steps
+        of it, itself left out."""
         keys = np.fromiter(found, dtype=np.int64, count=len(found))
-        r, c = divmod(tag, self.t.tag_cols)
-        near = np.maximum(np.abs(keys // self.t.tag_cols - r), np.abs(keys % self.t.tag_cols - c)) <= radius
-        return [int(k) for k in keys[near & (keys != tag)]]
+        cols = self.t.tag_cols
+        r, c = np.divmod(np.asarray(tags, dtype=np.int64), cols)
+        steps = np.maximum(np.abs(keys // cols - r[:, None]), np.abs(keys % cols - c[:, None]))
+        near = (steps <= radius) & (keys != np.asarray(tags, dtype=np.int64)[:, None])
+        return [keys[row].tolist() for row in near]
 
-    def verify_cells(self, tag: int, H: np.ndarray) -> bool:
-        s, p = self.t.tag_size_m, self.t.pitch_m
-        r, c = divmod(tag, self.t.tag_cols)
-        g = (np.arange(10) + 0.5) * (s / 10.0)
-        xx, yy = np.meshgrid(c * p + g, r * p + g)
-        uv = _apply(H, np.stack([xx.ravel(), yy.ravel()], -1)).astype(np.float32)
-        vals = cv2.remap(self.gray, uv[:, 0].reshape(10, 10), uv[:, 1].reshape(10, 10), cv2.INTER_LINEAR).astype(float)
-        expect = _cells_W(tag)
-        mu_w, mu_b = vals[expect].mean(), vals[~expect].mean()
-        if mu_w - mu_b < 20.0:
-            return False
-        wrong = (vals > 0.5 * (mu_w + mu_b)) != expect
-        return int(wrong.sum()) <= self.o.max_bit_errors
+    def verify_cells(self, tags: list[int], H: np.ndarray) -> np.ndarray:
+        """Whether each tag's 10 x 10 cells, read at their centres through its homography ``H``
+        (T, 3, 3), show its pattern: black/white contrast of at least 20 DN and at most
+        ``max_bit_errors`` wrong cells (T,). One remap for all tags."""
+        if not len(tags):
+            return np.zeros(0, bool)
+        uv = apply_homographies(H, np.stack([_cell_centres_W(self.t, k) for k in tags])).astype(np.float32)
+        vals = cv2.remap(self.gray, uv[..., 0], uv[..., 1], cv2.INTER_LINEAR).astype(float)  # (T, 100)
+        expect = np.stack([_cells_W(k).ravel() for k in tags])
+        n_w = expect.sum(axis=1)
+        mu_w = np.where(expect, vals, 0.0).sum(axis=1) / np.maximum(n_w, 1)
+        mu_b = np.where(expect, 0.0, vals).sum(axis=1) / np.maximum(100 - n_w, 1)
+        wrong = ((vals > 0.5 * (mu_w + mu_b)[:, None]) != expect).sum(axis=1)
+        return (mu_w - mu_b >= 20.0) & (wrong <= self.o.max_bit_errors) & np.isfinite(uv).all(axis=(1, 2))
 
     def run(self) -> dict[int, np.ndarray]:
         corners, ids, _ = _detector(self.o.tuned_thresholds).detectMarkers(self.gray)
@@ -301,11 +304,12 @@ class _FrameDetector:
         idx = np.flatnonzero(finite.ravel())
         uv0 = quads.reshape(-1, 2)[idx]
         probe = idx[:: max(1, idx.size // 12)][:12]  # a dozen corners tell a grid with corner squares
+        crop = JunctionImage(self.gray, uv0, radius[idx], self.o.x_junction)  # shared by the probe and the fit
         quick = replace(self.o.x_junction, iterations=3, spline_steps=0)
-        test = refine_x_junctions(self.gray, quads.reshape(-1, 2)[probe], radius[probe], quick)
+        test = refine_x_junctions(self.gray, quads.reshape(-1, 2)[probe], radius[probe], quick, crop)
         if 2 * int(test.ok.sum()) < test.ok.size or not test.ok.any():  # no corner squares: L-junctions
             return found
-        fit = refine_x_junctions(self.gray, uv0, radius[idx], self.o.x_junction)
+        fit = refine_x_junctions(self.gray, uv0, radius[idx], self.o.x_junction, crop)
         if 2 * int(fit.ok.sum()) < fit.ok.size:
             return found
         flat = np.full((quads.shape[0] * 4, 2), np.nan)
@@ -322,120 +326,84 @@ class _FrameDetector:
         cols = self.t.tag_cols
         tried: dict[int, tuple] = {}  # tag -> the found tags its last prediction used
         while True:
-            good = [k for k in found if np.isfinite(found[k]).all()]
-            if len(good) < 2:
+            good = np.array([k for k in found if np.isfinite(found[k]).all()], dtype=np.int64)
+            if good.size < 2:
                 return
-            cand, Hs, quads = [], [], []
-            for tag in range(self.n_tags):
-                if tag in found:
-                    continue
-                r, c = divmod(tag, cols)
-                near = sorted(good, key=lambda k: max(abs(k // cols - r), abs(k % cols - c)))[:8]
-                if tried.get(tag) == tuple(near):
-                    continue  # the same prediction as in the last pass
-                tried[tag] = tuple(near)
-                H = _homography(self.t, near, found)
-                if H is None:
-                    continue
-                quad = _apply(H, _tag_points_W(self.t, tag))
-                if _edge_px(quad) >= self.o.min_tag_edge_px:
+            missing = np.array([k for k in range(self.n_tags) if k not in found], dtype=np.int64)
+            if not missing.size:
+                return
+            steps = np.maximum(
+                np.abs(good // cols - missing[:, None] // cols), np.abs(good % cols - missing[:, None] % cols)
+            )
+            nearest = good[np.argsort(steps, axis=1, kind="stable")[:, :8]]  # ties in the found order
+            cand, groups = [], []
+            for tag, near in zip(missing.tolist(), nearest.tolist()):
+                if tried.get(tag) != tuple(near):  # else the same prediction as in the last pass
+                    tried[tag] = tuple(near)
                     cand.append(tag)
-                    Hs.append(H)
-                    quads.append(quad)
+                    groups.append(near)
             if not cand:
                 return
-            added = False
-            for tag, H, ref in zip(cand, Hs, self.refine_many(np.array(quads))):
-                if not np.isfinite(ref).any():
-                    continue
-                if self.verify_cells(tag, H) or (
-                    np.isfinite(ref).all()
-                    and self.verify_cells(
-                        tag,
+            H = _board_homographies(self.t, groups, found)
+            quads = apply_homographies(H, np.stack([_tag_points_W(self.t, k) for k in cand]))
+            big = np.isfinite(quads).all(axis=(1, 2))
+            big[big] = _edge_px(quads[big]) >= self.o.min_tag_edge_px
+            if not big.any():
+                return
+            cand, H = [k for k, b in zip(cand, big) if b], H[big]
+            refs = self.refine_many(quads[big])
+            some = np.isfinite(refs).any(axis=(1, 2))
+            ok = some & self.verify_cells(cand, H)
+            again = np.flatnonzero(~ok & np.isfinite(refs).all(axis=(1, 2)))
+            if again.size:  # through the homography of the tag's own refined corners
+                own = np.stack(
+                    [
                         cv2.getPerspectiveTransform(
-                            _tag_points_W(self.t, tag).astype(np.float32), ref.astype(np.float32)
-                        ),
-                    )
-                ):
-                    found[tag] = ref
-                    added = True
-            if not added:
+                            _tag_points_W(self.t, cand[i]).astype(np.float32), refs[i].astype(np.float32)
+                        )
+                        for i in again
+                    ]
+                )
+                ok[again] = self.verify_cells([cand[i] for i in again], own)
+            for i in np.flatnonzero(ok):
+                found[cand[i]] = refs[i]
+            if not ok.any():
                 return
 
     def check(self, found: dict) -> dict[int, np.ndarray]:
         """Drop corners that disagree with their neighbours' homography (module docstring, 3)."""
         good = {k: q for k, q in found.items() if np.isfinite(q).all()}
         tags = list(found)
-        nbs = [self.neighbours(tag, good, 1) for tag in tags]
-        pred = _neighbour_predictions(self.t, tags, nbs, good)
-        out = {}
-        for i, (tag, quad) in enumerate(found.items()):
-            if np.isfinite(pred[i]).all():
-                limit = self.o.consistency_px + 0.03 * _edge_px(pred[i])
-                quad = np.where((np.linalg.norm(quad - pred[i], axis=1) <= limit)[:, None], quad, np.nan)
-            out[tag] = quad
-        return out
+        if not tags:
+            return {}
+        pred = _neighbour_predictions(self.t, tags, self.neighbours(tags, good, 1), good)
+        quads = np.stack([found[k] for k in tags])
+        limit = self.o.consistency_px + 0.03 * _edge_px(pred)  # NaN where no prediction
+        far = np.linalg.norm(quads - pred, axis=2) > limit[:, None]
+        checked = np.where(far[..., None], np.nan, quads)
+        return {k: checked[i] for i, k in enumerate(tags)}
+
+
+def _board_homographies(t: AprilGrid, groups: list[list[int]], good: dict) -> np.ndarray:
+    """``W -> image`` homography (T, 3, 3) fitted to the corners of each group of found tags
+    (``grid_homography``; NaN for a group of fewer than two tags)."""
+    T = len(groups)
+    K = max((len(g) for g in groups), default=0)
+    src, dst, w = np.zeros((T, 4 * K, 2)), np.zeros((T, 4 * K, 2)), np.zeros((T, 4 * K))
+    for i, group in enumerate(groups):
+        if len(group) >= 2:
+            src[i, : 4 * len(group)] = np.concatenate([_tag_points_W(t, k) for k in group])
+            dst[i, : 4 * len(group)] = np.concatenate([good[k] for k in group])
+            w[i, : 4 * len(group)] = 1.0
+    return fit_homographies(src, dst, w) if T else np.zeros((0, 3, 3))
 
 
 def _neighbour_predictions(t: AprilGrid, tags: list[int], nbs: list[list[int]], good: dict) -> np.ndarray:
     """Each tag's corners ``(T, 4, 2)`` as the homography of its neighbours' corners (``nbs``,
-    at least two tags; NaN otherwise) predicts them, for all tags at once.
-
-    The homography ``u ~ H p`` (``h_33 = 1``) is the linear least-squares solution of its two
-    equations per point, ``h_1 x + h_2 y + h_3 - u (h_7 x + h_8 y) = u`` and likewise for ``v``,
-    in Hartley-normalised coordinates (each side's points centred, mean distance sqrt 2), then
-    three Gauss-Newton steps on the reprojection error, as ``cv2.findHomography`` polishes its
-    own: batched 8 x 8 solves instead of an OpenCV call per tag. Measured against
-    ``findHomography`` on 6 rendered views of a distorted pinhole: predictions within 2e-4 px
-    (the algebraic solution alone: 0.34 px; the check's tolerance is 1 px plus 3 % of the edge)."""
-    T = len(tags)
-    out = np.full((T, 4, 2), np.nan)
-    K = max((len(n) for n in nbs), default=0)
-    if T == 0 or K < 2:
-        return out
-    src, dst, w = np.zeros((T, 4 * K, 2)), np.zeros((T, 4 * K, 2)), np.zeros((T, 4 * K))
-    for i, nb in enumerate(nbs):
-        if len(nb) >= 2:
-            src[i, : 4 * len(nb)] = np.concatenate([_tag_points_W(t, k) for k in nb])
-            dst[i, : 4 * len(nb)] = np.concatenate([good[k] for k in nb])
-            w[i, : 4 * len(nb)] = 1.0
-    use = w.sum(axis=1) >= 8
-    n = np.maximum(w.sum(axis=1), 1.0)[:, None]
-
-    def normaliser(x):
-        c = (w[..., None] * x).sum(axis=1) / n
-        d = (w * np.linalg.norm(x - c[:, None], axis=2)).sum(axis=1, keepdims=True) / n
-        return c, np.sqrt(2.0) / np.maximum(d, 1e-12)
-
-    cs, ss = normaliser(src)
-    cd, sd = normaliser(dst)
-    p = (src - cs[:, None]) * ss[..., None]
-    u = (dst - cd[:, None]) * sd[..., None]
-    x, y, one, zero = p[..., 0], p[..., 1], np.ones_like(w), np.zeros_like(w)
-    ww = np.concatenate([w, w], axis=1)
-
-    def rows(pu, pv, den):
-        """``d(u, v) / dh`` at predictions ``(pu, pv)`` with denominator ``den``; at ``(u, v)``
-        and ``den = 1`` these are the algebraic equations' rows."""
-        ru = np.stack([x, y, one, zero, zero, zero, -pu * x, -pu * y], axis=-1)
-        rv = np.stack([zero, zero, zero, x, y, one, -pv * x, -pv * y], axis=-1)
-        return np.concatenate([ru, rv], axis=1) / np.concatenate([den, den], axis=1)[..., None] * ww[..., None]
-
-    def solve(Jr, r):
-        N = np.einsum("tki,tkj->tij", Jr, Jr) + np.where(use, 1e-12, 1.0)[:, None, None] * np.eye(8)
-        return np.linalg.solve(N, np.einsum("tki,tk->ti", Jr, r)[..., None])[..., 0]
-
-    h = solve(rows(u[..., 0], u[..., 1], one), np.concatenate([u[..., 0], u[..., 1]], axis=1) * ww)
-    for _ in range(3):  # Gauss-Newton on the reprojection error, as findHomography's polish
-        den = h[:, None, 6] * x + h[:, None, 7] * y + 1.0
-        pu = (h[:, None, 0] * x + h[:, None, 1] * y + h[:, None, 2]) / den
-        pv = (h[:, None, 3] * x + h[:, None, 4] * y + h[:, None, 5]) / den
-        h = h + solve(rows(pu, pv, den), np.concatenate([u[..., 0] - pu, u[..., 1] - pv], axis=1) * ww)
-    H = np.concatenate([h, np.ones((T, 1))], axis=1).reshape(T, 3, 3)
-    own = (np.stack([_tag_points_W(t, k) for k in tags]) - cs[:, None]) * ss[..., None]
-    q = np.einsum("tij,tkj->tki", H, np.concatenate([own, np.ones((T, 4, 1))], axis=2))
-    pred = q[..., :2] / q[..., 2:3] / sd[..., None] + cd[:, None]
-    return np.where(use[:, None, None], pred, np.nan)
+    at least two tags; NaN otherwise) predicts them, for all tags at once."""
+    if not tags:
+        return np.zeros((0, 4, 2))
+    return apply_homographies(_board_homographies(t, nbs, good), np.stack([_tag_points_W(t, k) for k in tags]))
 
 
 def detect_aprilgrid(

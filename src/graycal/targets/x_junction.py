@@ -41,7 +41,8 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from graycal._numba import HAVE_NUMBA, njit
+from graycal._numba import HAVE_NUMBA
+from graycal.targets import x_junction_kernels as kernels
 
 
 @dataclass(frozen=True)
@@ -92,67 +93,116 @@ def _bilinear(images: tuple[np.ndarray, ...], x: np.ndarray, y: np.ndarray) -> l
     return out
 
 
+def _crop_box(shape, uv0: np.ndarray, radius: np.ndarray, smoothing_px: float) -> tuple[int, int, int, int]:
+    """``(x0, y0, x1, y1)``: the corners' bounding box plus their largest radius, the smoothing's
+    reach and the spline filter's 8 px (its influence decays 0.27x per px), inside the image."""
+    h, wd = shape[:2]
+    pad = int(np.ceil(np.max(radius, initial=0.0) + 3.0 * smoothing_px + 8.0))
+    return (
+        int(max(0, np.floor(uv0[:, 0].min()) - pad)),
+        int(max(0, np.floor(uv0[:, 1].min()) - pad)),
+        int(min(wd, np.ceil(uv0[:, 0].max()) + pad + 1)),
+        int(min(h, np.ceil(uv0[:, 1].max()) + pad + 1)),
+    )
+
+
+def central_differences(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(I(x + 1) - I(x - 1)) / 2`` along x and along y, 0 on the first and last column / row
+    (written into uninitialised arrays: a zeroed one costs a page fault per 4 kB here)."""
+    gx, gy = np.empty_like(img), np.empty_like(img)
+    np.subtract(img[:, 2:], img[:, :-2], out=gx[:, 1:-1])
+    np.subtract(img[2:], img[:-2], out=gy[1:-1])
+    gx[:, 1:-1] *= 0.5
+    gy[1:-1] *= 0.5
+    gx[:, [0, -1]] = 0.0
+    gy[[0, -1]] = 0.0
+    return gx, gy
+
+
+class JunctionImage:
+    """The part of a frame that a set of corners reads (:func:`_crop_box`), smoothed by
+    ``smoothing_px``, its central-difference gradient, and its cubic B-spline coefficients,
+    computed on first use. A crop made for all of a frame's corners serves every fit of a
+    subset of them (:meth:`holds`): only the cost is shared."""
+
+    def __init__(self, gray: np.ndarray, uv0: np.ndarray, radius: np.ndarray, options: XJunctionOptions):
+        self.shape = gray.shape[:2]
+        self.smoothing_px = options.smoothing_px
+        self.box = x0, y0, x1, y1 = _crop_box(self.shape, uv0, radius, options.smoothing_px)
+        img = gray[y0:y1, x0:x1].astype(np.float32)
+        if options.smoothing_px > 0:
+            img = cv2.GaussianBlur(img, (0, 0), options.smoothing_px)
+        self.img = img.astype(np.float64)
+        self.gx, self.gy = central_differences(self.img)
+        self.origin = np.array([x0, y0], float)
+        self._spline: np.ndarray | None = None
+
+    @property
+    def spline(self) -> np.ndarray:
+        if self._spline is None:
+            self._spline = ndimage.spline_filter(self.img, order=3, mode="mirror")
+        return self._spline
+
+    def holds(self, gray: np.ndarray, uv0: np.ndarray, radius: np.ndarray, options: XJunctionOptions) -> bool:
+        """Whether these corners of a frame of this shape, with these options, read inside this crop."""
+        if gray.shape[:2] != self.shape or options.smoothing_px != self.smoothing_px:
+            return False
+        own = _crop_box(self.shape, uv0, radius, options.smoothing_px)
+        return self.box[0] <= own[0] and self.box[1] <= own[1] and self.box[2] >= own[2] and self.box[3] >= own[3]
+
+
 def refine_x_junctions(
-    gray: np.ndarray, uv0_px: np.ndarray, radius_px: np.ndarray, options: XJunctionOptions = XJunctionOptions()
+    gray: np.ndarray,
+    uv0_px: np.ndarray,
+    radius_px: np.ndarray,
+    options: XJunctionOptions = XJunctionOptions(),
+    image: JunctionImage | None = None,
 ) -> XJunctionFit:
     """Centres of symmetry (module docstring) of the X-junctions near ``uv0_px`` (N, 2), each over
     a disk of ``radius_px`` (N,) that must lie inside the junction's symmetric neighbourhood. A
-    start or radius that is not finite (or a radius <= 0) gives ``ok = False`` and NaN."""
+    start or radius that is not finite (or a radius <= 0) gives ``ok = False`` and NaN. ``image``:
+    a crop of ``gray`` prepared for a larger set of the frame's corners, to be shared."""
     uv0 = np.asarray(uv0_px, float).reshape(-1, 2)
     radius = np.broadcast_to(np.asarray(radius_px, float), uv0.shape[:1])
     usable = np.isfinite(uv0).all(axis=1) & np.isfinite(radius) & (radius > 0)
     if not usable.all():
-        fit = _refine(gray, uv0[usable], radius[usable], options)
+        fit = _refine(gray, uv0[usable], radius[usable], options, image)
         uv, asym, shift = np.full(uv0.shape, np.nan), np.full(usable.size, np.nan), np.full(usable.size, np.nan)
         ok = np.zeros(usable.size, bool)
         uv[usable], ok[usable], asym[usable], shift[usable] = fit.uv_px, fit.ok, fit.asymmetry, fit.shift_px
         return XJunctionFit(uv, ok, asym, shift)
-    return _refine(gray, uv0, radius, options)
+    return _refine(gray, uv0, radius, options, image)
 
 
-def _refine(gray: np.ndarray, uv0: np.ndarray, radius: np.ndarray, options: XJunctionOptions) -> XJunctionFit:
+def _refine(gray, uv0: np.ndarray, radius: np.ndarray, options: XJunctionOptions, image) -> XJunctionFit:
     N = uv0.shape[0]
     if N == 0:
         z = np.zeros(0)
         return XJunctionFit(np.zeros((0, 2)), np.zeros(0, bool), z, z)
     h, wd = gray.shape[:2]
-    # only the corners' bounding box is read: smoothing and the spline cost its area
-    pad = int(np.ceil(radius.max() + 3.0 * options.smoothing_px + 8.0))  # the spline filter decays 0.27x per px
-    x0 = int(max(0, np.floor(uv0[:, 0].min()) - pad))
-    y0 = int(max(0, np.floor(uv0[:, 1].min()) - pad))
-    x1 = int(min(wd, np.ceil(uv0[:, 0].max()) + pad + 1))
-    y1 = int(min(h, np.ceil(uv0[:, 1].max()) + pad + 1))
-    img = gray[y0:y1, x0:x1].astype(np.float32)
-    if options.smoothing_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), options.smoothing_px)
-    img = img.astype(np.float64)
-    spline = ndimage.spline_filter(img, order=3, mode="mirror") if options.spline_steps > 0 else None
-    gx = np.zeros_like(img)
-    gy = np.zeros_like(img)
-    gx[:, 1:-1] = 0.5 * (img[:, 2:] - img[:, :-2])
-    gy[1:-1] = 0.5 * (img[2:] - img[:-2])
-    origin = np.array([x0, y0], float)
+    if image is None or not image.holds(gray, uv0, radius, options):
+        image = JunctionImage(gray, uv0, radius, options)
+    img, gx, gy = image.img, image.gx, image.gy
+    spline = image.spline if options.spline_steps > 0 else None
     u, w = _unit_half_disk(options.grid)
     d = radius.reshape(N, 1, 1) * u[None]  # (N, K, 2)
-    c = uv0 - origin  # in the crop
+    c = uv0 - image.origin  # in the crop
     # most of the way on bilinear reads (a quarter of the spline's cost), the last steps on the spline's
     if HAVE_NUMBA:
-        c = _bilinear_gauss_newton(img, gx, gy, c, d, w, radius, options.iterations, options.bilinear_tolerance_px)
+        c = kernels.gauss_newton(img, gx, gy, c, d, w, radius, options.iterations, options.bilinear_tolerance_px, False)
+        if spline is not None:
+            c = kernels.gauss_newton(spline, gx, gy, c, d, w, radius, options.spline_steps, options.tolerance_px, True)
+        asym = kernels.asymmetry(img if spline is None else spline, gx, c, d, w, spline is not None)
     else:
         bilinear = lambda x, y: _bilinear((img, gx, gy), x, y)
         c = _gauss_newton(c, d, w, radius, bilinear, options.iterations, options.bilinear_tolerance_px)
-    if spline is not None:
-        c = _gauss_newton(
-            c, d, w, radius, lambda x, y: _reads(spline, gx, gy, x, y), options.spline_steps, options.tolerance_px
-        )
-        read = lambda x, y: _spline_read(spline, x, y)
-    else:
-        read = lambda x, y: _bilinear((img,), x, y)[0]
-    a, b = (read(c[:, None, 0] + s * d[..., 0], c[:, None, 1] + s * d[..., 1]) for s in (1.0, -1.0))
-    m = (w * (a + b)).sum(axis=1, keepdims=True) / (2.0 * w.sum())
-    spread = (w * ((a - m) ** 2 + (b - m) ** 2)).sum(axis=1)
-    asym = (w * (a - b) ** 2).sum(axis=1) / np.maximum(spread, 1e-12)
-    c = c + origin
+        if spline is None:
+            asym = _asymmetry(c, d, w, lambda x, y: bilinear(x, y)[0])
+        else:
+            reads = lambda x, y: _reads(spline, gx, gy, x, y)
+            c = _gauss_newton(c, d, w, radius, reads, options.spline_steps, options.tolerance_px)
+            asym = _asymmetry(c, d, w, lambda x, y: _spline_read(spline, x, y))
+    c = c + image.origin
     shift = np.linalg.norm(c - uv0, axis=1)
     reach = radius.reshape(N, 1) + 1.0
     inside = np.all((c >= reach) & (c <= np.array([wd - 1.0, h - 1.0]) - reach), axis=1)
@@ -163,6 +213,14 @@ def _refine(gray: np.ndarray, uv0: np.ndarray, radius: np.ndarray, options: XJun
         & (shift <= options.max_shift_fraction * radius)
     )
     return XJunctionFit(c, ok, asym, shift)
+
+
+def _asymmetry(c, d, w, read) -> np.ndarray:
+    """The asymmetry (module docstring) of each corner ``c`` (N, 2) with the image ``read(x, y)``."""
+    a, b = (read(c[:, None, 0] + s * d[..., 0], c[:, None, 1] + s * d[..., 1]) for s in (1.0, -1.0))
+    m = (w * (a + b)).sum(axis=1, keepdims=True) / (2.0 * w.sum())
+    spread = (w * ((a - m) ** 2 + (b - m) ** 2)).sum(axis=1)
+    return (w * (a - b) ** 2).sum(axis=1) / np.maximum(spread, 1e-12)
 
 
 def _gauss_newton(c, d, w, radius, read, iterations: int, tolerance_px: float) -> np.ndarray:
@@ -189,50 +247,6 @@ def _gauss_newton(c, d, w, radius, read, iterations: int, tolerance_px: float) -
         active = active[np.any(np.abs(step) >= tolerance_px, axis=1)]
         if active.size == 0:
             break
-    return c
-
-
-@njit(cache=True)
-def _bilinear_gauss_newton(img, gx, gy, c0, d, w, radius, iterations, tolerance_px):  # pragma: no cover - numba
-    """:func:`_gauss_newton` on :func:`_bilinear` reads, compiled: the same steps, corner by corner."""
-    h, wd = img.shape
-    N, K = d.shape[0], d.shape[1]
-    c = c0.copy()
-    for n in range(N):
-        for _ in range(iterations):
-            sxx = sxy = syy = gxr = gyr = 0.0
-            for k in range(K):
-                r = jx = jy = 0.0
-                for side in range(2):
-                    sgn = 1.0 if side == 0 else -1.0
-                    x = min(max(c[n, 0] + sgn * d[n, k, 0], 0.0), wd - 1.000001)
-                    y = min(max(c[n, 1] + sgn * d[n, k, 1], 0.0), h - 1.000001)
-                    x0, y0 = int(np.floor(x)), int(np.floor(y))
-                    fx, fy = x - x0, y - y0
-                    w00, w01, w10, w11 = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
-                    i = w00 * img[y0, x0] + w01 * img[y0, x0 + 1] + w10 * img[y0 + 1, x0] + w11 * img[y0 + 1, x0 + 1]
-                    ix = w00 * gx[y0, x0] + w01 * gx[y0, x0 + 1] + w10 * gx[y0 + 1, x0] + w11 * gx[y0 + 1, x0 + 1]
-                    iy = w00 * gy[y0, x0] + w01 * gy[y0, x0 + 1] + w10 * gy[y0 + 1, x0] + w11 * gy[y0 + 1, x0 + 1]
-                    r += sgn * i  # I(c + d) - I(c - d) and its derivatives
-                    jx += sgn * ix
-                    jy += sgn * iy
-                sxx += w[k] * jx * jx
-                sxy += w[k] * jx * jy
-                syy += w[k] * jy * jy
-                gxr += w[k] * jx * r
-                gyr += w[k] * jy * r
-            det = sxx * syy - sxy * sxy
-            if not det > 1e-12 * max(sxx * syy, 1e-300):
-                break  # the numpy twin's step is 0 here: the corner stays and stops
-            sx = -(syy * gxr - sxy * gyr) / det
-            sy = -(sxx * gyr - sxy * gxr) / det
-            if not (np.isfinite(sx) and np.isfinite(sy)):
-                break
-            lim = 0.5 * radius[n]
-            c[n, 0] += min(max(sx, -lim), lim)
-            c[n, 1] += min(max(sy, -lim), lim)
-            if abs(sx) < tolerance_px and abs(sy) < tolerance_px:
-                break
     return c
 
 
