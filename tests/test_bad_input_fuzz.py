@@ -222,7 +222,46 @@ CASES = [
         lambda ds, tmp: [],
         "must be numbers",
     ),
+    (
+        "config resolution not numbers",
+        "corners",
+        lambda ds, tmp: _edit_config(ds, "resolution: [1280, 960]", "resolution: [wide, 960]"),
+        lambda ds, tmp: [],
+        "resolution must be [width, height]",
+    ),
+    (
+        "--initial negative focal length",
+        "asl",
+        None,
+        lambda ds, tmp: ["--initial", _negative_focal_initial(ds, tmp)],
+        "focal length f must be positive",
+    ),
+    (
+        "--out where no folder can be made",
+        "asl",
+        None,
+        lambda ds, tmp: ["--out", "/proc/graycal-test/out"],
+        "cannot create a folder in /proc",
+    ),
+    (
+        "IMU values of 1e30",
+        "asl",
+        lambda ds, tmp: _edit_imu(ds, lambda r: np.r_[r[:3], 1e30, r[4:]]),
+        lambda ds, tmp: [],
+        "data.csv: 601 accelerometer sample(s) beyond",
+    ),
 ]
+
+
+def _negative_focal_initial(ds: Path, tmp: Path) -> Path:
+    import json
+
+    d = json.loads((ds / "truth.json").read_text())
+    for c in d["cameras"].values():
+        c["intrinsics"][0] = -abs(c["intrinsics"][0])
+    p = tmp / "negative-focal.json"
+    p.write_text(json.dumps(d))
+    return p
 
 
 def _replace_by_folder(p: Path) -> None:
@@ -270,3 +309,28 @@ def test_malformed_input_is_one_line_exit_2_and_no_output(kind, which, breaker, 
     assert len(lines) == 1 and message in lines[0], (kind, r.stderr[-2000:])
     assert not out.exists() or not any(out.iterdir()), (kind, list(out.iterdir()))
     assert _digest(ds) == before, kind  # nothing the user gave is modified
+
+
+@pytest.mark.parametrize("fmt", ["jpg", "png"])
+def test_a_truncated_image_is_one_line_naming_it(fmt, tmp_path):
+    """A frame cut short (a copy interrupted): our line only, not the image library's too."""
+    import cv2
+
+    src = Path(__file__).parent / "data" / "tumvi-cam1-40"
+    ds = tmp_path / "data"
+    shutil.copytree(src, ds)
+    frames = sorted((ds / "mav0" / "cam1" / "data").glob("*.jpg"))
+    if fmt == "png":
+        for f in frames:
+            cv2.imwrite(str(f.with_suffix(".png")), cv2.imread(str(f), cv2.IMREAD_GRAYSCALE))
+            f.unlink()
+        csv = ds / "mav0" / "cam1" / "data.csv"
+        csv.write_text(csv.read_text().replace(".jpg", ".png"))
+        frames = sorted((ds / "mav0" / "cam1" / "data").glob("*.png"))
+    cut = frames[5]
+    cut.write_bytes(cut.read_bytes()[: cut.stat().st_size // 2])
+    r = _run("calibrate-cameras", ds, "--camera-model", "pinhole-equi", "--out", tmp_path / "out")
+    assert r.returncode == 2, r.stderr[-2000:]
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and cut.name in lines[0] and "truncated" in lines[0], r.stderr[-2000:]
+    assert not (tmp_path / "out").exists()

@@ -22,7 +22,13 @@ import numpy as np
 import yaml
 
 from graycal.data.calibration_json import write_calibration
-from graycal.data.csv_table import atomic_output_dir, check_strictly_increasing, read_csv_columns, write_csv
+from graycal.data.csv_table import (
+    atomic_output_dir,
+    check_imu_values,
+    check_strictly_increasing,
+    read_csv_columns,
+    write_csv,
+)
 from graycal.data.images import ImageFiles
 from graycal.data.kalibr_yaml import model_from_kalibr
 from graycal.data.recording import CameraStream, CornerObservations, ImuSamples, Recording, seconds_since
@@ -50,7 +56,9 @@ def read_imu_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if t_ns.size < 2:
         raise DatasetError(path, f"needs at least 2 IMU samples, has {t_ns.size}")
     check_strictly_increasing(path, t_ns)
-    return t_ns, np.stack(cols[1:4], -1), np.stack(cols[4:7], -1)
+    gyro, accel = np.stack(cols[1:4], -1), np.stack(cols[4:7], -1)
+    check_imu_values(path, t_ns, gyro, accel)
+    return t_ns, gyro, accel
 
 
 def _read_sensor_yaml(path: Path) -> tuple[tuple[int, int] | None, str | None]:

@@ -151,8 +151,11 @@ def _mapping(d, key: str, where: str, source) -> dict:
 
 
 def _triad(d: dict, where: str, source) -> TriadIntrinsics:
+    scale = _get(d, "scale", where, source, "vec3", np.ones(3))
+    if not np.all(np.asarray(scale) > 0):
+        raise InputError(source, f"{where}.scale must be positive on every axis, got {list(np.asarray(scale))}")
     return TriadIntrinsics(
-        scale=_get(d, "scale", where, source, "vec3", np.ones(3)),
+        scale=scale,
         misalignment=_get(d, "misalignment", where, source, "vec3", np.zeros(3)),
         bias=_get(d, "bias", where, source, "vec3", np.zeros(3)),
     )
@@ -192,10 +195,16 @@ def calibration_from_dict(d: dict, source: str | Path = "calibration.json") -> C
             )
         if not np.allclose(np.asarray(T, dtype=float)[3], [0, 0, 0, 1]):
             raise InputError(source, f"{w}.T_cam_imu: its last row must be [0, 0, 0, 1]")
+        if not all(float(v).is_integer() and v > 0 for v in res):
+            raise InputError(source, f"{w}.resolution must be two positive whole numbers of pixels, got {list(res)}")
+        intrinsics = _get(c, "intrinsics", w, source, (len(cls.intrinsic_names),), required=True)
+        for n, v in zip(cls.intrinsic_names, intrinsics):
+            if n.startswith("f") and not v > 0:
+                raise InputError(source, f"{w}.intrinsics: the focal length {n} must be positive, got {v:g} px")
         cameras[name] = CameraCalibration(
             camera_model=model,
             resolution=(int(res[0]), int(res[1])),
-            intrinsics=_get(c, "intrinsics", w, source, (len(cls.intrinsic_names),), required=True),
+            intrinsics=intrinsics,
             distortion=_get(
                 c, "distortion", w, source, (len(cls.distortion_names),), np.zeros(len(cls.distortion_names))
             ),

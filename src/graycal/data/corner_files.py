@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from graycal.data.csv_table import check_strictly_increasing, read_csv_columns
+from graycal.data.csv_table import check_imu_values, check_strictly_increasing, read_csv_columns
 from graycal.data.recording import CameraStream, CornerObservations, ImuSamples, Recording, seconds_since
 from graycal.errors import DatasetError
 from graycal.targets import AprilGrid
@@ -89,8 +89,10 @@ def read_corner_folder(dataset: str | Path) -> Recording:
     if t_ns.size < 2:
         raise DatasetError(imu_csv, "needs at least 2 IMU samples")
     check_strictly_increasing(imu_csv, t_ns)
+    gyro, accel = np.stack(imu_cols[:3], -1), np.stack(imu_cols[3:], -1)
+    check_imu_values(imu_csv, t_ns, gyro, accel)
     t0 = int(t_ns[0])
-    imu = ImuSamples(seconds_since(t_ns, t0), np.stack(imu_cols[:3], -1), np.stack(imu_cols[3:], -1))
+    imu = ImuSamples(seconds_since(t_ns, t0), gyro, accel)
     config = {}
     if (root / "config.yaml").exists():
         try:
@@ -130,9 +132,22 @@ def read_corner_folder(dataset: str | Path) -> Recording:
         )
         res = None
         cfg = config.get(d.name) if isinstance(config, dict) else None
-        if isinstance(cfg, dict) and isinstance(cfg.get("resolution"), list):
-            res = tuple(int(v) for v in cfg["resolution"])
+        if isinstance(cfg, dict) and "resolution" in cfg:
+            res = _resolution(root / "config.yaml", d.name, cfg["resolution"])
         cameras[d.name] = CameraStream(d.name, seconds_since(stamps, t0), None, corners, res, None)
     if not cameras:
         raise DatasetError(root, "no camera folders (cam0, ...)")
     return Recording(t0, imu, cameras, target, str(root))
+
+
+def _resolution(path: Path, camera: str, value) -> tuple[int, int]:
+    """``[width, height]`` of ``camera`` in the corner files' ``config.yaml``: two positive whole
+    numbers, else a DatasetError naming the file, the camera and the value."""
+    ok = (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) and float(v).is_integer() and v > 0 for v in value)
+    )
+    if not ok:
+        raise DatasetError(path, f"{camera}: resolution must be [width, height] in pixels (two positive integers), got {value!r}")
+    return int(value[0]), int(value[1])

@@ -84,6 +84,23 @@ def check_strictly_increasing(path: Path, t_ns: np.ndarray, what: str = "timesta
         raise DatasetError(path, f"{kind} {what}: row {i + 2} ({t_ns[i]}) then row {i + 3} ({t_ns[i + 1]})")
 
 
+IMU_LIMIT = 1e4  # rad/s and m/s^2: beyond any IMU's range (MEMS: 35-70 rad/s, 160-320 m/s^2)
+
+
+def check_imu_values(source, t_ns: np.ndarray, gyro: np.ndarray, accel: np.ndarray) -> None:
+    """A gyro or accelerometer value beyond :data:`IMU_LIMIT` (a corrupted or mis-scaled log) is an
+    error naming ``source``, the first such sample's stamp, and its value."""
+    for name, unit, v in (("gyro", "rad/s", gyro), ("accelerometer", "m/s^2", accel)):
+        bad = np.flatnonzero(np.any(np.abs(v) > IMU_LIMIT, axis=1))
+        if bad.size:
+            i = int(bad[0])
+            raise DatasetError(
+                source,
+                f"{bad.size} {name} sample(s) beyond +-{IMU_LIMIT:g} {unit}, first at {int(t_ns[i])}: "
+                f"{np.round(v[i], 6).tolist()} (corrupted or mis-scaled values)",
+            )
+
+
 def format_float(x: float) -> str:
     """Shortest text that reads back to the same float64."""
     return repr(float(x))
@@ -102,7 +119,8 @@ def write_csv(path: Path, header: str, rows: Iterator[list]) -> None:
 def check_output_location(out_dir: str | Path, option: str = "--out") -> None:
     """Refuse an output folder that cannot be written, before any work: a name too long for the
     file system, a path below a file, or an existing (or first existing ancestor) folder that is
-    not writable. Creates nothing."""
+    not writable, or one the system will not let us create a folder in (a read-only or virtual
+    file system, where permission bits say yes): that is tried, and undone. Leaves nothing."""
     out = Path(out_dir).absolute()
     for part in out.parts:
         if len(os.fsencode(part)) > 255:
@@ -116,6 +134,10 @@ def check_output_location(out_dir: str | Path, option: str = "--out") -> None:
         raise InputError(option, f"{out_dir}: cannot be created below the file {probe}")
     if not os.access(probe, os.W_OK | os.X_OK):
         raise InputError(option, f"{out_dir}: no permission to write in {probe}")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".graycal-probe-", dir=probe))
+    except OSError as e:
+        raise InputError(option, f"{out_dir}: cannot create a folder in {probe} ({e.strerror})") from None
 
 
 @contextmanager

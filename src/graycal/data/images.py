@@ -32,6 +32,22 @@ def to_gray8(img: np.ndarray, source: str) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_END = b"IEND\xaeB`\x82"  # the IEND chunk's type and CRC, the last 8 bytes of every PNG
+
+
+def truncated(data: np.ndarray) -> str | None:
+    """Why the bytes of a PNG or JPEG file are cut short (no end chunk / end-of-image marker in
+    its last 4 kB), or None. Checked before decoding: libpng and libjpeg print their own
+    complaint to the process's stderr, a second line before ours."""
+    head, tail = data[:8].tobytes(), data[-4096:].tobytes()
+    if head == _PNG_SIGNATURE and not tail.endswith(_PNG_END):
+        return "the PNG file is truncated (no IEND chunk at its end)"
+    if head[:2] == b"\xff\xd8" and b"\xff\xd9" not in tail:
+        return "the JPEG file is truncated (no end-of-image marker)"
+    return None
+
+
 class ImageSource(ABC):
     workers_can_read = False
 
@@ -98,7 +114,11 @@ class ImageFiles(ImageSource):
         p = self.paths[k]
         if not os.path.exists(p):
             raise DatasetError(p, "image file not found")
-        return to_gray8(cv2.imread(p, cv2.IMREAD_UNCHANGED), p)
+        data = np.fromfile(p, dtype=np.uint8)
+        problem = truncated(data)
+        if problem:
+            raise DatasetError(p, problem)
+        return to_gray8(cv2.imdecode(data, cv2.IMREAD_UNCHANGED), p)
 
     def name(self, k: int) -> str:
         return self.paths[k]

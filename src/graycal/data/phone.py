@@ -23,6 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from graycal.data.csv_table import check_imu_values
 from graycal.data.images import ImageSource, to_gray8
 from graycal.data.recording import CameraStream, ImuSamples, Recording, seconds_since
 from graycal.errors import DatasetError
@@ -191,6 +192,7 @@ def read_phone_recording(
     t_ns_video, size = video_frame_times_ns(video)
     t_frames = read_frame_times(Path(frame_times), t_ns_video.size) if frame_times is not None else t_ns_video
     t_imu, gyro, accel = read_imu_log(imu_file, time_unit, gyro_unit, accel_unit)
+    check_imu_values(imu_file, t_imu, gyro, accel)
     if t_frames[-1] < t_imu[0] or t_frames[0] > t_imu[-1]:
         raise DatasetError(imu_file, "IMU and video time ranges do not overlap (same clock expected)")
     t0 = int(t_imu[0])

@@ -20,6 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from graycal.data.csv_table import check_imu_values
 from graycal.data.images import ImageSource, to_gray8
 from graycal.data.recording import CameraStream, ImuSamples, Recording, seconds_since
 from graycal.errors import DatasetError
@@ -199,6 +200,7 @@ def read_rosbag(
     vals = np.asarray(imu_vals, float)
     if not np.all(np.isfinite(vals)):
         raise DatasetError(path, f"{imu_topic}: NaN or infinite IMU values")
+    check_imu_values(f"{path} ({imu_topic})", t_imu, vals[:, :3], vals[:, 3:])
     t0 = int(t_imu[0])
     imu = ImuSamples(seconds_since(t_imu, t0), vals[:, :3], vals[:, 3:])
     cameras = {}

@@ -31,6 +31,7 @@ def solve_row_times(
     line_delay_s: float,
     tol_px: float = 1e-9,
     max_iter: int = 50,
+    image_rows: float | None = None,  # only says "a simulation": unconverged points are unseen
 ) -> tuple[np.ndarray, np.ndarray]:
     """Solve the rolling-shutter fixed point for a set of points (one per entry of ``t_cam_s``).
 
@@ -41,7 +42,12 @@ def solve_row_times(
     Iterating ``v_{k+1} = rows_at_time(row_time(v_k))`` from the row-0 time is a contraction
     whenever the image-row speed times the line delay is below one row per row (|dv/dt| *
     line_delay < 1), which holds by orders of magnitude for real motion (1000 px/s * 42 us =
-    0.04). Returns the rows and their IMU-clock times.
+    0.04). Under wild motion it need not: a point near the camera's plane, or one that crosses
+    the image at tens of thousands of pixels per second (smeared over much of the frame during
+    one exposure, which no detector finds), moves by a row or more per row read. With
+    ``image_rows`` (a simulation of what a camera sees) a point that has not converged after
+    ``max_iter`` iterations is returned as NaN, unseen; without it, that is an error. Returns
+    the rows and their IMU-clock times.
     """
     t_cam_s = np.asarray(t_cam_s, dtype=float)
     v = np.asarray(rows_at_time(row_time_s(t_cam_s, 0.0, timeshift_cam_imu_s, 0.0)), dtype=float)
@@ -50,8 +56,11 @@ def solve_row_times(
     for _ in range(max_iter):
         t = row_time_s(t_cam_s, v, timeshift_cam_imu_s, line_delay_s)
         v_new = np.asarray(rows_at_time(t), dtype=float)
-        step = np.nanmax(np.abs(v_new - v)) if v.size else 0.0
+        moving = np.abs(v_new - v) >= tol_px  # NaN rows (not projectable) do not count
         v = v_new
-        if step < tol_px:
+        if not moving.any():
             return v, row_time_s(t_cam_s, v, timeshift_cam_imu_s, line_delay_s)
-    raise EstimationError(f"rolling-shutter row times did not converge in {max_iter} iterations")
+    if image_rows is None:
+        raise EstimationError(f"rolling-shutter row times did not converge in {max_iter} iterations")
+    v = np.where(moving, np.nan, v)
+    return v, row_time_s(t_cam_s, v, timeshift_cam_imu_s, line_delay_s)

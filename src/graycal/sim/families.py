@@ -6,14 +6,19 @@ draws, per seed, every setting a user's rig may differ in (docs/scenario.md, "Fa
 - ``gentle``: hand-held motion of small amplitude - per camera axis a sum of two sinusoids of
   ±8° and ±5° at 0.2-0.7 Hz, translation ±5-12 cm (plus a second sinusoid of half that);
 - ``vigorous``: the same shape at ±20° and ±12.5°, translation ±10-15 cm;
-- ``reference``: the reference scenario with only ``R_C_I`` and the delay drawn.
+- ``reference``: the reference scenario with only ``R_C_I`` and the delay drawn;
+- ``short``: 10-30 s, the motion of ``gentle`` or ``vigorous`` (one of the two per seed);
+- ``wild``: hand-held motion 2.5-4x ``gentle``'s (±20-32° and ±12.5-20°, translation ±15-30 cm
+  at 0.3-1 Hz), a 100-Hz IMU, a 6 x 6 Kalibr AprilGrid (144 corners, 88-mm tags) and a camera
+  that follows it loosely (tracking gain 0.3-0.5 instead of 0.85), so the target is often
+  partly or wholly out of view; 30-60 s.
 
 Common to ``gentle`` and ``vigorous``: ``R_C_I`` uniform over SO(3) (so ~180° rolls occur),
 a lever arm of up to 8 cm per axis, a delay uniform in ±300 ms, a 100- or 200-Hz IMU with
 near-unit intrinsics and MEMS-level noise (log-uniform densities), a 20-30-Hz camera, a rolling
 or global shutter, ``pinhole-radial`` or ``pinhole-radtan`` at one of three resolutions,
 corner noise 0.3-1 px, gravity along the board's ±y (upright board) or -z (board on a table),
-40-60 s.
+40-60 s (``short`` and ``wild`` as above).
 """
 
 from __future__ import annotations
@@ -30,11 +35,14 @@ from graycal.sim.scenario import (
     ImuScenario,
     MotionScenario,
     Scenario,
+    TargetScenario,
     TriadScenario,
 )
 
-FAMILIES = ("reference", "gentle", "vigorous")
+FAMILIES = ("reference", "gentle", "vigorous", "short", "wild")
 _RESOLUTIONS = ((640, 480), (752, 480), (1280, 720))
+_WILD_TARGET = TargetScenario("aprilgrid", 6, 6, 0.088, 0.3)
+_DURATIONS_S = {"short": (10.0, 30.0), "wild": (30.0, 60.0)}
 _AMPLITUDES = {"gentle": ((8.0, 5.0), (0.05, 0.12)), "vigorous": ((20.0, 12.5), (0.10, 0.15))}
 
 
@@ -80,22 +88,30 @@ def _triad(rng: np.random.Generator, bias: float) -> TriadScenario:
 
 
 def _motion(rng: np.random.Generator, family: str) -> MotionScenario:
-    (a1, a2), (t_lo, t_hi) = _AMPLITUDES[family]
+    if family == "short":
+        family = ("gentle", "vigorous")[rng.integers(2)]
+    if family == "wild":
+        scale = float(rng.uniform(2.5, 4.0))
+        (a1, a2), (t_lo, t_hi) = (8.0 * scale, 5.0 * scale), (0.15, 0.30)
+        f_lo, f_hi, gain = 0.3, 1.0, float(rng.uniform(0.3, 0.5))
+    else:
+        (a1, a2), (t_lo, t_hi) = _AMPLITUDES[family]
+        f_lo, f_hi, gain = 0.2, 0.7, 0.85
     sign = lambda n: rng.choice([-1.0, 1.0], n)  # noqa: E731
     return MotionScenario(
         distance_m=float(rng.uniform(0.7, 1.0)),
-        tracking_gain=0.85,
+        tracking_gain=gain,
         rotation_amplitude_deg=tuple(a1 * sign(3)),
-        rotation_frequency_hz=tuple(rng.uniform(0.2, 0.7, 3)),
+        rotation_frequency_hz=tuple(rng.uniform(f_lo, f_hi, 3)),
         rotation_phase_rad=tuple(rng.uniform(0, 2 * math.pi, 3)),
         translation_amplitude_m=tuple(rng.uniform(t_lo, t_hi, 3)),
-        translation_frequency_hz=tuple(rng.uniform(0.2, 0.7, 3)),
+        translation_frequency_hz=tuple(rng.uniform(f_lo, f_hi, 3)),
         translation_phase_rad=tuple(rng.uniform(0, 2 * math.pi, 3)),
         rotation_amplitude2_deg=tuple(a2 * sign(3)),
-        rotation_frequency2_hz=tuple(rng.uniform(0.2, 0.7, 3)),
+        rotation_frequency2_hz=tuple(rng.uniform(f_lo, f_hi, 3)),
         rotation_phase2_rad=tuple(rng.uniform(0, 2 * math.pi, 3)),
         translation_amplitude2_m=tuple(0.5 * rng.uniform(t_lo, t_hi, 3)),
-        translation_frequency2_hz=tuple(rng.uniform(0.2, 0.7, 3)),
+        translation_frequency2_hz=tuple(rng.uniform(f_lo, f_hi, 3)),
         translation_phase2_rad=tuple(rng.uniform(0, 2 * math.pi, 3)),
     )
 
@@ -116,8 +132,9 @@ def draw_scenario(family: str, seed: int) -> Scenario:
         _random_rotation_euler_deg(rng), tuple(rng.uniform(-0.08, 0.08, 3)), float(rng.uniform(-0.3, 0.3))
     )
     gravity = [(0.0, 9.80665, 0.0), (0.0, -9.80665, 0.0), (0.0, 0.0, -9.80665)][rng.integers(3)]
+    rate_hz = float(rng.choice([100.0, 200.0]))
     imu = ImuScenario(
-        rate_hz=float(rng.choice([100.0, 200.0])),
+        rate_hz=100.0 if family == "wild" else rate_hz,
         accel_noise_density=float(np.exp(rng.uniform(np.log(0.01), np.log(0.1)))),
         gyro_noise_density=float(np.exp(rng.uniform(np.log(2e-4), np.log(2e-3)))),
         accelerometer=_triad(rng, 0.2),
@@ -126,12 +143,13 @@ def draw_scenario(family: str, seed: int) -> Scenario:
     )
     return Scenario(
         name=f"{family}-{seed}",
-        duration_s=float(rng.uniform(40.0, 60.0)),
+        duration_s=float(rng.uniform(*_DURATIONS_S.get(family, (40.0, 60.0)))),
         camera_rate_hz=float(rng.choice([20.0, 25.0, 30.0])),
         camera=_camera(rng),
         extrinsics=ext,
         imu=imu,
         motion=_motion(rng, family),
+        target=_WILD_TARGET if family == "wild" else TargetScenario(),
     )
 
 

@@ -162,9 +162,14 @@ def simulate_corners(
         uv, valid = model.project(p_C)
         return uv, valid
 
-    rows, t_rows = solve_row_times(lambda t: project_at(t)[0][:, 1], t_all, cam.timeshift_cam_imu_s, cam.line_delay_s)
-    uv, valid = project_at(t_rows)
     w, h = cam.resolution
+    rows, t_rows = solve_row_times(
+        lambda t: project_at(t)[0][:, 1], t_all, cam.timeshift_cam_imu_s, cam.line_delay_s, image_rows=h
+    )
+    seen = np.isfinite(t_rows)
+    t_rows = np.where(seen, t_rows, t_all)
+    uv, valid = project_at(t_rows)
+    valid &= seen
     inside = valid & (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
     noisy = uv + rng.normal(0.0, pixel_noise_px, uv.shape)
     frame = np.repeat(np.arange(F), N)

@@ -25,6 +25,7 @@ from graycal.models.imu import correct_triad
 from graycal.models.params import CameraCalibration, ImuCalibration
 
 MIN_CORNERS = 6
+MIN_SPREAD_RATIO = 0.02  # the seen points' second principal spread over their first (pnp_from_rays)
 
 
 def pnp_from_rays(p_W: np.ndarray, rays: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -32,11 +33,16 @@ def pnp_from_rays(p_W: np.ndarray, rays: np.ndarray, ok: np.ndarray) -> tuple[np
 
     Model-independent: the rays come from the camera model's ``unproject``, so PnP runs on
     the normalised plane with ``K = I`` and no distortion (IPPE for a planar target, then
-    Levenberg-Marquardt)."""
+    Levenberg-Marquardt). None also where the seen points lie on (nearly) one line - a target
+    cut by the image border to one row of corners, whose pose has a free rotation about that
+    line - or where OpenCV returns a non-finite pose."""
     ok = ok & (rays[:, 2] > 1e-3)
     if np.count_nonzero(ok) < MIN_CORNERS:
         return None
     obj = np.ascontiguousarray(p_W[ok], dtype=np.float64)
+    spread = np.linalg.svd(obj - obj.mean(axis=0), compute_uv=False)
+    if spread[1] < MIN_SPREAD_RATIO * spread[0]:
+        return None
     img = np.ascontiguousarray(rays[ok, :2] / rays[ok, 2:3], dtype=np.float64)
     planar = np.ptp(obj[:, 2]) < 1e-9 and abs(obj[0, 2]) < 1e-9
     flag = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_ITERATIVE
@@ -44,6 +50,8 @@ def pnp_from_rays(p_W: np.ndarray, rays: np.ndarray, ok: np.ndarray) -> tuple[np
     if not good:
         return None
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, np.eye(3), None, rvec, tvec)
+    if not (np.isfinite(rvec).all() and np.isfinite(tvec).all()):
+        return None
     return cv2.Rodrigues(rvec)[0], tvec.reshape(3)
 
 

@@ -92,11 +92,38 @@ def intrinsics_from_corners(model_name, resolution, obj, img, max_frames):
     """OpenCV's calibration of one camera from at most ``max_frames`` of its frames' corners
     (``obj``, ``img``: per frame object points and pixels): intrinsics, distortion, their
     1-sigma and the reprojection RMS [px]; pinhole-radial with the principal point held at the
-    image centre."""
+    image centre. The frames are spread in time over those whose corners' bounding box covers
+    at least half of what the best-covered tenth cover: a target cut by the image border to a
+    strip (vigorous motion) leaves the focal length free, and with many such frames OpenCV's
+    answer can be a tenth of the truth. A focal length outside 0.1-10 image widths is tried
+    again on the best-covered quarter of the frames, and refused if it stays so."""
+    w, h = resolution
+    coverage = np.array([np.ptp(u[:, 0]) * np.ptp(u[:, 1]) / (w * h) for u in img])
+    wide = np.flatnonzero(coverage >= 0.5 * np.quantile(coverage, 0.9))
+    out = _calibrate_opencv(model_name, resolution, obj, img, wide, max_frames)
+    if not _plausible_focal(out[0][0], w, h):
+        best = np.argsort(coverage)[::-1][: max(max_frames, len(obj) // 4)]
+        out = _calibrate_opencv(model_name, resolution, obj, img, np.sort(best), max_frames)
+        if not _plausible_focal(out[0][0], w, h):
+            raise InsufficientDataError(
+                "camera",
+                f"the target's corners do not determine the focal length (OpenCV's calibration gives {out[0][0]:.3g} px "
+                f"for a {w}x{h} image): film the target whole and from several angles",
+            )
+    return out
+
+
+def _plausible_focal(f_px: float, w: int, h: int) -> bool:
+    """A focal length between a 170-deg fisheye's and a 10-deg telephoto's for this image."""
+    return bool(np.isfinite(f_px) and 0.1 * max(w, h) < f_px < 10.0 * max(w, h))
+
+
+def _calibrate_opencv(model_name, resolution, obj, img, frames: np.ndarray, max_frames: int):
+    """:func:`intrinsics_from_corners` on at most ``max_frames`` of ``frames``, spread over them."""
     cls = camera_model_class(model_name)
     w, h = resolution
-    n = len(obj)
-    pick = np.unique(np.linspace(0, n - 1, min(max_frames, n)).round().astype(int))
+    n = len(frames)
+    pick = frames[np.unique(np.linspace(0, n - 1, min(max_frames, n)).round().astype(int))]
     o = [obj[i].astype(np.float32) for i in pick]
     p = [img[i].astype(np.float32).reshape(-1, 1, 2) for i in pick]
     f0 = 0.8 * max(w, h)
