@@ -117,7 +117,7 @@ CASES = [
         lambda: _result(refine_groups={"corners": {"chi2": 1.0}, "gyro": {"chi2": 0.016}, "accel": {"chi2": 1.0}}),
         "gyro residuals",
     ),
-    ("filter NIS", lambda: _result(nis_mean=53.0), "NIS"),
+    ("filter NIS, the filter's answer", lambda: _result(nis_mean=53.0, refine_groups={}), "NIS"),
     ("reprojection", lambda: _result(reprojection_rms_px=1.6e119), "reprojection RMS"),
     ("whiteness", lambda: _result(refine_frame_whiteness=40.0), "correlated within frames"),
     ("stage rotation", lambda: _result(filter_estimate=_far_filter(rot_deg=5.0)), "disagree on the rotation"),
@@ -249,3 +249,53 @@ def test_a_fixed_block_shift_well_inside_the_estimates_own_sigma_passes():
     tight = dc.replace(loose, camera_std={"cam0": dc.replace(std, translation_m=np.full(3, 1e-3))})
     (reason,) = self_check(tight, "cam0").reasons
     assert "fixed principal_point" in reason
+
+
+def test_a_filter_that_stays_at_the_refined_answer_turns_a_disagreement_into_a_pass():
+    """Both filter runs from the data's start far off, the third one (started from the
+    refinement's answer) staying with it: the refinement is kept; drifting away too: it fails."""
+    both = _result(filter_estimate=_far_filter(trans_m=0.2), filter_check_estimate=_far_filter(trans_m=0.15))
+    assert not self_check(both, "cam0").passed
+    near = _result().diagnostics["filter_estimate"]
+    stays = dc.replace(both, diagnostics={**both.diagnostics, "filter_from_refined_estimate": near})
+    assert self_check(stays, "cam0").passed
+    drifts = dc.replace(both, diagnostics={**both.diagnostics, "filter_from_refined_estimate": _far_filter(trans_m=0.1)})
+    check = self_check(drifts, "cam0")
+    assert not check.passed and "disagree on the translation" in check.reasons[0]
+
+
+def _ambiguous(residual_at_result):
+    cands = [{"timeshift_s": 0.01, "residual": 0.01}, {"timeshift_s": -0.03, "residual": 0.0105}]
+    for c, r, at in zip(cands, residual_at_result, (True, False)):
+        c.update(residual_at_result=r, at_result=at)
+    return _result(initialisation={"time_search_s": 1.0, "timeshift_cam_imu_s": 0.01, "delay_candidates": cands})
+
+
+def test_two_delay_candidates_the_result_tells_apart_pass_and_those_it_cannot_fail():
+    assert self_check(_ambiguous([0.002, 0.009]), "cam0").passed  # the calibrated gyro model rules -30 ms out
+    check = self_check(_ambiguous([0.002, 0.0021]), "cam0")
+    assert not check.passed and "two time delays" in check.reasons[0]
+
+
+def test_the_calibrated_gyro_model_separates_delays_a_free_linear_fit_may_not():
+    """On a simulated gentle recording the initialisation's PnP rates, with the true rotation and
+    gyro intrinsics held, explain the gyro worse 40 ms away from the true delay by more than the
+    self-check's ambiguity ratio, twice as badly 80 ms away, and best at the truth."""
+    from graycal.estimate.init.initialize import initialize
+    from graycal.sim.families import draw_scenario
+    from graycal.sim.simulate import simulate
+
+    sc = draw_scenario("gentle", 3).replace(duration_s=20.0)
+    rec, truth = simulate(sc, seed=3)
+    cam = truth.cameras["cam0"]
+    init = initialize(rec, "cam0", cam.camera_model, cam.resolution)
+    mid = cam.timeshift_cam_imu_s + 0.5 * cam.resolution[1] * cam.line_delay_s
+    at_truth = init.gyro_residual(rec.imu, cam.R_C_I, truth.imu.gyroscope, mid)
+    ratio = SelfCheckOptions().ambiguous_delay_ratio
+    for off, factor in ((-0.04, ratio), (0.04, ratio), (-0.08, 2.0), (0.08, 2.0), (-0.01, 1.0), (0.01, 1.0)):
+        assert init.gyro_residual(rec.imu, cam.R_C_I, truth.imu.gyroscope, mid + off) > factor * at_truth, off
+    assert init.gyro_residual(rec.imu, cam.R_C_I, truth.imu.gyroscope, 15.0) == np.inf  # under half overlap
+
+
+def test_a_first_filter_pass_with_a_high_nis_does_not_fail_a_refined_answer():
+    assert self_check(_result(nis_mean=11.1), "cam0").passed  # the groups' chi2 judge the refined answer

@@ -42,6 +42,11 @@ class EstimationError(GraycalError):
     """The estimator cannot proceed (diverged, or the data cannot determine the result)."""
 
 
+class FilterDiverged(EstimationError):
+    """The calibration filter's state or innovations blew up (a start too far from the truth
+    for its priors, or motion its motion prior does not cover)."""
+
+
 class SelfCheckFailed(GraycalError):
     """The calibration finished and its outputs are written, but the self-check failed
     (``diagnostics.self_check``): the CLI exits with 3 and prints the reasons."""

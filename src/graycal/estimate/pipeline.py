@@ -14,13 +14,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from graycal.data.recording import Recording
-from graycal.errors import GraycalError, InputError
+from graycal.errors import FilterDiverged, GraycalError, InputError
 from graycal.estimate.batch.refine import RefineOptions, refine
 from graycal.estimate.corner_bias import CornerBias
 from graycal.estimate.diagnostics import NoiseIdDiagnostics, RefinementDiagnostics
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.noise_id import MOTION, PARAMETERS, NoiseIdOptions, identify_noise
-from graycal.estimate.self_check import SelfCheckOptions, self_check
+from graycal.estimate.self_check import SelfCheckOptions, self_check, stage_disagreement
 from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
     DEFAULT_FIXED,
@@ -204,12 +204,29 @@ def with_initialisation(p: Prepared, cal: Calibration) -> Calibration:
         "correlation_lag_s": init.correlation_lag_s[:: max(1, init.correlation_lag_s.size // 400)].tolist(),
         "correlation": init.correlation[:: max(1, init.correlation.size // 400)].tolist(),
         "time_search_s": init.time_search_s,
-        "delay_candidates": [dict(c) for c in init.delay_candidates],
+        "delay_candidates": _candidates_at_result(p, cal),
         "rotation_fit": init.rotation_fit,
     }
     out = Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std, cal.imu_std, cal.noise_std, diag)
     diag["self_check"] = self_check(out, camera, p.options.self_check).to_json()
     return out
+
+
+def _candidates_at_result(p: Prepared, cal: Calibration) -> list[dict]:
+    """The initialisation's delay candidates, where there are several each with
+    ``residual_at_result``: the gyro model's residual at that delay with the result's rotation
+    and gyro intrinsics held (``InitResult.gyro_residual``), and ``at_result`` marking the one
+    the result's delay sits at (its middle row's time, as the candidates are found)."""
+    cands = [dict(c) for c in p.init.delay_candidates]
+    cam = cal.cameras.get(p.options.camera)
+    if len(cands) < 2 or cam is None:
+        return cands
+    mid = cam.timeshift_cam_imu_s + 0.5 * cam.resolution[1] * cam.line_delay_s
+    near = int(np.argmin([abs(c["timeshift_s"] - mid) for c in cands]))
+    for i, c in enumerate(cands):
+        c["residual_at_result"] = p.init.gyro_residual(p.rec.imu, cam.R_C_I, cal.imu.gyroscope, c["timeshift_s"])
+        c["at_result"] = i == near
+    return cands
 
 
 def initial_guess_warnings(given: CameraCalibration, data: CameraCalibration, init) -> list[str]:
@@ -513,9 +530,55 @@ def filter_stage(
             rec, options, cam0, initial, fopts, progress
         )
     else:
-        result = run_calibration_filter(rec, options.camera, cam0, initial.imu, options.noise, fopts, progress)
+        result, fopts, restarts = _filter_with_restarts(rec, options, cam0, initial.imu, fopts, progress)
+        if restarts:
+            options = replace(options, priors=fopts.priors)  # the refinement's prior follows the run that held
+            extra["filter_restarts"] = restarts
     timings["filter_s"] = result.runtime_s
     return FilterStage(result, cam0, fopts, options, noise_std, extra, timings, t0)
+
+
+RESTART_FACTORS = (3.0, 10.0)  # the start's priors widened by these, one restart each, on a divergence
+_WIDEN_CAPS = {  # a prior never widened beyond this (what a start from the data can be off by)
+    "rotation_rad": np.pi / 4,
+    "translation_m": 1.0,
+    "timeshift_s": 0.1,
+    "gravity_rad": np.pi / 6,
+    "gyro_bias_rad_s": 1.0,
+    "accel_bias_m_s2": 2.0,
+    "position_m": 0.3,
+    "velocity_m_s": 3.0,
+    "acceleration_m_s2": 30.0,
+    "attitude_rad": 0.2,
+    "jerk_m_s3": 300.0,
+    "rate_rad_s": 5.0,
+    "angular_accel_rad_s2": 50.0,
+    "angular_jerk_rad_s3": 500.0,
+}
+
+
+def widened_priors(priors, factor: float):
+    """``priors`` with the extrinsics', IMU biases', gravity's and first-frame motion's 1-sigma
+    times ``factor`` (each at most its cap in ``_WIDEN_CAPS``, never narrowed); the intrinsics'
+    stay (they come from a calibration of their own)."""
+    return replace(priors, **{k: max(getattr(priors, k), min(factor * getattr(priors, k), cap)) for k, cap in _WIDEN_CAPS.items()})
+
+
+def _filter_with_restarts(rec, options, cam0, imu0, fopts: FilterOptions, progress):
+    """The calibration filter; where it diverges (a start further off than its priors say, or
+    motion beyond what they cover at the first frame) it starts again from the same guess with
+    the priors widened by each of :data:`RESTART_FACTORS` in turn. Returns the result, the
+    options of the run that held and one note per restart; the last divergence is raised."""
+    notes: list[str] = []
+    for factor in (1.0, *RESTART_FACTORS):
+        run = fopts if factor == 1.0 else replace(fopts, priors=widened_priors(fopts.priors, factor))
+        try:
+            return run_calibration_filter(rec, options.camera, cam0, imu0, options.noise, run, progress), run, notes
+        except FilterDiverged as e:
+            if factor == RESTART_FACTORS[-1]:
+                raise FilterDiverged(f"{e}, also with the start's priors widened {factor:g}x") from None
+            notes.append(f"{e} from the data's start; restarted with its priors widened")
+    raise AssertionError("unreachable")
 
 
 def refinement_diagnostics(rec: Recording, st: FilterStage, initial: Calibration, rr, camera: str | None = None):
@@ -530,9 +593,41 @@ def refinement_diagnostics(rec: Recording, st: FilterStage, initial: Calibration
         check_cal, check_info = _filter_at_identified_weights(rec, options, st.template, initial, st.fopts, rr)
         if check_cal is None:
             diag.update(check_info)
-    t_check = time.perf_counter() - t_check
     diag.update(_refinement_record(rr, st.result.calibration, options, st.noise_std, check_cal, check_info, camera))
-    return diag, t_check
+    cam = camera or options.camera
+    gaps = stage_disagreement(rr.calibration, cam, diag, options.self_check)
+    if gaps:
+        diag.update(_filter_from_refined(rec, st, rr, cam, options.self_check, gaps))
+    return diag, time.perf_counter() - t_check
+
+
+def _filter_from_refined(rec: Recording, st: FilterStage, rr, camera: str, o, gaps: list[str]) -> dict:
+    """The third filter run of the self-check (its item 5): from the refinement's answer, at its
+    weights, with priors of 3 of its 1-sigma on the extrinsics and the delay (at least the
+    self-check's absolute floors); its estimate for the diagnostics, and a warning if it stays."""
+    cal, std = rr.calibration, rr.calibration.camera_std.get(camera)
+    if std is None:
+        return {}
+    priors = replace(
+        st.fopts.priors,
+        rotation_rad=widened_sigma(std.rotation_rad, np.deg2rad(o.stage_floor_rotation_deg)),
+        translation_m=widened_sigma(std.translation_m, o.stage_floor_translation_m),
+        timeshift_s=widened_sigma([std.timeshift_cam_imu_s], o.stage_floor_timeshift_s),
+    )
+    motion = MotionPrior(*(float(np.clip(q, 1.0, 1e5)) for q in (rr.motion.snap_density, rr.motion.angular_snap_density)))
+    fopts = replace(st.fopts, priors=priors, motion=motion)
+    try:
+        res = run_calibration_filter(rec, camera, cal.cameras[camera], cal.imu, rr.noise, fopts).calibration
+    except GraycalError as e:
+        return {"filter_from_refined_error": str(e)}
+    out = {"filter_from_refined_estimate": _filter_estimate_record(res)}
+    probe = Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std)
+    if not stage_disagreement(probe, camera, {"filter_estimate": out["filter_from_refined_estimate"]}, o):
+        out["self_check_notes"] = [
+            f"{gaps[0].split(':')[0]} from the data's start; a filter started from the refinement's answer stays "
+            "with it, so the refinement is kept (the first filter runs did not converge on this motion)"
+        ]
+    return out
 
 
 def finish_stage(
@@ -549,6 +644,8 @@ def finish_stage(
     corners_identified = "pixel_noise_std_px" in noise_std  # the refinement's corner weight replaced the filter's
     diag["warnings"] = (
         list(diag.get("warnings", []))
+        + list(st.extra.get("filter_restarts", []))
+        + list(diag.get("self_check_notes", []))
         + result_warnings(st.result, st.extra, st.options.noise.pixel_noise_std_px, nis_warning=not corners_identified)
         + inflation_warnings(diag.get("refine_sigma_inflation"))
         + _corner_bias_notes(diag.get("refine_corner_bias"))

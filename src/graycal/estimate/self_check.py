@@ -15,6 +15,8 @@ diagnostics) and nothing else; its threshold is a field of :class:`SelfCheckOpti
 3. **Residuals match their weights**: every refinement group's ``chi2 = f_kᵀ f_k / ρ_k``
    inside ``chi2_range`` (after variance components it is 1 unless they did not settle; with
    fixed noise it tests the given densities), the filter's camera NIS per degree of freedom
+   (only where the answer is the filter's, ``--no-refine``: a refined answer is judged by its
+   own groups, and a first filter pass that lags wild motion is no failure of it)
    below ``max_nis_per_dof``, the reprojection RMS below ``max_reprojection_rms_px``.
 4. **Residuals white within a frame**: ``W = mean_f n_f |m_f|² / 2`` over frames, ``m_f`` the mean
    whitened corner residual of frame ``f`` (``W ≈ 1`` when the corners' errors are independent;
@@ -27,10 +29,15 @@ diagnostics) and nothing else; its threshold is a field of :class:`SelfCheckOpti
    densities and the motion densities of its trajectory; ``filter_check_estimate``). Each filter
    can be biased on some motions - the first lags hand-held rotation (EuRoC), the second is too
    stiff for smooth sinusoids (the gentle family) - but a refinement that neither confirms did not
-   converge.
+   converge, unless a third filter run, started from the refinement's answer with priors of 3
+   of its 1-sigma, stays with it (``filter_from_refined_estimate``): under wild motion both runs
+   from the data's start can end tens of millimetres off while the refinement is right, and the
+   disagreement is then a warning.
 6. **Time delay determined**: not within ``delay_edge_margin_s`` of the initialisation's search
    bound, and no second delay candidate almost as good (``diagnostics.initialisation.
-   delay_candidates``, ratio of gyro-model residuals below ``ambiguous_delay_ratio``).
+   delay_candidates``, ratio of gyro-model residuals below ``ambiguous_delay_ratio``) unless the
+   result resolves them: with its rotation and gyro intrinsics held, the candidate it sits at
+   explains the gyro better than each other one by that ratio (``residual_at_result``).
 7. **No corner-detector bias that matters**: no flagged bin of ``diagnostics.refine_corner_bias``
    (per-tag scale by tag size, radial by image radius; ``estimate.corner_bias``) when the
    bias they describe moved a calibration parameter by more than 3 of its 1-sigma (to first
@@ -141,7 +148,8 @@ def _residual_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
                 f"refinement {name} residuals have chi2 per redundancy {g['chi2']:.3g} outside [{lo:g}, {hi:g}]: their noise weights do not fit"
             )
     nis = d.get("nis_mean")
-    if nis is not None and np.isfinite(nis) and nis > o.max_nis_per_dof:
+    refined = bool(d.get("refine_groups"))  # the answer is the refinement's, judged by its own groups
+    if not refined and nis is not None and np.isfinite(nis) and nis > o.max_nis_per_dof:
         out.append(f"filter camera NIS per degree of freedom {nis:.3g} above {o.max_nis_per_dof:g}")
     rms = d.get("reprojection_rms_px")
     if rms is not None and not (rms <= o.max_reprojection_rms_px):
@@ -209,17 +217,29 @@ def _stage_gaps(cal: Calibration, camera: str, fe: dict | None, o: SelfCheckOpti
     return out
 
 
-def _stage_reasons(cal: Calibration, camera: str, d: dict, o: SelfCheckOptions) -> list[str]:
-    """The refinement against the filter runs: the first one (conservative starting weights) and
-    the one at the weights the refinement identified. Either agreeing is enough - each can be
-    biased on some motions (module docstring) - so a reason needs both to disagree (or one to
-    disagree and the other to have failed)."""
+def stage_disagreement(cal: Calibration, camera: str, d: dict, o: SelfCheckOptions) -> list[str]:
+    """The refinement against the filter runs from the data's start: the first one (conservative
+    starting weights) and the one at the weights the refinement identified. Either agreeing is
+    enough - each can be biased on some motions (module docstring) - so there are reasons only
+    where both disagree (or one disagrees and the other failed)."""
     first = _stage_gaps(cal, camera, d.get("filter_estimate"), o)
     if not first:
         return []
     if d.get("filter_check_estimate") is not None and not _stage_gaps(cal, camera, d["filter_check_estimate"], o):
         return []
     return first  # the second run disagrees too, or failed (diagnostics.filter_check_error)
+
+
+def _stage_reasons(cal: Calibration, camera: str, d: dict, o: SelfCheckOptions) -> list[str]:
+    """:func:`stage_disagreement`, unless a filter started from the refinement's own answer
+    (``diagnostics.filter_from_refined_estimate``, run by the pipeline only where both runs
+    disagree) stays with it: then the refinement is a fixed point of the filter too, and the
+    runs from the data's start did not converge on this motion (a note, not a failure)."""
+    reasons = stage_disagreement(cal, camera, d, o)
+    if reasons and d.get("filter_from_refined_estimate") is not None:
+        if not _stage_gaps(cal, camera, d["filter_from_refined_estimate"], o):
+            return []
+    return reasons
 
 
 def _delay_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
@@ -232,12 +252,26 @@ def _delay_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
             f"the initial time delay {dt * 1e3:.0f} ms is at the edge of the search range (+-{bound * 1e3:.0f} ms)"
         )
     cands = init.get("delay_candidates") or []
+    if _delay_resolved(cands, o):
+        return out
     if len(cands) >= 2 and cands[1]["residual"] < o.ambiguous_delay_ratio * cands[0]["residual"]:
         out.append(
             f"two time delays explain the gyro almost equally well ({cands[0]['timeshift_s'] * 1e3:.1f} ms and "
             f"{cands[1]['timeshift_s'] * 1e3:.1f} ms): the motion is too periodic to tell them apart"
         )
     return out
+
+
+def _delay_resolved(cands: list[dict], o: SelfCheckOptions) -> bool:
+    """Whether the result tells its delay from the other candidates: with the result's rotation
+    and gyro intrinsics held, the candidate it sits at explains the gyro better than every other
+    by more than ``ambiguous_delay_ratio`` (a free linear fit can match a periodic motion at a
+    shifted delay; the calibrated model cannot)."""
+    at = [c for c in cands if c.get("at_result")]
+    if len(cands) < 2 or len(at) != 1 or not np.isfinite(at[0].get("residual_at_result", np.inf)):
+        return False
+    best = at[0]["residual_at_result"]
+    return all(c.get("residual_at_result", 0.0) >= o.ambiguous_delay_ratio * best for c in cands if c is not at[0])
 
 
 def _fixed_reasons(cal: Calibration, d: dict, o: SelfCheckOptions) -> list[str]:

@@ -70,7 +70,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from graycal.data.recording import CameraStream, Recording
-from graycal.errors import EstimationError, InsufficientDataError
+from graycal.errors import FilterDiverged, InsufficientDataError
 from graycal.estimate.diagnostics import FilterDiagnostics
 from graycal.estimate.filter import kernels, ukf
 from graycal.estimate.filter.imu_track import ImuTrack
@@ -660,7 +660,7 @@ def _camera_update(
         iterations=options.camera_iterations,
     )
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))) or (r.dof and r.nis > 1e6 * r.dof):
-        raise EstimationError(f"calibration filter diverged at frame {k} (t = {t_cam:.2f} s)")
+        raise FilterDiverged(f"calibration filter diverged at frame {k} (t = {t_cam:.2f} s)")
     if len(trace.records) % 50 == 0:
         x = layout.reorthonormalise(x[None])[0]
     st.set_x(x)

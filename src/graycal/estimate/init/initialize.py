@@ -27,21 +27,21 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 from scipy.linalg import rq
 from scipy.signal import savgol_filter
 
-from graycal.data.recording import Recording
+from graycal.data.recording import ImuSamples, Recording
 from graycal.errors import InputError, InsufficientDataError
 from graycal.estimate.filter.imu_track import ImuTrack
 from graycal.estimate.filter.motion_init import pnp_from_rays
 from graycal.estimate.state.calibration_blocks import DEFAULT_FIXED, PriorSigmas
 from graycal.geometry import make_transform, so3
 from graycal.models.camera import camera_model_class, make_camera
-from graycal.models.imu import TriadIntrinsics
+from graycal.models.imu import TriadIntrinsics, correct_triad
 from graycal.models.params import STANDARD_GRAVITY_M_S2, Calibration, CameraCalibration, ImuCalibration
 
 DEG = np.pi / 180.0
@@ -79,6 +79,22 @@ class InitResult:
     delay_candidates: tuple[dict, ...] = ()  # best first: {"timeshift_s", "residual", "correlation"}
     rotation_fit: str = "linear"  # "linear" (G = S M R, RQ) or "procrustes" (rotation only, the intrinsics implausible)
     time_search_s: float = 1.0
+    rate_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # camera clock, mid-pair
+    camera_rates_rad_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # from PnP pairs, in C
+
+    def gyro_residual(self, imu: ImuSamples, R_C_I: np.ndarray, gyro: TriadIntrinsics, timeshift_s: float) -> float:
+        """Mean squared difference [rad²/s²] between the gyro at ``t + timeshift_s``, corrected
+        by ``gyro``, and the camera's PnP rates turned into I by ``R_C_I``: the delay search's
+        gyro model with a calibration's rotation and gyro intrinsics held instead of a free
+        linear fit (which a periodic motion can match at a shifted delay); inf where the IMU
+        covers under half of the frames."""
+        t = self.rate_times_s + timeshift_s
+        inside = (t >= imu.t_s[0]) & (t <= imu.t_s[-1])
+        if inside.sum() < 0.5 * max(t.size, 1):
+            return float("inf")
+        y = np.stack([np.interp(t[inside], imu.t_s, imu.gyro_rad_s[:, i]) for i in range(3)], -1)
+        r = correct_triad(y, gyro.scale, gyro.misalignment, gyro.bias) - self.camera_rates_rad_s[inside] @ R_C_I
+        return float(np.mean(r * r))
 
     def delay_residual_at(self, timeshift_s: float) -> float:
         """The gyro-model mse at ``timeshift_s`` (interpolated; inf outside the search)."""
@@ -344,8 +360,6 @@ def _gravity_and_lever_arm(
     ``a_W_C - R_W_I y_a = g_W + R̈_W_I t_I_C`` is linear in ``(g_W, t_I_C)``. Returns
     ``(g_W, t_C_I, translation prior 1-sigma, gravity-direction prior 1-sigma)``; the lever arm
     is zero with a 100-mm prior (and a warning) when its own 1-sigma exceeds 30 mm."""
-    from graycal.models.imu import correct_triad
-
     h = float(np.median(dt_f))
     win = max(5, int(round(0.25 / h)) | 1)
     acc_C = savgol_filter(p_WC, win, 3, deriv=2, delta=h, axis=0)
@@ -497,6 +511,8 @@ def initialize(
         tuple(candidates),
         rotation_fit,
         options.time_search_s,
+        t_w,
+        w_C,
     )
 
 
@@ -509,7 +525,12 @@ def _refine_on_window(
     The angular-speed correlation aligns the camera's *mid-exposure* times with the gyro: with
     a rolling shutter the time delay it finds is ``dt + (rows/2) ℓ``, 20 ms off for the
     reference camera; the filter separates dt from the line delay ℓ within seconds. If that short
-    run fails (too few frames in the window, divergence) the linear guess stays, with a warning."""
+    run fails (too few frames in the window, divergence) the linear guess stays, with a warning.
+    A block that the short run moved by more than 3 of its prior's sigma from the linear guess
+    (rotation, lever arm, time delay, gravity direction) keeps the linear guess, with a warning:
+    under wild rolling-shutter motion 15 s of a loosely tuned filter can drift the lever arm and
+    gravity (measured: 360 mm and 25 deg, against 180 mm and 1.6 deg in the linear guess), and
+    the main run's priors, centred on the linear guess, would not hold it."""
     from graycal.estimate.filter.calib_filter import FilterOptions, MotionPrior, run_calibration_filter
     from graycal.models.params import NoiseParams
 
@@ -531,4 +552,39 @@ def _refine_on_window(
             f"the short filter run on the first {options.refine_window_s:g} s failed ({e}); starting from the linear guess"
         )
         return cal
-    return Calibration(res.calibration.cameras, res.calibration.imu)
+    return _consistent_with(cal, res.calibration, camera, priors, warnings)
+
+
+def _consistent_with(linear: Calibration, short: Calibration, camera: str, priors: PriorSigmas, warnings) -> Calibration:
+    """``short`` with each block that moved beyond 3 prior sigma from ``linear`` put back
+    (:func:`_refine_on_window`)."""
+    a, b = linear.cameras[camera], short.cameras[camera]
+    moved = {
+        "rotation": (float(np.linalg.norm(so3.boxminus(b.R_C_I, a.R_C_I))), priors.rotation_rad),
+        "lever arm": (float(np.linalg.norm(b.t_C_I - a.t_C_I)), priors.translation_m),
+        "time delay": (abs(b.timeshift_cam_imu_s - a.timeshift_cam_imu_s), priors.timeshift_s),
+        "gravity": (
+            float(np.arccos(np.clip(_unit(linear.imu.gravity_in_target) @ _unit(short.imu.gravity_in_target), -1, 1))),
+            priors.gravity_rad,
+        ),
+    }
+    back = [name for name, (d, sigma) in moved.items() if d > 3.0 * sigma]
+    if not back:
+        return Calibration(short.cameras, short.imu)
+    warnings.append(
+        f"the short filter run on the first seconds moved the {', '.join(back)} beyond 3 sigma of the linear guess; "
+        "kept the linear guess for them"
+    )
+    R = a.R_C_I if "rotation" in back else b.R_C_I
+    t = a.t_C_I if "lever arm" in back else b.t_C_I
+    cam = replace(
+        b,
+        T_C_I=make_transform(R, t),
+        timeshift_cam_imu_s=a.timeshift_cam_imu_s if "time delay" in back else b.timeshift_cam_imu_s,
+    )
+    imu = replace(short.imu, gravity_in_target=linear.imu.gravity_in_target) if "gravity" in back else short.imu
+    return Calibration({**short.cameras, camera: cam}, imu)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return np.asarray(v, float) / np.linalg.norm(v)
