@@ -4,11 +4,16 @@ per test session into a temporary folder, so the suite passes on a bare clone.""
 
 from __future__ import annotations
 
+import os
 import shutil
 import tarfile
+import tempfile
 from pathlib import Path
 
 import pytest
+
+# detections the tests cache go to a folder of the session (inherited by the CLI runs), not ~/.cache
+os.environ.setdefault("GRAYCAL_CACHE_DIR", tempfile.mkdtemp(prefix="graycal-test-cache-"))
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = ROOT / "tests" / "data"

@@ -163,9 +163,11 @@ def test_opencv_chessboards_calibrate_to_the_reference_intrinsics(shared_data):
     assert rms < 0.5
 
 
-def test_rendered_rolling_shutter_sequence_detected_and_cached(tmp_path):
+def test_rendered_rolling_shutter_sequence_detected_and_cached(tmp_path, monkeypatch):
     """simulate --render -> images on disk -> detection (2 processes) recovers the simulated
-    corners; a second run reads the cache; touching an image invalidates it."""
+    corners; a second run reads the cache (in graycal's cache folder: nothing is written into
+    the dataset); touching an image invalidates it."""
+    monkeypatch.setenv("GRAYCAL_CACHE_DIR", str(tmp_path / "cache"))
     from graycal.data.asl_folder import write_asl_folder
     from graycal.data.readers import read_dataset
     from graycal.sim.scenario import REFERENCE
@@ -197,6 +199,8 @@ def test_rendered_rolling_shutter_sequence_detected_and_cached(tmp_path):
     errs = np.array(errs)
     assert errs.size >= 0.9 * n_true
     assert np.median(errs) < 0.1 and np.percentile(errs, 95) < 0.3
+    assert not (tmp_path / "ds" / "mav0" / "cam0" / "corners.csv").exists()
+    assert len(list((tmp_path / "cache").glob("*.csv"))) == 1
     again, how, _ = ensure_corners(read_dataset(tmp_path / "ds"), "cam0", on_disk.target)
     assert how == "cached"
     np.testing.assert_array_equal(again.cameras["cam0"].corners.corner_id, b.corner_id)

@@ -140,3 +140,25 @@ def test_strictly_periodic_motion_reports_both_delays():
     assert 0.1 in found and (-0.7 in found or 0.9 in found), (
         res.delay_candidates
     )  # the truth and the truth +- one period
+
+
+def test_the_gyro_unit_check_holds_with_noisy_target_poses():
+    """A distant target with 3-px corners: PnP rates so noisy that the forward gyro-camera fit
+    shrinks to 0.008x (once refused as a wrong unit). The reverse fit still reads rad/s as about
+    1 and accepts it, and still refuses the same gyro in deg/s."""
+    import dataclasses as dc
+
+    from graycal.data.recording import ImuSamples
+    from graycal.errors import InputError
+    from graycal.estimate.init.initialize import initialize
+    from graycal.sim.families import draw_scenario
+
+    sc = draw_scenario("gentle", 1).replace(duration_s=15.0)
+    sc = dc.replace(sc, camera=dc.replace(sc.camera, pixel_noise_std_px=3.0), motion=dc.replace(sc.motion, distance_m=2.5))
+    rec, truth = simulate(sc, seed=1)
+    cam = truth.cameras["cam0"]
+    init = initialize(rec, "cam0", cam.camera_model, cam.resolution)
+    assert not any("unit" in w for w in init.warnings)
+    deg = dc.replace(rec, imu=ImuSamples(rec.imu.t_s, np.rad2deg(rec.imu.gyro_rad_s), rec.imu.accel_m_s2))
+    with pytest.raises(InputError, match="looks like deg/s"):
+        initialize(deg, "cam0", cam.camera_model, cam.resolution)

@@ -45,3 +45,5 @@ def test_real_fisheye_cameras_only_agrees_with_kalibr_and_the_official_calibrati
     assert model_difference_px(ours, KALIBR_HERE, RES) < 0.2
     assert model_difference_px(ours, OFFICIAL, RES) < 0.5
     assert not filecmp.dircmp(DATA / "mav0" / "cam1" / "data", ds / "mav0" / "cam1" / "data").diff_files
+    files = lambda root: sorted(str(p.relative_to(root)) for p in root.rglob("*"))  # noqa: E731
+    assert files(ds) == files(DATA)  # nothing written into the user's dataset (no corner cache there)

@@ -172,3 +172,15 @@ def test_the_compiled_kernels_equal_their_numpy_twins():
         np.testing.assert_allclose(
             kernels.asymmetry(values, gx, twin_s, d, w, spline_read), xj._asymmetry(twin_s, d, w, read), atol=1e-9
         )
+
+
+def test_a_frame_whose_corners_were_all_dropped_keeps_them_dropped():
+    """Every tag found by aruco but each corner already dropped (NaN) before the X-fit: nothing
+    to fit, the frame stays as it is (a real fisheye frame of TUM VI did this)."""
+    from graycal.targets import aprilgrid as ag
+
+    img = np.full((120, 160), 128, np.uint8)
+    det = ag._FrameDetector(AprilGrid(6, 6, 0.088, 0.3), img, ag.AprilGridDetectOptions())
+    found = {3: np.full((4, 2), np.nan), 7: np.full((4, 2), np.nan)}
+    out = det.x_junctions(found)
+    assert set(out) == {3, 7} and all(np.isnan(q).all() for q in out.values())

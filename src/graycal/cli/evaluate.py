@@ -16,7 +16,7 @@ _RUNS = typer.Option(100, "--runs", help="Number of runs (seeds seed, seed+1, ..
 _SCEN = typer.Option(
     "reference",
     "--scenario",
-    help="'reference' or a scenario YAML; with montecarlo --random-extrinsics also a scenario family: 'reference', 'gentle' or 'vigorous' (a random recording per seed, docs/scenario.md).",
+    help="'reference' or a scenario YAML; with montecarlo --random-extrinsics also a scenario family: 'reference', 'gentle', 'vigorous', 'short' or 'wild' (a random recording per seed, docs/scenario.md).",
 )
 _SEED = typer.Option(0, "--seed", help="First seed.")
 _DUR = typer.Option(None, "--duration", help="Override the scenario's duration [s] (shorter runs for a quick check).")
@@ -84,8 +84,8 @@ def evaluate_montecarlo(
         if summary:
             s = summary[0]
             console.print(
-                f"{s['right']} right, {s['flagged']} flagged by the self-check, {s['silently wrong']} silently wrong "
-                f"({s['right but flagged (false alarm)']} false alarms)"
+                f"{s['right']} right ({s['right but flagged (false alarm)']} of them false alarms), {s['flagged']} flagged "
+                f"by the self-check, {s['refused']} refused, {s['silently wrong']} silently wrong, {s['crashed']} crashed"
             )
         return
     if scenario in FAMILIES and scenario != "reference":

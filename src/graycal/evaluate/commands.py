@@ -99,7 +99,7 @@ def family_montecarlo(
     t0 = time.perf_counter()
     outcomes = run_tasks(studies.family_run, [(family, seed + i) for i in range(runs)], jobs, scheduler, progress)
     ok = [o.value for o in outcomes if o.ok]
-    summary = studies.summarize_family(ok) if ok else []
+    summary = studies.summarize_family(ok, crashed=len(outcomes) - len(ok))
     per_run = [
         {
             k: v[k]

@@ -336,17 +336,23 @@ def family_run(family: str, seed: int, identify: bool = False) -> dict:
     }
 
 
-def summarize_family(values: list[dict]) -> list[dict]:
-    """Counts of right / flagged / silently wrong runs, false alarms (right but flagged)."""
+def summarize_family(values: list[dict], crashed: int = 0) -> list[dict]:
+    """Counts per verdict over the runs that finished (``values``) and ``crashed`` runs that
+    raised an internal error: right (of which right but flagged: a false alarm), flagged by the
+    self-check, refused (the pipeline stopped on the data: on valid data a false refusal),
+    silently wrong, crashed."""
     n = len(values)
     count = lambda v: sum(1 for x in values if x["verdict"] == v)  # noqa: E731
+    refused = sum(1 for x in values if x["verdict"] == "flagged" and any(r.startswith("refused") for r in x["reasons"]))
     false_alarms = sum(1 for x in values if x["verdict"] == "right" and x["reasons"])
     return [
         {
-            "runs": n,
+            "runs": n + crashed,
             "right": count("right"),
-            "flagged": count("flagged"),
-            "silently wrong": count("silently wrong"),
             "right but flagged (false alarm)": false_alarms,
+            "flagged": count("flagged") - refused,
+            "refused": refused,
+            "silently wrong": count("silently wrong"),
+            "crashed": crashed,
         }
     ]

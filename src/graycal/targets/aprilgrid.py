@@ -302,6 +302,8 @@ class _FrameDetector:
         finite = np.isfinite(quads).all(axis=2)
         radius = np.clip(self.o.x_radius_fraction * np.repeat(edge, 4), 1.5, self.o.x_radius_max_px)
         idx = np.flatnonzero(finite.ravel())
+        if idx.size == 0:  # every corner already dropped (moved too far, failed the grid check)
+            return found
         uv0 = quads.reshape(-1, 2)[idx]
         probe = idx[:: max(1, idx.size // 12)][:12]  # a dozen corners tell a grid with corner squares
         crop = JunctionImage(self.gray, uv0, radius[idx], self.o.x_junction)  # shared by the probe and the fit

@@ -275,7 +275,53 @@ def _delay_candidates(
     return out
 
 
-def _rotation_and_gyro(G: np.ndarray, b_g: np.ndarray, w_C: np.ndarray, y_g: np.ndarray, camera: str):
+UNIT_EVIDENCE_SIGMAS = 3.0  # how far (in its own 1-sigma) the gyro's scale must be from 1 to be refused
+
+
+def _check_gyro_unit(w_C: np.ndarray, y_g: np.ndarray, camera: str, warnings: list[str]) -> None:
+    """Whether the gyro's rates are the camera's in rad/s, on evidence that holds with noisy poses.
+
+    The forward fit ``y_g = G ω_C + b`` has the noisy regressor: PnP rates from partly seen or
+    distant targets carry noise comparable to the motion, which shrinks ``G`` toward 0 (measured
+    on valid recordings: 0.001-0.18x). The reverse fit ``ω_C = A y_g + c`` has the precise one
+    (the gyro), so ``A ≈ R_C_I S⁻¹`` without that bias: the gyro's scale ``s`` is one over the
+    median singular value of ``A``, with the relative 1-sigma ``σ_A / |A|`` of its least-squares
+    coefficients. ``s`` outside 0.5-2 is refused only when ``log s`` is more than
+    :data:`UNIT_EVIDENCE_SIGMAS` of that 1-sigma outside ``log 0.5 .. log 2`` (as deg/s where
+    ``s`` is 40-80); weaker evidence is a warning, and the rotation comes from the Procrustes
+    fit."""
+    X = np.column_stack([y_g, np.ones(len(y_g))])
+    coef, *_ = np.linalg.lstsq(X, w_C, rcond=None)
+    res = w_C - X @ coef
+    sv = float(np.median(np.linalg.svd(coef[:3], compute_uv=False)))
+    scale = 1.0 / max(sv, 1e-300)
+    dof = max(len(y_g) - 4, 1)
+    sigma_A = np.sqrt(float(np.sum(res**2)) / (3 * dof) * float(np.mean(np.diag(np.linalg.pinv(X.T @ X))[:3])))
+    rel = sigma_A / max(sv, 1e-300)  # 1-sigma of log s
+    strong = min(abs(np.log(scale) - np.log(0.5)), abs(np.log(scale) - np.log(2.0))) > UNIT_EVIDENCE_SIGMAS * rel
+    if 0.5 < scale < 2.0:
+        return
+    if strong and 40.0 < scale < 80.0:
+        raise InputError(
+            f"{camera} / IMU",
+            f"the gyro's rates are {scale:.0f}x the camera's rotation rates: the gyro looks like deg/s "
+            "(give rad/s; --gyro-unit deg/s for a plain CSV log)",
+        )
+    if strong:
+        raise InputError(
+            f"{camera} / IMU",
+            f"the gyro's rates are {scale:.3g}x the camera's rotation rates (+-{rel:.0%}): wrong gyro unit, axes or "
+            "camera-IMU pairing",
+        )
+    warnings.append(
+        f"the gyro's unit cannot be checked against the camera: its rates are {scale:.3g}x the camera's, +-{rel:.0%} "
+        "(noisy target poses); assuming rad/s"
+    )
+
+
+def _rotation_and_gyro(
+    G: np.ndarray, b_g: np.ndarray, w_C: np.ndarray, y_g: np.ndarray, camera: str, warnings: list[str]
+):
     """``R_C_I`` and the gyro intrinsics from the linear fit ``y_g = G ω_C + b``: the RQ
     decomposition ``G = (S_g M_g) R_I_C`` when it gives a plausible gyro (scales within 20 %,
     misalignments below 0.1); otherwise - little rotation about some axis leaves ``G`` poorly
@@ -293,19 +339,8 @@ def _rotation_and_gyro(G: np.ndarray, b_g: np.ndarray, w_C: np.ndarray, y_g: np.
         )
     s_g = np.diag(U).copy()
     m_g = np.array([U[0, 1] / U[0, 0], U[0, 2] / U[0, 0], U[1, 2] / U[1, 1]])
-    scale = float(np.median(s_g))
-    if 40.0 < scale < 80.0:
-        raise InputError(
-            f"{camera} / IMU",
-            f"the gyro's rates are {scale:.0f}x the camera's rotation rates: the gyro looks like deg/s "
-            "(give rad/s; --gyro-unit deg/s for a plain CSV log)",
-        )
-    if not 0.2 < scale < 5.0:
-        raise InputError(
-            f"{camera} / IMU",
-            f"the gyro's rates are {scale:.3g}x the camera's rotation rates: wrong gyro unit, axes or "
-            "camera-IMU pairing",
-        )
+    if not 0.5 < float(np.median(s_g)) < 2.0:
+        _check_gyro_unit(w_C, y_g, camera, warnings)
     if np.all(np.abs(s_g - 1.0) < 0.2) and np.all(np.abs(m_g) < 0.1):
         return Q.T, TriadIntrinsics(s_g, m_g, b_g), "linear"
     wc, yc = w_C - w_C.mean(0), y_g - y_g.mean(0)
@@ -467,7 +502,7 @@ def initialize(
     lags, corr, resid, candidates, fit = _time_delay(imu, t_w, w_C, camera, options, warnings)
     tau2 = candidates[0]["timeshift_s"]
     G, b_g, mse = fit(tau2)
-    R_C_I, gyro, rotation_fit = _rotation_and_gyro(G, b_g, w_C, imu.interpolate(t_w + tau2)[0], camera)
+    R_C_I, gyro, rotation_fit = _rotation_and_gyro(G, b_g, w_C, imu.interpolate(t_w + tau2)[0], camera, warnings)
     # curvature of the residual around the optimum -> time-delay sigma (3x, floored)
     near = (np.abs(lags - tau2) < 0.15) & (resid < 1.05 * mse)
     dt_sigma = max(0.002, 3 * float(np.std(lags[near])) if np.sum(near) > 2 else 0.005)
