@@ -154,7 +154,9 @@ def test_the_gyro_unit_check_holds_with_noisy_target_poses():
     from graycal.sim.families import draw_scenario
 
     sc = draw_scenario("gentle", 1).replace(duration_s=15.0)
-    sc = dc.replace(sc, camera=dc.replace(sc.camera, pixel_noise_std_px=3.0), motion=dc.replace(sc.motion, distance_m=2.5))
+    sc = dc.replace(
+        sc, camera=dc.replace(sc.camera, pixel_noise_std_px=3.0), motion=dc.replace(sc.motion, distance_m=2.5)
+    )
     rec, truth = simulate(sc, seed=1)
     cam = truth.cameras["cam0"]
     init = initialize(rec, "cam0", cam.camera_model, cam.resolution)
@@ -162,3 +164,19 @@ def test_the_gyro_unit_check_holds_with_noisy_target_poses():
     deg = dc.replace(rec, imu=ImuSamples(rec.imu.t_s, np.rad2deg(rec.imu.gyro_rad_s), rec.imu.accel_m_s2))
     with pytest.raises(InputError, match="looks like deg/s"):
         initialize(deg, "cam0", cam.camera_model, cam.resolution)
+
+
+def test_initial_intrinsics_hold_under_wild_rolling_shutter_motion():
+    """10 s of the wild family's rolling-shutter recording (seed 4): the static OpenCV fit over
+    the best-covered frames bends to the shutter's skew (35 % long, 8 px rms); refitted on the
+    frames whose corners move least it is within 3 % - and the calibration then starts."""
+    from graycal.estimate.init.initialize import initialize
+    from graycal.sim.families import draw_scenario
+
+    sc = draw_scenario("wild", 4).replace(duration_s=10.0)
+    rec, truth = simulate(sc, seed=4)
+    cam = truth.cameras["cam0"]
+    assert cam.line_delay_s > 0
+    init = initialize(rec, "cam0", cam.camera_model, cam.resolution)
+    f = init.calibration.cameras["cam0"].intrinsics[0]
+    assert abs(f / cam.intrinsics[0] - 1) < 0.03, (f, cam.intrinsics[0])

@@ -259,7 +259,9 @@ def test_a_filter_that_stays_at_the_refined_answer_turns_a_disagreement_into_a_p
     near = _result().diagnostics["filter_estimate"]
     stays = dc.replace(both, diagnostics={**both.diagnostics, "filter_from_refined_estimate": near})
     assert self_check(stays, "cam0").passed
-    drifts = dc.replace(both, diagnostics={**both.diagnostics, "filter_from_refined_estimate": _far_filter(trans_m=0.1)})
+    drifts = dc.replace(
+        both, diagnostics={**both.diagnostics, "filter_from_refined_estimate": _far_filter(trans_m=0.1)}
+    )
     check = self_check(drifts, "cam0")
     assert not check.passed and "disagree on the translation" in check.reasons[0]
 

@@ -146,8 +146,12 @@ def _resolution(path: Path, camera: str, value) -> tuple[int, int]:
     ok = (
         isinstance(value, list)
         and len(value) == 2
-        and all(isinstance(v, (int, float)) and not isinstance(v, bool) and float(v).is_integer() and v > 0 for v in value)
+        and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and float(v).is_integer() and v > 0 for v in value
+        )
     )
     if not ok:
-        raise DatasetError(path, f"{camera}: resolution must be [width, height] in pixels (two positive integers), got {value!r}")
+        raise DatasetError(
+            path, f"{camera}: resolution must be [width, height] in pixels (two positive integers), got {value!r}"
+        )
     return int(value[0]), int(value[1])

@@ -540,6 +540,9 @@ def filter_stage(
 
 RESTART_FACTORS = (3.0, 10.0)  # the start's priors widened by these, one restart each, on a divergence
 _WIDEN_CAPS = {  # a prior never widened beyond this (what a start from the data can be off by)
+    "focal_rel": 0.5,
+    "principal_point_px": 100.0,
+    "distortion": 0.5,
     "rotation_rad": np.pi / 4,
     "translation_m": 1.0,
     "timeshift_s": 0.1,
@@ -558,10 +561,13 @@ _WIDEN_CAPS = {  # a prior never widened beyond this (what a start from the data
 
 
 def widened_priors(priors, factor: float):
-    """``priors`` with the extrinsics', IMU biases', gravity's and first-frame motion's 1-sigma
-    times ``factor`` (each at most its cap in ``_WIDEN_CAPS``, never narrowed); the intrinsics'
-    stay (they come from a calibration of their own)."""
-    return replace(priors, **{k: max(getattr(priors, k), min(factor * getattr(priors, k), cap)) for k, cap in _WIDEN_CAPS.items()})
+    """``priors`` with the intrinsics', extrinsics', IMU biases', gravity's and first-frame
+    motion's 1-sigma times ``factor`` (each at most its cap in ``_WIDEN_CAPS``, never narrowed):
+    intrinsics from a short recording with the target often out of view can be off by far more
+    than the 1-sigma their own fit claims."""
+    return replace(
+        priors, **{k: max(getattr(priors, k), min(factor * getattr(priors, k), cap)) for k, cap in _WIDEN_CAPS.items()}
+    )
 
 
 def _filter_with_restarts(rec, options, cam0, imu0, fopts: FilterOptions, progress):
@@ -614,7 +620,9 @@ def _filter_from_refined(rec: Recording, st: FilterStage, rr, camera: str, o, ga
         translation_m=widened_sigma(std.translation_m, o.stage_floor_translation_m),
         timeshift_s=widened_sigma([std.timeshift_cam_imu_s], o.stage_floor_timeshift_s),
     )
-    motion = MotionPrior(*(float(np.clip(q, 1.0, 1e5)) for q in (rr.motion.snap_density, rr.motion.angular_snap_density)))
+    motion = MotionPrior(
+        *(float(np.clip(q, 1.0, 1e5)) for q in (rr.motion.snap_density, rr.motion.angular_snap_density))
+    )
     fopts = replace(st.fopts, priors=priors, motion=motion)
     try:
         res = run_calibration_filter(rec, camera, cal.cameras[camera], cal.imu, rr.noise, fopts).calibration

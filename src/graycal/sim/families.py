@@ -11,7 +11,7 @@ draws, per seed, every setting a user's rig may differ in (docs/scenario.md, "Fa
 - ``wild``: hand-held motion 2.5-4x ``gentle``'s (±20-32° and ±12.5-20°, translation ±15-30 cm
   at 0.3-1 Hz), a 100-Hz IMU, a 6 x 6 Kalibr AprilGrid (144 corners, 88-mm tags) and a camera
   that follows it loosely (tracking gain 0.3-0.5 instead of 0.85), so the target is often
-  partly or wholly out of view; 30-60 s.
+  partly or wholly out of view; 15-60 s.
 
 Common to ``gentle`` and ``vigorous``: ``R_C_I`` uniform over SO(3) (so ~180° rolls occur),
 a lever arm of up to 8 cm per axis, a delay uniform in ±300 ms, a 100- or 200-Hz IMU with
@@ -42,7 +42,7 @@ from graycal.sim.scenario import (
 FAMILIES = ("reference", "gentle", "vigorous", "short", "wild")
 _RESOLUTIONS = ((640, 480), (752, 480), (1280, 720))
 _WILD_TARGET = TargetScenario("aprilgrid", 6, 6, 0.088, 0.3)
-_DURATIONS_S = {"short": (10.0, 30.0), "wild": (30.0, 60.0)}
+_DURATIONS_S = {"short": (10.0, 30.0), "wild": (15.0, 60.0)}
 _AMPLITUDES = {"gentle": ((8.0, 5.0), (0.05, 0.12)), "vigorous": ((20.0, 12.5), (0.10, 0.15))}
 
 

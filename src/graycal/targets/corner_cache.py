@@ -102,12 +102,16 @@ def ensure_corners(
         tmp_csv, tmp_meta = folder / f".{key}.csv.tmp", folder / f".{key}.json.tmp"
         write_corners_csv(tmp_csv, t_ns, corners)
         tmp_meta.write_text(
-            json.dumps({"key": key, "detector": DETECTOR_VERSION, "frames": stream.n_frames, "source": str(stream.folder)})
+            json.dumps(
+                {"key": key, "detector": DETECTOR_VERSION, "frames": stream.n_frames, "source": str(stream.folder)}
+            )
         )
         os.replace(tmp_csv, csv)
         os.replace(tmp_meta, meta)
     except OSError as e:
-        warnings.append(f"could not cache the corners in {folder} ({e.strerror}); they will be detected again next time")
+        warnings.append(
+            f"could not cache the corners in {folder} ({e.strerror}); they will be detected again next time"
+        )
     n_seen = int(np.count_nonzero(corners.counts()))
     if n_seen < 0.5 * stream.n_frames:
         warnings.append(f"the target was found in only {n_seen} of {stream.n_frames} images of {camera}")

@@ -35,8 +35,18 @@ def _spline_value(coef, x, y):  # pragma: no cover - numba
     h, wd = coef.shape
     ix, iy = int(np.floor(x)), int(np.floor(y))
     tx, ty = x - ix, y - iy
-    wx = ((1 - tx) ** 3 / 6.0, (3 * tx**3 - 6 * tx**2 + 4) / 6.0, (-3 * tx**3 + 3 * tx**2 + 3 * tx + 1) / 6.0, tx**3 / 6.0)
-    wy = ((1 - ty) ** 3 / 6.0, (3 * ty**3 - 6 * ty**2 + 4) / 6.0, (-3 * ty**3 + 3 * ty**2 + 3 * ty + 1) / 6.0, ty**3 / 6.0)
+    wx = (
+        (1 - tx) ** 3 / 6.0,
+        (3 * tx**3 - 6 * tx**2 + 4) / 6.0,
+        (-3 * tx**3 + 3 * tx**2 + 3 * tx + 1) / 6.0,
+        tx**3 / 6.0,
+    )
+    wy = (
+        (1 - ty) ** 3 / 6.0,
+        (3 * ty**3 - 6 * ty**2 + 4) / 6.0,
+        (-3 * ty**3 + 3 * ty**2 + 3 * ty + 1) / 6.0,
+        ty**3 / 6.0,
+    )
     out = 0.0
     inside = ix >= 1 and iy >= 1 and ix + 2 < wd and iy + 2 < h
     for a in range(4):

@@ -75,7 +75,7 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs, dtrtrs
 
 from graycal._numba import HAVE_NUMBA
-from graycal.errors import EstimationError
+from graycal.errors import FilterDiverged
 from graycal.estimate.filter import ukf_kernels
 from graycal.estimate.state.layout import SigmaPoints, StateLayout
 
@@ -143,7 +143,7 @@ def robust_cholesky(P: np.ndarray, what: str = "covariance") -> np.ndarray:
         L = _lower_cholesky(P + np.eye(P.shape[0]) * scale * 10.0**k)
         if L is not None:
             return L
-    raise EstimationError(f"{what} is not positive definite (filter diverged)")
+    raise FilterDiverged(f"{what} is not positive definite (filter diverged)")
 
 
 def sigma_deviations(P: np.ndarray, w: UkfWeights) -> np.ndarray:

@@ -111,12 +111,22 @@ def intrinsics_from_corners(model_name, resolution, obj, img, max_frames):
     image centre. The frames are spread in time over those whose corners' bounding box covers
     at least half of what the best-covered tenth cover: a target cut by the image border to a
     strip (vigorous motion) leaves the focal length free, and with many such frames OpenCV's
-    answer can be a tenth of the truth. A focal length outside 0.1-10 image widths is tried
+    answer can be a tenth of the truth. Where the fit's rms exceeds :data:`RS_SUSPECT_RMS_PX`
+    it is tried again on the half of those frames whose corners move least between frames
+    (a rolling shutter under fast motion bends the target, which this static fit cannot
+    follow, and the focal length comes out long; docs/results/README.md, session 17), and the
+    lower rms kept. A focal length outside 0.1-10 image widths is tried
     again on the best-covered quarter of the frames, and refused if it stays so."""
     w, h = resolution
     coverage = np.array([np.ptp(u[:, 0]) * np.ptp(u[:, 1]) / (w * h) for u in img])
     wide = np.flatnonzero(coverage >= 0.5 * np.quantile(coverage, 0.9))
     out = _calibrate_opencv(model_name, resolution, obj, img, wide, max_frames)
+    if out[4] > RS_SUSPECT_RMS_PX:  # a rolling shutter under fast motion bends the target
+        speed = _image_speed(obj, img)
+        slow = wide[speed[wide] <= np.median(speed[wide])]
+        if slow.size >= 10:
+            retry = _calibrate_opencv(model_name, resolution, obj, img, slow, max_frames)
+            out = retry if retry[4] < out[4] else out
     if not _plausible_focal(out[0][0], w, h):
         best = np.argsort(coverage)[::-1][: max(max_frames, len(obj) // 4)]
         out = _calibrate_opencv(model_name, resolution, obj, img, np.sort(best), max_frames)
@@ -126,6 +136,22 @@ def intrinsics_from_corners(model_name, resolution, obj, img, max_frames):
                 f"the target's corners do not determine the focal length (OpenCV's calibration gives {out[0][0]:.3g} px "
                 f"for a {w}x{h} image): film the target whole and from several angles",
             )
+    return out
+
+
+RS_SUSPECT_RMS_PX = 2.5  # above it the static fit is retried on the slower half of the frames
+
+
+def _image_speed(obj: list, img: list) -> np.ndarray:
+    """Per frame, the median image displacement [px] of the corners it shares with the frame
+    before it in the list (the next one for the first; 0 when none are shared)."""
+    keyed = [{tuple(np.round(p, 6)): u for p, u in zip(o, i)} for o, i in zip(obj, img)]
+    out = np.zeros(len(img))
+    for k in range(len(img)):
+        j = k - 1 if k > 0 else min(1, len(img) - 1)
+        common = keyed[k].keys() & keyed[j].keys()
+        if common and j != k:
+            out[k] = float(np.median([np.linalg.norm(keyed[k][c] - keyed[j][c]) for c in common]))
     return out
 
 
@@ -590,7 +616,9 @@ def _refine_on_window(
     return _consistent_with(cal, res.calibration, camera, priors, warnings)
 
 
-def _consistent_with(linear: Calibration, short: Calibration, camera: str, priors: PriorSigmas, warnings) -> Calibration:
+def _consistent_with(
+    linear: Calibration, short: Calibration, camera: str, priors: PriorSigmas, warnings
+) -> Calibration:
     """``short`` with each block that moved beyond 3 prior sigma from ``linear`` put back
     (:func:`_refine_on_window`)."""
     a, b = linear.cameras[camera], short.cameras[camera]
