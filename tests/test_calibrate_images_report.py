@@ -10,6 +10,8 @@ import subprocess
 import sys
 from html.parser import HTMLParser
 
+import cv2
+
 from graycal.data.asl_folder import write_asl_folder
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import render_recording, simulate
@@ -63,6 +65,8 @@ def test_calibrate_rendered_aprilgrid_images_end_to_end(tmp_path):
             "fixed",
             "--camera-model",
             "pinhole-radial",
+            "--show-detections",
+            "5",
             "--out",
             out,
         ],
@@ -70,10 +74,14 @@ def test_calibrate_rendered_aprilgrid_images_end_to_end(tmp_path):
         text=True,
     )
     assert r.returncode == 0, r.stderr
+    shown = sorted((out / "detections" / "cam0").glob("*.png"))  # what the detector found, drawn
+    assert len(shown) == 5 and all(cv2.imread(str(f)).shape == (480, 640, 3) for f in shown)
+    assert "Detected corners on frames spread over the recording" in (out / "report.html").read_text()
     assert sorted(p.name for p in out.iterdir() if p.is_file()) == [
         "calibration.json",
         "camchain-imucam.yaml",
         "imu.yaml",
+        "kalibr_imu_chain.yaml",
         "report.html",
     ]
     d = json.loads((out / "calibration.json").read_text())

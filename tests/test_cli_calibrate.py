@@ -130,6 +130,11 @@ def test_calibrate_bad_input_is_one_line_and_exit_2(tmp_path):
             ["calibrate", ds, "--initial", ds / "truth.json", "--noise", "fixed", "--knots-per-second", "80"],
             "more than half the IMU rate",
         ),
+        (
+            ["calibrate", ds, "--noise", "fixed", "--from", "2.5", "--to", "1"],
+            "--to: must be at least 1 s after --from",
+        ),
+        (["calibrate", ds, "--noise", "fixed", "--from", "7"], "--from: must be between 0 and the recording's"),
     ]
     for args, message in cases:
         out = tmp_path / "out"
@@ -179,8 +184,15 @@ def test_a_failed_self_check_writes_everything_and_exits_3(tmp_path):
         "calibration.json",
         "camchain-imucam.yaml",
         "imu.yaml",
+        "kalibr_imu_chain.yaml",
         "report.html",
     ]
     d = json.loads((out / "calibration.json").read_text())
     assert d["diagnostics"]["self_check"]["passed"] is False
+    rw = d["diagnostics"]["random_walks"]  # never 0 in the files for VIO systems, and said to be a prior
+    assert rw["source"].startswith("stated prior") and rw["accel_random_walk"] > 0 and rw["gyro_random_walk"] > 0
+    from graycal.data.kalibr_yaml import read_imu_yaml
+
+    assert read_imu_yaml(out / "imu.yaml")[0].gyro_random_walk == rw["gyro_random_walk"]
+    assert "stated prior" in (out / "report.html").read_text()
     assert "Self-check: FAILED" in (out / "report.html").read_text()

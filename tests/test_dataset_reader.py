@@ -177,3 +177,18 @@ def test_resolution_comes_from_the_first_image_when_no_sensor_yaml_gives_it(copy
         cv2.imwrite(str(cam / "data" / n), np.zeros((120, 160), np.uint8))
     rec = read_dataset(copy)
     assert rec.cameras["cam0"].resolution == (160, 120)
+
+
+def test_a_recording_cut_to_a_time_window_keeps_what_lies_inside():
+    """--from / --to (Kalibr's --bag-from-to): the IMU samples and frames (with their corners)
+    inside the window, times still since the first IMU sample."""
+    from graycal.sim.scenario import REFERENCE
+    from graycal.sim.simulate import simulate
+
+    rec, _ = simulate(REFERENCE.replace(duration_s=6.0), seed=1)
+    cut = rec.cut(2.0, 4.5)
+    assert cut.imu.t_s[0] >= 2.0 and cut.imu.t_s[-1] <= 4.5 and cut.imu.t_s.size > 200
+    cam = cut.cameras["cam0"]
+    assert cam.t_s.min() >= 2.0 and cam.t_s.max() <= 4.5
+    assert cam.corners.counts().sum() > 0 and cam.corners.n_frames == cam.t_s.size
+    assert rec.cut(None, None) is rec

@@ -208,3 +208,44 @@ def test_rendered_rolling_shutter_sequence_detected_and_cached(tmp_path, monkeyp
     cv2.imwrite(str(first), np.full((RES[1], RES[0]), 128, np.uint8))
     _, how, _ = ensure_corners(read_dataset(tmp_path / "ds"), "cam0", on_disk.target)
     assert how == "detected"
+
+
+def test_on_the_chessboard_corners_opencv_and_we_agree_on_the_focal_length_agrees_to_0p2_percent(shared_data):
+    """OpenCV's reference intrinsics of the 13 stills (fx 535.9) come from its own corners
+    (findChessboardCorners + cornerSubPix 11x11), 17 of which lie 0.3-6.3 px from ours - where
+    its own fit leaves residuals of up to 4.8 px (left02). On the corners both detectors agree on
+    (within 0.3 px), OpenCV's pipeline and ours give the same focal length to 0.2 %, and ours
+    fits all its corners at half OpenCV's rms (docs/results/opencv-chessboard-reference.md)."""
+    folder = shared_data / "opencv-chessboard"
+    t = Checkerboard(6, 9, 0.025, 0.025)
+    _, p_W = t.points_W()
+    grid = np.zeros((54, 3), np.float32)
+    grid[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2) * 0.025
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
+    sets = {"ours, all": ([], []), "OpenCV's, agreed": ([], []), "ours, agreed": ([], [])}
+    n_disputed = 0
+    for f in sorted(folder.glob("left*.jpg")):
+        gray = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+        ok, c = cv2.findChessboardCorners(gray, (9, 6))
+        ids, uv = detect_corners(t, gray)
+        assert ok and ids.size == 54
+        cv_uv = cv2.cornerSubPix(gray, c, (11, 11), (-1, -1), criteria).reshape(-1, 2)
+        j = np.linalg.norm(uv[:, None] - cv_uv[None], axis=2).argmin(axis=1)  # OpenCV's corner at each of ours
+        agree = np.linalg.norm(uv - cv_uv[j], axis=1) <= 0.3
+        n_disputed += int(np.sum(~agree))
+        for name, obj, img in (
+            ("ours, all", p_W[ids], uv),
+            ("OpenCV's, agreed", grid[j][agree], cv_uv[j][agree]),
+            ("ours, agreed", p_W[ids][agree], uv[agree]),
+        ):
+            sets[name][0].append(np.asarray(obj, np.float32))
+            sets[name][1].append(np.asarray(img, np.float32))
+
+    def fx(obj_img):
+        rms, K, *_ = cv2.calibrateCamera(*obj_img, (640, 480), np.eye(3), None, flags=cv2.CALIB_FIX_ASPECT_RATIO)
+        return K[0, 0], rms
+
+    (f_all, rms_all), (f_cv, rms_cv), (f_ours, _) = (fx(sets[k]) for k in sets)
+    assert 5 <= n_disputed <= 40, n_disputed
+    assert abs(f_ours / f_cv - 1) < 0.002 and abs(f_all / f_cv - 1) < 0.002, (f_all, f_ours, f_cv)
+    assert rms_all < 0.25 and rms_cv < 0.25, (rms_all, rms_cv)

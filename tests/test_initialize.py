@@ -34,14 +34,18 @@ def test_random_rotation_and_time_delay_are_found(seed):
 
 
 def test_linear_stage_alone_finds_mid_exposure_time_and_rotation():
-    """Without the short filter run, the correlation aligns mid-exposure: dt + rows/2 * line delay."""
+    """Without the short filter run, the correlation aligns mid-exposure, dt + rows/2 * line
+    delay; the starting line delay splits it into the first row's delay and the line delay."""
     rec, truth = simulate(scenario_from_dict({"duration_s": 20.0}), seed=3)
     res = initialize(rec, "cam0", "pinhole-radial", options=InitOptions(refine_window_s=0.0))
     c, t = res.calibration.cameras["cam0"], truth.cameras["cam0"]
-    assert abs(c.timeshift_cam_imu_s - (t.timeshift_cam_imu_s + 480 * t.line_delay_s)) < 5e-3
+    mid = c.timeshift_cam_imu_s + 479.5 * c.line_delay_s
+    assert abs(mid - (t.timeshift_cam_imu_s + 480 * t.line_delay_s)) < 5e-3
+    assert 0 < c.line_delay_s < 2 * t.line_delay_s
+    assert abs(c.timeshift_cam_imu_s - t.timeshift_cam_imu_s) < 480 * t.line_delay_s
     assert np.rad2deg(np.linalg.norm(so3.boxminus(c.R_C_I, t.R_C_I))) < 2.0
     lag = res.correlation_lag_s[np.argmax(res.correlation)]
-    assert abs(lag - c.timeshift_cam_imu_s) < 0.01
+    assert abs(lag - mid) < 0.01
 
 
 def test_too_little_rotation_about_an_axis_is_named():
@@ -90,10 +94,14 @@ def test_a_given_initial_guess_is_checked_against_the_data():
         rec, CalibrateOptions(noise=truth.noise, refine=False), initial=Calibration({"cam0": wrong}, ImuCalibration())
     )
     w = " ".join(cal.diagnostics["warnings"])
-    assert (
-        "rotation differs from the data's by 34 deg" in w
-        and "--initial time delay 0.0 ms explains the gyro worse than the data's 99." in w
-    )
+    import re
+
+    (deg,) = re.findall(
+        r"rotation differs from the data's by (\d+) deg", w
+    )  # 34.4 deg off, within the data's own error
+    assert 31 <= int(deg) <= 38, w
+    (ms,) = re.findall(r"--initial time delay 0.0 ms explains the gyro worse than the data's ([\d.]+) ms", w)
+    assert abs(float(ms) - 100.0) < 5.0, w  # the truth: 100 ms
     assert cal.diagnostics["initialisation"]["from"] == "--initial"
 
 
@@ -180,3 +188,25 @@ def test_initial_intrinsics_hold_under_wild_rolling_shutter_motion():
     init = initialize(rec, "cam0", cam.camera_model, cam.resolution)
     f = init.calibration.cameras["cam0"].intrinsics[0]
     assert abs(f / cam.intrinsics[0] - 1) < 0.03, (f, cam.intrinsics[0])
+
+
+@pytest.mark.parametrize("family, seed", [("wild", 4), ("wild", 8), ("gentle", 0), ("vigorous", 0)])
+def test_the_line_delay_starts_from_the_fastest_frames_and_a_global_shutter_at_zero(family, seed):
+    """The starting line delay from the fastest frames' PnP residuals with the gyro's rotation
+    over each row's read-out: within 50 % of the truth for a rolling shutter (wild: 15-25 px
+    of skew at a line delay of 0), 0 for a global shutter; the timeshift is then the first row's."""
+    from graycal.sim.families import draw_scenario
+
+    sc = draw_scenario(family, seed)
+    sc = sc.replace(duration_s=min(sc.duration_s, 20.0))
+    rec, truth = simulate(sc, seed=seed)
+    cam = truth.cameras["cam0"]
+    init = initialize(rec, "cam0", cam.camera_model, cam.resolution, InitOptions(refine_window_s=0))
+    got = init.calibration.cameras["cam0"]
+    if cam.line_delay_s == 0:
+        assert got.line_delay_s == 0.0
+    else:
+        assert abs(got.line_delay_s / cam.line_delay_s - 1) < 0.5, (got.line_delay_s, cam.line_delay_s)
+        assert init.line_delay.rms_px < 0.8 * init.line_delay.rms_static_px
+    mid_error = abs(got.timeshift_cam_imu_s - cam.timeshift_cam_imu_s)
+    assert mid_error < 0.5 * (cam.resolution[1] - 1) * max(cam.line_delay_s, 1e-5), mid_error

@@ -55,3 +55,23 @@ def test_wrong_kalibr_files_are_named(tmp_path):
     (tmp_path / "i.yaml").write_text("gyroscope_noise_density: 0.001\n")
     with pytest.raises(InputError, match="accelerometer_noise_density"):
         read_imu_yaml(tmp_path / "i.yaml")
+
+
+def test_a_camchain_is_a_valid_initial_guess(tmp_path):
+    """Kalibr users' habit: the camchain-imucam.yaml (ours or Kalibr's) and the imu.yaml beside
+    it as --initial; a cameras-only camchain gives the intrinsics only."""
+    from graycal.data.calibration_json import read_calibration
+
+    truth = truth_from_scenario(REFERENCE)
+    write_camchain(tmp_path / "camchain-imucam.yaml", truth.cameras)
+    write_imu_yaml(tmp_path / "imu.yaml", truth.noise, 100.0)
+    cal = read_calibration(tmp_path / "camchain-imucam.yaml")
+    c, t = cal.cameras["cam0"], truth.cameras["cam0"]
+    np.testing.assert_allclose(c.T_C_I, t.T_C_I, atol=1e-12)
+    assert c.timeshift_cam_imu_s == t.timeshift_cam_imu_s and c.line_delay_s == t.line_delay_s
+    assert cal.noise.gyro_noise_density == truth.noise.gyro_noise_density
+    assert cal.diagnostics.get("mode") != "cameras only"
+    (tmp_path / "only").mkdir()
+    write_camchain(tmp_path / "only" / "camchain.yaml", truth.cameras, imu=False)
+    only = read_calibration(tmp_path / "only" / "camchain.yaml")
+    assert only.diagnostics["mode"] == "cameras only" and only.cameras["cam0"].camera_model == "pinhole-radtan"

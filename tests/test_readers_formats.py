@@ -59,6 +59,33 @@ def test_a_compressed_image_bag_reads_the_same_and_takes_its_resolution_from_the
     assert bag.cameras["cam0"].resolution == (320, 240)
 
 
+def _as_kalibr_folder(asl, out):
+    """The ASL folder re-laid as Kalibr's bag-creator input: imu0.csv (Kalibr's header), camN/<ns>.png."""
+    import shutil
+
+    out.mkdir()
+    lines = (asl / "mav0" / "imu0" / "data.csv").read_text().splitlines()
+    (out / "imu0.csv").write_text("\n".join(["timestamp,omega_x,omega_y,omega_z,alpha_x,alpha_y,alpha_z"] + lines[1:]))
+    for cam in (asl / "mav0").glob("cam*"):
+        (out / cam.name).mkdir()
+        for f in (cam / "data").glob("*.png"):
+            shutil.copy(f, out / cam.name / f.name)
+    shutil.copy(asl / "target.yaml", out / "target.yaml")
+    return out
+
+
+def test_kalibrs_bag_creator_folder_reads_as_the_asl_folder_does(tmp_path, rendered):
+    rec, truth = rendered
+    asl = write_asl_folder(rec, tmp_path / "ds", truth)
+    kalibr = _as_kalibr_folder(asl, tmp_path / "kalibr")
+    got = read_dataset(kalibr)
+    _same_recording(read_dataset(asl), got)
+    assert got.cameras["cam0"].resolution == (320, 240) and got.target is not None
+    (kalibr / "imu0.csv").write_text((kalibr / "imu0.csv").read_text().replace(",", ";", 8))
+    with pytest.raises(DatasetError, match="imu0.csv.*line 2: expected 7 fields"):
+        read_dataset(kalibr)
+
+
 def test_bag_topics_missing_ambiguous_and_truncated(tmp_path, rendered):
     rec, _ = rendered
     bag = write_rosbag(rec, tmp_path / "r.bag", 1)
@@ -117,8 +144,26 @@ def test_phone_video_with_gcsv_and_plain_csv(tmp_path, rendered):
     late.write_text("t,gx,gy,gz,ax,ay,az\n1000,0,0,0,0,0,9.8\n1001,0,0,0,0,0,9.8\n")
     with pytest.raises(DatasetError, match="do not overlap"):
         read_dataset(video, options=ReaderOptions(imu_file=str(late)))
-    with pytest.raises(DatasetError, match="needs its IMU log"):
-        read_dataset(video)
+    with pytest.raises(DatasetError, match="no IMU telemetry inside the video .* pass the IMU log with --imu"):
+        read_dataset(video)  # our own video has no IMU track
+
+
+def test_a_gopro_video_is_read_with_its_own_imu(shared_data):
+    """3 s of a real GoPro HERO5 file (GPMF track kept, tests/data): no --imu needed; the
+    samples are ~400 Hz rad/s and m/s^2 on the video's clock, the frames its container times."""
+    from pathlib import Path
+
+    clip = Path(__file__).parent / "data" / "gopro-karma-3s.mp4"
+    rec = read_dataset(clip)
+    imu, cam = rec.imu, rec.cameras["cam0"]
+    assert imu.t_s.size > 900 and 350 < imu.rate_hz < 450
+    assert np.all(np.diff(imu.t_s) > 0)
+    g = np.linalg.norm(imu.accel_m_s2, axis=1)
+    assert 8.5 < np.median(g) < 11.5  # m/s^2: gravity
+    assert np.max(np.abs(imu.gyro_rad_s)) < 5.0  # rad/s, not deg/s: a drone gimbal turns slowly
+    assert cam.n_frames == 90 and cam.resolution == (854, 480)
+    assert abs(cam.t_s[-1] - cam.t_s[0] - 89 / 29.97) < 0.01 and cam.t_s[0] < 0.1
+    assert cam.images.read(45).shape == (480, 854)
 
 
 def _cli(*args):

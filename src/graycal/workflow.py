@@ -1,7 +1,13 @@
 """``graycal calibrate`` end to end: read -> detect (cached) -> initialise -> identify noise
 (unless fixed) -> filter -> refinement (unless --no-refine) for every camera-IMU pair ->
-``calibration.json``, ``camchain-imucam.yaml``,
-``imu.yaml`` and ``report.html``.
+``calibration.json``, ``camchain-imucam.yaml``, ``imu.yaml`` (Kalibr's input keys),
+``kalibr_imu_chain.yaml`` (the ``imu0:`` block OpenVINS reads, with the IMU intrinsics),
+``basalt_calib.json`` (for fisheye ``pinhole-equi`` cameras) and ``report.html``.
+
+The bias random walks are not estimated (the biases are constants of the recording); the
+files for VIO systems need them, and a 0 would freeze their biases, so they carry a stated prior
+(:class:`RandomWalkPrior`, ``--accel-random-walk`` / ``--gyro-random-walk``), and
+``calibration.json`` says so (``diagnostics.random_walks.source``).
 
 Several cameras are calibrated jointly by default (``estimate.joint``: one trajectory, one
 refinement, the shared IMU; the rig's ``T_cn_cnm1`` with 1-sigma); with ``joint=False`` each
@@ -14,6 +20,7 @@ place only when all of them are complete, so a failed run leaves no half-written
 from __future__ import annotations
 
 import os
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -21,9 +28,26 @@ from pathlib import Path
 from graycal.data.recording import Recording
 from graycal.estimate.filter.calib_filter import FilterResult
 from graycal.estimate.pipeline import CalibrateOptions, calibrate
-from graycal.models.params import Calibration
+from graycal.models.params import Calibration, RandomWalkPrior
 
 ProgressFactory = Callable[[str], Callable | None]
+
+
+def with_random_walks(cal: Calibration, prior: RandomWalkPrior) -> Calibration:
+    """``cal`` with ``prior``'s random walks where its own are 0 (not estimated), and
+    ``diagnostics.random_walks`` saying which values are used and where they come from."""
+    n = cal.noise
+    accel = n.accel_random_walk if n.accel_random_walk > 0 else prior.accel_random_walk
+    gyro = n.gyro_random_walk if n.gyro_random_walk > 0 else prior.gyro_random_walk
+    stated = n.accel_random_walk <= 0 or n.gyro_random_walk <= 0
+    diag = dict(cal.diagnostics)
+    diag["random_walks"] = {
+        "accel_random_walk": accel,
+        "gyro_random_walk": gyro,
+        "source": "stated prior (--accel-random-walk, --gyro-random-walk), not estimated" if stated else "estimated",
+    }
+    noise = replace(n, accel_random_walk=accel, gyro_random_walk=gyro)
+    return Calibration(cal.cameras, cal.imu, noise, cal.camera_std, cal.imu_std, cal.noise_std, diag)
 
 
 @dataclass(frozen=True)
@@ -133,29 +157,57 @@ def run_calibrate(
 
 
 def write_outputs(
-    out: Path, cal: Calibration, runs: list[CameraRun], rec: Recording, truth: Calibration | None = None
+    out: Path,
+    cal: Calibration,
+    runs: list[CameraRun],
+    rec: Recording,
+    truth: Calibration | None = None,
+    random_walks: RandomWalkPrior = RandomWalkPrior(),
+    show_detections: int = 0,
 ) -> list[str]:
-    """All four files, each written to a temporary name first; returns the file names."""
+    """Every output file (module docstring), each written to a temporary name first; returns
+    the file names. ``basalt_calib.json`` is left out, with a warning in the diagnostics, where
+    a camera's model has no Basalt counterpart. ``show_detections``: up to that many frames per
+    camera with images, annotated with their corners, into ``detections/<camera>/``."""
     from graycal.data.calibration_json import write_calibration
-    from graycal.data.kalibr_yaml import write_camchain, write_imu_yaml
+    from graycal.data.kalibr_yaml import camera_overlaps, write_camchain, write_imu_yaml
+    from graycal.data.vio_exports import basalt_unsupported, write_basalt_calibration, write_openvins_imu_chain
     from graycal.report.html import render_report
 
+    cal = with_random_walks(cal, random_walks)
+    rate = rec.imu.rate_hz
+    overlaps = camera_overlaps({c: rec.cameras[c] for c in cal.cameras if c in rec.cameras})
+    no_basalt = basalt_unsupported(cal.cameras)
+    if no_basalt:
+        cal.diagnostics["warnings"] = list(cal.diagnostics.get("warnings", [])) + [no_basalt]
     out.mkdir(parents=True, exist_ok=True)
     writers = {
         "calibration.json": lambda p: write_calibration(p, cal),
-        "camchain-imucam.yaml": lambda p: write_camchain(p, cal.cameras),
-        "imu.yaml": lambda p: write_imu_yaml(p, cal.noise, rec.imu.rate_hz),
+        "camchain-imucam.yaml": lambda p: write_camchain(p, cal.cameras, overlaps=overlaps),
+        "imu.yaml": lambda p: write_imu_yaml(p, cal.noise, rate),
+        "kalibr_imu_chain.yaml": lambda p: write_openvins_imu_chain(p, cal.imu, cal.noise, rate),
         "report.html": lambda p: Path(p).write_text(render_report(cal, runs, rec, truth), encoding="utf-8"),
     }
+    if not no_basalt:
+        writers["basalt_calib.json"] = lambda p: write_basalt_calibration(p, cal.cameras, cal.imu, cal.noise, rate)
+    shown = [c for c in cal.cameras if show_detections > 0 and c in rec.cameras and rec.cameras[c].images is not None]
+    if shown:
+        from graycal.report.detections import write_annotated
+
+        writers["detections"] = lambda p: [write_annotated(Path(p) / c, rec.cameras[c], show_detections) for c in shown]
     tmps = {}
     try:
         for name, writer in writers.items():
             tmps[name] = out / f".{name}.tmp"
             writer(tmps[name])
         for name, tmp in tmps.items():
+            if tmp.is_dir() and (out / name).exists():
+                shutil.rmtree(out / name)  # a previous run's annotated frames
             os.replace(tmp, out / name)
     finally:
         for tmp in tmps.values():
-            if tmp.exists():
+            if tmp.is_dir():
+                shutil.rmtree(tmp)
+            elif tmp.exists():
                 tmp.unlink()
     return list(writers)

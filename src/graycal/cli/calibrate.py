@@ -11,6 +11,7 @@ from graycal.cli.app import app, removed_on_failure
 from graycal.console import console, progress_factory
 from graycal.data.csv_table import check_output_location
 from graycal.errors import InputError, SelfCheckFailed
+from graycal.models.params import RandomWalkPrior
 
 NOISE_MODES = ("identify", "identify-filter", "fixed")
 
@@ -29,12 +30,12 @@ PRIOR_HELP = (
 def calibrate(
     dataset: Path = typer.Argument(
         ...,
-        help="ASL/EuRoC folder (mav0/imu0, mav0/camN with images and/or corners.csv), per-frame corner files (imu0.csv, camN/<ts>.csv), a ROS1 .bag or ROS2 bag folder, or a video file (with --imu).",
+        help="ASL/EuRoC folder (mav0/imu0, mav0/camN with images and/or corners.csv), Kalibr's bag-creator folder (imu0.csv, camN/<ns>.png), per-frame corner files (imu0.csv, camN/<ts>.csv), a ROS1 .bag or ROS2 bag folder, or a video file (its own IMU track - GoPro, Insta360, DJI, Sony, ... - or --imu).",
     ),
     initial: Optional[Path] = typer.Option(
         None,
         "--initial",
-        help="Starting guess in calibration.json's schema (missing IMU entries: scale 1, misalignment 0, bias 0); checked against the data. Without it graycal initialises from the data alone.",
+        help="Starting guess: a calibration.json (missing IMU entries: scale 1, misalignment 0, bias 0) or a Kalibr camchain .yaml (with the imu.yaml beside it, if any; a camchain without T_cam_imu gives the intrinsics only); checked against the data. Without it graycal initialises from the data alone.",
     ),
     camera: str = typer.Option(
         "all", "--camera", help="Camera to calibrate against the IMU (cam0, cam1, ...), or 'all'."
@@ -80,10 +81,10 @@ def calibrate(
         "--identify-motion/--fixed-motion",
         help="Also identify how smooth the motion is (the motion prior's densities) with the noise (experimental).",
     ),
-    motion_density: float = typer.Option(
-        100.0,
+    motion_density: Optional[float] = typer.Option(
+        None,
         "--motion-density",
-        help="Motion prior: density of the snap [m/s^4/sqrt(Hz)] and of the angular jerk's rate [rad/s^4/sqrt(Hz)]. 100 suits the simulator's motion; hand-held real recordings (EuRoC) need ~1000. Too small lags (biases the time delay), too large lets the state follow the accelerometer noise (biases the lever arm).",
+        help="Motion prior: density of the snap [m/s^4/sqrt(Hz)] and of the angular jerk's rate [rad/s^4/sqrt(Hz)], both set to this. Default: measured on the recording's IMU samples with their noise taken out, at least 100 (docs/method.md, 'Motion-model densities'). Too small lags (biases the time delay), too large lets the state follow the accelerometer noise.",
     ),
     pixel_noise: float = typer.Option(
         1.0, "--pixel-noise", help="Corner noise, 1-sigma per coordinate [px] (the start with --identify-pixel-noise)."
@@ -92,6 +93,27 @@ def calibrate(
         True,
         "--identify-pixel-noise/--fixed-pixel-noise",
         help="Re-estimate the corners' noise in the refinement (variance components; real detections are often 0.2-0.5 px, which makes every 1-sigma honest), also with --noise fixed; with --noise identify-filter also in the filter-likelihood search. --fixed-pixel-noise holds it at --pixel-noise.",
+    ),
+    show_detections: int = typer.Option(
+        0,
+        "--show-detections",
+        help="Write up to this many frames per camera, spread over the recording, with their detected corners drawn, into OUT/detections/<camera>/ (the report always shows a contact sheet of 12).",
+    ),
+    from_s: Optional[float] = typer.Option(
+        None,
+        "--from",
+        help="Use the recording from this many seconds after its first IMU sample (Kalibr's --bag-from-to).",
+    ),
+    to_s: Optional[float] = typer.Option(None, "--to", help="... up to this many seconds after it."),
+    accel_random_walk: float = typer.Option(
+        RandomWalkPrior.accel_random_walk,
+        "--accel-random-walk",
+        help="Accelerometer bias random walk [m/s^3/sqrt(Hz)] written into the files for VIO systems (imu.yaml, kalibr_imu_chain.yaml, basalt_calib.json): the recording does not estimate it; the default is a mid-grade MEMS IMU's published value. calibration.json states that it is a prior.",
+    ),
+    gyro_random_walk: float = typer.Option(
+        RandomWalkPrior.gyro_random_walk,
+        "--gyro-random-walk",
+        help="Gyroscope bias random walk [rad/s^2/sqrt(Hz)], as --accel-random-walk.",
     ),
     refine: bool = typer.Option(
         True,
@@ -115,7 +137,9 @@ def calibrate(
         None, "--imu-topic", help="ROS bag: IMU topic (default: the only sensor_msgs/Imu topic)."
     ),
     imu_file: Optional[Path] = typer.Option(
-        None, "--imu", help="Video: the IMU log (gyroflow GCSV, or CSV t,gx,gy,gz,ax,ay,az in the units below)."
+        None,
+        "--imu",
+        help="Video: the IMU log (gyroflow GCSV, or CSV t,gx,gy,gz,ax,ay,az in the units below); without it the IMU track inside the video is read (telemetry-parser).",
     ),
     frame_times: Optional[Path] = typer.Option(
         None,
@@ -146,8 +170,10 @@ def calibrate(
         ("--gyro-noise-density", gyro_noise_density),
         ("--pixel-noise", pixel_noise),
         ("--motion-density", motion_density),
+        ("--accel-random-walk", accel_random_walk),
+        ("--gyro-random-walk", gyro_random_walk),
     ):
-        if not (0 < v < float("inf")):
+        if v is not None and not (0 < v < float("inf")):
             raise InputError(name, f"must be a positive finite number, got {v}")
     if robust_loss not in LOSSES:
         raise InputError("--robust-loss", f"must be one of {', '.join(LOSSES)}, got {robust_loss!r}")
@@ -155,6 +181,8 @@ def calibrate(
         raise InputError("--knots-per-second", f"must be between 2 and 400, got {knots_per_second}")
     if jobs < 0:
         raise InputError("--jobs", f"must be >= 0, got {jobs}")
+    if show_detections < 0:
+        raise InputError("--show-detections", f"must be >= 0 (frames per camera), got {show_detections}")
     check_output_location(out)
     if fix and "none" in fix:
         if len(fix) > 1:
@@ -181,7 +209,7 @@ def calibrate(
         gyro_unit,
         accel_unit,
     )
-    rec = read_dataset(dataset, target, ropts)
+    rec = read_dataset(dataset, target, ropts).cut(from_s, to_s)
     init = read_calibration(initial) if initial is not None else None
     opts = CalibrateOptions(
         fixed=fixed,
@@ -194,7 +222,7 @@ def calibrate(
         identify_motion=identify_motion,
         identify_pixel_noise=identify_pixel_noise and noise == "identify-filter",
         refine_options=RefineOptions(loss=robust_loss, knots_per_second=knots_per_second),
-        motion=MotionPrior(motion_density, motion_density),
+        motion=None if motion_density is None else MotionPrior(motion_density, motion_density),
     )
     cameras = list(rec.cameras) if camera == "all" else [camera]
     truth_file = dataset / "truth.json" if dataset.is_dir() else None  # simulated datasets carry their truth
@@ -204,7 +232,9 @@ def calibrate(
             cal, runs, warnings, rec = run_calibrate(
                 rec, cameras, opts, init, camera_model, progress, cache_root=out / "corners", joint=not separate
             )
-        written = write_outputs(out, cal, runs, rec, truth)
+        written = write_outputs(
+            out, cal, runs, rec, truth, RandomWalkPrior(accel_random_walk, gyro_random_walk), show_detections
+        )
     print_self_check(console, cal)
     for run in runs:
         print_summary(console, run.calibration, camera=run.camera)

@@ -266,7 +266,13 @@ def calibration_from_dict(d: dict, source: str | Path = "calibration.json") -> C
 
 
 def read_calibration(path: str | Path) -> Calibration:
+    """A ``calibration.json``, or a Kalibr camchain (``.yaml`` / ``.yml``: ours or Kalibr's,
+    ``kalibr_yaml.read_kalibr_calibration``)."""
     path = Path(path)
+    if path.suffix.lower() in (".yaml", ".yml"):
+        from graycal.data.kalibr_yaml import read_kalibr_calibration
+
+        return read_kalibr_calibration(path)
     try:
         text = path.read_text()
     except FileNotFoundError:

@@ -3,8 +3,11 @@
 camchain (one ``camN:`` block per camera): ``camera_model`` (pinhole), ``intrinsics``
 ``[fu, fv, pu, pv]``, ``distortion_model`` (radtan | equidistant), ``distortion_coeffs``,
 ``resolution``, ``T_cam_imu`` (our ``T_C_I``), ``timeshift_cam_imu`` (``t_imu = t_cam +
-shift``), ``line_delay`` (s per row, the rolling-shutter tool's key), ``rostopic``, and for
-cameras after the first ``T_cn_cnm1`` (maps camera n-1 points into camera n).
+shift``), ``line_delay`` (s per row, the rolling-shutter tool's key), ``cam_overlaps`` (the
+indices of the cameras that saw the target at the same moments, as Kalibr writes it),
+``rostopic``, and for cameras after the first ``T_cn_cnm1`` (maps camera n-1 points into camera
+n). Matrix rows are indented under their key (``IndentedDumper``): OpenCV's ``FileStorage``,
+which OpenVINS reads these files with, rejects them at the key's own indent.
 ``pinhole-radial`` is written as pinhole/radtan with ``fu = fv = f`` and zero tangential terms.
 
 imu.yaml (Kalibr's input keys, also read by OpenVINS/VINS-style tools):
@@ -21,7 +24,7 @@ import numpy as np
 import yaml
 
 from graycal.errors import InputError
-from graycal.models.params import CameraCalibration, NoiseParams
+from graycal.models.params import Calibration, CameraCalibration, ImuCalibration, NoiseParams
 
 _TO_KALIBR = {"pinhole-radial": "radtan", "pinhole-radtan": "radtan", "pinhole-equi": "equidistant"}
 _FROM_KALIBR = {("pinhole", "radtan"): "pinhole-radtan", ("pinhole", "equidistant"): "pinhole-equi"}
@@ -40,13 +43,62 @@ def _matrix(T) -> list:
     return [_floats(row) for row in np.asarray(T, dtype=float)]
 
 
+class IndentedDumper(yaml.SafeDumper):
+    """Block sequences indented under their key (``T_cam_imu:`` / ``    - [...]``), as OpenCV's
+    ``FileStorage`` requires; PyYAML's default puts them at the key's own indent."""
+
+    def increase_indent(self, flow: bool = False, indentless: bool = False):
+        return super().increase_indent(flow, False)
+
+
+def dump_yaml(data: dict) -> str:
+    """``data`` as YAML that both PyYAML (Kalibr) and OpenCV's ``FileStorage`` (OpenVINS) load:
+    indented block sequences, matrix rows and short vectors in flow style."""
+    return yaml.dump(data, Dumper=IndentedDumper, sort_keys=False, default_flow_style=None)
+
+
+def _gap_to_nearest(t: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``|t - the nearest of ref|`` for sorted ``ref`` (non-empty)."""
+    k = np.searchsorted(ref, t)
+    lo, hi = ref[np.clip(k - 1, 0, ref.size - 1)], ref[np.clip(k, 0, ref.size - 1)]
+    return np.minimum(np.abs(t - lo), np.abs(t - hi))
+
+
+def camera_overlaps(streams: dict, min_epochs: int = 10, min_corners: int = 4) -> dict[str, list[int]]:
+    """Per camera the indices (in ``streams``' order) of the others that saw at least
+    ``min_corners`` target corners at ``min_epochs`` or more common moments (stamps within half
+    the faster camera's frame period): Kalibr's ``cam_overlaps``. ``streams``: name ->
+    ``CameraStream``."""
+    names = list(streams)
+    seen, period = {}, {}
+    for n, s in streams.items():
+        counts = np.asarray(s.corners.counts()) if s.corners is not None else np.zeros(s.n_frames)
+        seen[n] = np.asarray(s.t_s, dtype=float)[counts >= min_corners]
+        period[n] = float(np.median(np.diff(s.t_s))) if s.n_frames > 1 else np.inf
+    out: dict[str, list[int]] = {n: [] for n in names}
+    for a in names:
+        for j, b in enumerate(names):
+            if b == a or seen[a].size == 0 or seen[b].size == 0:
+                continue
+            tol = 0.5 * min(period[a], period[b])
+            if int(np.sum(_gap_to_nearest(seen[a], seen[b]) <= tol)) >= min_epochs:
+                out[a].append(j)
+    return out
+
+
 def camchain_dict(
-    cameras: dict[str, CameraCalibration], topics: dict[str, str] | None = None, imu: bool = True
+    cameras: dict[str, CameraCalibration],
+    topics: dict[str, str] | None = None,
+    imu: bool = True,
+    overlaps: dict[str, list[int]] | None = None,
 ) -> dict:
     """The camchain(-imucam) mapping; ``imu=False``: a cameras-only ``camchain.yaml`` (no
-    ``T_cam_imu``, time delay or line delay; ``T_C_I`` then relates each camera to the first)."""
+    ``T_cam_imu``, time delay or line delay; ``T_C_I`` then relates each camera to the first).
+    ``overlaps``: :func:`camera_overlaps`; None writes every other camera (a rig calibrated
+    together saw the target together)."""
     out = {}
     prev = None
+    names = list(cameras)
     for name, c in cameras.items():
         if c.camera_model == "pinhole-radial":
             f, cx, cy = c.intrinsics
@@ -65,6 +117,9 @@ def camchain_dict(
             block["T_cam_imu"] = _matrix(c.T_C_I)
             block["timeshift_cam_imu"] = float(c.timeshift_cam_imu_s)
             block["line_delay"] = float(c.line_delay_s)
+        block["cam_overlaps"] = [
+            int(v) for v in (overlaps[name] if overlaps is not None else [k for k, n in enumerate(names) if n != name])
+        ]
         if prev is not None:
             block["T_cn_cnm1"] = _matrix(c.T_C_I @ np.linalg.inv(prev.T_C_I))
         out[name] = block
@@ -83,12 +138,17 @@ def imu_dict(noise: NoiseParams, rate_hz: float, rostopic: str = "/imu0") -> dic
     }
 
 
-def write_camchain(path: str | Path, cameras: dict[str, CameraCalibration], imu: bool = True) -> None:
-    Path(path).write_text(yaml.safe_dump(camchain_dict(cameras, imu=imu), sort_keys=False, default_flow_style=None))
+def write_camchain(
+    path: str | Path,
+    cameras: dict[str, CameraCalibration],
+    imu: bool = True,
+    overlaps: dict[str, list[int]] | None = None,
+) -> None:
+    Path(path).write_text(dump_yaml(camchain_dict(cameras, imu=imu, overlaps=overlaps)))
 
 
 def write_imu_yaml(path: str | Path, noise: NoiseParams, rate_hz: float) -> None:
-    Path(path).write_text(yaml.safe_dump(imu_dict(noise, rate_hz), sort_keys=False))
+    Path(path).write_text(dump_yaml(imu_dict(noise, rate_hz)))
 
 
 def _load(path: Path) -> dict:
@@ -154,3 +214,18 @@ def read_imu_yaml(path: str | Path) -> tuple[NoiseParams, float]:
     except (TypeError, ValueError):
         raise InputError(path, "noise densities must be numbers") from None
     return noise, float(d.get("update_rate", float("nan")))
+
+
+def read_kalibr_calibration(path: str | Path) -> Calibration:
+    """A Kalibr camchain as a starting guess (``--initial``): its cameras, and the noise of an
+    ``imu.yaml`` beside it where there is one. A camchain without ``T_cam_imu`` (Kalibr's
+    cameras-only ``camchain.yaml``, or ours) gives its intrinsics only: it is marked
+    ``mode: cameras only``, as a cameras-only ``calibration.json`` is."""
+    path = Path(path)
+    cameras = read_camchain(path)
+    with_imu = all("T_cam_imu" in b for b in _load(path).values() if isinstance(b, dict))
+    noise = NoiseParams()
+    imu_file = path.with_name("imu.yaml")
+    if imu_file.exists():
+        noise = read_imu_yaml(imu_file)[0]
+    return Calibration(cameras, ImuCalibration(), noise, diagnostics={} if with_imu else {"mode": "cameras only"})

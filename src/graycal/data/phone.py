@@ -1,4 +1,6 @@
-"""A phone or action-camera recording: one video file plus an IMU log.
+"""A phone or action-camera recording: one video file plus an IMU log, or the IMU track
+inside the video itself (``data.telemetry``: GoPro, Insta360, DJI, Sony, ... via
+telemetry-parser) when no log is given.
 
 - **Frames**: decoded with OpenCV (FFmpeg inside the wheel). Frame times come from the
   container (``CAP_PROP_POS_MSEC`` of each frame) or from a frame-timestamp CSV
@@ -179,7 +181,7 @@ def read_frame_times(path: Path, n_frames: int) -> np.ndarray:
 
 def read_phone_recording(
     video: str | Path,
-    imu_file: str | Path,
+    imu_file: str | Path | None,
     target_file: str | Path | None = None,
     frame_times: str | Path | None = None,
     time_unit: str = "s",
@@ -191,10 +193,17 @@ def read_phone_recording(
         raise DatasetError(video, "video file not found")
     t_ns_video, size = video_frame_times_ns(video)
     t_frames = read_frame_times(Path(frame_times), t_ns_video.size) if frame_times is not None else t_ns_video
-    t_imu, gyro, accel = read_imu_log(imu_file, time_unit, gyro_unit, accel_unit)
-    check_imu_values(imu_file, t_imu, gyro, accel)
+    if imu_file is None:  # the camera's own IMU track inside the file
+        from graycal.data.telemetry import read_embedded_imu
+
+        imu_source = video
+        t_imu, gyro, accel = read_embedded_imu(video)
+    else:
+        imu_source = imu_file
+        t_imu, gyro, accel = read_imu_log(imu_file, time_unit, gyro_unit, accel_unit)
+        check_imu_values(imu_file, t_imu, gyro, accel)
     if t_frames[-1] < t_imu[0] or t_frames[0] > t_imu[-1]:
-        raise DatasetError(imu_file, "IMU and video time ranges do not overlap (same clock expected)")
+        raise DatasetError(imu_source, "IMU and video time ranges do not overlap (same clock expected)")
     t0 = int(t_imu[0])
     imu = ImuSamples(seconds_since(t_imu, t0), gyro, accel)
     cam = CameraStream("cam0", seconds_since(t_frames, t0), VideoImages(video, t_frames.size), None, size)

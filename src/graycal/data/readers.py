@@ -30,7 +30,8 @@ def read_dataset(
     options: ReaderOptions = ReaderOptions(),
     require_imu: bool = True,
 ) -> Recording:
-    """ASL/EuRoC folder (``mav0/``), per-frame corner files (``imu0.csv`` + ``camN/<ts>.csv``),
+    """ASL/EuRoC folder (``mav0/``), Kalibr's bag-creator folder (``imu0.csv`` + ``camN/<ns>.png``),
+    per-frame corner files (``imu0.csv`` + ``camN/<ts>.csv``),
     a ROS1/ROS2 bag, or a video file with ``options.imu_file``. A camera whose resolution the
     format does not state gets it from its first decodable image. ``require_imu=False``: an
     ASL folder may have no ``imu0`` (cameras only)."""
@@ -66,11 +67,7 @@ def _read_any(
         return read_rosbag(
             p, target_file, list(options.camera_topics) if options.camera_topics else None, options.imu_topic
         )
-    if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES:
-        if options.imu_file is None:
-            raise DatasetError(
-                p, "a video needs its IMU log: pass --imu FILE (gyroflow GCSV or t,gx,gy,gz,ax,ay,az CSV)"
-            )
+    if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES:  # without --imu: the IMU track inside it
         from graycal.data.phone import read_phone_recording
 
         return read_phone_recording(
@@ -86,9 +83,13 @@ def _read_any(
         raise DatasetError(p, "not a dataset: expected a folder (mav0/ or corner files), a ROS bag, or a video file")
     if (p / "mav0").is_dir():
         return read_asl_folder(p, target_file, require_imu)
+    from graycal.data.kalibr_folder import is_kalibr_folder, read_kalibr_folder
+
+    if is_kalibr_folder(p):  # Kalibr's bag-creator layout: imu0.csv, camN/<ns>.png
+        return read_kalibr_folder(p, target_file)
     if is_corner_folder(p):
         return read_corner_folder(p)
     raise DatasetError(
         p,
-        "not a dataset folder: expected mav0/ (ASL/EuRoC), a ROS2 bag (metadata.yaml), or imu0.csv with cam0/<ts>.csv corner files",
+        "not a dataset folder: expected mav0/ (ASL/EuRoC), a ROS2 bag (metadata.yaml), or imu0.csv with cam0/<ts>.png images (Kalibr's bag-creator folder) or cam0/<ts>.csv corner files",
     )

@@ -164,6 +164,22 @@ class Recording:
             cams[name] = CameraStream(name, c.t_s[keep], images, corners, c.resolution, c.camera_model, c.folder)
         return Recording(self.t0_ns, imu, cams, self.target, self.source)
 
+    def cut(self, from_s: float | None, to_s: float | None) -> Recording:
+        """The part between ``from_s`` and ``to_s`` seconds after the recording's first IMU
+        sample (Kalibr's ``--bag-from-to``; None: its start or end), checked: ``--from`` /
+        ``--to`` outside the recording or in the wrong order is an input error."""
+        if from_s is None and to_s is None:
+            return self
+        end = float(self.imu.t_s[-1])
+        a = 0.0 if from_s is None else float(from_s)
+        b = end if to_s is None else float(to_s)
+        for name, v in (("--from", a), ("--to", b)):
+            if not (np.isfinite(v) and 0.0 <= v <= end):
+                raise InputError(name, f"must be between 0 and the recording's {end:.1f} s, got {v:g}")
+        if b - a < 1.0:
+            raise InputError("--to", f"must be at least 1 s after --from ({a:g} s), got {b:g}")
+        return self.window(a, b)
+
     def camera(self, name: str) -> CameraStream:
         """The stream ``name`` (:class:`InputError` naming the ``camera`` parameter if absent)."""
         if name not in self.cameras:

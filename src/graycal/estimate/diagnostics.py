@@ -89,3 +89,4 @@ class RefinementDiagnostics(_Record):
     fixed_block_checks: list = field(default_factory=list)  # score tests of the fixed camera blocks (fixed_check)
     refine_sigma_inflation: dict | None = None  # robust_covariance: window, clusters, per block the 1-sigma factor
     refine_corner_bias: dict | None = None  # corner_bias: a detector bias's structure in the corner residuals
+    refine_held: list = field(default_factory=list)  # observability: directions the data left free, held at the prior

@@ -19,8 +19,9 @@ from graycal.estimate.batch.refine import RefineOptions, refine
 from graycal.estimate.corner_bias import CornerBias
 from graycal.estimate.diagnostics import NoiseIdDiagnostics, RefinementDiagnostics
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
+from graycal.estimate.init.motion_density import motion_prior_from_imu
 from graycal.estimate.noise_id import MOTION, PARAMETERS, NoiseIdOptions, identify_noise
-from graycal.estimate.self_check import SelfCheckOptions, self_check, stage_disagreement
+from graycal.estimate.self_check import SelfCheckOptions, held_notes, self_check, stage_disagreement
 from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
     DEFAULT_FIXED,
@@ -50,7 +51,7 @@ class CalibrateOptions:
     identify_pixel_noise: bool = False  # also identify the corners' pixel noise
     camera_iterations: int = 1  # iterated camera update passes (FilterOptions.camera_iterations)
     refine_options: RefineOptions = field(default_factory=RefineOptions)
-    motion: MotionPrior = field(default_factory=MotionPrior)
+    motion: MotionPrior | None = None  # None: from the IMU samples (init.motion_density), at least MotionPrior()
     priors: PriorSigmas = field(default_factory=PriorSigmas)
     self_check: SelfCheckOptions = field(default_factory=SelfCheckOptions)
 
@@ -473,7 +474,13 @@ def _refinement_record(
         fixed_block_checks=[t for t in rr.fixed_tests if camera is None or t["camera"] == camera],
         refine_sigma_inflation=_inflation_of(rr.sigma_inflation, camera or options.camera),
         refine_corner_bias=(rr.per_camera or {}).get(camera or options.camera, {}).get("corner_bias"),
+        refine_held=[d.to_json() for d in rr.held if _concerns(d.parameters, camera or options.camera)],
     ).to_json()
+
+
+def _concerns(parameters: tuple[str, ...], camera: str) -> bool:
+    """Whether a held direction involves ``camera``'s blocks or only the shared ones."""
+    return any("/" not in p or p.startswith(f"{camera}/") for p in parameters)
 
 
 def _inflation_of(record: dict | None, camera: str) -> dict | None:
@@ -516,6 +523,10 @@ def filter_stage(
             "initial", f"resolution {list(cam0.resolution)} differs from the recording's {list(stream.resolution)}"
         )
     fixed = fixed_blocks(cam0.camera_model, options.fixed)
+    motion_record = None
+    if options.motion is None:  # the motion prior from the recording's own IMU samples
+        densities = motion_prior_from_imu(rec.imu)
+        options, motion_record = replace(options, motion=densities.prior), densities.to_json()
     fopts = FilterOptions(
         fixed=fixed,
         motion=options.motion,
@@ -531,9 +542,10 @@ def filter_stage(
         )
     else:
         result, fopts, restarts = _filter_with_restarts(rec, options, cam0, initial.imu, fopts, progress)
-        if restarts:
-            options = replace(options, priors=fopts.priors)  # the refinement's prior follows the run that held
+        if restarts:  # the refinement's prior and its filter re-runs follow the run that held
+            options = replace(options, priors=fopts.priors, motion=fopts.motion)
             extra["filter_restarts"] = restarts
+    extra["motion_prior_from_imu"] = motion_record
     timings["filter_s"] = result.runtime_s
     return FilterStage(result, cam0, fopts, options, noise_std, extra, timings, t0)
 
@@ -570,20 +582,35 @@ def widened_priors(priors, factor: float):
     )
 
 
+def widened_start(fopts: FilterOptions, factor: float) -> FilterOptions:
+    """``fopts`` with :func:`widened_priors` and the motion prior's densities times ``factor``
+    (at most :data:`MAX_RESTART_MOTION_DENSITY`, never lowered): a filter that diverges on
+    motion beyond its prior's smoothness follows it with a looser one."""
+    m = fopts.motion
+    loose = MotionPrior(
+        *(max(q, min(factor * q, MAX_RESTART_MOTION_DENSITY)) for q in (m.snap_density, m.angular_snap_density))
+    )
+    return replace(fopts, priors=widened_priors(fopts.priors, factor), motion=loose)
+
+
+MAX_RESTART_MOTION_DENSITY = 1e4
+
+
 def _filter_with_restarts(rec, options, cam0, imu0, fopts: FilterOptions, progress):
     """The calibration filter; where it diverges (a start further off than its priors say, or
     motion beyond what they cover at the first frame) it starts again from the same guess with
-    the priors widened by each of :data:`RESTART_FACTORS` in turn. Returns the result, the
+    the priors and the motion prior widened by each of :data:`RESTART_FACTORS` in turn
+    (:func:`widened_start`). Returns the result, the
     options of the run that held and one note per restart; the last divergence is raised."""
     notes: list[str] = []
     for factor in (1.0, *RESTART_FACTORS):
-        run = fopts if factor == 1.0 else replace(fopts, priors=widened_priors(fopts.priors, factor))
+        run = fopts if factor == 1.0 else widened_start(fopts, factor)
         try:
             return run_calibration_filter(rec, options.camera, cam0, imu0, options.noise, run, progress), run, notes
         except FilterDiverged as e:
             if factor == RESTART_FACTORS[-1]:
                 raise FilterDiverged(f"{e}, also with the start's priors widened {factor:g}x") from None
-            notes.append(f"{e} from the data's start; restarted with its priors widened")
+            notes.append(f"{e} from the data's start; restarted with its priors and motion prior widened")
     raise AssertionError("unreachable")
 
 
@@ -657,6 +684,7 @@ def finish_stage(
         + result_warnings(st.result, st.extra, st.options.noise.pixel_noise_std_px, nis_warning=not corners_identified)
         + inflation_warnings(diag.get("refine_sigma_inflation"))
         + _corner_bias_notes(diag.get("refine_corner_bias"))
+        + held_notes(diag)
     )
     return Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, diag)
 

@@ -42,6 +42,10 @@ diagnostics) and nothing else; its threshold is a field of :class:`SelfCheckOpti
    (per-tag scale by tag size, radial by image radius; ``estimate.corner_bias``) when the
    bias they describe moved a calibration parameter by more than 3 of its 1-sigma (to first
    order; below that they are warnings).
+8. **Every parameter of interest determined**: no direction the refinement found free
+   (``batch.observability``; ``diagnostics.refine_held``) involves a camera block - intrinsics,
+   extrinsics, delays. One in the IMU's intrinsics or gravity alone is held at the start and
+   noted as a warning: the camera-IMU answer does not depend on it.
 """
 
 from __future__ import annotations
@@ -323,6 +327,32 @@ def _extrinsic_sigmas(cal: Calibration, camera) -> dict[str, float]:
     }
 
 
+def _held(d: dict) -> tuple[list[dict], list[dict]]:
+    """The refinement's held directions (``refine_held``), split into those with a camera block
+    (the user's parameters of interest) and those in the IMU's and gravity's blocks only."""
+    held = d.get("refine_held") or []
+    camera = [h for h in held if any("/" in p for p in h["parameters"])]
+    return camera, [h for h in held if h not in camera]
+
+
+def _held_reasons(d: dict) -> list[str]:
+    return [
+        f"the recording does not determine {' + '.join(h['parameters'])} (a direction without information): "
+        "held at the starting guess with the first filter pass's 1-sigma - record motion that excites it"
+        for h in _held(d)[0]
+    ]
+
+
+def held_notes(d: dict) -> list[str]:
+    """Warnings for held directions of the IMU's own blocks: the camera-IMU answer stands, those
+    IMU intrinsics are the starting guess's."""
+    return [
+        f"the recording does not determine {' + '.join(h['parameters'])}: held at the starting guess "
+        "(its reported 1-sigma is the first filter pass's)"
+        for h in _held(d)[1]
+    ]
+
+
 def _corner_bias_reasons(d: dict) -> list[str]:
     record = d.get("refine_corner_bias")
     return [] if record is None else CornerBias.from_json(record).reasons()
@@ -339,5 +369,6 @@ def self_check(cal: Calibration, camera: str, options: SelfCheckOptions = SelfCh
         + _delay_reasons(d, options)
         + _fixed_reasons(cal, d, options)
         + _corner_bias_reasons(d)
+        + _held_reasons(d)
     )
     return SelfCheck(not reasons, tuple(reasons))

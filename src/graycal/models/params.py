@@ -36,6 +36,15 @@ class NoiseParams:
     pixel_noise_std_px: float = 1.0  # px
 
 
+@dataclass(frozen=True)
+class RandomWalkPrior:
+    """Bias random walks written where the recording does not estimate them: the published
+    values of a mid-grade MEMS IMU (EuRoC's ADIS16448, in Kalibr's own ``imu.yaml`` for it)."""
+
+    accel_random_walk: float = 3.0e-3  # m/s^3/sqrt(Hz)
+    gyro_random_walk: float = 1.9393e-5  # rad/s^2/sqrt(Hz)
+
+
 @dataclass(frozen=True, eq=False)
 class CameraCalibration:
     """Intrinsics, rolling shutter and extrinsics of one camera relative to the IMU."""

@@ -9,7 +9,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from graycal.report import plots
+from graycal.report import detections, plots
 from graycal.report.summary import parameter_table
 
 _CSS = """
@@ -145,6 +145,11 @@ def _noise_table(cal) -> str:
         if nf:
             cells += [_fmt(nf[k]), "-" if nf.get(f"{k}_std") is None else _fmt(nf[f"{k}_std"])]
         rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    rw = d.get("random_walks")
+    if rw:
+        for k in ("accel_random_walk", "gyro_random_walk"):
+            cells = [k, _fmt(rw[k]), html.escape(rw["source"])] + (["-", "-"] if nf else [])
+            rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
     mode = d.get("noise_mode", "fixed")
     return f"<p>noise: <b>{html.escape(str(mode))}</b></p><table>{head}{''.join(rows)}</table>"
 
@@ -246,6 +251,7 @@ def render_report(cal, runs, rec, truth=None) -> str:
         parts.append(
             _img(plots.convergence(run.result.history), "Estimates over time with ±3σ (minus the final estimate)")
         )
+        parts.append(_img(detections.contact_sheet(stream), "Detected corners on frames spread over the recording"))
         r, uv = residuals_of(run.result, stream)
         parts.append(
             _img(

@@ -115,6 +115,7 @@ class RefineProblem:
         first = filters[self.cameras[0]]
         self.cal_layout, self.x_cal0, sd, self.tangent_maps = _joint_layout(filters)
         self.nc = self.cal_layout.tangent_size
+        self.start_sigma = sd  # the filter runs' 1-sigma of each calibration tangent entry
         self.fd_step = np.maximum(1e-4 * sd, 1e-12)  # calibration columns' differences: 1e-4 of the filter's 1-sigma
         cam_keys = [block_key(c, n) for c in self.cameras for n in CAMERA_BLOCKS]
         self.imu_idx = np.setdiff1d(np.arange(self.nc), self.cal_layout.tangent_indices(cam_keys))
@@ -167,6 +168,18 @@ class RefineProblem:
             values |= {block_key(cam, n): a for n, a in v.items()}
             sigma[self.tangent_maps[cam]] = np.asarray(s, dtype=float)
         return self.cal_layout.pack(values), sigma
+
+    def hold(self, indices: np.ndarray, sigma: np.ndarray) -> None:
+        """Hold the calibration tangent entries ``indices`` at their prior's value (the start's
+        where there is no prior) with 1-sigma ``sigma`` (``batch.observability``): a prior row
+        is added, or the existing one tightened, for each."""
+        if self.prior is None:
+            self.prior = (self.x_cal0.copy(), np.full(self.nc, np.inf))
+            self.n_prior = self.nc
+        x_prior, s = self.prior
+        s = s.copy()
+        s[indices] = np.minimum(np.where(np.isfinite(s[indices]), s[indices], np.inf), sigma)
+        self.prior = (x_prior, s)
 
     def _initial_spline(self, histories) -> tuple[np.ndarray, np.ndarray]:
         """Control points fitted to the filter runs' per-frame attitude, position and velocity

@@ -59,11 +59,12 @@ from graycal.data.recording import Recording
 from graycal.errors import EstimationError, InsufficientDataError
 from graycal.estimate.batch.fixed_check import fixed_block_tests
 from graycal.estimate.batch.normal_equations import BlockJacobian, NormalSystem
+from graycal.estimate.batch.observability import NullDirection, hold_sigma, null_directions, tangent_names
 from graycal.estimate.batch.problem import RefineProblem, block_key, corner_group, knots_for_rate
 from graycal.estimate.batch.rig import rig_links
 from graycal.estimate.batch.robust_covariance import CovarianceInflation, time_cluster_inflation, transpose_times
 from graycal.estimate.batch.selected_inverse import exact_traces
-from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt, robust_weights
+from graycal.estimate.batch.sparse_lm import BandedBorderFactor, SingularBorder, levenberg_marquardt, robust_weights
 from graycal.estimate.batch.variance_components import group_variances
 from graycal.estimate.camera_pool import serial_map
 from graycal.estimate.corner_bias import corner_bias
@@ -138,6 +139,7 @@ class RefineResult:
     rig: tuple = ()  # RigLink per consecutive camera pair (several cameras refined together)
     fixed_tests: tuple = ()  # fixed_check.fixed_block_tests: do the data contradict a fixed camera block?
     sigma_inflation: dict | None = None  # _inflation_record: the 1-sigma factors of robust_covariance, per block
+    held: tuple = ()  # observability.NullDirection per direction the data left free, held at its prior
 
     @property
     def imu_chi2_per_sample(self) -> float:
@@ -255,12 +257,21 @@ def refine_cameras(
     # the first solve goes straight in: a name for it here would keep its Jacobian (130 MB on
     # EuRoC) alive through every pass
     sol, factor, groups, passes, iterations = _reweight(prob, solve(z0, _first_iterations(options)), solve, options)
-    cov_cal = None if factor is None else factor.border_covariance()
-    if cov_cal is None or not np.all(np.isfinite(cov_cal)) or np.any(np.diag(cov_cal) <= 0):
-        raise EstimationError(
-            "refinement information matrix is not positive definite (a calibration parameter is not observable)"
-        )
-    cov_cal = 0.5 * (cov_cal + cov_cal.T)
+    held: list[NullDirection] = []  # directions the data leave free, held at their prior and solved again
+    while (cov_cal := _calibration_covariance(factor)) is None:
+        free = _free_directions(prob, sol, factor)
+        if not free or len(held) >= _MAX_HOLDS:
+            raise EstimationError(
+                "refinement information matrix is not positive definite although the unobservable "
+                "calibration directions were held at their prior (a bug: please report it)"
+            )
+        held += free
+        idx = np.unique(np.concatenate([np.asarray(d.indices) for d in free]))
+        prob.hold(idx, hold_sigma(None if prob.prior is None else prob.prior[1], prob.start_sigma, idx))
+        x = sol.x
+        sol = factor = None  # free the last solve's Jacobian before the next
+        more = _reweight(prob, solve(x), solve, options)
+        sol, factor, groups, passes, iterations = more[0], more[1], more[2], passes + more[3], iterations + more[4]
     f = np.asarray(sol.fun)
     inflation = None
     if options.correlation_window_s > 0 and options.loss == "linear" and isinstance(sol.jacobian, BlockJacobian):
@@ -300,6 +311,7 @@ def refine_cameras(
         tuple(_rig(prob, vals, cov_cal)) if len(prob.cameras) > 1 else (),
         fixed_tests,
         None if inflation is None else _inflation_record(prob, inflation),
+        tuple(held),
     )
 
 
@@ -435,6 +447,36 @@ def _information_factor(information: NormalSystem) -> BandedBorderFactor:
         np.zeros(information.shape[0] - information.m),
     ]
     return BandedBorderFactor.from_system(information, ridge)
+
+
+_MAX_HOLDS = 12  # directions held before an information that stays singular is our bug
+
+
+def _calibration_covariance(factor: BandedBorderFactor | None) -> np.ndarray | None:
+    """The calibration block of the inverse information, or None if there is no factor or its
+    diagonal is not finite and positive (a direction the data do not determine)."""
+    cov = None if factor is None else factor.border_covariance()
+    if cov is None or not np.all(np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
+        return None
+    return 0.5 * (cov + cov.T)
+
+
+def _free_directions(prob: RefineProblem, sol, factor: BandedBorderFactor | None) -> list[NullDirection]:
+    """The calibration directions the information at ``sol`` leaves free
+    (``observability.null_directions`` of its border Schur complement)."""
+    if factor is not None:
+        S = factor.schur
+    else:
+        try:
+            S = _information_factor(sol.information).schur
+        except SingularBorder as e:
+            S = e.schur
+        except np.linalg.LinAlgError:
+            raise EstimationError(
+                "refinement: the trajectory itself is not determined by the data (the motion block of the "
+                "information is singular); a gap without IMU samples?"
+            ) from None
+    return null_directions(S, tangent_names(prob.cal_layout))
 
 
 def _first_iterations(options: RefineOptions) -> int:

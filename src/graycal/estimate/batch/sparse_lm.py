@@ -95,6 +95,15 @@ def _lower_band_T(abT):  # pragma: no cover - compiled
     return LT
 
 
+class SingularBorder(np.linalg.LinAlgError):
+    """The border's Schur complement ``S`` (kept as ``schur``) is not positive definite: the
+    leading block is, so the border variables (the calibration) hold the free direction."""
+
+    def __init__(self, schur: np.ndarray):
+        super().__init__("the border's Schur complement is not positive definite")
+        self.schur = schur
+
+
 class BandedBorderFactor:
     """Cholesky factorisation of a symmetric positive definite ``A = [[B, C], [Cᵀ, D]]`` whose
     leading ``m x m`` block ``B`` is banded (half-bandwidth ``u``) and whose border ``C, D``
@@ -141,7 +150,11 @@ class BandedBorderFactor:
         self.L = L
         self.W = self._triangular(C, "N")
         S = D - self.W.T @ self.W
-        self.S = cho_factor(0.5 * (S + S.T))
+        self.schur = S = 0.5 * (S + S.T)  # the border's information (observability.null_directions)
+        try:
+            self.S = cho_factor(S)
+        except np.linalg.LinAlgError:
+            raise SingularBorder(S) from None
 
     def _triangular(self, b: np.ndarray, trans: str) -> np.ndarray:
         """``L⁻¹ b`` (``trans="N"``) or ``L⁻ᵀ b`` (``"T"``), LAPACK ``tbtrs``; b (m,) or (m, p).

@@ -20,6 +20,11 @@
    ``a_W_C - R_W_I y_a = g_W + (R̈_W_I) t_I_C`` is linear in (g_W, t_I_C) with ``R̈ = R (ω̇× +
    ω×ω×)`` from the corrected gyro. ``|g|`` is then normalised; ``t_C_I`` is kept only if its
    own 1-sigma from the fit is below 30 mm (otherwise zero with a 100-mm prior, and a warning).
+5b. **Line delay** (unless held): the rolling shutter's, from the fastest frames' PnP residuals
+   with each corner's ray turned by the gyro's rotation over its row's read-out
+   (``init.line_delay``); 0 where that does not lower them by a fifth. A short filter run over
+   the first seconds then refines the rest (``init.start_window``), with the delay and the line
+   delay held at that split where there is one, else splitting them itself.
 6. **Prior 1-sigma** from each step's residuals (3x, floored), so the filter's prior is honest.
 7. **Degeneracy**: too few target frames is an error; little rotation about a camera axis, an
    ambiguous correlation peak or an unobservable translation are warnings in plain words.
@@ -38,7 +43,10 @@ from graycal.data.recording import ImuSamples, Recording
 from graycal.errors import InputError, InsufficientDataError
 from graycal.estimate.filter.imu_track import ImuTrack
 from graycal.estimate.filter.motion_init import pnp_from_rays
-from graycal.estimate.state.calibration_blocks import DEFAULT_FIXED, PriorSigmas
+from graycal.estimate.init.line_delay import LineDelayGuess, image_speed, line_delay_from_corners
+from graycal.estimate.init.options import InitOptions
+from graycal.estimate.init.start_window import refine_on_window
+from graycal.estimate.state.calibration_blocks import PriorSigmas
 from graycal.geometry import make_transform, so3
 from graycal.models.camera import camera_model_class, make_camera
 from graycal.models.imu import TriadIntrinsics, correct_triad
@@ -46,23 +54,6 @@ from graycal.models.params import STANDARD_GRAVITY_M_S2, Calibration, CameraCali
 
 DEG = np.pi / 180.0
 MIN_TARGET_FRAMES = 30
-
-
-@dataclass(frozen=True)
-class InitOptions:
-    max_frames: int = 40  # frames given to calibrateCamera
-    min_corners: int = 8
-    time_search_s: float = 1.0  # ± range of the time-delay search
-    ambiguous_delay_ratio: float = (
-        1.15  # a second delay candidate whose gyro residual is within this factor is reported
-    )
-    min_rotation_rms_deg: float = 5.0
-    refine_window_s: float = 15.0  # a short filter run over the start refines the guess (0: off)
-    # conservative noise for that run (the upper end of MEMS IMUs: too large is safe)
-    refine_accel_noise_density: float = 0.2
-    refine_gyro_noise_density: float = 0.2 * DEG
-    refine_snap_density: float = 300.0  # a loose motion prior: handheld motion can be violent
-    fixed: tuple[str, ...] = ()  # blocks held in that run besides the model's default (e.g. line_delay_s)
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,6 +72,7 @@ class InitResult:
     time_search_s: float = 1.0
     rate_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # camera clock, mid-pair
     camera_rates_rad_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # from PnP pairs, in C
+    line_delay: LineDelayGuess | None = None  # line_delay.line_delay_from_corners (0 frames: held fixed)
 
     def gyro_residual(self, imu: ImuSamples, R_C_I: np.ndarray, gyro: TriadIntrinsics, timeshift_s: float) -> float:
         """Mean squared difference [rad²/s²] between the gyro at ``t + timeshift_s``, corrected
@@ -122,7 +114,7 @@ def intrinsics_from_corners(model_name, resolution, obj, img, max_frames):
     wide = np.flatnonzero(coverage >= 0.5 * np.quantile(coverage, 0.9))
     out = _calibrate_opencv(model_name, resolution, obj, img, wide, max_frames)
     if out[4] > RS_SUSPECT_RMS_PX:  # a rolling shutter under fast motion bends the target
-        speed = _image_speed(obj, img)
+        speed = image_speed(obj, img)
         slow = wide[speed[wide] <= np.median(speed[wide])]
         if slow.size >= 10:
             retry = _calibrate_opencv(model_name, resolution, obj, img, slow, max_frames)
@@ -140,19 +132,6 @@ def intrinsics_from_corners(model_name, resolution, obj, img, max_frames):
 
 
 RS_SUSPECT_RMS_PX = 2.5  # above it the static fit is retried on the slower half of the frames
-
-
-def _image_speed(obj: list, img: list) -> np.ndarray:
-    """Per frame, the median image displacement [px] of the corners it shares with the frame
-    before it in the list (the next one for the first; 0 when none are shared)."""
-    keyed = [{tuple(np.round(p, 6)): u for p, u in zip(o, i)} for o, i in zip(obj, img)]
-    out = np.zeros(len(img))
-    for k in range(len(img)):
-        j = k - 1 if k > 0 else min(1, len(img) - 1)
-        common = keyed[k].keys() & keyed[j].keys()
-        if common and j != k:
-            out[k] = float(np.median([np.linalg.norm(keyed[k][c] - keyed[j][c]) for c in common]))
-    return out
 
 
 def _plausible_focal(f_px: float, w: int, h: int) -> bool:
@@ -537,7 +516,13 @@ def initialize(
     # ---- gravity and translation from accelerations
     g, t_C_I, trans_prior, g_sig = _gravity_and_lever_arm(imu, t_k, R_WC, p_WC, dt_f, tau2, R_C_I, gyro, warnings)
 
-    cam = CameraCalibration(camera_model, resolution, intr, dist, make_transform(R_C_I, t_C_I), float(tau2), 0.0)
+    # ---- a rolling shutter's line delay; the correlation's delay is the middle row's
+    held = "line_delay_s" in options.fixed
+    ld = line_delay_from_corners(cam_model, intr[0], stream.t_s[frames], obj, img, resolution[1], held)
+    timeshift = float(tau2 - 0.5 * (resolution[1] - 1) * ld.line_delay_s)
+    cam = CameraCalibration(
+        camera_model, resolution, intr, dist, make_transform(R_C_I, t_C_I), timeshift, ld.line_delay_s
+    )
     imu_cal = ImuCalibration(TriadIntrinsics(), gyro, g)
     f = intr[0]
     # floors: what this stage cannot see (rolling shutter ignored, motion blur, the gyro's
@@ -555,10 +540,11 @@ def initialize(
         gravity_rad=min(g_sig, 10 * DEG),
     )
     cal = Calibration({camera: cam}, imu_cal)
-    # the short filter run exists to split mid-exposure time into time delay and line delay;
-    # with the line delay held (global shutter) the correlation's estimate is the delay itself
-    if options.refine_window_s > 0 and "line_delay_s" not in options.fixed:
-        cal = _refine_on_window(rec, camera, cal, priors, options, warnings)
+    # the short filter run refines the linear guess of a rolling-shutter camera; where the
+    # fastest frames split the delay from the line delay it holds both at that split
+    if options.refine_window_s > 0 and not held:
+        times = ("timeshift_cam_imu_s", "line_delay_s") if ld.line_delay_s > 0 else ()
+        cal = refine_on_window(rec, camera, cal, priors, replace(options, fixed=options.fixed + times), warnings)
     return InitResult(
         cal,
         priors,
@@ -574,80 +560,5 @@ def initialize(
         options.time_search_s,
         t_w,
         w_C,
+        ld,
     )
-
-
-def _refine_on_window(
-    rec: Recording, camera: str, cal: Calibration, priors: PriorSigmas, options: InitOptions, warnings: list[str]
-) -> Calibration:
-    """Run the calibration filter over the first seconds from the linear guess and keep its
-    estimate as the starting point (the main run starts again with the wide priors).
-
-    The angular-speed correlation aligns the camera's *mid-exposure* times with the gyro: with
-    a rolling shutter the time delay it finds is ``dt + (rows/2) ℓ``, 20 ms off for the
-    reference camera; the filter separates dt from the line delay ℓ within seconds. If that short
-    run fails (too few frames in the window, divergence) the linear guess stays, with a warning.
-    A block that the short run moved by more than 3 of its prior's sigma from the linear guess
-    (rotation, lever arm, time delay, gravity direction) keeps the linear guess, with a warning:
-    under wild rolling-shutter motion 15 s of a loosely tuned filter can drift the lever arm and
-    gravity (measured: 360 mm and 25 deg, against 180 mm and 1.6 deg in the linear guess), and
-    the main run's priors, centred on the linear guess, would not hold it."""
-    from graycal.estimate.filter.calib_filter import FilterOptions, MotionPrior, run_calibration_filter
-    from graycal.models.params import NoiseParams
-
-    stream = rec.cameras[camera]
-    t0 = float(stream.t_s[0])
-    sub = rec.window(min(t0, float(rec.imu.t_s[0])), t0 + options.refine_window_s)
-    cam = cal.cameras[camera]
-    noise = NoiseParams(options.refine_accel_noise_density, options.refine_gyro_noise_density)
-    try:
-        fopts = FilterOptions(
-            fixed=DEFAULT_FIXED.get(cam.camera_model, ()) + options.fixed,
-            priors=priors,
-            keep_S=False,
-            motion=MotionPrior(options.refine_snap_density, options.refine_snap_density),
-        )
-        res = run_calibration_filter(sub, camera, cam, cal.imu, noise, fopts)
-    except Exception as e:  # noqa: BLE001 - any failure of the short run: the linear guess is still a start (warned)
-        warnings.append(
-            f"the short filter run on the first {options.refine_window_s:g} s failed ({e}); starting from the linear guess"
-        )
-        return cal
-    return _consistent_with(cal, res.calibration, camera, priors, warnings)
-
-
-def _consistent_with(
-    linear: Calibration, short: Calibration, camera: str, priors: PriorSigmas, warnings
-) -> Calibration:
-    """``short`` with each block that moved beyond 3 prior sigma from ``linear`` put back
-    (:func:`_refine_on_window`)."""
-    a, b = linear.cameras[camera], short.cameras[camera]
-    moved = {
-        "rotation": (float(np.linalg.norm(so3.boxminus(b.R_C_I, a.R_C_I))), priors.rotation_rad),
-        "lever arm": (float(np.linalg.norm(b.t_C_I - a.t_C_I)), priors.translation_m),
-        "time delay": (abs(b.timeshift_cam_imu_s - a.timeshift_cam_imu_s), priors.timeshift_s),
-        "gravity": (
-            float(np.arccos(np.clip(_unit(linear.imu.gravity_in_target) @ _unit(short.imu.gravity_in_target), -1, 1))),
-            priors.gravity_rad,
-        ),
-    }
-    back = [name for name, (d, sigma) in moved.items() if d > 3.0 * sigma]
-    if not back:
-        return Calibration(short.cameras, short.imu)
-    warnings.append(
-        f"the short filter run on the first seconds moved the {', '.join(back)} beyond 3 sigma of the linear guess; "
-        "kept the linear guess for them"
-    )
-    R = a.R_C_I if "rotation" in back else b.R_C_I
-    t = a.t_C_I if "lever arm" in back else b.t_C_I
-    cam = replace(
-        b,
-        T_C_I=make_transform(R, t),
-        timeshift_cam_imu_s=a.timeshift_cam_imu_s if "time delay" in back else b.timeshift_cam_imu_s,
-    )
-    imu = replace(short.imu, gravity_in_target=linear.imu.gravity_in_target) if "gravity" in back else short.imu
-    return Calibration({**short.cameras, camera: cam}, imu)
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return np.asarray(v, float) / np.linalg.norm(v)
