@@ -45,3 +45,31 @@ def test_record_field_names_do_not_collide():
     ]
     assert names[0] & names[1] == set() and names[1] & names[2] == set()
     assert names[0] & names[2] == {"reprojection_rms_px"}
+
+
+def test_every_row_of_the_parameter_table_names_its_unit():
+    """The console's and the report's parameter table: each row's name ends with its unit."""
+    import re
+
+    from graycal.report.summary import parameter_table
+    from graycal.sim.scenario import REFERENCE
+    from graycal.sim.simulate import truth_from_scenario
+
+    truth = truth_from_scenario(REFERENCE)
+    names = [row[0] for row in parameter_table(truth, truth)]
+    assert len(names) == 13 and all(re.search(r"\[[^\]]+\]$", n) for n in names), names
+    assert "gyro bias [rad/s]" in names and "accel bias [m/s^2]" in names and "accel scale [-]" in names
+
+
+def test_the_excitation_figure_has_no_empty_panel_without_an_initialisation_record():
+    """A run from --initial has no rotation-rms record: two panels, not a third drawn empty."""
+    import cv2
+
+    from graycal.report import plots
+
+    g = np.random.default_rng(0).normal(size=(200, 3))
+    widths = [
+        cv2.imdecode(np.frombuffer(plots.excitation(g, g, r), np.uint8), cv2.IMREAD_COLOR).shape[1]
+        for r in (None, [5.0, 6.0, 7.0])
+    ]
+    assert abs(widths[0] / widths[1] - 2 / 3) < 0.02, widths

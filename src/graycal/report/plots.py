@@ -110,7 +110,7 @@ def imu_residuals(t_s: np.ndarray, nis: np.ndarray, dof: int = 6) -> bytes | Non
     from scipy.stats import chi2
 
     plt, fig, ax = new_figure(1, 2, (10, 3.0))
-    hi = float(np.percentile(nis, 99.5))
+    hi = max(float(np.percentile(nis, 99.5)), float(chi2.ppf(0.995, dof)))  # both the data and the reference in view
     ax[0, 0].hist(nis, bins=100, range=(0, hi), density=True, alpha=0.7, label=f"mean {nis.mean():.2f}")
     x = np.linspace(0, hi, 200)
     ax[0, 0].plot(x, chi2.pdf(x, dof), "k", lw=1, label=f"chi-square({dof})")
@@ -157,17 +157,16 @@ def time_delay_correlation(lag_s, corr, chosen_s) -> bytes | None:
 
 
 def excitation(gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray, rotation_rms_deg) -> bytes:
-    """Per-axis excitation: gyro rms, accelerometer std, rotation about the camera axes."""
-    plt, fig, ax = new_figure(1, 3, (10, 2.6))
-    for a, vals, title in (
-        (ax[0, 0], np.sqrt(np.mean(gyro_rad_s**2, axis=0)), "gyro rms [rad/s] (IMU axes)"),
-        (ax[0, 1], np.std(accel_m_s2, axis=0), "accel std [m/s^2] (IMU axes)"),
-        (
-            ax[0, 2],
-            np.asarray(rotation_rms_deg, float) if rotation_rms_deg is not None else np.zeros(3),
-            "rotation rms [deg] (camera axes)",
-        ),
-    ):
+    """Per-axis excitation: gyro rms, accelerometer std, and the rotation about the camera axes
+    where the initialisation measured it (a run from ``--initial`` has no such record: two panels)."""
+    panels = [
+        (np.sqrt(np.mean(gyro_rad_s**2, axis=0)), "gyro rms [rad/s] (IMU axes)"),
+        (np.std(accel_m_s2, axis=0), "accel std [m/s^2] (IMU axes)"),
+    ]
+    if rotation_rms_deg is not None:
+        panels.append((np.asarray(rotation_rms_deg, float), "rotation rms [deg] (camera axes)"))
+    plt, fig, ax = new_figure(1, len(panels), (3.4 * len(panels), 2.6))
+    for a, (vals, title) in zip(ax.ravel(), panels):
         a.bar(["x", "y", "z"], vals, color=["tab:red", "tab:green", "tab:blue"])
         a.set_title(title, fontsize=8)
     return figure_png(plt, fig)

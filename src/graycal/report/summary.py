@@ -12,7 +12,8 @@ from graycal.models.params import Calibration
 def parameter_table(
     cal: Calibration, truth: Calibration | None = None, camera: str = "cam0"
 ) -> list[tuple[str, np.ndarray, np.ndarray | None, np.ndarray | None]]:
-    """Rows ``(name, estimate, 1-sigma, truth)`` in display units (deg, mm, ms, us, px)."""
+    """Rows ``(name, estimate, 1-sigma, truth)`` in display units (deg, mm, ms, us, px, rad/s,
+    m/s^2; ``[-]`` for the dimensionless), each name ending with its unit in brackets."""
     from graycal.geometry import matrix_to_euler_xyz_deg
 
     c = cal.cameras[camera]
@@ -39,7 +40,7 @@ def parameter_table(
             None if t is None else np.array([t.timeshift_cam_imu_s * 1e3]),
         ),
         ("intrinsics [px]", c.intrinsics, None if s is None else s.intrinsics, None if t is None else t.intrinsics),
-        ("distortion", c.distortion, None if s is None else s.distortion, None if t is None else t.distortion),
+        ("distortion [-]", c.distortion, None if s is None else s.distortion, None if t is None else t.distortion),
         (
             "line delay [us]",
             np.array([c.line_delay_s * 1e6]),
@@ -47,12 +48,12 @@ def parameter_table(
             None if t is None else np.array([t.line_delay_s * 1e6]),
         ),
     ]
-    for sensor, label in (("gyroscope", "gyro"), ("accelerometer", "accel")):
-        for part in ("scale", "misalignment", "bias"):
+    for sensor, label, bias_unit in (("gyroscope", "gyro", "rad/s"), ("accelerometer", "accel", "m/s^2")):
+        for part, unit in (("scale", "-"), ("misalignment", "-"), ("bias", bias_unit)):
             est = getattr(getattr(cal.imu, sensor), part)
             sd = None if cal.imu_std is None else getattr(getattr(cal.imu_std, sensor), part)
             tr = None if truth is None else getattr(getattr(truth.imu, sensor), part)
-            rows.append((f"{label} {part}", est, sd, tr))
+            rows.append((f"{label} {part} [{unit}]", est, sd, tr))
     gs = None if cal.imu_std is None else cal.imu_std.gravity_in_target
     rows.append(
         (
