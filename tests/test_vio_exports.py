@@ -130,3 +130,14 @@ def test_a_camera_basalt_has_no_model_for_is_said_not_written():
     assert "pinhole-radtan" in basalt_unsupported({"cam0": radtan})
     with pytest.raises(ValueError, match="Basalt has no pinhole-radtan"):
         write_basalt_calibration("/nonexistent/never.json", {"cam0": radtan}, IMU, NOISE, 200.0)
+
+
+def test_imu_yaml_is_block_style_with_a_rounded_rate(tmp_path):
+    from graycal.data.kalibr_yaml import read_imu_yaml, write_imu_yaml
+
+    write_imu_yaml(tmp_path / "imu.yaml", NOISE, 100.00000000000213)
+    text = (tmp_path / "imu.yaml").read_text()
+    assert "{" not in text and "update_rate: 100.0\n" in text, text
+    assert read_imu_yaml(tmp_path / "imu.yaml")[1] == 100.0
+    fs = cv2.FileStorage(str(tmp_path / "imu.yaml"), cv2.FILE_STORAGE_READ)
+    assert fs.getNode("gyroscope_random_walk").real() == NOISE.gyro_random_walk

@@ -51,10 +51,11 @@ class IndentedDumper(yaml.SafeDumper):
         return super().increase_indent(flow, False)
 
 
-def dump_yaml(data: dict) -> str:
+def dump_yaml(data: dict, flow_rows: bool = True) -> str:
     """``data`` as YAML that both PyYAML (Kalibr) and OpenCV's ``FileStorage`` (OpenVINS) load:
-    indented block sequences, matrix rows and short vectors in flow style."""
-    return yaml.dump(data, Dumper=IndentedDumper, sort_keys=False, default_flow_style=None)
+    indented block sequences, matrix rows and short vectors in flow style (``flow_rows``; a
+    mapping of scalars alone would be one flow line too, so ``imu.yaml`` passes False)."""
+    return yaml.dump(data, Dumper=IndentedDumper, sort_keys=False, default_flow_style=None if flow_rows else False)
 
 
 def _gap_to_nearest(t: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -133,7 +134,7 @@ def imu_dict(noise: NoiseParams, rate_hz: float, rostopic: str = "/imu0") -> dic
         "accelerometer_random_walk": float(noise.accel_random_walk),
         "gyroscope_noise_density": float(noise.gyro_noise_density),
         "gyroscope_random_walk": float(noise.gyro_random_walk),
-        "update_rate": float(rate_hz),
+        "update_rate": round(float(rate_hz), 3),
         "rostopic": rostopic,
     }
 
@@ -148,7 +149,7 @@ def write_camchain(
 
 
 def write_imu_yaml(path: str | Path, noise: NoiseParams, rate_hz: float) -> None:
-    Path(path).write_text(dump_yaml(imu_dict(noise, rate_hz)))
+    Path(path).write_text(dump_yaml(imu_dict(noise, rate_hz), flow_rows=False))
 
 
 def _load(path: Path) -> dict:
