@@ -48,6 +48,10 @@ def test_a_dependent_column_and_an_empty_one_are_named_despite_the_scales():
     dirs = null_directions(S, tangent_names(LAYOUT))
     named = sorted(tuple(sorted(d.parameters)) for d in dirs)
     assert named == [("accel_bias",), ("cam0/t_C_I[2]", "cam0/timeshift_cam_imu_s", "gyro_scale[2]")], named
+    by_size = sorted(dirs, key=lambda d: len(d.parameters))
+    assert by_size[0].cameras == () and by_size[1].cameras == ("cam0",)
+    assert by_size[1].involves("cam0") and by_size[1].involves("cam1")  # gyro_scale is shared
+    assert by_size[0].involves("cam1") and by_size[1].to_json()["cameras"] == ["cam0"]
     # a well-posed information of the same scales has none
     S_ok = S.copy()
     S_ok[8, 8] = 1.0

@@ -306,11 +306,13 @@ def test_a_first_filter_pass_with_a_high_nis_does_not_fail_a_refined_answer():
 def test_a_free_direction_with_a_camera_block_fails_and_one_of_the_imu_alone_is_a_note():
     from graycal.estimate.self_check import held_notes
 
-    camera = _result(refine_held=[{"parameters": ["cam0/t_C_I[2]", "gyro_scale[2]"], "eigenvalue": 0.0}])
+    camera = _result(
+        refine_held=[{"parameters": ["cam0/t_C_I[2]", "gyro_scale[2]"], "eigenvalue": 0.0, "cameras": ["cam0"]}]
+    )
     check = self_check(camera, "cam0")
     assert not check.passed and "does not determine cam0/t_C_I[2] + gyro_scale[2]" in check.reasons[0], check.reasons
     assert held_notes(camera.diagnostics) == []
-    imu = _result(refine_held=[{"parameters": ["gyro_scale[0]"], "eigenvalue": 0.0}])
+    imu = _result(refine_held=[{"parameters": ["gyro_scale[0]"], "eigenvalue": 0.0, "cameras": []}])
     assert self_check(imu, "cam0").passed
     (note,) = held_notes(imu.diagnostics)
     assert "gyro_scale[0]" in note and "held at the starting guess" in note

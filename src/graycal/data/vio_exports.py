@@ -45,11 +45,17 @@ def _rows(a) -> list:
     return [[float(v) for v in row] for row in np.asarray(a, dtype=float)]
 
 
+def _require_random_walks(noise: NoiseParams) -> None:
+    """A 0 random walk would freeze the VIO's biases: refused (``workflow.with_random_walks``
+    puts a stated prior where they were not estimated)."""
+    if not (noise.accel_random_walk > 0 and noise.gyro_random_walk > 0):
+        raise ValueError("the random walks must be positive (a stated prior where they were not estimated)")
+
+
 def openvins_imu_chain(imu: ImuCalibration, noise: NoiseParams, rate_hz: float, rostopic: str = "/imu0") -> dict:
     """The ``imu0:`` mapping of OpenVINS's ``kalibr_imu_chain.yaml`` (module docstring); the
     random walks are ``noise``'s, which must be positive (a 0 freezes OpenVINS's biases)."""
-    if not (noise.accel_random_walk > 0 and noise.gyro_random_walk > 0):
-        raise ValueError("the random walks must be positive (a stated prior where they were not estimated)")
+    _require_random_walks(noise)
     return {
         "imu0": {
             "T_i_b": _rows(np.eye(4)),
@@ -110,8 +116,7 @@ def basalt_calibration(
     why = basalt_unsupported(cameras)
     if why:
         raise ValueError(why)
-    if not (noise.accel_random_walk > 0 and noise.gyro_random_walk > 0):
-        raise ValueError("the random walks must be positive (a stated prior where they were not estimated)")
+    _require_random_walks(noise)
     Q, L = basalt_imu_frame(imu)
     acc, gyr = imu.accelerometer, imu.gyroscope
     A_a = L - np.eye(3)

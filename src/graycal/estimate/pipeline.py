@@ -14,11 +14,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from graycal.data.recording import Recording
-from graycal.errors import FilterDiverged, GraycalError, InputError
+from graycal.errors import GraycalError, InputError
 from graycal.estimate.batch.refine import RefineOptions, refine
 from graycal.estimate.corner_bias import CornerBias
 from graycal.estimate.diagnostics import NoiseIdDiagnostics, RefinementDiagnostics
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
+from graycal.estimate.filter_restarts import filter_with_restarts
 from graycal.estimate.init.motion_density import motion_prior_from_imu
 from graycal.estimate.noise_id import MOTION, PARAMETERS, NoiseIdOptions, identify_noise
 from graycal.estimate.self_check import SelfCheckOptions, held_notes, self_check, stage_disagreement
@@ -376,9 +377,7 @@ def _filter_at_identified_weights(
     """The independent estimate the self-check compares the refinement with: the filter again,
     from the same start, at the weights the refinement identified (its noise densities and the
     motion densities of its trajectory). Returns ``(calibration or None, diagnostics)``."""
-    motion = MotionPrior(
-        *(float(np.clip(q, 1.0, 1e5)) for q in (rr.motion.snap_density, rr.motion.angular_snap_density))
-    )
+    motion = rr.motion.clipped()
     try:
         cal = run_calibration_filter(
             rec, options.camera, cam0, initial.imu, rr.noise, replace(fopts, motion=motion)
@@ -474,13 +473,8 @@ def _refinement_record(
         fixed_block_checks=[t for t in rr.fixed_tests if camera is None or t["camera"] == camera],
         refine_sigma_inflation=_inflation_of(rr.sigma_inflation, camera or options.camera),
         refine_corner_bias=(rr.per_camera or {}).get(camera or options.camera, {}).get("corner_bias"),
-        refine_held=[d.to_json() for d in rr.held if _concerns(d.parameters, camera or options.camera)],
+        refine_held=[d.to_json() for d in rr.held if d.involves(camera or options.camera)],
     ).to_json()
-
-
-def _concerns(parameters: tuple[str, ...], camera: str) -> bool:
-    """Whether a held direction involves ``camera``'s blocks or only the shared ones."""
-    return any("/" not in p or p.startswith(f"{camera}/") for p in parameters)
 
 
 def _inflation_of(record: dict | None, camera: str) -> dict | None:
@@ -541,77 +535,13 @@ def filter_stage(
             rec, options, cam0, initial, fopts, progress
         )
     else:
-        result, fopts, restarts = _filter_with_restarts(rec, options, cam0, initial.imu, fopts, progress)
+        result, fopts, restarts = filter_with_restarts(rec, options, cam0, initial.imu, fopts, progress)
         if restarts:  # the refinement's prior and its filter re-runs follow the run that held
             options = replace(options, priors=fopts.priors, motion=fopts.motion)
             extra["filter_restarts"] = restarts
     extra["motion_prior_from_imu"] = motion_record
     timings["filter_s"] = result.runtime_s
     return FilterStage(result, cam0, fopts, options, noise_std, extra, timings, t0)
-
-
-RESTART_FACTORS = (3.0, 10.0)  # the start's priors widened by these, one restart each, on a divergence
-_WIDEN_CAPS = {  # a prior never widened beyond this (what a start from the data can be off by)
-    "focal_rel": 0.5,
-    "principal_point_px": 100.0,
-    "distortion": 0.5,
-    "rotation_rad": np.pi / 4,
-    "translation_m": 1.0,
-    "timeshift_s": 0.1,
-    "gravity_rad": np.pi / 6,
-    "gyro_bias_rad_s": 1.0,
-    "accel_bias_m_s2": 2.0,
-    "position_m": 0.3,
-    "velocity_m_s": 3.0,
-    "acceleration_m_s2": 30.0,
-    "attitude_rad": 0.2,
-    "jerk_m_s3": 300.0,
-    "rate_rad_s": 5.0,
-    "angular_accel_rad_s2": 50.0,
-    "angular_jerk_rad_s3": 500.0,
-}
-
-
-def widened_priors(priors, factor: float):
-    """``priors`` with the intrinsics', extrinsics', IMU biases', gravity's and first-frame
-    motion's 1-sigma times ``factor`` (each at most its cap in ``_WIDEN_CAPS``, never narrowed):
-    intrinsics from a short recording with the target often out of view can be off by far more
-    than the 1-sigma their own fit claims."""
-    return replace(
-        priors, **{k: max(getattr(priors, k), min(factor * getattr(priors, k), cap)) for k, cap in _WIDEN_CAPS.items()}
-    )
-
-
-def widened_start(fopts: FilterOptions, factor: float) -> FilterOptions:
-    """``fopts`` with :func:`widened_priors` and the motion prior's densities times ``factor``
-    (at most :data:`MAX_RESTART_MOTION_DENSITY`, never lowered): a filter that diverges on
-    motion beyond its prior's smoothness follows it with a looser one."""
-    m = fopts.motion
-    loose = MotionPrior(
-        *(max(q, min(factor * q, MAX_RESTART_MOTION_DENSITY)) for q in (m.snap_density, m.angular_snap_density))
-    )
-    return replace(fopts, priors=widened_priors(fopts.priors, factor), motion=loose)
-
-
-MAX_RESTART_MOTION_DENSITY = 1e4
-
-
-def _filter_with_restarts(rec, options, cam0, imu0, fopts: FilterOptions, progress):
-    """The calibration filter; where it diverges (a start further off than its priors say, or
-    motion beyond what they cover at the first frame) it starts again from the same guess with
-    the priors and the motion prior widened by each of :data:`RESTART_FACTORS` in turn
-    (:func:`widened_start`). Returns the result, the
-    options of the run that held and one note per restart; the last divergence is raised."""
-    notes: list[str] = []
-    for factor in (1.0, *RESTART_FACTORS):
-        run = fopts if factor == 1.0 else widened_start(fopts, factor)
-        try:
-            return run_calibration_filter(rec, options.camera, cam0, imu0, options.noise, run, progress), run, notes
-        except FilterDiverged as e:
-            if factor == RESTART_FACTORS[-1]:
-                raise FilterDiverged(f"{e}, also with the start's priors widened {factor:g}x") from None
-            notes.append(f"{e} from the data's start; restarted with its priors and motion prior widened")
-    raise AssertionError("unreachable")
 
 
 def refinement_diagnostics(rec: Recording, st: FilterStage, initial: Calibration, rr, camera: str | None = None):
@@ -647,9 +577,7 @@ def _filter_from_refined(rec: Recording, st: FilterStage, rr, camera: str, o, ga
         translation_m=widened_sigma(std.translation_m, o.stage_floor_translation_m),
         timeshift_s=widened_sigma([std.timeshift_cam_imu_s], o.stage_floor_timeshift_s),
     )
-    motion = MotionPrior(
-        *(float(np.clip(q, 1.0, 1e5)) for q in (rr.motion.snap_density, rr.motion.angular_snap_density))
-    )
+    motion = rr.motion.clipped()
     fopts = replace(st.fopts, priors=priors, motion=motion)
     try:
         res = run_calibration_filter(rec, camera, cal.cameras[camera], cal.imu, rr.noise, fopts).calibration

@@ -331,7 +331,7 @@ def _held(d: dict) -> tuple[list[dict], list[dict]]:
     """The refinement's held directions (``refine_held``), split into those with a camera block
     (the user's parameters of interest) and those in the IMU's and gravity's blocks only."""
     held = d.get("refine_held") or []
-    camera = [h for h in held if any("/" in p for p in h["parameters"])]
+    camera = [h for h in held if h.get("cameras")]
     return camera, [h for h in held if h not in camera]
 
 

@@ -46,8 +46,18 @@ class NullDirection:
     eigenvalue: float
     indices: tuple[int, ...]
 
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """The cameras whose own blocks are in the direction (the refinement layout names a
+        camera's block ``camN/block``, ``problem.block_key``); empty for the IMU's and gravity's."""
+        return tuple(sorted({p.split("/", 1)[0] for p in self.parameters if "/" in p}))
+
+    def involves(self, camera: str) -> bool:
+        """Whether the direction has ``camera``'s own blocks or any shared (IMU, gravity) one."""
+        return camera in self.cameras or any("/" not in p for p in self.parameters)
+
     def to_json(self) -> dict:
-        return {"parameters": list(self.parameters), "eigenvalue": self.eigenvalue}
+        return {"parameters": list(self.parameters), "eigenvalue": self.eigenvalue, "cameras": list(self.cameras)}
 
 
 def tangent_names(layout: StateLayout) -> list[str]:

@@ -17,6 +17,7 @@ from graycal.errors import EstimationError, InputError
 from graycal.estimate.batch.bspline import UniformBSpline
 from graycal.estimate.batch.corner_set import CornerSet
 from graycal.estimate.batch.normal_equations import BlockJacobian, RowBlocks, SplineRowBlocks
+from graycal.estimate.batch.observability import hold_sigma
 from graycal.estimate.filter.calib_filter import FilterResult
 from graycal.estimate.state.calibration_blocks import BLOCKS_BY_NAME, CALIBRATION_BLOCKS, CAMERA_BLOCKS, TRIAD_PARTS
 from graycal.estimate.state.layout import Block, StateLayout
@@ -169,16 +170,16 @@ class RefineProblem:
             sigma[self.tangent_maps[cam]] = np.asarray(s, dtype=float)
         return self.cal_layout.pack(values), sigma
 
-    def hold(self, indices: np.ndarray, sigma: np.ndarray) -> None:
+    def hold(self, indices: np.ndarray) -> None:
         """Hold the calibration tangent entries ``indices`` at their prior's value (the start's
-        where there is no prior) with 1-sigma ``sigma`` (``batch.observability``): a prior row
-        is added, or the existing one tightened, for each."""
+        where there is no prior) with ``observability.hold_sigma``'s 1-sigma: a prior row is
+        added, or the existing one tightened, for each."""
         if self.prior is None:
             self.prior = (self.x_cal0.copy(), np.full(self.nc, np.inf))
             self.n_prior = self.nc
         x_prior, s = self.prior
         s = s.copy()
-        s[indices] = np.minimum(np.where(np.isfinite(s[indices]), s[indices], np.inf), sigma)
+        s[indices] = hold_sigma(s, self.start_sigma, indices)
         self.prior = (x_prior, s)
 
     def _initial_spline(self, histories) -> tuple[np.ndarray, np.ndarray]:

@@ -59,7 +59,7 @@ from graycal.data.recording import Recording
 from graycal.errors import EstimationError, InsufficientDataError
 from graycal.estimate.batch.fixed_check import fixed_block_tests
 from graycal.estimate.batch.normal_equations import BlockJacobian, NormalSystem
-from graycal.estimate.batch.observability import NullDirection, hold_sigma, null_directions, tangent_names
+from graycal.estimate.batch.observability import NullDirection, null_directions, tangent_names
 from graycal.estimate.batch.problem import RefineProblem, block_key, corner_group, knots_for_rate
 from graycal.estimate.batch.rig import rig_links
 from graycal.estimate.batch.robust_covariance import CovarianceInflation, time_cluster_inflation, transpose_times
@@ -266,12 +266,11 @@ def refine_cameras(
                 "calibration directions were held at their prior (a bug: please report it)"
             )
         held += free
-        idx = np.unique(np.concatenate([np.asarray(d.indices) for d in free]))
-        prob.hold(idx, hold_sigma(None if prob.prior is None else prob.prior[1], prob.start_sigma, idx))
+        prob.hold(np.unique(np.concatenate([np.asarray(d.indices) for d in free])))
         x = sol.x
         sol = factor = None  # free the last solve's Jacobian before the next
-        more = _reweight(prob, solve(x), solve, options)
-        sol, factor, groups, passes, iterations = more[0], more[1], more[2], passes + more[3], iterations + more[4]
+        sol, factor, groups, more_passes, more_iterations = _reweight(prob, solve(x), solve, options)
+        passes, iterations = passes + more_passes, iterations + more_iterations
     f = np.asarray(sol.fun)
     inflation = None
     if options.correlation_window_s > 0 and options.loss == "linear" and isinstance(sol.jacobian, BlockJacobian):

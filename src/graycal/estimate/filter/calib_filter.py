@@ -94,6 +94,8 @@ from graycal.models.imu import discretise_density, imu_measurement, specific_for
 from graycal.models.params import Calibration, CameraCalibration, ImuCalibration, NoiseParams
 from graycal.models.rolling_shutter import row_time_s
 
+MAX_MOTION_DENSITY = 1e5  # a measured motion density is clipped to this for a filter run
+
 
 @dataclass(frozen=True)
 class MotionPrior:
@@ -102,6 +104,15 @@ class MotionPrior:
 
     snap_density: float = 100.0  # m/s^4/sqrt(Hz)
     angular_snap_density: float = 100.0  # rad/s^4/sqrt(Hz)
+
+    def clipped(self, low: MotionPrior | float = 1.0, high: float = MAX_MOTION_DENSITY) -> MotionPrior:
+        """Each density within ``[low, high]`` (``low`` per chain when it is a MotionPrior): a
+        density measured on data, kept within what the filter runs with."""
+        lo = low if isinstance(low, MotionPrior) else MotionPrior(low, low)
+        return MotionPrior(
+            float(np.clip(self.snap_density, lo.snap_density, high)),
+            float(np.clip(self.angular_snap_density, lo.angular_snap_density, high)),
+        )
 
 
 @dataclass(frozen=True)

@@ -43,10 +43,15 @@ class LineDelayGuess:
     frames: int
 
 
+def _by_point(obj: np.ndarray, img: np.ndarray) -> dict:
+    """A frame's corners keyed by their target point (so that frames can be matched)."""
+    return {tuple(np.round(q, 6)): u for q, u in zip(obj, img)}
+
+
 def image_speed(obj: list, img: list) -> np.ndarray:
     """Per frame, the median image displacement [px] of the corners it shares with the frame
     before it in the list (the next one for the first; 0 when none are shared)."""
-    keyed = [{tuple(np.round(p, 6)): u for p, u in zip(o, i)} for o, i in zip(obj, img)]
+    keyed = [_by_point(o, i) for o, i in zip(obj, img)]
     out = np.zeros(len(img))
     for k in range(len(img)):
         j = k - 1 if k > 0 else min(1, len(img) - 1)
@@ -60,11 +65,10 @@ def corner_velocities(t_s: np.ndarray, obj: list, img: list, k: int, max_gap: fl
     """Image velocity [px/s] of each corner of listed frame ``k``: the central difference over
     the neighbouring listed frames within ``max_gap`` s that see the same target point, one-sided
     where only one does; NaN where neither does."""
-    here = {tuple(np.round(q, 6)): n for n, q in enumerate(obj[k])}
-    nbrs = {}
-    for j in (k - 1, k + 1):
-        if 0 <= j < len(img) and abs(t_s[j] - t_s[k]) <= max_gap:
-            nbrs[j] = {tuple(np.round(q, 6)): u for q, u in zip(obj[j], img[j])}
+    here = _by_point(obj[k], np.arange(len(obj[k])))
+    nbrs = {
+        j: _by_point(obj[j], img[j]) for j in (k - 1, k + 1) if 0 <= j < len(img) and abs(t_s[j] - t_s[k]) <= max_gap
+    }
     vel = np.full((len(img[k]), 2), np.nan)
     for key, n in here.items():
         have = [j for j in nbrs if key in nbrs[j]]

@@ -44,10 +44,8 @@ import numpy as np
 from graycal.data.recording import ImuSamples
 from graycal.estimate.batch.bspline import UniformBSpline
 from graycal.estimate.batch.problem import knots_for_rate
-from graycal.estimate.filter.calib_filter import MotionPrior
+from graycal.estimate.filter.calib_filter import MAX_MOTION_DENSITY, MotionPrior
 from graycal.geometry import so3
-
-CEILING = 1e5  # the densities the refinement's own trajectory is clipped to for the check filter
 
 
 @dataclass(frozen=True)
@@ -101,7 +99,7 @@ def attitude_from_gyro(t_s: np.ndarray, gyro_rad_s: np.ndarray) -> np.ndarray:
 
 
 def motion_prior_from_imu(
-    imu: ImuSamples, floor: MotionPrior = MotionPrior(), ceiling: float = CEILING
+    imu: ImuSamples, floor: MotionPrior = MotionPrior(), ceiling: float = MAX_MOTION_DENSITY
 ) -> MotionDensities:
     """The motion prior from the IMU samples (module docstring)."""
     t = np.asarray(imu.t_s, dtype=float)
@@ -110,7 +108,5 @@ def motion_prior_from_imu(
     a_fixed = np.einsum("nij,nj->ni", attitude_from_gyro(t, imu.gyro_rad_s), imu.accel_m_s2)
     q_s = _motion_only(spline, t, a_fixed, 1)
     q_r = _motion_only(spline, t, np.asarray(imu.gyro_rad_s, dtype=float), 2)
-    prior = MotionPrior(
-        float(np.clip(q_s, floor.snap_density, ceiling)), float(np.clip(q_r, floor.angular_snap_density, ceiling))
-    )
+    prior = MotionPrior(q_s, q_r).clipped(floor, ceiling)
     return MotionDensities(q_s, q_r, prior)
