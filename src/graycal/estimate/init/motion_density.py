@@ -22,7 +22,7 @@ before any estimate exists:
 The splines are the refinement's (degree 5, ``problem.knots_for_rate`` knots per second), so
 the density is the one of the motion the refinement will fit. **The sensor noise is taken
 out**: at knot spacing ``h`` the fitted spline follows part of the white noise, whose own
-increments inflate the statistic (a 200-Hz MEMS gyro at rest gives ``q_r`` of hundreds).
+increments inflate the statistic, the more the faster and noisier the IMU.
 The noise level per axis is the fit residuals' spread ``σ`` scaled up by the share of the
 noise the fit absorbs; the statistic of white noise of that level, fitted in the same way
 (one draw, fixed seed), is subtracted, less three of its own standard errors
