@@ -52,7 +52,7 @@ def main() -> None:
         )  # jobs=0 as the CLI: cameras side by side
         with Timer() as t:
             runs = calibrate_rig(rec, list(rec.cameras), opts, camera_model="pinhole-radtan")
-        report("EuRoC both cameras jointly (72 s, 200-Hz IMU), corners given", t.s, runs[0][1], goal_s=30.0)
+        report("EuRoC both cameras jointly (72 s, 200-Hz IMU), corners given", t.s, runs[0].calibration, goal_s=30.0)
         return
     with Timer() as t:
         cal = default_pipeline(rec, args.camera, "pinhole-radtan", ("line_delay_s",))

@@ -84,7 +84,7 @@ def test_cameras_only_result_starts_the_joint_camera_imu_calibration():
     res = calibrate_cameras(rec.cameras, {c: rec.cameras[c].camera_model for c in rec.cameras})
     opts = CalibrateOptions(variance_components=VCE_GROUPS, jobs=1, fixed=("line_delay_s",))
     runs = calibrate_rig(rec, ["cam0", "cam1"], opts, initial=res.calibration)
-    for cam, cal, _ in runs:
+    for cam, cal in ((o.camera, o.calibration) for o in runs):
         d = cal.diagnostics
         assert d["initialisation"]["from"] == "--initial" and d["self_check"]["passed"], d["self_check"]
         z = {k: abs(e - t) / s for k, (t, e, s) in calibration_errors(cal, truth, cam).items() if s > 0}

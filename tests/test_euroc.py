@@ -113,14 +113,14 @@ def test_both_cameras_in_one_refinement_on_the_real_rig(shared_data):
     T01 = np.array(yaml.safe_load((root / "config.yaml").read_text())["T_cam0_cam1"]["data"]).reshape(4, 4)
     opts = CalibrateOptions(fixed=("line_delay_s",), variance_components=VCE_GROUPS)
     runs = calibrate_rig(rec, ["cam0", "cam1"], opts, camera_model="pinhole-radtan")
-    for cam, cal, _ in runs:
+    for cam, cal in ((o.camera, o.calibration) for o in runs):
         d = cal.diagnostics
         assert d["self_check"]["passed"], (cam, d["self_check"])
         assert abs(cal.cameras[cam].timeshift_cam_imu_s) < 0.5e-3
         assert 0.2 < cal.noise.pixel_noise_std_px < 0.45
         (fixed,) = d["fixed_block_checks"]  # --fix line_delay_s: tested, negligible
         assert fixed["block"] == "line_delay_s" and fixed["shift"]["translation_mm"] < 0.5
-    (link,) = runs[0][1].diagnostics["rig"]["links"]
+    (link,) = runs[0].calibration.diagnostics["rig"]["links"]
     rot, trans = _rot_trans(np.array(link["T_cn_cnm1"]) @ T01)
     assert rot < 0.1 and trans < 3.0, (rot, trans)
     assert 0 < max(link["translation_std_m"]) < 2e-3
@@ -135,7 +135,7 @@ def test_both_cameras_in_one_refinement_on_the_real_rig(shared_data):
     z_rot = so3.log(alone.T[:3, :3].T @ T[:3, :3]) / np.hypot(link["rotation_std_rad"], alone.rotation_std_rad)
     z_t = (T[:3, 3] - alone.T[:3, 3]) / np.hypot(link["translation_std_m"], alone.translation_std_m)
     assert np.all(np.abs(z_rot) < 3.0) and np.all(np.abs(z_t) < 3.0), (z_rot, z_t)
-    for cam, cal, _ in runs:
+    for cam, cal in ((o.camera, o.calibration) for o in runs):
         s_joint, s_alone = cal.camera_std[cam].intrinsics, cams.calibration.camera_std[cam].intrinsics
         z = (cal.cameras[cam].intrinsics - cams.calibration.cameras[cam].intrinsics) / np.hypot(s_joint, s_alone)
         assert np.all(np.abs(z) < 3.0), (cam, z)

@@ -66,19 +66,21 @@ def test_cameras_side_by_side_give_the_serial_result(stereo):
     """``jobs=2`` runs camera 1's filters in a forked worker (``camera_pool``): the same numbers."""
     rec, truth, opts, runs = stereo
     par = calibrate_rig(rec, ["cam0", "cam1"], replace(opts, jobs=2))
-    for (cam, cal, _), (cam_p, cal_p, _) in zip(runs, par):
+    for (cam, cal), (cam_p, cal_p) in (
+        ((a.camera, a.calibration), (b.camera, b.calibration)) for a, b in zip(runs, par)
+    ):
         assert cam == cam_p
         np.testing.assert_array_equal(cal_p.cameras[cam].T_C_I, cal.cameras[cam].T_C_I)
         np.testing.assert_array_equal(cal_p.cameras[cam].intrinsics, cal.cameras[cam].intrinsics)
         assert cal_p.cameras[cam].timeshift_cam_imu_s == cal.cameras[cam].timeshift_cam_imu_s
         np.testing.assert_array_equal(cal_p.camera_std[cam].rotation_rad, cal.camera_std[cam].rotation_rad)
         assert cal_p.diagnostics["self_check"] == cal.diagnostics["self_check"]
-    assert par[0][1].diagnostics["rig"]["links"] == runs[0][1].diagnostics["rig"]["links"]
+    assert par[0].calibration.diagnostics["rig"]["links"] == runs[0].calibration.diagnostics["rig"]["links"]
 
 
 def test_joint_stereo_is_within_its_sigma_and_its_link_beats_the_separate_pair(stereo):
     rec, truth, opts, runs = stereo
-    for cam, cal, _ in runs:
+    for cam, cal in ((o.camera, o.calibration) for o in runs):
         d = cal.diagnostics
         assert d["stages"] == ["filter", "joint refinement"]
         assert d["self_check"]["passed"], d["self_check"]
@@ -87,14 +89,14 @@ def test_joint_stereo_is_within_its_sigma_and_its_link_beats_the_separate_pair(s
         assert set(d["refine_groups"]) == {f"corners/{cam}", "gyro", "accel"}
         assert 0.9 < cal.noise.pixel_noise_std_px < 1.1  # each camera's own corner noise (simulated: 1 px)
     # one IMU for all cameras
-    np.testing.assert_array_equal(runs[0][1].imu.gyroscope.scale, runs[1][1].imu.gyroscope.scale)
-    (link,) = runs[0][1].diagnostics["rig"]["links"]
+    np.testing.assert_array_equal(runs[0].calibration.imu.gyroscope.scale, runs[1].calibration.imu.gyroscope.scale)
+    (link,) = runs[0].calibration.diagnostics["rig"]["links"]
     assert (link["camera"], link["previous"]) == ("cam1", "cam0")
     d_rot, d_t = _link_error(np.array(link["T_cn_cnm1"]), truth, "cam1", "cam0")
     assert np.all(np.abs(d_rot) < 3.5 * np.array(link["rotation_std_rad"])), (d_rot, link)
     assert np.all(np.abs(d_t) < 3.5 * np.array(link["translation_std_m"])), (d_t, link)
     # the link's 1-sigma is the joint covariance's, far below the two camera-IMU transforms' own
-    s1 = runs[1][1].camera_std["cam1"]
+    s1 = runs[1].calibration.camera_std["cam1"]
     assert np.all(np.array(link["translation_std_m"]) < 0.5 * s1.translation_m)
     np.testing.assert_allclose(s1.T_cn_cnm1_translation_m, link["translation_std_m"])
     # calibrated separately, each camera's T_C_I error enters the pair's in full
@@ -111,7 +113,7 @@ def test_joint_stereo_is_within_its_sigma_and_its_link_beats_the_separate_pair(s
 
 def test_the_link_and_its_sigma_reach_calibration_json_and_the_camchain(stereo):
     _, _, _, runs = stereo
-    merged = merge([CameraRun(cam, cal, result, "given") for cam, cal, result in runs])
+    merged = merge([CameraRun(o.camera, o.calibration, o.filter, "given") for o in runs])
     back = calibration_from_dict(calibration_to_dict(merged))
     (link,) = merged.diagnostics["rig"]["links"]
     np.testing.assert_allclose(back.camera_std["cam1"].T_cn_cnm1_rotation_rad, link["rotation_std_rad"])
@@ -131,15 +133,19 @@ def test_three_camera_rig_with_different_models_rates_and_one_rolling_shutter():
         pytest.approx(30 * 20, abs=3),
     ]
     runs = calibrate_rig(rec, ["cam0", "cam1", "cam2"], OPTIONS)
-    for cam, cal, _ in runs:
+    for cam, cal in ((o.camera, o.calibration) for o in runs):
         assert cal.diagnostics["self_check"]["passed"], (cam, cal.diagnostics["self_check"])
         name, z = _worst(cal, truth, cam)
         assert z < 3.5, (cam, name, z)
     assert (
-        abs(runs[2][1].cameras["cam2"].timeshift_cam_imu_s - runs[0][1].cameras["cam0"].timeshift_cam_imu_s - 0.008)
+        abs(
+            runs[2].calibration.cameras["cam2"].timeshift_cam_imu_s
+            - runs[0].calibration.cameras["cam0"].timeshift_cam_imu_s
+            - 0.008
+        )
         < 1e-3
     )
-    links = runs[0][1].diagnostics["rig"]["links"]
+    links = runs[0].calibration.diagnostics["rig"]["links"]
     assert [(k["camera"], k["previous"]) for k in links] == [("cam1", "cam0"), ("cam2", "cam1")]
     for k in links:
         d_rot, d_t = _link_error(np.array(k["T_cn_cnm1"]), truth, k["camera"], k["previous"])

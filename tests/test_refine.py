@@ -6,7 +6,7 @@ import pytest
 from graycal.errors import InputError
 from graycal.estimate.batch.problem import RefineProblem, knots_for_rate
 from graycal.estimate.filter.calib_filter import FilterOptions, run_calibration_filter
-from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
+from graycal.estimate.pipeline import CalibrateOptions, calibrate_camera_from_initial
 from graycal.geometry import so3
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
@@ -17,8 +17,7 @@ from tests.test_calib_filter import error_ratios, perturbed_start
 def refined():
     rec, truth = simulate(REFERENCE, seed=11)
     start = perturbed_start(truth, np.random.default_rng(5))
-    cal, filt = calibrate_from_initial(rec, start, CalibrateOptions(noise=truth.noise))
-    return truth, cal, filt
+    return truth, calibrate_camera_from_initial(rec, start, CalibrateOptions(noise=truth.noise))
 
 
 @pytest.mark.slow
@@ -26,7 +25,8 @@ def test_refinement_is_consistent_and_every_parameter_within_3_sigma(refined):
     """60 s of the reference scenario from a perturbed start: unlike the filter (whose
     accelerometer-side estimates are only within 4 sigma, test_calib_filter), every refined
     parameter, the accelerometer's included, is within 3 of its Gauss-Newton sigma."""
-    truth, cal, filt = refined
+    truth, run = refined
+    cal, filt = run.calibration, run.filter
     d = cal.diagnostics
     assert d["stages"] == ["filter", "refinement"]
     assert 0.97 < d["refine_chi2_per_dof"] < 1.03  # whitened residuals: model and noise agree with the data
@@ -43,6 +43,27 @@ def test_refinement_is_consistent_and_every_parameter_within_3_sigma(refined):
     assert np.all((0.8 < ratio) & (ratio < 1.25 * factors["t_C_I"])), ratio
     assert np.isnan(s.intrinsics[1]) and np.isnan(s.intrinsics[2])  # principal point held fixed
     assert cal.noise == filt.calibration.noise
+
+
+@pytest.mark.slow
+def test_the_residual_records_are_the_fit_the_console_reports(refined):
+    """``RefineResiduals`` undo the whitening: the kept corners' RMS is the console's
+    reprojection RMS, the IMU residuals' mean squares over their weights are the refinement's
+    chi2 per axis, and on white simulated noise every axis is centred and inside its weights."""
+    truth, run = refined
+    d, res = run.calibration.diagnostics, run.residuals
+    corners = res.corners["cam0"]
+    assert corners.rms_px == pytest.approx(d["reprojection_rms_px"], rel=1e-12)
+    assert corners.n_rejected == d["refine_corners_rejected"]
+    m = res.imu
+    assert np.mean((m.gyro_rad_s / m.gyro_sigma_rad_s) ** 2) == pytest.approx(d["refine_gyro_chi2_per_axis"], 1e-12)
+    assert np.mean((m.accel_m_s2 / m.accel_sigma_m_s2) ** 2) == pytest.approx(d["refine_accel_chi2_per_axis"], 1e-12)
+    # the final weights are the noise the calibration reports (sigma = density * sqrt(rate))
+    rate = 1.0 / np.median(np.diff(m.t_s))
+    assert m.gyro_sigma_rad_s == pytest.approx(run.calibration.noise.gyro_noise_density * np.sqrt(rate), rel=1e-9)
+    for r, sigma in ((m.gyro_rad_s, m.gyro_sigma_rad_s), (m.accel_m_s2, m.accel_sigma_m_s2)):
+        assert np.all(np.abs(r.mean(axis=0)) < 5 * sigma / np.sqrt(r.shape[0]))
+        assert np.all(np.sqrt(np.mean(r**2, axis=0)) < sigma)  # the spline absorbs a share
 
 
 def test_refinement_jacobian_matches_central_differences():

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from graycal.estimate.batch.normal_equations import BlockJacobian, RowBlocks
-from graycal.estimate.batch.robust_covariance import _scores, _white_residuals, time_cluster_inflation
+from graycal.estimate.batch.robust_covariance import _scores, residual_maker, time_cluster_inflation
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor
 
 
@@ -21,9 +21,9 @@ def _toy(rng, n_ctrl=240, K=4000, R=3, nc=4):
     return J, BandedBorderFactor.from_system(A), start
 
 
-def test_cluster_scores_and_white_residuals_equal_the_dense_products():
+def test_cluster_scores_andresidual_maker_equal_the_dense_products():
     """``border_columns``: ``H⁻¹``'s calibration columns; ``_scores``: every cluster's
-    ``Aᵀ J_cᵀ f_c``; ``_white_residuals``: ``ε - J H⁻¹ Jᵀ ε`` for three draws at once - all against
+    ``Aᵀ J_cᵀ f_c``; ``residual_maker``: ``ε - J H⁻¹ Jᵀ ε`` for three draws at once - all against
     the sparse matrix and a dense inverse."""
     rng = np.random.default_rng(0)
     J, factor, start = _toy(rng, n_ctrl=60, K=500)
@@ -44,7 +44,7 @@ def test_cluster_scores_and_white_residuals_equal_the_dense_products():
     np.testing.assert_allclose(G, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
     eps = rng.standard_normal((J.n_rows, 3))
     ref = eps - Js @ np.linalg.solve(H, Js.T @ eps)
-    np.testing.assert_allclose(_white_residuals(J, factor, eps.copy()), ref, atol=1e-9)
+    np.testing.assert_allclose(residual_maker(J, factor, eps.copy()), ref, atol=1e-9)
 
 
 @pytest.mark.parametrize(
@@ -141,4 +141,4 @@ def test_spline_row_blocks_with_dropped_corners_equal_the_dense_products():
     eps_ref = eps.copy()
     eps_ref[rows0] = 0.0
     expected = eps_ref - Js @ np.linalg.solve(H, Js.T @ eps_ref)
-    np.testing.assert_allclose(_white_residuals(J, factor, eps), expected, atol=1e-7)
+    np.testing.assert_allclose(residual_maker(J, factor, eps), expected, atol=1e-7)

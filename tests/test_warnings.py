@@ -32,7 +32,7 @@ def test_pixel_noise_identified_with_the_imu_densities():
 
 def test_an_inflated_1_sigma_is_named_with_its_block():
     """``inflation_warnings``: silent up to 3x; above, the largest factor and its block."""
-    from graycal.estimate.pipeline import inflation_warnings
+    from graycal.estimate.run_warnings import inflation_warnings
 
     assert inflation_warnings(None) == []
     assert inflation_warnings({"factors": {"R_C_I": 1.2, "focal": 2.9}}) == []

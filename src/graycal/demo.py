@@ -29,7 +29,7 @@ def run_demo(out: Path, seed: int, console: Console, progress_factory=None) -> C
     from graycal.data.asl_folder import write_asl_folder
     from graycal.data.calibration_json import write_calibration
     from graycal.estimate.batch.refine import VCE_GROUPS
-    from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
+    from graycal.estimate.pipeline import CalibrateOptions, calibrate_camera_from_initial
     from graycal.report.summary import print_self_check, print_summary
     from graycal.sim.perturb import perturbed_guess
     from graycal.sim.scenario import REFERENCE
@@ -55,11 +55,12 @@ def run_demo(out: Path, seed: int, console: Console, progress_factory=None) -> C
     )
     opts = CalibrateOptions(noise=start, variance_components=VCE_GROUPS)
     if progress_factory is None:
-        cal, result = calibrate_from_initial(rec, guess, opts)
+        run = calibrate_camera_from_initial(rec, guess, opts)
     else:
         with progress_factory() as progress:
-            cal, result = calibrate_from_initial(rec, guess, opts, progress("filtering"))
-    written = write_outputs(out, cal, [CameraRun("cam0", cal, result, "given")], rec, truth)
+            run = calibrate_camera_from_initial(rec, guess, opts, progress("filtering"))
+    cal = run.calibration
+    written = write_outputs(out, cal, [CameraRun("cam0", cal, run.filter, "given", run.residuals)], rec, truth)
     print_self_check(console, cal)
     print_summary(console, cal, truth)
     console.print(

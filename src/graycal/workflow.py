@@ -4,10 +4,11 @@
 ``kalibr_imu_chain.yaml`` (the ``imu0:`` block OpenVINS reads, with the IMU intrinsics),
 ``basalt_calib.json`` (for fisheye ``pinhole-equi`` cameras) and ``report.html``.
 
-The bias random walks are not estimated (the biases are constants of the recording); the
-files for VIO systems need them, and a 0 would freeze their biases, so they carry a stated prior
-(:class:`RandomWalkPrior`, ``--accel-random-walk`` / ``--gyro-random-walk``), and
-``calibration.json`` says so (``diagnostics.random_walks.source``).
+The files for VIO systems need the bias random walks, and a 0 would freeze their biases: each
+is the one estimated from the refinement's IMU residuals where the recording carries it
+(``estimate.random_walk``), else a stated prior (:class:`RandomWalkPrior`,
+``--accel-random-walk`` / ``--gyro-random-walk``); ``calibration.json`` says which
+(``diagnostics.random_walks``).
 
 Several cameras are calibrated jointly by default (``estimate.joint``: one trajectory, one
 refinement, the shared IMU; the rig's ``T_cn_cnm1`` with 1-sigma); with ``joint=False`` each
@@ -26,27 +27,40 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from graycal.data.recording import Recording
+from graycal.estimate.batch.residuals import RefineResiduals
 from graycal.estimate.filter.calib_filter import FilterResult
-from graycal.estimate.pipeline import CalibrateOptions, calibrate
+from graycal.estimate.pipeline import CalibrateOptions, calibrate_camera
 from graycal.models.params import Calibration, RandomWalkPrior
 
 ProgressFactory = Callable[[str], Callable | None]
 
 
 def with_random_walks(cal: Calibration, prior: RandomWalkPrior) -> Calibration:
-    """``cal`` with ``prior``'s random walks where its own are 0 (not estimated), and
-    ``diagnostics.random_walks`` saying which values are used and where they come from."""
-    n = cal.noise
-    accel = n.accel_random_walk if n.accel_random_walk > 0 else prior.accel_random_walk
-    gyro = n.gyro_random_walk if n.gyro_random_walk > 0 else prior.gyro_random_walk
-    stated = n.accel_random_walk <= 0 or n.gyro_random_walk <= 0
-    diag = dict(cal.diagnostics)
-    diag["random_walks"] = {
-        "accel_random_walk": accel,
-        "gyro_random_walk": gyro,
-        "source": "stated prior (--accel-random-walk, --gyro-random-walk), not estimated" if stated else "estimated",
-    }
-    noise = replace(n, accel_random_walk=accel, gyro_random_walk=gyro)
+    """``cal`` with ``prior``'s random walks where its own are 0 (the recording does not carry
+    them, or no refinement ran), and ``diagnostics.random_walks`` saying per sensor which value
+    is used and where it comes from (``source`` sums both up)."""
+    n, found = cal.noise, cal.diagnostics.get("random_walk_estimates") or {}
+    out, stated = {}, []
+    for sensor, key in (("accel", "accel_random_walk"), ("gyro", "gyro_random_walk")):
+        own = getattr(n, key)
+        if own > 0:
+            out[key], out[f"{sensor}_source"] = own, "estimated from the refinement's IMU residuals"
+            continue
+        out[key] = getattr(prior, key)
+        e = found.get(sensor)
+        why = "not estimated (no refinement)" if e is None else "the recording does not carry it"
+        if e is not None and e.get("upper_95") is not None:
+            why += f" (it bounds it below {e['upper_95']:.3g}, 95 %)"
+        out[f"{sensor}_source"] = f"stated prior (--{sensor}-random-walk), {why}"
+        stated.append(sensor)
+    if len(stated) == 2:
+        out["source"] = "stated prior (--accel-random-walk, --gyro-random-walk), " + (
+            "not estimated (no refinement)" if not found else "the recording carries neither"
+        )
+    else:
+        out["source"] = "estimated" if not stated else f"accel: {out['accel_source']}; gyro: {out['gyro_source']}"
+    diag = dict(cal.diagnostics) | {"random_walks": out}
+    noise = replace(n, accel_random_walk=out["accel_random_walk"], gyro_random_walk=out["gyro_random_walk"])
     return Calibration(cal.cameras, cal.imu, noise, cal.camera_std, cal.imu_std, cal.noise_std, diag)
 
 
@@ -56,6 +70,7 @@ class CameraRun:
     calibration: Calibration
     result: FilterResult
     corners: str  # given | cached | detected
+    residuals: RefineResiduals | None = None  # the final refinement's (None with --no-refine)
 
 
 def detect_all(
@@ -140,17 +155,16 @@ def run_calibrate(
     for cam in cameras:
         rec.camera(cam)
     rec, how, warnings = detect_all(rec, cameras, options.jobs, progress, cache_root)
-    runs = []
     if joint and len(cameras) > 1:
         from graycal.estimate.joint import calibrate_rig
 
-        for cam, cal, result in calibrate_rig(rec, cameras, options, initial, camera_model, progress):
-            runs.append(CameraRun(cam, cal, result, how[cam]))
+        outcomes = calibrate_rig(rec, cameras, options, initial, camera_model, progress)
     else:
+        outcomes = []
         for cam in cameras:
             label = ("identifying noise" if options.identify_noise else "filtering") + f" ({cam})"
-            cal, result = calibrate(rec, replace(options, camera=cam), initial, camera_model, progress(label))
-            runs.append(CameraRun(cam, cal, result, how[cam]))
+            outcomes.append(calibrate_camera(rec, replace(options, camera=cam), initial, camera_model, progress(label)))
+    runs = [CameraRun(o.camera, o.calibration, o.filter, how[o.camera], o.residuals) for o in outcomes]
     merged = merge(runs)
     merged.diagnostics["corners"] = how
     return merged, runs, warnings, rec

@@ -108,7 +108,7 @@ def calibrate(
     accel_random_walk: float = typer.Option(
         RandomWalkPrior.accel_random_walk,
         "--accel-random-walk",
-        help="Accelerometer bias random walk [m/s^3/sqrt(Hz)] written into the files for VIO systems (imu.yaml, kalibr_imu_chain.yaml, basalt_calib.json): the recording does not estimate it; the default is a mid-grade MEMS IMU's published value. calibration.json states that it is a prior.",
+        help="Accelerometer bias random walk [m/s^3/sqrt(Hz)] written into the files for VIO systems (imu.yaml, kalibr_imu_chain.yaml, basalt_calib.json) where the recording does not carry it (the refinement's residuals show no random walk); the default is a mid-grade MEMS IMU's published value. calibration.json says whether each random walk is estimated or this prior.",
     ),
     gyro_random_walk: float = typer.Option(
         RandomWalkPrior.gyro_random_walk,

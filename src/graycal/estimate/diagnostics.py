@@ -1,4 +1,5 @@
-"""Typed diagnostics of the estimator's stages: filter, noise identification, refinement.
+"""Typed diagnostics of the estimator's stages: filter, noise identification, refinement, and
+the records of a filter estimate and of the noise they carry.
 
 Each stage returns one frozen record; ``to_json()`` gives the keys ``calibration.json`` carries
 under ``diagnostics`` (the file format is the contract: the report, the self-check and other
@@ -10,6 +11,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
+
+from graycal.models.params import Calibration, NoiseParams
 
 
 def _plain(v):
@@ -90,3 +93,39 @@ class RefinementDiagnostics(_Record):
     refine_sigma_inflation: dict | None = None  # robust_covariance: window, clusters, per block the 1-sigma factor
     refine_corner_bias: dict | None = None  # corner_bias: a detector bias's structure in the corner residuals
     refine_held: list = field(default_factory=list)  # observability: directions the data left free, held at the prior
+
+
+def filter_estimate_record(cal: Calibration) -> dict:
+    """A filter run's camera estimates and their extrinsic 1-sigma, for the diagnostics."""
+    return {
+        "cameras": {
+            k: {
+                "intrinsics": v.intrinsics.tolist(),
+                "T_cam_imu": v.T_C_I.tolist(),
+                "timeshift_cam_imu_s": v.timeshift_cam_imu_s,
+                "line_delay_s": v.line_delay_s,
+                "std": _camera_std_record(cal.camera_std.get(k)),
+            }
+            for k, v in cal.cameras.items()
+        }
+    }
+
+
+def _camera_std_record(s) -> dict | None:
+    """Extrinsic 1-sigma of a filter estimate (for the self-check's stage comparison)."""
+    if s is None:
+        return None
+    as_list = lambda a: None if a is None else np.asarray(a, dtype=float).tolist()  # noqa: E731
+    return {
+        "rotation_rad": as_list(s.rotation_rad),
+        "translation_m": as_list(s.translation_m),
+        "timeshift_cam_imu_s": s.timeshift_cam_imu_s,
+    }
+
+
+def noise_record(noise: NoiseParams, std: dict) -> dict:
+    """The three densities and their 1-sigma (None where there is none), for the diagnostics."""
+    keys = ("accel_noise_density", "gyro_noise_density", "pixel_noise_std_px")
+    return {k: float(getattr(noise, k)) for k in keys} | {
+        f"{k}_std": (float(std[k]) if k in std else None) for k in keys
+    }

@@ -23,6 +23,7 @@ from graycal.estimate.batch.refine import RefineResult, refine_cameras
 from graycal.estimate.camera_pool import CameraPool
 from graycal.estimate.pipeline import (
     CalibrateOptions,
+    CameraOutcome,
     FilterStage,
     filter_stage,
     finish_stage,
@@ -32,6 +33,7 @@ from graycal.estimate.pipeline import (
     refinement_prior,
     with_initialisation,
 )
+from graycal.estimate.random_walk import imu_random_walks, with_random_walk_estimates
 from graycal.models.params import Calibration
 
 ProgressFor = Callable[[str], Callable | None]
@@ -44,10 +46,11 @@ def calibrate_rig(
     initial: Calibration | None = None,
     camera_model: str | None = None,
     progress: ProgressFor = lambda label: None,
-) -> list[tuple[str, Calibration, object]]:
+) -> list[CameraOutcome]:
     """Every camera of ``cameras`` and the IMU in one refinement (module docstring).
 
-    Returns per camera ``(name, calibration, filter result)``: the calibration holds that
+    Returns a :class:`CameraOutcome` per camera (the refinement's residuals, of every camera,
+    shared by all): its calibration holds that
     camera (with the 1-sigma of ``T_cn_cnm1`` to the previous camera in its ``camera_std``) and
     the shared IMU and noise; its diagnostics are that camera's, plus ``rig`` (the links, the
     joint refinement's numbers) on the first."""
@@ -58,7 +61,7 @@ def calibrate_rig(
         rec = replace(rec, cameras=rec.cameras | {c: prepared[c].rec.cameras[c] for c in cameras})
         first = stages[cameras[0]]
         if not options.refine:
-            return [(cam, _one(rec, stages[cam], prepared[cam], None), stages[cam].result) for cam in cameras]
+            return [CameraOutcome(c, _one(rec, stages[c], prepared[c], None), stages[c].result) for c in cameras]
         ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
         priors = {
             c: refinement_prior(stages[c].result, stages[c].template, prepared[c].start, stages[c].options.priors)
@@ -77,11 +80,12 @@ def calibrate_rig(
         )
         runtime = time.perf_counter() - t0
         checks = pool.map(refinement_diagnostics, [(rec, stages[c], prepared[c].start, rr, c) for c in cameras])
+    walks = imu_random_walks(rr.residuals.imu)
     out = [
-        (cam, _one(rec, stages[cam], prepared[cam], rr, runtime, check), stages[cam].result)
-        for cam, check in zip(cameras, checks)
+        CameraOutcome(c, _one(rec, stages[c], prepared[c], rr, runtime, check, walks), stages[c].result, rr.residuals)
+        for c, check in zip(cameras, checks)
     ]
-    out[0][1].diagnostics["rig"] = rig_record(rr, runtime)
+    out[0].calibration.diagnostics["rig"] = rig_record(rr, runtime)
     return out
 
 
@@ -132,10 +136,17 @@ def _first_runs(rec, cameras, options, initial, camera_model, progress: Progress
 
 
 def _one(
-    rec: Recording, st: FilterStage, p, rr: RefineResult | None, runtime: float = 0.0, check: tuple | None = None
+    rec: Recording,
+    st: FilterStage,
+    p,
+    rr: RefineResult | None,
+    runtime: float = 0.0,
+    check: tuple | None = None,
+    walks: dict | None = None,
 ) -> Calibration:
     """One camera's result record from the joint refinement ``rr`` (or its filter alone);
-    ``check``: that camera's :func:`refinement_diagnostics`."""
+    ``check``: that camera's :func:`refinement_diagnostics`; ``walks``: the random walks of the
+    shared IMU (``estimate.random_walk.imu_random_walks``)."""
     cam = st.options.camera
     cal = st.result.calibration
     final_noise, noise_std = cal.noise, dict(st.noise_std)
@@ -162,6 +173,7 @@ def _one(
         final_noise = replace(final_noise, pixel_noise_std_px=pc["pixel_noise_std_px"])
         if pc["pixel_noise_std_px_std"] is not None:
             noise_std["pixel_noise_std_px"] = pc["pixel_noise_std_px_std"]
+        final_noise, noise_std = with_random_walk_estimates(final_noise, noise_std, walks, diag)
     return with_initialisation(p, finish_stage(rec, st, cal, final_noise, noise_std, diag, stages))
 
 

@@ -16,12 +16,14 @@ import numpy as np
 from graycal.data.recording import Recording
 from graycal.errors import GraycalError, InputError
 from graycal.estimate.batch.refine import RefineOptions, refine
-from graycal.estimate.corner_bias import CornerBias
-from graycal.estimate.diagnostics import NoiseIdDiagnostics, RefinementDiagnostics
+from graycal.estimate.batch.residuals import RefineResiduals
+from graycal.estimate.diagnostics import NoiseIdDiagnostics, RefinementDiagnostics, filter_estimate_record, noise_record
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.filter_restarts import filter_with_restarts
 from graycal.estimate.init.motion_density import motion_prior_from_imu
 from graycal.estimate.noise_id import MOTION, PARAMETERS, NoiseIdOptions, identify_noise
+from graycal.estimate.random_walk import imu_random_walks, with_random_walk_estimates
+from graycal.estimate.run_warnings import corner_bias_notes, inflation_warnings, initial_guess_warnings, result_warnings
 from graycal.estimate.self_check import SelfCheckOptions, held_notes, self_check, stage_disagreement
 from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
@@ -184,9 +186,32 @@ def calibrate(
 ) -> tuple[Calibration, FilterResult]:
     """The whole pipeline: initialise from the data (or check ``initial`` against it), then
     noise identification / filter / refinement as in :func:`calibrate_from_initial`."""
+    out = calibrate_camera(rec, options, initial, camera_model, progress)
+    return out.calibration, out.filter
+
+
+@dataclass(frozen=True, eq=False)
+class CameraOutcome:
+    """One camera's run: its calibration record, its filter run and the final refinement's
+    residuals (None without a refinement)."""
+
+    camera: str
+    calibration: Calibration
+    filter: FilterResult
+    residuals: RefineResiduals | None = None
+
+
+def calibrate_camera(
+    rec: Recording,
+    options: CalibrateOptions = CalibrateOptions(),
+    initial: Calibration | None = None,
+    camera_model: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> CameraOutcome:
+    """:func:`calibrate` with every record of the run (:class:`CameraOutcome`)."""
     p = prepare(rec, options, initial, camera_model)
-    cal, result = _calibrate_from_initial(p.rec, p.start, p.options, progress)
-    return with_initialisation(p, cal), result
+    out = _calibrate_from_initial(p.rec, p.start, p.options, progress)
+    return replace(out, calibration=with_initialisation(p, out.calibration))
 
 
 def with_initialisation(p: Prepared, cal: Calibration) -> Calibration:
@@ -231,77 +256,6 @@ def _candidates_at_result(p: Prepared, cal: Calibration) -> list[dict]:
     return cands
 
 
-def initial_guess_warnings(given: CameraCalibration, data: CameraCalibration, init) -> list[str]:
-    """Plain-words disagreements of a ``--initial`` guess with the data: its rotation more than
-    10 deg from the data's, or its time delay
-    explaining the gyro clearly worse (gyro-model residual 1.5x the best candidate's) than the
-    data's delay. A correct guess draws no warning even where the data's own estimate is poor."""
-    from graycal.geometry import so3
-
-    out = []
-    ang = float(np.rad2deg(np.linalg.norm(so3.boxminus(given.R_C_I, data.R_C_I))))
-    if ang > 10.0:
-        out.append(
-            f"--initial rotation differs from the data's by {ang:.0f} deg; the data suggest the rotation vector "
-            f"{np.round(np.rad2deg(so3.log(data.R_C_I)), 1).tolist()} deg"
-        )
-    best = init.delay_candidates[0]["residual"] if init.delay_candidates else float("nan")
-    at_given = init.delay_residual_at(given.timeshift_cam_imu_s)
-    ddt = abs(given.timeshift_cam_imu_s - data.timeshift_cam_imu_s)
-    if ddt > 0.05 and at_given > 1.5 * best:
-        out.append(
-            f"--initial time delay {given.timeshift_cam_imu_s * 1e3:.1f} ms explains the gyro worse than the data's "
-            f"{data.timeshift_cam_imu_s * 1e3:.1f} ms (residual {at_given:.3g} vs {best:.3g})"
-        )
-    return out
-
-
-def result_warnings(
-    result: FilterResult, noise_diag: dict, pixel_noise_px: float, nis_warning: bool = True
-) -> list[str]:
-    """Plain-words warnings about a filter run: many outliers, a noise density at its bound,
-    corners much more or less precise than the assumed pixel noise (``nis_warning``; not when
-    the refinement identified the corner noise, whose 1-sigma values are then the final ones)."""
-    out = []
-    n_all = result.n_corners_used + result.n_corners_gated
-    if n_all and result.n_corners_gated > 0.02 * n_all:
-        out.append(
-            f"{100.0 * result.n_corners_gated / n_all:.1f} % of the corners were rejected as outliers; check the detections and the target file"
-        )
-    for name in noise_diag.get("noise_at_bound", []):
-        out.append(
-            f"the noise criterion's minimum is at the search bound for {name}: that density is not identified by this recording"
-        )
-    for name in noise_diag.get("noise_without_sigma", []):
-        if name not in noise_diag.get("noise_at_bound", []):
-            out.append(
-                f"the noise criterion's curvature at the optimum is not positive definite: no 1-sigma for {name} (the search may have stopped early)"
-            )
-    ratio = result.nis_mean_per_dof
-    if nis_warning and np.isfinite(ratio) and not (0.3 < ratio < 3.0):
-        est = pixel_noise_px * float(np.sqrt(ratio))
-        out.append(
-            f"camera NIS per degree of freedom is {ratio:.2f}: the corners look {'more' if ratio < 1 else 'less'} precise than "
-            f"--pixel-noise {pixel_noise_px:g} px (about {est:.2g} px); the 1-sigma values are {'pessimistic' if ratio < 1 else 'optimistic'}"
-        )
-    return out
-
-
-def inflation_warnings(record: dict | None, limit: float = 3.0) -> list[str]:
-    """A note when the residuals' correlation over time inflated some 1-sigma by more than
-    ``limit`` (``refine_sigma_inflation``): the data carry errors the white-noise model does not
-    describe, and the reported 1-sigma already cover them."""
-    if not record or not record["factors"]:
-        return []
-    name, worst = max(record["factors"].items(), key=lambda kv: kv[1])
-    if worst <= limit:
-        return []
-    return [
-        f"the refinement's residuals are correlated over time: the 1-sigma values include it, up to {worst:.1f}x the "
-        f"white-noise value ({name}); the data carry errors the noise model does not describe (docs/method.md §3b)"
-    ]
-
-
 def refinement_prior(
     result: FilterResult, cam0: CameraCalibration, initial: Calibration, priors: PriorSigmas
 ) -> tuple[dict, np.ndarray]:
@@ -315,42 +269,6 @@ def refinement_prior(
     return values, sigma[result.layout.tangent_indices(names)]
 
 
-def _filter_estimate_record(cal: Calibration) -> dict:
-    """A filter run's camera estimates and their extrinsic 1-sigma, for the diagnostics."""
-    return {
-        "cameras": {
-            k: {
-                "intrinsics": v.intrinsics.tolist(),
-                "T_cam_imu": v.T_C_I.tolist(),
-                "timeshift_cam_imu_s": v.timeshift_cam_imu_s,
-                "line_delay_s": v.line_delay_s,
-                "std": _camera_std_record(cal.camera_std.get(k)),
-            }
-            for k, v in cal.cameras.items()
-        }
-    }
-
-
-def _camera_std_record(s) -> dict | None:
-    """Extrinsic 1-sigma of a filter estimate (for the self-check's stage comparison)."""
-    if s is None:
-        return None
-    as_list = lambda a: None if a is None else np.asarray(a, dtype=float).tolist()  # noqa: E731
-    return {
-        "rotation_rad": as_list(s.rotation_rad),
-        "translation_m": as_list(s.translation_m),
-        "timeshift_cam_imu_s": s.timeshift_cam_imu_s,
-    }
-
-
-def noise_record(noise: NoiseParams, std: dict) -> dict:
-    """The three densities and their 1-sigma (None where there is none), for the diagnostics."""
-    keys = ("accel_noise_density", "gyro_noise_density", "pixel_noise_std_px")
-    return {k: float(getattr(noise, k)) for k in keys} | {
-        f"{k}_std": (float(std[k]) if k in std else None) for k in keys
-    }
-
-
 def calibrate_from_initial(
     rec: Recording,
     initial: Calibration,
@@ -358,9 +276,22 @@ def calibrate_from_initial(
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[Calibration, FilterResult]:
     """Run the pipeline on one camera-IMU pair from a starting guess, with its self-check."""
-    cal, result = _calibrate_from_initial(rec, initial, options, progress)
-    cal.diagnostics["self_check"] = self_check(cal, options.camera, options.self_check).to_json()
-    return cal, result
+    out = calibrate_camera_from_initial(rec, initial, options, progress)
+    return out.calibration, out.filter
+
+
+def calibrate_camera_from_initial(
+    rec: Recording,
+    initial: Calibration,
+    options: CalibrateOptions = CalibrateOptions(),
+    progress: Callable[[int, int], None] | None = None,
+) -> CameraOutcome:
+    """:func:`calibrate_from_initial` with every record of the run (:class:`CameraOutcome`)."""
+    out = _calibrate_from_initial(rec, initial, options, progress)
+    out.calibration.diagnostics["self_check"] = self_check(
+        out.calibration, options.camera, options.self_check
+    ).to_json()
+    return out
 
 
 def noise_mode(identify_noise: bool, groups: set[str]) -> str:
@@ -449,8 +380,8 @@ def _refinement_record(
         )
         groups = {k: g for k, g in groups.items() if not k.startswith("corners/") or k == f"corners/{camera}"}
     return RefinementDiagnostics(
-        filter_estimate=_filter_estimate_record(cal),
-        filter_check_estimate=None if check_cal is None else _filter_estimate_record(check_cal) | check_info,
+        filter_estimate=filter_estimate_record(cal),
+        filter_check_estimate=None if check_cal is None else filter_estimate_record(check_cal) | check_info,
         refine_cost=rr.cost,
         refine_chi2_per_dof=2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
         refine_iterations=rr.iterations,
@@ -583,7 +514,7 @@ def _filter_from_refined(rec: Recording, st: FilterStage, rr, camera: str, o, ga
         res = run_calibration_filter(rec, camera, cal.cameras[camera], cal.imu, rr.noise, fopts).calibration
     except GraycalError as e:
         return {"filter_from_refined_error": str(e)}
-    out = {"filter_from_refined_estimate": _filter_estimate_record(res)}
+    out = {"filter_from_refined_estimate": filter_estimate_record(res)}
     probe = Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std)
     if not stage_disagreement(probe, camera, {"filter_estimate": out["filter_from_refined_estimate"]}, o):
         out["self_check_notes"] = [
@@ -611,20 +542,15 @@ def finish_stage(
         + list(diag.get("self_check_notes", []))
         + result_warnings(st.result, st.extra, st.options.noise.pixel_noise_std_px, nis_warning=not corners_identified)
         + inflation_warnings(diag.get("refine_sigma_inflation"))
-        + _corner_bias_notes(diag.get("refine_corner_bias"))
+        + corner_bias_notes(diag.get("refine_corner_bias"))
         + held_notes(diag)
     )
     return Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, diag)
 
 
-def _corner_bias_notes(record: dict | None) -> list[str]:
-    """Warnings for a corner bias that is flagged but moved the calibration too little to fail."""
-    return [] if record is None else CornerBias.from_json(record).notes()
-
-
 def _calibrate_from_initial(
     rec: Recording, initial: Calibration, options: CalibrateOptions, progress: Callable[[int, int], None] | None
-) -> tuple[Calibration, FilterResult]:
+) -> CameraOutcome:
     """:func:`calibrate_from_initial` without the self-check (the caller adds it last)."""
     st = filter_stage(rec, initial, options, progress)
     options, result = st.options, st.result
@@ -632,6 +558,7 @@ def _calibrate_from_initial(
     final_noise, noise_std = cal.noise, dict(st.noise_std)
     diag = dict(cal.diagnostics) | st.extra
     stages = (["noise_identification"] if options.identify_noise else []) + ["filter"]
+    residuals = None
     if options.refine:
         ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
         prior = refinement_prior(result, st.template, initial, options.priors)
@@ -640,8 +567,12 @@ def _calibrate_from_initial(
         stages.append("refinement")
         extra, st.timings["filter_check_s"] = refinement_diagnostics(rec, st, initial, rr)
         diag.update(extra)
-        cal = rr.calibration
+        cal, residuals = rr.calibration, rr.residuals
         if rr.noise_std:  # the final weights are the refinement's own (variance components)
             final_noise, noise_std = rr.noise, dict(rr.noise_std)
             diag["noise_mode"] = noise_mode(options.identify_noise, set(options.variance_components))
-    return finish_stage(rec, st, cal, final_noise, noise_std, diag, stages), result
+        final_noise, noise_std = with_random_walk_estimates(
+            final_noise, noise_std, imu_random_walks(rr.residuals.imu), diag
+        )
+    cal = finish_stage(rec, st, cal, final_noise, noise_std, diag, stages)
+    return CameraOutcome(options.camera, cal, result, residuals)

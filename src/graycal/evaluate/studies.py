@@ -333,6 +333,7 @@ def family_run(family: str, seed: int, identify: bool = False) -> dict:
         "accel_density_ratio": cal.noise.accel_noise_density / truth.noise.accel_noise_density,
         "gyro_density_ratio": cal.noise.gyro_noise_density / truth.noise.gyro_noise_density,
         "runtime_s": d.get("total_runtime_s"),
+        "random_walks_carried": sorted(k for k, w in (d.get("random_walk_estimates") or {}).items() if w["carried"]),
     }
 
 

@@ -54,6 +54,42 @@ def residuals_of(result, stream) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(res), np.concatenate(uv)
 
 
+def _camera_residuals(run, stream) -> list[str]:
+    """The reprojection figures of one camera: over the image and over time from the final
+    refinement's residuals (the console's RMS), or from the filter's innovations without one."""
+    resolution = stream.resolution or run.calibration.cameras[run.camera].resolution
+    res = None if run.residuals is None else run.residuals.corners.get(run.camera)
+    if res is None:
+        r, uv = residuals_of(run.result, stream)
+        return [
+            _img(
+                plots.reprojection(r, uv, resolution),
+                "Reprojection residuals: the filter's innovations before each update (no refinement ran)",
+            )
+        ]
+    k = res.kept
+    caption = (
+        f"Reprojection residuals of the final refinement: rms {res.rms_px:.3f} px per coordinate over "
+        f"{int(k.sum())} corners ({res.n_rejected} dropped as outliers)"
+    )
+    return [
+        _img(plots.reprojection(res.residual_px[k], res.uv_px[k], resolution), caption),
+        _img(plots.reprojection_over_time(res.t_s[k], res.residual_px[k]), "Reprojection error over time"),
+    ]
+
+
+def _imu_residuals(residuals) -> str:
+    """The IMU's residuals per axis over time, from the final refinement (shared by a rig's
+    cameras, so shown once)."""
+    if residuals is None:
+        return ""
+    m = residuals.imu
+    png = plots.imu_axis_residuals(m.t_s, m.gyro_rad_s, m.accel_m_s2, m.gyro_sigma_rad_s, m.accel_sigma_m_s2)
+    return "<h2>IMU residuals</h2>" + _img(
+        png, "Gyro and accelerometer residuals of the final refinement per IMU axis, ±3σ of its weights dashed"
+    )
+
+
 def _table(cal, truth, camera) -> str:
     if truth is not None and (
         camera not in truth.cameras or truth.cameras[camera].camera_model != cal.cameras[camera].camera_model
@@ -145,13 +181,18 @@ def _noise_table(cal) -> str:
         if nf:
             cells += [_fmt(nf[k]), "-" if nf.get(f"{k}_std") is None else _fmt(nf[f"{k}_std"])]
         rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-    rw = d.get("random_walks")
+    rw, found = d.get("random_walks"), d.get("random_walk_estimates") or {}
+    note = ""
     if rw:
-        for k in ("accel_random_walk", "gyro_random_walk"):
-            cells = [k, _fmt(rw[k]), html.escape(rw["source"])] + (["-", "-"] if nf else [])
+        for sensor in ("accel", "gyro"):
+            k, e = f"{sensor}_random_walk", found.get(sensor)
+            sd = e["std"] if e and e["carried"] and rw.get(f"{sensor}_source", "").startswith("estimated") else None
+            cells = [k, _fmt(rw[k]), "-" if sd is None else _fmt(sd)] + (["-", "-"] if nf else [])
             rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+        sources = [f"{s}: {rw[f'{s}_source']}" for s in ("accel", "gyro") if f"{s}_source" in rw]
+        note = f"<p class='meta'>bias random walks: {html.escape('; '.join(sources) or rw['source'])}</p>"
     mode = d.get("noise_mode", "fixed")
-    return f"<p>noise: <b>{html.escape(str(mode))}</b></p><table>{head}{''.join(rows)}</table>"
+    return f"<p>noise: <b>{html.escape(str(mode))}</b></p><table>{head}{''.join(rows)}</table>{note}"
 
 
 def _self_check(d: dict) -> str:
@@ -226,6 +267,7 @@ def render_report(cal, runs, rec, truth=None) -> str:
             "Maximum-likelihood criterion of the IMU noise densities",
         )
     )
+    parts.append(_imu_residuals(runs[0].residuals))
     for run in runs:
         cam = run.camera
         rd = run.calibration.diagnostics
@@ -238,7 +280,8 @@ def render_report(cal, runs, rec, truth=None) -> str:
                 [
                     f"corners {html.escape(run.corners)}",
                     f"{run.result.n_frames_used} frames, {run.result.n_corners_used} corners used, {run.result.n_corners_gated} gated",
-                    f"reprojection rms {run.result.reprojection_rms_px():.3f} px",
+                    f"reprojection rms {rd.get('reprojection_rms_px', run.result.reprojection_rms_px()):.3f} px"
+                    + (" (final refinement)" if run.residuals is not None else " (filter)"),
                     f"NIS/dof {run.result.nis_mean_per_dof:.2f}",
                 ]
                 + [f"{k.replace('_s', '')} {v:.1f} s" for k, v in timings.items()]
@@ -252,20 +295,14 @@ def render_report(cal, runs, rec, truth=None) -> str:
             _img(plots.convergence(run.result.history), "Estimates over time with ±3σ (minus the final estimate)")
         )
         parts.append(_img(detections.contact_sheet(stream), "Detected corners on frames spread over the recording"))
-        r, uv = residuals_of(run.result, stream)
-        parts.append(
-            _img(
-                plots.reprojection(r, uv, stream.resolution or run.calibration.cameras[cam].resolution),
-                "Reprojection residuals",
-            )
-        )
+        parts += _camera_residuals(run, stream)
         imu = run.result.imu_records
         parts.append(
             _img(
                 plots.imu_residuals(
                     np.array([x.t_s for x in imu]), np.array([x.nis for x in imu]), imu[0].dof if imu else 6
                 ),
-                "IMU residuals",
+                "The filter's IMU updates (normalised innovations, before the refinement)",
             )
         )
         init = rd.get("initialisation", {})

@@ -100,6 +100,53 @@ def reprojection(residual_px: np.ndarray, uv_px: np.ndarray, resolution) -> byte
     return figure_png(plt, fig)
 
 
+def reprojection_over_time(t_s: np.ndarray, residual_px: np.ndarray) -> bytes | None:
+    """Reprojection error per frame over time: every corner's |r| (grey) and each frame's RMS
+    per coordinate (blue), so a stretch of the recording that the model fits badly (blur, a
+    fast turn under the rolling shutter) stands out."""
+    if residual_px.size == 0:
+        return None
+    norm = np.linalg.norm(residual_px, axis=1)
+    frames, inverse = np.unique(t_s, return_inverse=True)
+    rms = np.sqrt(np.bincount(inverse, np.sum(residual_px**2, axis=1)) / (2.0 * np.bincount(inverse)))
+    plt, fig, ax = new_figure(1, 1, (10, 2.6))
+    step = max(1, norm.size // 40000)
+    ax[0, 0].plot(t_s[::step] - t_s[0], norm[::step], ".", ms=1, color="0.6", label="|r| per corner")
+    ax[0, 0].plot(frames - t_s[0], rms, lw=0.8, color="tab:blue", label="RMS per frame")
+    ax[0, 0].set_ylim(0, max(float(np.percentile(norm, 99.9)), float(rms.max())) * 1.05)
+    ax[0, 0].set_xlabel("time since the first frame [s]", fontsize=8)
+    ax[0, 0].set_ylabel("[px]", fontsize=8)
+    ax[0, 0].legend(fontsize=7, loc="upper right")
+    ax[0, 0].set_title("reprojection error over time", fontsize=8)
+    return figure_png(plt, fig)
+
+
+def imu_axis_residuals(t_s, gyro_rad_s, accel_m_s2, gyro_sigma_rad_s: float, accel_sigma_m_s2: float) -> bytes | None:
+    """Gyro and accelerometer residuals (measured minus predicted) per IMU axis over time, with
+    the ±3-sigma band of the weights the fit used: residuals outside it, or a slow wander of
+    the mean, are what a wrong noise density or an unmodelled bias drift leave."""
+    if t_s is None or len(t_s) == 0:
+        return None
+    t = np.asarray(t_s, float) - float(t_s[0])
+    step = max(1, t.size // 20000)
+    plt, fig, ax = new_figure(2, 3, (10, 4.4))
+    for row, (res, sigma, name, unit) in enumerate(
+        ((gyro_rad_s, gyro_sigma_rad_s, "gyro", "rad/s"), (accel_m_s2, accel_sigma_m_s2, "accel", "m/s^2"))
+    ):
+        res = np.asarray(res, float)
+        for k, axis in enumerate("xyz"):
+            a = ax[row, k]
+            a.plot(t[::step], res[::step, k], lw=0.4, color=("tab:red", "tab:green", "tab:blue")[k])
+            for sgn in (-3, 3):
+                a.axhline(sgn * sigma, color="k", ls="--", lw=0.7)
+            rms = float(np.sqrt(np.mean(res[:, k] ** 2)))
+            a.set_title(f"{name} {axis} [{unit}]: rms {rms:.3g}, 3σ {3 * sigma:.3g}", fontsize=8)
+            a.tick_params(labelsize=7)
+            if row == 1:
+                a.set_xlabel("time [s]", fontsize=8)
+    return figure_png(plt, fig)
+
+
 def imu_residuals(t_s: np.ndarray, nis: np.ndarray, dof: int = 6) -> bytes | None:
     """IMU residuals as the filter sees them: the normalised innovation squared of every
     gyro + accelerometer update (histogram against its chi-square density with ``dof`` degrees

@@ -139,6 +139,9 @@ def print_summary(console: Console, cal: Calibration, truth: Calibration | None 
                 f"  the filter ran with accel {nf['accel_noise_density']:.4g}, gyro {nf['gyro_noise_density']:.4g}, "
                 f"pixel {nf['pixel_noise_std_px']:.3g} px ({mode})"
             )
+        walks = random_walk_line(cal.diagnostics.get("random_walk_estimates"))
+        if walks:
+            console.print(walks)
     d = cal.diagnostics
     if d.get("timings_s"):
         console.print("stages: " + ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in d["timings_s"].items()))
@@ -154,6 +157,24 @@ def print_summary(console: Console, cal: Calibration, truth: Calibration | None 
             f"reprojection rms {d.get('reprojection_rms_px', float('nan')):.3f} px, camera NIS/dof {d.get('nis_mean', float('nan')):.3f}, "
             f"IMU NIS/dof {d.get('imu_nis_mean', float('nan')):.3f}, filter {d.get('filter_runtime_s', float('nan')):.1f} s"
         )
+
+
+def random_walk_line(found: dict | None) -> str:
+    """One line on the bias random walks the refinement's residuals carry (or bound)."""
+    if not found:
+        return ""
+    parts = []
+    for sensor, unit in (("accel", "m/s^3/sqrt(Hz)"), ("gyro", "rad/s^2/sqrt(Hz)")):
+        e = found[sensor]
+        if e["carried"]:
+            sd = e["std"]
+            parts.append(
+                f"{sensor} {e['value']:.3g}" + ("" if sd is None or sd != sd else f" +- {sd:.2g}") + f" {unit}"
+            )
+        else:
+            bound = "" if e["upper_95"] is None else f", below {e['upper_95']:.3g} (95 %)"
+            parts.append(f"{sensor} not carried{bound}: the stated prior is written")
+    return "bias random walk from the residuals: " + "; ".join(parts)
 
 
 def print_rig(console: Console, cal: Calibration) -> None:

@@ -61,11 +61,13 @@ from graycal.estimate.batch.fixed_check import fixed_block_tests
 from graycal.estimate.batch.normal_equations import BlockJacobian, NormalSystem
 from graycal.estimate.batch.observability import NullDirection, null_directions, tangent_names
 from graycal.estimate.batch.problem import RefineProblem, block_key, corner_group, knots_for_rate
+from graycal.estimate.batch.residuals import RefineResiduals, refine_residuals
 from graycal.estimate.batch.rig import rig_links
 from graycal.estimate.batch.robust_covariance import CovarianceInflation, time_cluster_inflation, transpose_times
 from graycal.estimate.batch.selected_inverse import exact_traces
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, SingularBorder, levenberg_marquardt, robust_weights
 from graycal.estimate.batch.variance_components import group_variances
+from graycal.estimate.batch.walk_absorption import fitted_walk_covariance
 from graycal.estimate.camera_pool import serial_map
 from graycal.estimate.corner_bias import corner_bias
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
@@ -140,6 +142,7 @@ class RefineResult:
     fixed_tests: tuple = ()  # fixed_check.fixed_block_tests: do the data contradict a fixed camera block?
     sigma_inflation: dict | None = None  # _inflation_record: the 1-sigma factors of robust_covariance, per block
     held: tuple = ()  # observability.NullDirection per direction the data left free, held at its prior
+    residuals: RefineResiduals | None = None  # the final solution's residuals in measurement units
 
     @property
     def imu_chi2_per_sample(self) -> float:
@@ -281,6 +284,9 @@ def refine_cameras(
     _, _, vals = prob.split(sol.x)
     cal = _calibration(prob, filters, templates, vals, cov_cal)
     biases = _corner_biases(prob, f, cal, sol.jacobian, factor, cov_cal)
+    walks = None
+    if factor is not None and isinstance(sol.jacobian, BlockJacobian):
+        walks = fitted_walk_covariance(prob, sol.jacobian, factor)
     factor = None
     r_imu = f[prob.n_cam : prob.n_cam + prob.n_imu].reshape(-1, 6)
     per_camera, rms_all, white = _camera_stats(prob, f, groups, options, biases)
@@ -311,6 +317,7 @@ def refine_cameras(
         fixed_tests,
         None if inflation is None else _inflation_record(prob, inflation),
         tuple(held),
+        refine_residuals(prob, f, walks),
     )
 
 

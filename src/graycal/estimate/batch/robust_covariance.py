@@ -205,7 +205,7 @@ def _zero_dropped(jac: BlockJacobian, x: np.ndarray) -> None:
                 b.take(x)[...] *= b.mask[:, None, None]
 
 
-def _white_residuals(jac: BlockJacobian, factor: BandedBorderFactor, eps: np.ndarray) -> np.ndarray:
+def residual_maker(jac: BlockJacobian, factor: BandedBorderFactor, eps: np.ndarray) -> np.ndarray:
     """``ε - J H⁻¹ Jᵀ ε`` for the draws ``ε (n_rows, P)``, in place; dropped corners' rows are
     0 (they get no noise, and ``J``'s rows there are not the masked ones)."""
     m, P = jac.n_motion, eps.shape[1]
@@ -254,7 +254,7 @@ def time_cluster_inflation(
     f_all = np.empty((jac.n_rows, 1 + n_probes))  # the data's residuals, then the white draws' (made in place)
     f_all[:, 0] = f
     f_all[:, 1:] = np.random.default_rng(seed).standard_normal((jac.n_rows, n_probes))
-    _white_residuals(jac, factor, f_all[:, 1:])
+    residual_maker(jac, factor, f_all[:, 1:])
     G = _scores(jac, f_all, A_m, A_c, kpc, n_clusters)  # the data's scores, then the white draws'
     prior = np.zeros(A_c.shape[1])
     if jac.prior is not None:
