@@ -2,6 +2,7 @@
 series with a known walk, silence on white noise, and the files' sources in a real run."""
 
 import dataclasses as dc
+import os
 
 import numpy as np
 import pytest
@@ -80,7 +81,7 @@ def test_with_nothing_fitted_the_walk_covariance_is_window_averaged_brownian_mot
     """``walk_covariance`` with ``P = I``: ``Cov(A_i, A_j) = a_i + W/2`` and ``Var A_i = a_i + W/3``;
     white noise's window means independent with variance ``1/n_i``."""
     t = np.arange(int(RATE_HZ * SPAN_S)) / RATE_HZ
-    S, white = walk_covariance(lambda X: X, t, 1.0)
+    S, white = walk_covariance(t, 1.0)
     _, a, counts = window_bins(t, 1.0)
     K = np.minimum.outer(a, a) + 0.5
     K[np.diag_indices_from(K)] = a + 1.0 / 3.0
@@ -122,3 +123,42 @@ def test_a_gyro_walk_the_fit_partly_follows_is_estimated_within_its_sigma(walked
     assert loud["gyro_random_walk"] == g["value"]
     line = random_walk_line(walked[3e-3].calibration.diagnostics["random_walk_estimates"])
     assert f"gyro {g['value']:.3g} +- " in line and "accel not carried, below" in line
+
+
+def test_the_probes_in_a_forked_process_give_the_probes_run_here(monkeypatch):
+    """``WalkCovarianceJob``: the forked child's covariances are the in-process ones, to the bit;
+    a job whose result is never asked for is reaped."""
+    import graycal.estimate.batch.refine as refine_module
+    from graycal.estimate.batch.walk_absorption import WalkCovarianceJob
+
+    seen = []
+
+    def recording_job(prob, jac, factor, background=True):
+        seen.append((prob, jac, factor))
+        return WalkCovarianceJob(prob, jac, factor, background)
+
+    monkeypatch.setattr(refine_module, "WalkCovarianceJob", recording_job)
+    rec, _ = simulate(REFERENCE.replace(duration_s=20.0), seed=2)
+    calibrate_camera(rec, CalibrateOptions(jobs=1))
+    prob, jac, factor = seen[-1]
+    here = WalkCovarianceJob(prob, jac, factor, background=False).result()
+    there = WalkCovarianceJob(prob, jac, factor, background=True).result()
+    for sensor in ("gyro", "accel"):
+        np.testing.assert_array_equal(here.windows[sensor], there.windows[sensor])
+        np.testing.assert_array_equal(here.white[sensor], there.white[sensor])
+    abandoned = WalkCovarianceJob(prob, jac, factor, background=True)
+    pid = abandoned._pid
+    del abandoned  # never asked for: the child is stopped and reaped
+    if pid is not None:  # None on one core: nothing was forked
+        with pytest.raises(ChildProcessError):
+            os.waitpid(pid, 0)
+
+
+def test_a_recording_too_short_to_bound_the_walk_says_so_plainly(walked):
+    """No bound (too few windows, ``inf``): the files' source states the prior without a bound."""
+    cal = walked[0.0].calibration
+    found = {k: dict(v, upper_95=float("inf")) for k, v in cal.diagnostics["random_walk_estimates"].items()}
+    short = dc.replace(cal, diagnostics=dict(cal.diagnostics, random_walk_estimates=found))
+    rw = with_random_walks(short, RandomWalkPrior()).diagnostics["random_walks"]
+    assert rw["gyro_source"] == "stated prior (--gyro-random-walk), the recording does not carry it"
+    assert "inf" not in random_walk_line(found)

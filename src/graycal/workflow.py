@@ -20,6 +20,7 @@ place only when all of them are complete, so a failed run leaves no half-written
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 from collections.abc import Callable
@@ -49,7 +50,7 @@ def with_random_walks(cal: Calibration, prior: RandomWalkPrior) -> Calibration:
         out[key] = getattr(prior, key)
         e = found.get(sensor)
         why = "not estimated (no refinement)" if e is None else "the recording does not carry it"
-        if e is not None and e.get("upper_95") is not None:
+        if e is not None and e.get("upper_95") is not None and math.isfinite(e["upper_95"]):
             why += f" (it bounds it below {e['upper_95']:.3g}, 95 %)"
         out[f"{sensor}_source"] = f"stated prior (--{sensor}-random-walk), {why}"
         stated.append(sensor)

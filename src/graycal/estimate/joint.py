@@ -62,7 +62,11 @@ def calibrate_rig(
         first = stages[cameras[0]]
         if not options.refine:
             return [CameraOutcome(c, _one(rec, stages[c], prepared[c], None), stages[c].result) for c in cameras]
-        ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
+        ropts = replace(
+            options.refine_options,
+            variance_components=tuple(options.variance_components),
+            walk_in_background=options.jobs != 1,
+        )
         priors = {
             c: refinement_prior(stages[c].result, stages[c].template, prepared[c].start, stages[c].options.priors)
             for c in cameras
@@ -79,7 +83,8 @@ def calibrate_rig(
             pool.map,
         )
         runtime = time.perf_counter() - t0
-        checks = pool.map(refinement_diagnostics, [(rec, stages[c], prepared[c].start, rr, c) for c in cameras])
+        bare = replace(rr, residuals=None)  # the workers need no residuals (nor the probes' process)
+        checks = pool.map(refinement_diagnostics, [(rec, stages[c], prepared[c].start, bare, c) for c in cameras])
     walks = imu_random_walks(rr.residuals.imu)
     out = [
         CameraOutcome(c, _one(rec, stages[c], prepared[c], rr, runtime, check, walks), stages[c].result, rr.residuals)

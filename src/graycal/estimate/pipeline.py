@@ -480,7 +480,11 @@ def refinement_diagnostics(rec: Recording, st: FilterStage, initial: Calibration
     (``camera``: its numbers from a joint refinement's ``per_camera``). Returns the diagnostics
     to add and the check filter's runtime."""
     options, diag = st.options, {}
-    ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
+    ropts = replace(
+        options.refine_options,
+        variance_components=tuple(options.variance_components),
+        walk_in_background=options.jobs != 1,
+    )
     check_cal, check_info = None, {}
     t_check = time.perf_counter()
     if rr.noise_std and {"gyro", "accel"} <= set(ropts.variance_components):
@@ -560,7 +564,11 @@ def _calibrate_from_initial(
     stages = (["noise_identification"] if options.identify_noise else []) + ["filter"]
     residuals = None
     if options.refine:
-        ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
+        ropts = replace(
+            options.refine_options,
+            variance_components=tuple(options.variance_components),
+            walk_in_background=options.jobs != 1,
+        )
         prior = refinement_prior(result, st.template, initial, options.priors)
         rr = refine(rec, options.camera, result, cal.noise, st.template, ropts, options.motion, prior=prior)
         st.timings["refinement_s"] = rr.runtime_s

@@ -104,10 +104,12 @@ def _profile(z2: np.ndarray, lam: np.ndarray, q: float) -> float:
         return _loglik(z2, lam, z2.mean(axis=0), 0.0)
     v = np.empty(z2.shape[1])
     for k in range(z2.shape[1]):  # on a grid first: over v the likelihood may have several maxima
-        nll = lambda lv: -_loglik(z2[:, k : k + 1], lam[:, k : k + 1], np.exp([lv]), q)  # noqa: B023, E731
-        grid = np.log(z2[:, k].mean()) + np.linspace(-25.0, 1.0, 105)
-        j = int(np.argmin([nll(x) for x in grid]))
+        z, lk = z2[:, k : k + 1], lam[:, k : k + 1]
+        grid = np.log(z.mean()) + np.linspace(-25.0, 1.0, 105)
+        var = np.exp(grid)[None, :] + q * lk  # (m, grid)
+        j = int(np.argmin(np.sum(z / var + np.log(var), axis=0)))
         lo, hi = grid[max(j - 1, 0)], grid[min(j + 1, grid.size - 1)]
+        nll = lambda lv: -_loglik(z, lk, np.exp([lv]), q)  # noqa: B023, E731
         v[k] = np.exp(optimize.minimize_scalar(nll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-8}).x)
     return _loglik(z2, lam, v, q)
 
@@ -199,8 +201,8 @@ def _upper_bound(z2: np.ndarray, lam: np.ndarray, l_hat: float, s_from: float, s
 
 def imu_random_walks(imu) -> dict[str, RandomWalkEstimate]:
     """Both sensors' estimates from the refinement's ``ImuResiduals`` (with the fit's share of
-    a walk, ``imu.walk_covariance``, where the refinement measured it)."""
-    w = imu.walk_covariance
+    a walk, ``imu.walk``, where the refinement measured it)."""
+    w = None if imu.walk is None else imu.walk.result()
     return {
         name: bias_random_walk(
             name, imu.t_s, r, None if w is None else w.window_s, None if w is None else (w.windows[name], w.white[name])

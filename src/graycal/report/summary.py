@@ -172,7 +172,9 @@ def random_walk_line(found: dict | None) -> str:
                 f"{sensor} {e['value']:.3g}" + ("" if sd is None or sd != sd else f" +- {sd:.2g}") + f" {unit}"
             )
         else:
-            bound = "" if e["upper_95"] is None else f", below {e['upper_95']:.3g} (95 %)"
+            bound = (
+                "" if e["upper_95"] is None or not np.isfinite(e["upper_95"]) else f", below {e['upper_95']:.3g} (95 %)"
+            )
             parts.append(f"{sensor} not carried{bound}: the stated prior is written")
     return "bias random walk from the residuals: " + "; ".join(parts)
 

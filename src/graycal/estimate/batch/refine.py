@@ -67,7 +67,7 @@ from graycal.estimate.batch.robust_covariance import CovarianceInflation, time_c
 from graycal.estimate.batch.selected_inverse import exact_traces
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, SingularBorder, levenberg_marquardt, robust_weights
 from graycal.estimate.batch.variance_components import group_variances
-from graycal.estimate.batch.walk_absorption import fitted_walk_covariance
+from graycal.estimate.batch.walk_absorption import WalkCovarianceJob
 from graycal.estimate.camera_pool import serial_map
 from graycal.estimate.corner_bias import corner_bias
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
@@ -108,6 +108,7 @@ class RefineOptions:
     max_weight_step: float = (
         3.0  # a pass changes a group's sigma by at most this factor (the trajectory must follow first)
     )
+    walk_in_background: bool = True  # the random walk's probes through the fit in a forked process (WalkCovarianceJob)
     correlation_window_s: float = 1.0  # windows of the residual-correlation sandwich that inflates the 1-sigma
     # (robust_covariance; 0: off; not with a robust loss, whose IRLS covariance is reported as it is)
 
@@ -286,7 +287,7 @@ def refine_cameras(
     biases = _corner_biases(prob, f, cal, sol.jacobian, factor, cov_cal)
     walks = None
     if factor is not None and isinstance(sol.jacobian, BlockJacobian):
-        walks = fitted_walk_covariance(prob, sol.jacobian, factor)
+        walks = WalkCovarianceJob(prob, sol.jacobian, factor, options.walk_in_background)
     factor = None
     r_imu = f[prob.n_cam : prob.n_cam + prob.n_imu].reshape(-1, 6)
     per_camera, rms_all, white = _camera_stats(prob, f, groups, options, biases)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graycal.estimate.batch.walk_absorption import WalkCovariance
+from graycal.estimate.batch.walk_absorption import WalkCovarianceJob
 
 __all__ = ["CornerResiduals", "ImuResiduals", "RefineResiduals", "refine_residuals"]
 
@@ -49,7 +49,7 @@ class ImuResiduals:
     accel_m_s2: np.ndarray  # (N, 3) measured minus predicted specific force [m/s²], IMU axes
     gyro_sigma_rad_s: float  # per-sample 1-sigma the final solve weighted them with
     accel_sigma_m_s2: float
-    walk_covariance: WalkCovariance | None = None  # how a random walk shows in these residuals
+    walk: WalkCovarianceJob | None = None  # how a random walk shows in these residuals (.result())
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,9 +58,9 @@ class RefineResiduals:
     imu: ImuResiduals
 
 
-def refine_residuals(prob, f: np.ndarray, walk_covariance: WalkCovariance | None = None) -> RefineResiduals:
+def refine_residuals(prob, f: np.ndarray, walk: WalkCovarianceJob | None = None) -> RefineResiduals:
     """The residuals of the whitened vector ``f`` of ``prob`` (a ``RefineProblem`` at its final
-    weights) in measurement units; ``walk_covariance`` (``batch.walk_absorption``) kept beside them."""
+    weights) in measurement units; ``walk`` (``batch.walk_absorption``) kept beside them."""
     corners = {}
     for s in prob.sets:
         r = f[s.row0 : s.row0 + s.n_rows].reshape(-1, 2)
@@ -75,6 +75,6 @@ def refine_residuals(prob, f: np.ndarray, walk_covariance: WalkCovariance | None
         r_imu[:, 3:] * prob.sigma_a,
         float(prob.sigma_g),
         float(prob.sigma_a),
-        walk_covariance,
+        walk,
     )
     return RefineResiduals(corners, imu)
