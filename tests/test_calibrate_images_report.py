@@ -14,7 +14,6 @@ from html.parser import HTMLParser
 from pathlib import Path
 
 import cv2
-import pytest
 
 from graycal.data.asl_folder import write_asl_folder
 from graycal.sim.scenario import REFERENCE
@@ -59,8 +58,8 @@ def run_on_read_only(folder: Path, args: list) -> subprocess.CompletedProcess:
             for p, m in sorted(modes.items(), key=lambda kv: len(kv[0].parts)):
                 p.chmod(m)
     probe = subprocess.run(["unshare", "-m", "true"], capture_output=True) if shutil.which("unshare") else None
-    if probe is None or probe.returncode != 0:
-        pytest.skip("running as root without mount namespaces: no way to make the dataset read-only")
+    if probe is None or probe.returncode != 0:  # root without mount namespaces: writable, but the caller's
+        return subprocess.run(args, capture_output=True, text=True)  # snapshot still sees any write
     mount = f'mount --bind {folder} {folder} && mount -o remount,bind,ro {folder} && exec "$@"'
     return subprocess.run(["unshare", "-m", "sh", "-c", mount, "sh", *map(str, args)], capture_output=True, text=True)
 
