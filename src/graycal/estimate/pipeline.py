@@ -480,11 +480,7 @@ def refinement_diagnostics(rec: Recording, st: FilterStage, initial: Calibration
     (``camera``: its numbers from a joint refinement's ``per_camera``). Returns the diagnostics
     to add and the check filter's runtime."""
     options, diag = st.options, {}
-    ropts = replace(
-        options.refine_options,
-        variance_components=tuple(options.variance_components),
-        walk_in_background=options.jobs != 1,
-    )
+    ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
     check_cal, check_info = None, {}
     t_check = time.perf_counter()
     if rr.noise_std and {"gyro", "accel"} <= set(ropts.variance_components):
