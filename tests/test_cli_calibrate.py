@@ -9,6 +9,7 @@ from graycal.data.calibration_json import read_calibration, write_calibration
 from graycal.models.params import Calibration, ImuCalibration
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
+from tests.golden import assert_matches_golden
 
 
 def _run(*args):
@@ -157,6 +158,7 @@ def test_demo_runs_end_to_end(tmp_path):
     assert "Self-check: passed" in report and "filter ran with" in report  # both noise estimates side by side
     assert "1σ includes the residuals' correlation over time" in report  # and what the 1-sigma cover
     assert abs(cal.noise.gyro_noise_density / truth.noise.gyro_noise_density - 1) < 0.05
+    assert_matches_golden(tmp_path / "demo" / "calibration.json", "demo-seed3.json")
 
 
 def test_a_failed_self_check_writes_everything_and_exits_3(tmp_path):

@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 import yaml
 
+from graycal.data.calibration_json import write_calibration
 from graycal.data.corner_files import read_corner_folder
 from graycal.estimate.batch.refine import VCE_GROUPS
 from graycal.estimate.pipeline import CalibrateOptions, calibrate
 from graycal.geometry import so3
+from tests.golden import assert_matches_golden
 
 # EuRoC's published camera-IMU calibration (sensor.yaml T_BS of cam0 / cam1 = T_imu_cam); their
 # composition reproduces config.yaml's T_cam0_cam1 to 1e-9
@@ -58,7 +60,7 @@ def _rot_trans(E):
 
 
 @pytest.mark.slow
-def test_default_pipeline_closes_the_loop_on_the_real_stereo_rig(shared_data):
+def test_default_pipeline_closes_the_loop_on_the_real_stereo_rig(shared_data, tmp_path):
     root = shared_data / "euroc-imu-april"
     rec = read_corner_folder(root)
     T01 = np.array(yaml.safe_load((root / "config.yaml").read_text())["T_cam0_cam1"]["data"]).reshape(4, 4)
@@ -73,6 +75,8 @@ def test_default_pipeline_closes_the_loop_on_the_real_stereo_rig(shared_data):
         )
         c, d = cal.cameras[cam], cal.diagnostics
         T[cam] = c.T_C_I
+        write_calibration(tmp_path / f"{cam}.json", cal)
+        assert_matches_golden(tmp_path / f"{cam}.json", f"euroc-{cam}.json")
         assert d["self_check"]["passed"], d["self_check"]
         assert abs(c.timeshift_cam_imu_s) < 0.5e-3  # hardware-synchronised
         assert abs(c.intrinsics[0] / 458.0 - 1) < 0.01
@@ -100,7 +104,7 @@ def test_default_pipeline_closes_the_loop_on_the_real_stereo_rig(shared_data):
 
 
 @pytest.mark.slow
-def test_both_cameras_in_one_refinement_on_the_real_rig(shared_data):
+def test_both_cameras_in_one_refinement_on_the_real_rig(shared_data, tmp_path):
     """The real stereo rig calibrated jointly (one trajectory, one refinement): both cameras pass
     their self-check, the rig's T_cn_cnm1 is within 0.1 deg / 3 mm of the dataset's T_cam0_cam1
     (measured 0.062 deg / 1.58 mm; the cameras-only calibration of the same corners is 0.032 deg /
@@ -113,6 +117,9 @@ def test_both_cameras_in_one_refinement_on_the_real_rig(shared_data):
     T01 = np.array(yaml.safe_load((root / "config.yaml").read_text())["T_cam0_cam1"]["data"]).reshape(4, 4)
     opts = CalibrateOptions(fixed=("line_delay_s",), variance_components=VCE_GROUPS)
     runs = calibrate_rig(rec, ["cam0", "cam1"], opts, camera_model="pinhole-radtan")
+    for o in runs:
+        write_calibration(tmp_path / f"rig-{o.camera}.json", o.calibration)
+        assert_matches_golden(tmp_path / f"rig-{o.camera}.json", f"euroc-rig-{o.camera}.json")
     for cam, cal in ((o.camera, o.calibration) for o in runs):
         d = cal.diagnostics
         assert d["self_check"]["passed"], (cam, d["self_check"])

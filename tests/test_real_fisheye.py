@@ -12,6 +12,7 @@ from pathlib import Path
 
 from graycal.data.calibration_json import read_calibration
 from graycal.evaluate.model_difference import model_difference_px
+from tests.golden import assert_matches_golden
 
 DATA = Path(__file__).resolve().parent / "data" / "tumvi-cam1-40"
 RES = (512, 512)
@@ -44,6 +45,7 @@ def test_real_fisheye_cameras_only_agrees_with_kalibr_and_the_official_calibrati
     assert abs(c.intrinsics[0] - kalibr_mean_fx) < 0.3, c.intrinsics
     assert model_difference_px(ours, KALIBR_HERE, RES) < 0.2
     assert model_difference_px(ours, OFFICIAL, RES) < 0.5
+    assert_matches_golden(out / "calibration.json", "tumvi-cam1-40-cameras-only.json")
     assert not filecmp.dircmp(DATA / "mav0" / "cam1" / "data", ds / "mav0" / "cam1" / "data").diff_files
     files = lambda root: sorted(str(p.relative_to(root)) for p in root.rglob("*"))  # noqa: E731
     assert files(ds) == files(DATA)  # nothing written into the user's dataset (no corner cache there)
