@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graycal.estimate.filter import calib_filter, kernels
-from graycal.estimate.filter.calib_filter import FilterOptions, _setup, _Stepper
+from graycal.estimate.filter import calib_model, kernels
+from graycal.estimate.filter.calib_filter import FilterOptions, _setup
+from graycal.estimate.filter.compiled_path import Stepper
 from graycal.estimate.state.layout import SigmaPoints
 from graycal.geometry import so3
 from graycal.models.imu import imu_measurement, specific_force
@@ -36,7 +37,7 @@ def _random_state(run, rng, scale=0.05):
 def _pair(run, x):
     """A compiled and a numpy stepper at the same state."""
     args = (run.layout, run.model, run.stepper.w_imu, run.stepper.imu_reads)
-    return _Stepper(*args, x.copy(), True), _Stepper(*args, x.copy(), False)
+    return Stepper(*args, x.copy(), True), Stepper(*args, x.copy(), False)
 
 
 def test_so3_maps_match_geometry():
@@ -131,4 +132,4 @@ def test_kernel_layout_constants_match_the_state_layout(run):
     assert L.storage_slice("zeta_I").stop == kernels.S_END
     assert L.tangent_slice("R_W_I").start == kernels.T_R and L.tangent_slice("omega_I").start == kernels.T_OMEGA
     assert L.tangent_slice("zeta_I").stop == kernels.T_END
-    assert calib_filter.CalibrationModel.IMU_READS[0] == "R_W_I"
+    assert calib_model.CalibrationModel.IMU_READS[0] == "R_W_I"

@@ -19,7 +19,7 @@ import numpy as np
 from graycal._numba import HAVE_NUMBA, njit  # noqa: F401  (HAVE_NUMBA: the callers' switch)
 from graycal.estimate.filter.ukf_kernels import backward_rows, forward_rows
 
-# Where the motion blocks sit (MOTION_BLOCKS order, order-4 chains; ``_ImuKernel`` asserts
+# Where the motion blocks sit (MOTION_BLOCKS order, order-4 chains; ``compiled_path.ImuKernel`` asserts
 # these against the layout). Storage: p 0, v 3, a 6, j 9, R_W_I 12..20 (row-major), omega 21,
 # alpha 24, zeta 27; tangent: the same up to R_W_I 12, then omega 15, alpha 18, zeta 21.
 S_R, S_OMEGA, S_END = 12, 21, 30
@@ -137,7 +137,7 @@ def _rot_into(xa, d, s_off, pos, ndim, E, out):
 @njit(cache=True)
 def predict(xa, P, dt, Q_tr, Q_rot, T, wts, rw_t, rw_q):
     """Motion-chain step of ``xa`` and ``P`` **in place** (returns nothing); the numpy twin is
-    ``calib_filter.CalibrationModel.predict``, which returns new arrays."""
+    ``calib_model.CalibrationModel.predict``, which returns new arrays."""
     tr = np.empty((4, 3))
     for i in range(4):
         tr[i] = xa[3 * i : 3 * i + 3]

@@ -29,7 +29,7 @@ noise the fit absorbs; the statistic of white noise of that level, fitted in the
 (``√(2 / n)`` relative for ``n`` increments per axis) so that a recording whose motion is
 buried in the noise gives 0, not noise.
 
-The result never goes below ``floor`` (:class:`~graycal.estimate.filter.calib_filter.MotionPrior`'s
+The result never goes below ``floor`` (:class:`~graycal.estimate.filter.calib_model.MotionPrior`'s
 default, which suits smooth motion: a tighter prior lags the motion, and the lag reads as a
 time delay) and never above ``ceiling``: real hand-held motion has more high-frequency content
 than the sinusoids of the simulator, and a filter held to the smooth default lags it.

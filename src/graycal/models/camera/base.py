@@ -34,6 +34,8 @@ class CameraModel(ABC):
     distortion_names: ClassVar[tuple[str, ...]]
     kalibr_camera_model: ClassVar[str] = "pinhole"
     kalibr_distortion_model: ClassVar[str]
+    # whether the filter's compiled camera kernel (estimate/filter/kernels.camera_predict) projects this model
+    has_compiled_projection: ClassVar[bool] = False
 
     def __init__(self, intrinsics, distortion):
         intr = np.array(intrinsics, dtype=float).reshape(-1)

@@ -109,6 +109,8 @@ def radtan_undistort(dist: np.ndarray, m: np.ndarray, iterations: int = 30):
 class BrownDistortionModel(CameraModel):
     """Shared distortion stage of ``pinhole-radtan`` and ``pinhole-radial`` (not registered)."""
 
+    has_compiled_projection = True
+
     @classmethod
     def _distort(cls, dist, p_C, jacobians, validity=True):
         x, y, front, J_xy_p = normalise(p_C)
