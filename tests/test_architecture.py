@@ -20,7 +20,7 @@ ALLOWED = {
     "models": {"errors", "geometry"},
     "estimate": {"_numba", "errors", "geometry", "models", "data.recording"},
     "report": {"errors", "geometry", "models"},
-    "data": {"errors", "geometry", "models", "targets"},  # target definitions (read from target files), never detection
+    "data": {"errors", "geometry", "models"},
     "targets": {"_numba", "data", "errors", "geometry", "models"},
     "sim": {"_numba", "data.images", "data.recording", "errors", "geometry", "models", "targets"},
     "console": set(),
@@ -29,8 +29,6 @@ ALLOWED = {
     "evaluate": {"data", "errors", "estimate", "geometry", "models", "report", "sim", "targets"},
     "cli": {"console", "data", "demo", "errors", "estimate", "evaluate", "models", "report", "sim", "workflow"},
 }
-# modules a room must not import although the room above allows the package
-FORBIDDEN = {"data": {"graycal.targets.detect", "graycal.targets.corner_cache", "graycal.targets.texture"}}
 
 
 def _modules() -> dict[str, Path]:
@@ -110,9 +108,28 @@ def test_imports_follow_the_rooms():
             if rb in ("", ra):
                 continue
             sub = ".".join(b.split(".")[1:3])
-            if (rb not in ALLOWED[ra] and sub not in ALLOWED[ra]) or b in FORBIDDEN.get(ra, ()):
+            if rb not in ALLOWED[ra] and sub not in ALLOWED[ra]:
                 bad.append(f"{a} imports {b}")
     assert not bad, "imports against the rooms' direction (docs/architecture.md): " + "; ".join(sorted(bad))
+
+
+def test_the_rooms_form_no_circle():
+    """The rooms' own graph (an import of one module of a room counts for the room) has no
+    circle: the arrows of docs/architecture.md point one way."""
+    edges = {r: {a.split(".")[0] for a in allowed} for r, allowed in ALLOWED.items()}
+    for a, targets in _graph().items():
+        edges.setdefault(_room(a), set()).update(_room(b) for b in targets if _room(b) not in ("", _room(a)))
+    done: set[str] = set()
+
+    def visit(room: str, path: list[str]) -> None:
+        assert room not in path, "rooms in a circle: " + " -> ".join(path[path.index(room) :] + [room])
+        if room not in done:
+            for nxt in sorted(edges.get(room, ())):
+                visit(nxt, path + [room])
+            done.add(room)
+
+    for room in sorted(edges):
+        visit(room, [])
 
 
 def test_every_room_is_declared():

@@ -217,8 +217,8 @@ def test_a_target_file_that_does_not_match_the_images_is_refused_after_a_few_fra
     """Checkerboard images with an AprilGrid target file: 12 probe frames find nothing, so the
     detection stops at once with a message naming the target (instead of minutes of detection)."""
     from graycal.errors import InsufficientDataError
+    from graycal.models.target import AprilGrid
     from graycal.targets.detect import probe_target
-    from graycal.targets.target import AprilGrid
 
     rec, _ = rendered
     images = rec.cameras["cam0"].images

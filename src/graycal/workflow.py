@@ -108,8 +108,8 @@ def stills_streams(folder: Path, target_file: Path, jobs: int, progress: Progres
     from graycal.data.images import ImageFiles
     from graycal.data.recording import CameraStream
     from graycal.errors import DatasetError
+    from graycal.models.target import read_target_yaml
     from graycal.targets.detect import detect_stream
-    from graycal.targets.target import read_target_yaml
 
     target = read_target_yaml(target_file)
     paths = still_images(folder)

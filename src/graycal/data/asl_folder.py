@@ -32,9 +32,9 @@ from graycal.data.csv_table import (
 from graycal.data.images import ImageFiles
 from graycal.data.kalibr_yaml import model_from_kalibr
 from graycal.data.recording import CameraStream, CornerObservations, ImuSamples, Recording, seconds_since
+from graycal.data.target_yaml import read_target_yaml, write_target_yaml
 from graycal.errors import DatasetError
 from graycal.models.params import Calibration
-from graycal.targets import read_target_yaml, write_target_yaml
 
 IMU_HEADER = (
     "timestamp [ns]",

@@ -20,7 +20,7 @@ import yaml
 from graycal.data.csv_table import check_imu_values, check_strictly_increasing, read_csv_columns
 from graycal.data.recording import CameraStream, CornerObservations, ImuSamples, Recording, seconds_since
 from graycal.errors import DatasetError
-from graycal.targets import AprilGrid
+from graycal.models.target import AprilGrid
 
 IMU_HEADER = ("ts", "wx", "wy", "wz", "ax", "ay", "az")
 CORNER_HEADER = (
@@ -64,7 +64,7 @@ def _read_frame(path: Path):
 
 def _config_aprilgrid(path: Path, ct: dict) -> AprilGrid:
     """The AprilGrid of a yac-style ``calib_target`` block (tag_rows, tag_cols, tag_size, tag_spacing)."""
-    from graycal.targets.target import target_from_dict
+    from graycal.models.target import target_from_dict
 
     keys = ("tag_rows", "tag_cols", "tag_size", "tag_spacing")
     missing = [k for k in keys if k not in ct]

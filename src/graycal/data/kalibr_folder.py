@@ -19,8 +19,8 @@ import numpy as np
 from graycal.data.csv_table import check_imu_values, check_strictly_increasing
 from graycal.data.images import ImageFiles
 from graycal.data.recording import CameraStream, ImuSamples, Recording, seconds_since
+from graycal.data.target_yaml import read_target_yaml
 from graycal.errors import DatasetError
-from graycal.targets import read_target_yaml
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 

@@ -28,8 +28,8 @@ import numpy as np
 from graycal.data.csv_table import check_imu_values
 from graycal.data.images import ImageSource, to_gray8
 from graycal.data.recording import CameraStream, ImuSamples, Recording, seconds_since
+from graycal.data.target_yaml import read_target_yaml
 from graycal.errors import DatasetError
-from graycal.targets import read_target_yaml
 
 G = 9.80665
 TIME_UNITS = {"s": 1e9, "ms": 1e6, "us": 1e3, "ns": 1.0}

@@ -23,8 +23,8 @@ import numpy as np
 from graycal.data.csv_table import check_imu_values
 from graycal.data.images import ImageSource, to_gray8
 from graycal.data.recording import CameraStream, ImuSamples, Recording, seconds_since
+from graycal.data.target_yaml import read_target_yaml
 from graycal.errors import DatasetError
-from graycal.targets import read_target_yaml
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 IMU_TYPE = "sensor_msgs/msg/Imu"

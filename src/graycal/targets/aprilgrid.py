@@ -52,9 +52,9 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from graycal.models.target import AprilGrid
 from graycal.targets.grid_homography import apply_homographies, fit_homographies
 from graycal.targets.plumb_line import RadialMap, fit_radial_map, side_lines
-from graycal.targets.target import AprilGrid
 from graycal.targets.x_junction import JunctionImage, XJunctionOptions, refine_x_junctions
 
 KALIBR_FROM_ARUCO = (1, 0, 3, 2)

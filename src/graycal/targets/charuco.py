@@ -2,7 +2,7 @@
 
 OpenCV finds the ArUco markers, interpolates the chessboard corners between them with the
 board's local homographies and refines them to sub-pixel; its corner ids and object points are
-ours (:class:`graycal.targets.target.Charuco`), so nothing is reordered. Partial views are
+ours (:class:`graycal.models.target.Charuco`), so nothing is reordered. Partial views are
 fine: every corner with two neighbouring markers found is reported.
 """
 
@@ -13,7 +13,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from graycal.targets.target import Charuco
+from graycal.models.target import Charuco
 from graycal.targets.texture import charuco_board
 
 

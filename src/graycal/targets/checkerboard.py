@@ -3,7 +3,7 @@
 ``cv2.findChessboardCornersSB`` returns the ``rows x cols`` inner corners row by row, already
 sub-pixel accurate, but leaves two choices open that our corner ids fix:
 
-1. **Handedness.** Seen on its face (from ``-z_W``, :mod:`graycal.targets.target`), the board's
+1. **Handedness.** Seen on its face (from ``-z_W``, :mod:`graycal.models.target`), the board's
    x step (id + 1) and y step (id + cols) make a positive image cross product
    ``du_x dv_y - dv_x du_y > 0`` (u right, v down) in any in-plane rotation. A negative one is a
    mirrored labelling and is undone by reversing the order of the rows.
@@ -29,7 +29,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from graycal.targets.target import Checkerboard
+from graycal.models.target import Checkerboard
 
 SB_FLAGS = (
     cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE

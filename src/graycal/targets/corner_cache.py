@@ -27,8 +27,8 @@ import numpy as np
 from graycal.data.asl_folder import read_corners_csv, write_corners_csv
 from graycal.data.recording import CameraStream, Recording
 from graycal.errors import DatasetError, InsufficientDataError
+from graycal.models.target import Target, target_to_kalibr_dict
 from graycal.targets.detect import DETECTOR_VERSION, Progress, detect_stream
-from graycal.targets.target import Target, target_to_kalibr_dict
 
 CACHE_CSV = "corners.csv"
 CACHE_META = "corners.graycal.json"

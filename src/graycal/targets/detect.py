@@ -20,10 +20,10 @@ import numpy as np
 
 from graycal.data.images import ImageSource
 from graycal.data.recording import CornerObservations
+from graycal.models.target import AprilGrid, Charuco, Checkerboard, Target
 from graycal.targets.aprilgrid import detect_aprilgrid
 from graycal.targets.charuco import detect_charuco
 from graycal.targets.checkerboard import detect_checkerboard
-from graycal.targets.target import AprilGrid, Charuco, Checkerboard, Target
 
 DETECTOR_VERSION = "graycal-detect/3"
 Progress = Callable[[int, int], None]

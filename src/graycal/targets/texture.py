@@ -4,7 +4,7 @@ A :class:`Texture` stores intensities in ``[0, 1]`` on a regular grid of the pla
 ``(i, j)`` (row, column) covers the square centred at ``x = x0 + (j + 0.5) m``,
 ``y = y0 + (i + 0.5) m`` with ``m = m_per_px``, so the array, displayed with row 0 on top, shows
 the plane as seen from ``-z`` (x right, y down). A face that looks along ``+z`` (Kalibr's
-AprilGrid, see :mod:`graycal.targets.target`) is therefore stored mirrored left-right, so that a
+AprilGrid, see :mod:`graycal.models.target`) is therefore stored mirrored left-right, so that a
 camera in front of it sees it the right way round.
 
 - checkerboard: ``(rows + 1) x (cols + 1)`` squares; the square diagonally outside corner 0
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from graycal.targets.target import AprilGrid, Charuco, Checkerboard, Target
+from graycal.models.target import AprilGrid, Charuco, Checkerboard, Target
 
 
 @dataclass(frozen=True, eq=False)
