@@ -47,10 +47,9 @@ def default_pipeline(rec, camera: str, camera_model: str, fixed):
     """Calibrate ``camera`` as ``graycal calibrate`` does by default (no prior, noise from the
     refinement's variance components, ``jobs=0``: the random walk's probes in a forked process
     while the check filter runs)."""
-    from graycal.estimate.batch.refine import VCE_GROUPS
     from graycal.estimate.pipeline import CalibrateOptions, calibrate
 
-    opts = CalibrateOptions(camera=camera, fixed=fixed, variance_components=VCE_GROUPS, jobs=0)
+    opts = CalibrateOptions(camera=camera, fixed=fixed)  # the CLI's defaults
     return calibrate(rec, opts, None, camera_model)[0]
 
 

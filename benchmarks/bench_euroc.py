@@ -43,13 +43,10 @@ def main() -> None:
     warm_up()
     rec = read_dataset(dataset_path(args.dataset))
     if args.camera == "all":
-        from graycal.estimate.batch.refine import VCE_GROUPS
         from graycal.estimate.joint import calibrate_rig
         from graycal.estimate.pipeline import CalibrateOptions
 
-        opts = CalibrateOptions(
-            fixed=("line_delay_s",), variance_components=VCE_GROUPS
-        )  # jobs=0 as the CLI: cameras side by side
+        opts = CalibrateOptions(fixed=("line_delay_s",))  # the CLI's defaults (jobs=0: cameras side by side)
         with Timer() as t:
             runs = calibrate_rig(rec, list(rec.cameras), opts, camera_model="pinhole-radtan")
         report("EuRoC both cameras jointly (72 s, 200-Hz IMU), corners given", t.s, runs[0].calibration, goal_s=30.0)

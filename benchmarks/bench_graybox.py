@@ -10,6 +10,7 @@ import argparse
 import time
 from dataclasses import replace
 
+from graycal.estimate.options import NoiseMode, NoiseOptions
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
 from graycal.sim.perturb import perturbed_guess
 from graycal.sim.scenario import REFERENCE
@@ -30,7 +31,11 @@ def main() -> None:
     )
     t0 = time.perf_counter()
     cal, _ = calibrate_from_initial(
-        rec, guess, CalibrateOptions(noise=start, identify_noise=True, refine=True, jobs=args.jobs)
+        rec,
+        guess,
+        CalibrateOptions(
+            noise=NoiseOptions(NoiseMode.FILTER_LIKELIHOOD, start, identify_pixel_noise=False), jobs=args.jobs
+        ),
     )
     wall = time.perf_counter() - t0
     d = cal.diagnostics

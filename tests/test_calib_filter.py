@@ -5,6 +5,7 @@ import pytest
 
 from graycal.errors import InputError, InsufficientDataError
 from graycal.estimate.filter.calib_filter import FilterOptions, run_calibration_filter
+from graycal.estimate.options import NoiseOptions
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
 from graycal.geometry import make_transform, so3
 from graycal.models.params import Calibration, CameraCalibration, ImuCalibration
@@ -52,7 +53,9 @@ def error_ratios(cal, truth) -> dict:
 def reference_run():
     rec, truth = simulate(REFERENCE, seed=11)
     start = perturbed_start(truth, np.random.default_rng(5))
-    cal, result = calibrate_from_initial(rec, start, CalibrateOptions(noise=truth.noise, refine=False))
+    cal, result = calibrate_from_initial(
+        rec, start, CalibrateOptions(noise=NoiseOptions.fixed(truth.noise), refine=None)
+    )
     return rec, truth, cal, result
 
 

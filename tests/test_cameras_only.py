@@ -11,7 +11,6 @@ import pytest
 
 from graycal.data.calibration_json import read_calibration
 from graycal.errors import InsufficientDataError
-from graycal.estimate.batch.refine import VCE_GROUPS
 from graycal.estimate.cameras_only import calibrate_cameras
 from graycal.estimate.filter.motion_init import pnp_pose
 from graycal.estimate.joint import calibrate_rig
@@ -82,7 +81,7 @@ def test_unsynchronised_cameras_are_an_error_naming_the_camera():
 def test_cameras_only_result_starts_the_joint_camera_imu_calibration():
     rec, truth = simulate(GLOBAL.replace(duration_s=15.0), seed=2, rig=PAIR)
     res = calibrate_cameras(rec.cameras, {c: rec.cameras[c].camera_model for c in rec.cameras})
-    opts = CalibrateOptions(variance_components=VCE_GROUPS, jobs=1, fixed=("line_delay_s",))
+    opts = CalibrateOptions(jobs=1, fixed=("line_delay_s",))
     runs = calibrate_rig(rec, ["cam0", "cam1"], opts, initial=res.calibration)
     for cam, cal in ((o.camera, o.calibration) for o in runs):
         d = cal.diagnostics

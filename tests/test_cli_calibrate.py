@@ -117,7 +117,10 @@ def test_calibrate_bad_input_is_one_line_and_exit_2(tmp_path):
         (["calibrate", ds, "--outt", "x"], "No such option: --outt"),
         (["calibrate"], "Missing argument"),
         (["calibrate", ds, "--jobs", "two"], "Invalid value for '--jobs'"),
-        (["calibrate", ds, "--noise", "guess"], "--noise: must be one of identify, identify-filter, fixed"),
+        (
+            ["calibrate", ds, "--noise", "guess"],
+            "--noise: must be one of identify, identify-filter, filter-likelihood, fixed",
+        ),
         (
             ["calibrate", ds, "--noise", "fixed", "--no-refine", "--camera-model", "pinhole-fancy"],
             "unknown camera model",
@@ -198,3 +201,26 @@ def test_a_failed_self_check_writes_everything_and_exits_3(tmp_path):
     assert read_imu_yaml(out / "imu.yaml")[0].gyro_random_walk == rw["gyro_random_walk"]
     assert "stated prior" in (out / "report.html").read_text()
     assert "Self-check: FAILED" in (out / "report.html").read_text()
+
+
+def test_the_library_and_the_command_line_give_the_same_calibration(tmp_path):
+    """``graycal.calibrate(recording)`` with ``CalibrateOptions()`` is ``graycal calibrate`` with
+    its defaults: the same calibration.json (every number, every diagnostic but the clock and
+    the output files' own warnings)."""
+    import graycal
+    from graycal.data.readers import read_dataset
+    from graycal.estimate.options import CalibrateOptions, NoiseMode
+    from tests.golden import differences
+
+    rec, truth = simulate(REFERENCE.replace(duration_s=12.0), seed=5)
+    ds = write_asl_folder(rec, tmp_path / "ds", truth)
+    r = _run("calibrate", ds, "--out", tmp_path / "cli")
+    assert r.returncode == 0, r.stderr
+    assert CalibrateOptions().noise.mode is NoiseMode.IDENTIFY and CalibrateOptions().variance_components == (
+        "corners",
+        "gyro",
+        "accel",
+    )
+    write_calibration(tmp_path / "library.json", graycal.calibrate(read_dataset(ds)))
+    diff = differences(tmp_path / "library.json", tmp_path / "cli" / "calibration.json", 1e-9, ("warnings",))
+    assert not diff, "\n".join(diff[:10])

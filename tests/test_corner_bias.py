@@ -97,10 +97,9 @@ def test_the_camera_imu_refinement_reports_the_bias_and_the_self_check_fails_on_
     """A 15-s AprilGrid recording calibrated against the IMU from the data alone: the
     refinement's ``refine_corner_bias`` is clean on the simulated corners; with every tag 0.5 px
     too large it is flagged, moves the calibration beyond 3 sigma and fails the self-check."""
-    from graycal.estimate.batch.refine import VCE_GROUPS
     from graycal.estimate.pipeline import CalibrateOptions, calibrate
 
-    opts = CalibrateOptions(variance_components=VCE_GROUPS, jobs=1)
+    opts = CalibrateOptions(jobs=1)
     sc = APRILGRID.replace(duration_s=15.0, camera=dc.replace(APRILGRID.camera, line_delay_s=41.8e-6))
     rec, _ = simulate(sc, seed=5)
     for bias_px in (0.0, 0.5):

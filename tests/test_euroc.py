@@ -8,7 +8,6 @@ import yaml
 
 from graycal.data.calibration_json import write_calibration
 from graycal.data.corner_files import read_corner_folder
-from graycal.estimate.batch.refine import VCE_GROUPS
 from graycal.estimate.pipeline import CalibrateOptions, calibrate
 from graycal.geometry import so3
 from tests.golden import assert_matches_golden
@@ -70,7 +69,7 @@ def test_default_pipeline_closes_the_loop_on_the_real_stereo_rig(shared_data, tm
     for cam in ("cam0", "cam1"):
         cal, _ = calibrate(
             rec,
-            CalibrateOptions(camera=cam, fixed=("line_delay_s",), variance_components=VCE_GROUPS),
+            CalibrateOptions(camera=cam, fixed=("line_delay_s",)),
             camera_model="pinhole-radtan",
         )
         c, d = cal.cameras[cam], cal.diagnostics
@@ -115,7 +114,7 @@ def test_both_cameras_in_one_refinement_on_the_real_rig(shared_data, tmp_path):
     root = shared_data / "euroc-imu-april"
     rec = read_corner_folder(root)
     T01 = np.array(yaml.safe_load((root / "config.yaml").read_text())["T_cam0_cam1"]["data"]).reshape(4, 4)
-    opts = CalibrateOptions(fixed=("line_delay_s",), variance_components=VCE_GROUPS)
+    opts = CalibrateOptions(fixed=("line_delay_s",))
     runs = calibrate_rig(rec, ["cam0", "cam1"], opts, camera_model="pinhole-radtan")
     for o in runs:
         write_calibration(tmp_path / f"rig-{o.camera}.json", o.calibration)
@@ -170,9 +169,9 @@ def halves(rec, camera: str, window_s: float | None = None) -> list:
     from dataclasses import replace
 
     t0, t1 = float(rec.imu.t_s[0]), float(rec.imu.t_s[-1])
-    opts = CalibrateOptions(camera=camera, fixed=("line_delay_s",), variance_components=VCE_GROUPS)
+    opts = CalibrateOptions(camera=camera, fixed=("line_delay_s",))
     if window_s is not None:
-        opts = replace(opts, refine_options=replace(opts.refine_options, correlation_window_s=window_s))
+        opts = replace(opts, refine=replace(opts.refine, correlation_window_s=window_s))
     cuts = [(t0, 0.5 * (t0 + t1)), (0.5 * (t0 + t1), t1)]
     return [calibrate(rec.window(a, b), opts, camera_model="pinhole-radtan")[0] for a, b in cuts]
 

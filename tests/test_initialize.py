@@ -6,6 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from graycal.errors import InsufficientDataError
 from graycal.estimate.init.initialize import InitOptions, initialize
+from graycal.estimate.options import NoiseOptions
 from graycal.geometry import so3
 from graycal.sim.scenario import scenario_from_dict
 from graycal.sim.simulate import simulate
@@ -91,7 +92,9 @@ def test_a_given_initial_guess_is_checked_against_the_data():
         T_C_I=make_transform(c.R_C_I @ so3.exp(np.array([0.0, 0.0, 0.6])), c.t_C_I), timeshift_cam_imu_s=0.0
     )
     cal, _ = calibrate(
-        rec, CalibrateOptions(noise=truth.noise, refine=False), initial=Calibration({"cam0": wrong}, ImuCalibration())
+        rec,
+        CalibrateOptions(noise=NoiseOptions.fixed(truth.noise), refine=None),
+        initial=Calibration({"cam0": wrong}, ImuCalibration()),
     )
     w = " ".join(cal.diagnostics["warnings"])
     import re

@@ -7,7 +7,6 @@ import pytest
 
 from graycal.data.calibration_json import calibration_from_dict, calibration_to_dict
 from graycal.data.kalibr_yaml import camchain_dict
-from graycal.estimate.batch.refine import VCE_GROUPS
 from graycal.estimate.joint import calibrate_rig
 from graycal.estimate.pipeline import CalibrateOptions, calibrate
 from graycal.evaluate.errors import calibration_errors
@@ -16,7 +15,7 @@ from graycal.sim.scenario import REFERENCE, CameraScenario, StereoScenario
 from graycal.sim.simulate import simulate
 from graycal.workflow import CameraRun, merge
 
-OPTIONS = CalibrateOptions(variance_components=VCE_GROUPS, jobs=1)
+OPTIONS = CalibrateOptions(jobs=1)
 # cameras 1 and 2 of the three-camera rig: a global-shutter pinhole-radtan VGA-wide camera at 20 Hz and a
 # global-shutter fisheye (pinhole-equi) at 30 Hz, 8 ms later than camera 0 (the reference camera, 25 Hz)
 RIG3 = (
@@ -58,7 +57,7 @@ def stereo():
     """The reference scenario with its second camera, 20 s; the principal points estimated
     (camera 1's is 4 px off the image centre, where pinhole-radial would hold it by default)."""
     rec, truth = simulate(REFERENCE.replace(duration_s=20.0), seed=3, stereo=True)
-    opts = CalibrateOptions(variance_components=VCE_GROUPS, jobs=1, fixed=())
+    opts = CalibrateOptions(jobs=1, fixed=())
     return rec, truth, opts, calibrate_rig(rec, ["cam0", "cam1"], opts)
 
 

@@ -6,6 +6,7 @@ import pytest
 from graycal.errors import InputError
 from graycal.estimate.batch.problem import RefineProblem, knots_for_rate
 from graycal.estimate.filter.calib_filter import FilterOptions, run_calibration_filter
+from graycal.estimate.options import NoiseOptions
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_camera_from_initial
 from graycal.geometry import so3
 from graycal.sim.scenario import REFERENCE
@@ -17,7 +18,7 @@ from tests.test_calib_filter import error_ratios, perturbed_start
 def refined():
     rec, truth = simulate(REFERENCE, seed=11)
     start = perturbed_start(truth, np.random.default_rng(5))
-    return truth, calibrate_camera_from_initial(rec, start, CalibrateOptions(noise=truth.noise))
+    return truth, calibrate_camera_from_initial(rec, start, CalibrateOptions(noise=NoiseOptions.fixed(truth.noise)))
 
 
 @pytest.mark.slow

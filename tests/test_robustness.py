@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from graycal.data.recording import CornerObservations
-from graycal.estimate.batch.refine import VCE_GROUPS
 from graycal.estimate.pipeline import CalibrateOptions, calibrate
 from graycal.evaluate.errors import calibration_errors
 from graycal.sim.scenario import REFERENCE
@@ -43,7 +42,7 @@ def test_mislabelled_frames_and_wild_pixels_do_not_derail_the_calibration():
     wild = rng.choice(uv.shape[0], 40, replace=False)
     uv[wild] = rng.uniform(-5000, 5000, (40, 2))  # far outside the 1280 x 960 image
     rec = _with_corners(rec, CornerObservations(obs.offsets, obs.corner_id, uv, obs.p_W_m))
-    cal, _ = calibrate(rec, CalibrateOptions(variance_components=VCE_GROUPS), None, "pinhole-radial")
+    cal, _ = calibrate(rec, CalibrateOptions(), None, "pinhole-radial")
     d = cal.diagnostics
     assert any("outside the 1280x960 image" in w for w in d["warnings"])
     assert any("jumps against both neighbours" in w for w in d["warnings"])

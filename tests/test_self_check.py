@@ -185,13 +185,12 @@ def test_a_fixed_principal_point_the_data_contradict_fails_the_self_check():
     """pinhole-radial holds the principal point at the image centre; a lens whose centre is 4 px
     off is calibrated with small 1-sigma but wrong extrinsics. The refinement's score test of
     the fixed block catches it and points at the value the data prefer; the true centre passes."""
-    from graycal.estimate.batch.refine import VCE_GROUPS
     from graycal.estimate.pipeline import CalibrateOptions, calibrate
     from graycal.sim.scenario import REFERENCE
     from graycal.sim.simulate import simulate
 
     off = REFERENCE.replace(duration_s=15.0, camera=dc.replace(REFERENCE.camera, intrinsics=(700.0, 636.0, 484.0)))
-    opts = CalibrateOptions(variance_components=VCE_GROUPS, jobs=1)
+    opts = CalibrateOptions(jobs=1)
     for sc, contradicted in ((off, True), (REFERENCE.replace(duration_s=15.0), False)):
         rec, truth = simulate(sc, seed=4)
         cal, _ = calibrate(rec, opts)

@@ -5,6 +5,7 @@ import pytest
 from scipy import sparse
 
 from graycal.estimate.batch.variance_components import group_traces, group_variances
+from graycal.estimate.options import NoiseOptions
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
@@ -78,9 +79,7 @@ def test_refinement_identifies_imu_and_corner_noise_from_a_start_3x_off():
     start = perturbed_start(truth, np.random.default_rng(7))
     n = truth.noise
     wrong = type(n)(n.accel_noise_density * 3, n.gyro_noise_density / 3, pixel_noise_std_px=2.0)
-    cal, _ = calibrate_from_initial(
-        rec, start, CalibrateOptions(noise=wrong, variance_components=("corners", "gyro", "accel"))
-    )
+    cal, _ = calibrate_from_initial(rec, start, CalibrateOptions(noise=NoiseOptions(start=wrong)))
     d = cal.diagnostics
     assert d["noise_mode"].startswith("variance components")
     assert abs(cal.noise.accel_noise_density / n.accel_noise_density - 1) < 0.05

@@ -2,6 +2,7 @@
 
 import dataclasses as dc
 
+from graycal.estimate.options import NoiseMode, NoiseOptions
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
@@ -10,11 +11,13 @@ from graycal.sim.simulate import simulate
 def test_wrong_pixel_noise_and_outliers_are_reported():
     rec, truth = simulate(REFERENCE.replace(duration_s=8.0), seed=3)
     cal, _ = calibrate_from_initial(
-        rec, truth, CalibrateOptions(noise=dc.replace(truth.noise, pixel_noise_std_px=4.0), refine=False)
+        rec,
+        truth,
+        CalibrateOptions(noise=NoiseOptions.fixed(dc.replace(truth.noise, pixel_noise_std_px=4.0)), refine=None),
     )
     w = " ".join(cal.diagnostics["warnings"])
     assert "more precise than --pixel-noise 4 px" in w
-    cal, _ = calibrate_from_initial(rec, truth, CalibrateOptions(noise=truth.noise, refine=False))
+    cal, _ = calibrate_from_initial(rec, truth, CalibrateOptions(noise=NoiseOptions.fixed(truth.noise), refine=None))
     assert not any("precise" in x for x in cal.diagnostics["warnings"])
 
 
@@ -23,7 +26,7 @@ def test_pixel_noise_identified_with_the_imu_densities():
     rec, truth = simulate(sc, seed=4)
     start = dc.replace(truth.noise, pixel_noise_std_px=1.0)
     cal, _ = calibrate_from_initial(
-        rec, truth, CalibrateOptions(noise=start, identify_noise=True, identify_pixel_noise=True, jobs=2, refine=False)
+        rec, truth, CalibrateOptions(noise=NoiseOptions(NoiseMode.FILTER_LIKELIHOOD, start), jobs=2, refine=None)
     )
     assert abs(cal.noise.pixel_noise_std_px / 0.3 - 1) < 0.1, cal.noise
     assert cal.noise_std["pixel_noise_std_px"] > 0

@@ -6,3 +6,13 @@ Core numerics live in :mod:`graycal.geometry`, :mod:`graycal.models`, :mod:`gray
 """
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    """``graycal.calibrate`` (:func:`graycal.workflow.calibrate`), imported on first use so that
+    ``import graycal`` stays light."""
+    if name == "calibrate":
+        from graycal.workflow import calibrate
+
+        return calibrate
+    raise AttributeError(f"module 'graycal' has no attribute {name!r}")

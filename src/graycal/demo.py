@@ -28,7 +28,7 @@ def run_demo(out: Path, seed: int, console: Console, progress_factory=None) -> C
 
     from graycal.data.asl_folder import write_asl_folder
     from graycal.data.calibration_json import write_calibration
-    from graycal.estimate.batch.refine import VCE_GROUPS
+    from graycal.estimate.options import NoiseOptions
     from graycal.estimate.pipeline import CalibrateOptions, calibrate_camera_from_initial
     from graycal.report.summary import print_self_check, print_summary
     from graycal.sim.perturb import perturbed_guess
@@ -53,7 +53,7 @@ def run_demo(out: Path, seed: int, console: Console, progress_factory=None) -> C
         accel_noise_density=truth.noise.accel_noise_density * 3,
         gyro_noise_density=truth.noise.gyro_noise_density * 3,
     )
-    opts = CalibrateOptions(noise=start, variance_components=VCE_GROUPS)
+    opts = CalibrateOptions(noise=NoiseOptions(start=start))
     if progress_factory is None:
         run = calibrate_camera_from_initial(rec, guess, opts)
     else:

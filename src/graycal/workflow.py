@@ -107,8 +107,8 @@ def stills_streams(folder: Path, target_file: Path, jobs: int, progress: Progres
 
     from graycal.data.images import ImageFiles
     from graycal.data.recording import CameraStream
+    from graycal.data.target_yaml import read_target_yaml
     from graycal.errors import DatasetError
-    from graycal.models.target import read_target_yaml
     from graycal.targets.detect import detect_stream
 
     target = read_target_yaml(target_file)
@@ -163,12 +163,30 @@ def run_calibrate(
     else:
         outcomes = []
         for cam in cameras:
-            label = ("identifying noise" if options.identify_noise else "filtering") + f" ({cam})"
+            label = ("identifying noise" if options.filter_likelihood else "filtering") + f" ({cam})"
             outcomes.append(calibrate_camera(rec, replace(options, camera=cam), initial, camera_model, progress(label)))
     runs = [CameraRun(o.camera, o.calibration, o.filter, how[o.camera], o.residuals) for o in outcomes]
     merged = merge(runs)
     merged.diagnostics["corners"] = how
     return merged, runs, warnings, rec
+
+
+def calibrate(
+    rec: Recording,
+    options: CalibrateOptions = CalibrateOptions(),
+    initial: Calibration | None = None,
+    camera_model: str | None = None,
+    cameras: list[str] | None = None,
+    joint: bool = True,
+    random_walks: RandomWalkPrior = RandomWalkPrior(),
+) -> Calibration:
+    """The calibration ``graycal calibrate`` writes into ``calibration.json`` for ``rec`` with
+    the same options (``graycal.calibrate``): every camera (or ``cameras``), jointly when there
+    are several and ``joint``, corners detected where the recording has images only (not
+    cached), the random walks of :func:`with_random_walks`."""
+    cams = list(rec.cameras) if cameras is None else list(cameras)
+    cal, _, _, _ = run_calibrate(rec, cams, options, initial, camera_model, lambda label: None, None, joint)
+    return with_random_walks(cal, random_walks)
 
 
 def write_outputs(

@@ -19,7 +19,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
 
 from graycal.data.calibration_json import read_calibration  # noqa: E402
 from graycal.data.corner_files import read_corner_folder  # noqa: E402
-from graycal.estimate.batch.refine import VCE_GROUPS  # noqa: E402
 from graycal.estimate.joint import calibrate_rig  # noqa: E402
 from graycal.estimate.pipeline import CalibrateOptions  # noqa: E402
 from tests.test_euroc import T_IMU_CAM, _rot_trans  # noqa: E402
@@ -29,7 +28,7 @@ def main(out_file: str, root: Path, cameras_only: str | None) -> None:
     rec = read_corner_folder(root)
     T01 = np.array(yaml.safe_load((root / "config.yaml").read_text())["T_cam0_cam1"]["data"]).reshape(4, 4)
     T_pub = {k: np.array(v, float).reshape(4, 4) for k, v in T_IMU_CAM.items()}
-    opts = CalibrateOptions(fixed=("line_delay_s",), variance_components=VCE_GROUPS)
+    opts = CalibrateOptions(fixed=("line_delay_s",))
     t = time.time()
     runs = calibrate_rig(rec, ["cam0", "cam1"], opts, camera_model="pinhole-radtan")
     out = {"wall_s": time.time() - t}

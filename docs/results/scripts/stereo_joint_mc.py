@@ -13,7 +13,6 @@ from dataclasses import replace
 
 import numpy as np
 
-from graycal.estimate.batch.refine import VCE_GROUPS
 from graycal.estimate.joint import calibrate_rig
 from graycal.estimate.pipeline import CalibrateOptions, calibrate
 from graycal.evaluate.errors import calibration_errors
@@ -27,7 +26,7 @@ def rel(c1, c0):
 
 
 def main(a: int, b: int, out: str) -> None:
-    opts = CalibrateOptions(variance_components=VCE_GROUPS, jobs=1, fixed=())
+    opts = CalibrateOptions(jobs=1, fixed=())
     for seed in range(a, b):
         rec, truth = simulate(REFERENCE, seed=seed, stereo=True)
         Tt = rel(truth.cameras["cam1"], truth.cameras["cam0"])

@@ -11,9 +11,7 @@ from graycal.cli.app import app, removed_on_failure
 from graycal.console import console, progress_factory
 from graycal.data.csv_table import check_output_location
 from graycal.errors import InputError, SelfCheckFailed
-from graycal.models.params import RandomWalkPrior
-
-NOISE_MODES = ("identify", "identify-filter", "fixed")
+from graycal.models.params import NoiseParams, RandomWalkPrior
 
 PRIOR_HELP = (
     "The starting guess's 1-sigma is wide enough for datasheet or CAD values: rotation 5 deg, "
@@ -63,15 +61,15 @@ def calibrate(
     noise: str = typer.Option(
         "identify",
         "--noise",
-        help="'identify': gyro, accelerometer and corner noise re-estimated from the batch refinement's own residuals (variance components, docs/method.md), the filter run at the starting densities below; 'identify-filter': first the filter-likelihood identification (the reference method; slower), then variance components, both reported; 'fixed': the given densities as they are.",
+        help="'identify': gyro, accelerometer and corner noise re-estimated from the batch refinement's own residuals (variance components, docs/method.md), the filter run at the starting densities below (with --no-refine: the filter-likelihood identification); 'identify-filter': first the filter-likelihood identification (slower), then variance components, both reported; 'filter-likelihood': the filter-likelihood identification alone (the reference experiments' method), the refinement keeps its densities; 'fixed': the given densities as they are.",
     ),
     accel_noise_density: float = typer.Option(
-        0.1,
+        NoiseParams.accel_noise_density,
         "--accel-noise-density",
         help="Accelerometer noise density [m/s^2/sqrt(Hz)]: the value with --noise fixed, the starting point with identify.",
     ),
     gyro_noise_density: float = typer.Option(
-        1.745e-3,
+        NoiseParams.gyro_noise_density,
         "--gyro-noise-density",
         help="Gyro noise density [rad/s/sqrt(Hz)]: the value with --noise fixed, the starting point with identify.",
     ),
@@ -87,7 +85,9 @@ def calibrate(
         help="Motion prior: density of the snap [m/s^4/sqrt(Hz)] and of the angular jerk's rate [rad/s^4/sqrt(Hz)], both set to this. Default: measured on the recording's IMU samples with their noise taken out, at least 100 (docs/method.md, 'Motion-model densities'). Too small lags (biases the time delay), too large lets the state follow the accelerometer noise.",
     ),
     pixel_noise: float = typer.Option(
-        1.0, "--pixel-noise", help="Corner noise, 1-sigma per coordinate [px] (the start with --identify-pixel-noise)."
+        NoiseParams.pixel_noise_std_px,
+        "--pixel-noise",
+        help="Corner noise, 1-sigma per coordinate [px] (the start with --identify-pixel-noise).",
     ),
     identify_pixel_noise: bool = typer.Option(
         True,
@@ -158,13 +158,13 @@ def calibrate(
     from graycal.estimate.batch.refine import RefineOptions
     from graycal.estimate.batch.sparse_lm import LOSSES
     from graycal.estimate.filter.calib_filter import MotionPrior
-    from graycal.estimate.pipeline import CalibrateOptions
-    from graycal.models.params import NoiseParams
+    from graycal.estimate.options import CalibrateOptions, NoiseMode, NoiseOptions
     from graycal.report.summary import print_rig, print_self_check, print_summary
     from graycal.workflow import run_calibrate, write_outputs
 
-    if noise not in NOISE_MODES:
-        raise InputError("--noise", f"must be one of {', '.join(NOISE_MODES)}, got {noise!r}")
+    modes = [m.value for m in NoiseMode]
+    if noise not in modes:
+        raise InputError("--noise", f"must be one of {', '.join(modes)}, got {noise!r}")
     for name, v in (
         ("--accel-noise-density", accel_noise_density),
         ("--gyro-noise-density", gyro_noise_density),
@@ -213,15 +213,14 @@ def calibrate(
     init = read_calibration(initial) if initial is not None else None
     opts = CalibrateOptions(
         fixed=fixed,
-        noise=NoiseParams(accel_noise_density, gyro_noise_density, pixel_noise_std_px=pixel_noise),
-        identify_noise=noise == "identify-filter" or (noise == "identify" and not refine),
-        variance_components=(("corners",) if identify_pixel_noise else ())
-        + (("gyro", "accel") if noise != "fixed" else ()),
-        refine=refine,
+        noise=NoiseOptions(
+            mode=NoiseMode(noise),
+            start=NoiseParams(accel_noise_density, gyro_noise_density, pixel_noise_std_px=pixel_noise),
+            identify_pixel_noise=identify_pixel_noise,
+            identify_motion=identify_motion,
+        ),
+        refine=RefineOptions(loss=robust_loss, knots_per_second=knots_per_second) if refine else None,
         jobs=jobs,
-        identify_motion=identify_motion,
-        identify_pixel_noise=identify_pixel_noise and noise == "identify-filter",
-        refine_options=RefineOptions(loss=robust_loss, knots_per_second=knots_per_second),
         motion=None if motion_density is None else MotionPrior(motion_density, motion_density),
     )
     cameras = list(rec.cameras) if camera == "all" else [camera]

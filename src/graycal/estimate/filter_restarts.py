@@ -65,7 +65,11 @@ def filter_with_restarts(rec, options, cam0, imu0, fopts: FilterOptions, progres
     for factor in (1.0, *RESTART_FACTORS):
         run = fopts if factor == 1.0 else widened_start(fopts, factor)
         try:
-            return run_calibration_filter(rec, options.camera, cam0, imu0, options.noise, run, progress), run, notes
+            return (
+                run_calibration_filter(rec, options.camera, cam0, imu0, options.noise.start, run, progress),
+                run,
+                notes,
+            )
         except FilterDiverged as e:
             if factor == RESTART_FACTORS[-1]:
                 raise FilterDiverged(f"{e}, also with the start's priors widened {factor:g}x") from None

@@ -60,15 +60,13 @@ def calibrate_rig(
         prepared, stages = _first_runs(rec, cameras, options, initial, camera_model, progress, pool)
         rec = replace(rec, cameras=rec.cameras | {c: prepared[c].rec.cameras[c] for c in cameras})
         first = stages[cameras[0]]
-        if not options.refine:
+        if options.refine is None:
             return [CameraOutcome(c, _one(rec, stages[c], prepared[c], None), stages[c].result) for c in cameras]
-        ropts = replace(
-            options.refine_options,
-            variance_components=tuple(options.variance_components),
-            walk_in_background=options.jobs != 1,
-        )
+        ropts = options.refine_options()
         priors = {
-            c: refinement_prior(stages[c].result, stages[c].template, prepared[c].start, stages[c].options.priors)
+            c: refinement_prior(
+                stages[c].result, stages[c].template, prepared[c].start, stages[c].options.filter.priors
+            )
             for c in cameras
         }
         t0 = time.perf_counter()
@@ -116,27 +114,30 @@ def _prepared_filter(rec: Recording, options: CalibrateOptions, initial, camera_
 
 def _first_runs(rec, cameras, options, initial, camera_model, progress: ProgressFor, pool: CameraPool):
     """Every camera's initialisation and first filter run, side by side in ``pool``. Cameras
-    after the first run at the first camera's noise: with ``identify_noise`` they wait for it,
-    otherwise it is ``options.noise`` and all start at once. Progress is shown for the cameras
+    after the first run at the first camera's noise: with a filter-likelihood search they wait
+    for it, otherwise it is ``options.noise.start`` and all start at once. Progress is shown for the cameras
     run in this process only."""
 
     def task(cam: str, opts: CalibrateOptions, here: bool) -> tuple:
-        label = ("identifying noise" if opts.identify_noise else "filtering") + f" ({cam})"
+        label = ("identifying noise" if opts.filter_likelihood else "filtering") + f" ({cam})"
         return (rec, opts, initial, camera_model, _on_first_call(progress, label) if here else None)
+
+    def identified(noise):
+        return options.noise.identified(noise, options.refine is not None)
 
     def others(noise, motion) -> list[tuple]:
         return [
-            task(c, replace(options, camera=c, identify_noise=False, noise=noise, motion=motion), not pool.parallel)
+            task(c, replace(options, camera=c, noise=identified(noise), motion=motion), not pool.parallel)
             for c in cameras[1:]
         ]
 
     head = task(cameras[0], replace(options, camera=cameras[0]), True)
-    if options.identify_noise:  # the others need the identified densities
+    if options.filter_likelihood:  # the others need the identified densities
         runs = [_prepared_filter(*head)]
         first = runs[0][1]
         runs += pool.map(_prepared_filter, others(first.result.calibration.noise, first.options.motion))
     else:
-        runs = pool.map(_prepared_filter, [head] + others(options.noise, options.motion))
+        runs = pool.map(_prepared_filter, [head] + others(options.noise.start, options.motion))
     return {c: r[0] for c, r in zip(cameras, runs)}, {c: r[1] for c, r in zip(cameras, runs)}
 
 
@@ -156,7 +157,7 @@ def _one(
     cal = st.result.calibration
     final_noise, noise_std = cal.noise, dict(st.noise_std)
     diag = dict(cal.diagnostics) | st.extra
-    stages = (["noise_identification"] if st.options.identify_noise else []) + ["filter"]
+    stages = (["noise_identification"] if st.options.filter_likelihood else []) + ["filter"]
     if rr is not None:
         st.timings["joint_refinement_s"] = runtime
         stages.append("joint refinement")
@@ -173,7 +174,7 @@ def _one(
         )
         if rr.noise_std:
             final_noise, noise_std = rr.noise, dict(rr.noise_std)
-            diag["noise_mode"] = noise_mode(st.options.identify_noise, set(st.options.variance_components))
+            diag["noise_mode"] = noise_mode(st.options.filter_likelihood, set(st.options.variance_components))
         pc = rr.per_camera[cam]
         final_noise = replace(final_noise, pixel_noise_std_px=pc["pixel_noise_std_px"])
         if pc["pixel_noise_std_px_std"] is not None:

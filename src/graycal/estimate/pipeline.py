@@ -9,22 +9,23 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from graycal.data.recording import Recording
 from graycal.errors import GraycalError, InputError
-from graycal.estimate.batch.refine import RefineOptions, refine
+from graycal.estimate.batch.refine import refine
 from graycal.estimate.batch.residuals import RefineResiduals
 from graycal.estimate.diagnostics import NoiseIdDiagnostics, RefinementDiagnostics, filter_estimate_record, noise_record
-from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
+from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, run_calibration_filter
 from graycal.estimate.filter_restarts import filter_with_restarts
 from graycal.estimate.init.motion_density import motion_prior_from_imu
-from graycal.estimate.noise_id import MOTION, PARAMETERS, NoiseIdOptions, identify_noise
+from graycal.estimate.noise_id import MOTION, NoiseIdOptions, identify_noise
+from graycal.estimate.options import CalibrateOptions
 from graycal.estimate.random_walk import imu_random_walks, with_random_walk_estimates
 from graycal.estimate.run_warnings import corner_bias_notes, inflation_warnings, initial_guess_warnings, result_warnings
-from graycal.estimate.self_check import SelfCheckOptions, held_notes, self_check, stage_disagreement
+from graycal.estimate.self_check import held_notes, self_check, stage_disagreement
 from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
     DEFAULT_FIXED,
@@ -34,29 +35,7 @@ from graycal.estimate.state.calibration_blocks import (
     values_from_calibration,
     widened_sigma,
 )
-from graycal.models.params import Calibration, CameraCalibration, NoiseParams
-
-# Blocks a camera model holds fixed unless the user says otherwise (--fix replaces these).
-
-
-@dataclass(frozen=True)
-class CalibrateOptions:
-    camera: str = "cam0"
-    fixed: tuple[str, ...] | None = None  # None: the camera model's default
-    noise: NoiseParams = field(default_factory=NoiseParams)  # fixed values, or the start of identification
-    identify_noise: bool = False  # filter-likelihood identification of the IMU densities before the filter run
-    variance_components: tuple[
-        str, ...
-    ] = ()  # noise groups ("corners", "gyro", "accel") the refinement re-estimates from its residuals (VCE)
-    refine: bool = True  # batch refinement after the filter (estimate/refine.py)
-    jobs: int = 0  # processes for noise identification (0: all cores)
-    identify_motion: bool = False  # also identify the motion prior's densities (nuisance)
-    identify_pixel_noise: bool = False  # also identify the corners' pixel noise
-    camera_iterations: int = 1  # iterated camera update passes (FilterOptions.camera_iterations)
-    refine_options: RefineOptions = field(default_factory=RefineOptions)
-    motion: MotionPrior | None = None  # None: from the IMU samples (init.motion_density), at least MotionPrior()
-    priors: PriorSigmas = field(default_factory=PriorSigmas)
-    self_check: SelfCheckOptions = field(default_factory=SelfCheckOptions)
+from graycal.models.params import Calibration, CameraCalibration
 
 
 def checked_corners(rec: Recording, camera: str, resolution: tuple[int, int] | None) -> tuple[Recording, list[str]]:
@@ -142,7 +121,7 @@ def prepare(
     init = initialize(rec, options.camera, model, stream.resolution, InitOptions(fixed=extra_fixed))
     warnings = corner_warnings + list(init.warnings)
     if initial is None:
-        start, opts = init.calibration, replace(options, priors=init.priors)
+        start, opts = init.calibration, options.with_priors(init.priors)
     elif initial.diagnostics.get("mode") == "cameras only":
         start, opts = _with_camera_intrinsics(init, initial, options)
     else:
@@ -174,7 +153,7 @@ def _with_camera_intrinsics(init, initial: Calibration, options: CalibrateOption
         )
     camera = replace(data, intrinsics=np.asarray(given.intrinsics), distortion=np.asarray(given.distortion))
     start = replace(init.calibration, cameras={cam: camera})
-    return start, replace(options, priors=priors)
+    return start, options.with_priors(priors)
 
 
 def calibrate(
@@ -324,22 +303,17 @@ def _filter_at_identified_weights(
 def _identify_noise_stage(
     rec: Recording, options: CalibrateOptions, cam0, initial: Calibration, fopts: FilterOptions, progress
 ):
-    """The filter-likelihood noise identification (``identify_noise``): the filter run at the
+    """The filter-likelihood noise identification (``options.filter_likelihood``): the filter run at the
     identified densities, their 1-sigma, the options with the identified motion prior, the
     diagnostics record and the runtime."""
-    params = (
-        PARAMETERS
-        + (("pixel_noise_std_px",) if options.identify_pixel_noise else ())
-        + (MOTION if options.identify_motion else ())
-    )
     nid = identify_noise(
         rec,
         options.camera,
         cam0,
         initial.imu,
-        options.noise,
+        options.noise.start,
         fopts,
-        NoiseIdOptions(parameters=params, jobs=options.jobs),
+        NoiseIdOptions(parameters=options.noise.filter_parameters(), jobs=options.jobs),
         progress,
     )
     result = nid.filter_result
@@ -356,7 +330,7 @@ def _identify_noise_stage(
             "snap_density": nid.motion.snap_density,
             "angular_snap_density": nid.motion.angular_snap_density,
         }
-        if options.identify_motion
+        if options.noise.identify_motion
         else None,
     ).to_json()
     return result, noise_std, options, extra, nid.runtime_s
@@ -386,7 +360,7 @@ def _refinement_record(
         refine_chi2_per_dof=2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
         refine_iterations=rr.iterations,
         refine_status=rr.message,
-        refine_loss=options.refine_options.loss,
+        refine_loss=options.refine.loss,
         reprojection_rms_px=rms,
         refine_variables=rr.n_variables,
         refine_residuals=rr.n_residuals,
@@ -440,7 +414,7 @@ class FilterStage:
 def filter_stage(
     rec: Recording, initial: Calibration, options: CalibrateOptions, progress: Callable[[int, int], None] | None
 ) -> FilterStage:
-    """Noise identification (``identify_noise``) or the filter at ``options.noise``."""
+    """Noise identification (``options.filter_likelihood``) or the filter at ``options.noise.start``."""
     cam0 = select_initial_camera(initial, options.camera)
     stream = rec.camera(options.camera)
     if stream.resolution is not None and tuple(stream.resolution) != tuple(cam0.resolution):
@@ -452,23 +426,17 @@ def filter_stage(
     if options.motion is None:  # the motion prior from the recording's own IMU samples
         densities = motion_prior_from_imu(rec.imu)
         options, motion_record = replace(options, motion=densities.prior), densities.to_json()
-    fopts = FilterOptions(
-        fixed=fixed,
-        motion=options.motion,
-        priors=options.priors,
-        keep_S=False,
-        camera_iterations=options.camera_iterations,
-    )
+    fopts = replace(options.filter, fixed=fixed, motion=options.motion)
     timings, noise_std, extra = {}, {}, {"noise_mode": "fixed"}
     t0 = time.perf_counter()
-    if options.identify_noise:
+    if options.filter_likelihood:
         result, noise_std, options, extra, timings["noise_identification_s"] = _identify_noise_stage(
             rec, options, cam0, initial, fopts, progress
         )
     else:
         result, fopts, restarts = filter_with_restarts(rec, options, cam0, initial.imu, fopts, progress)
         if restarts:  # the refinement's prior and its filter re-runs follow the run that held
-            options = replace(options, priors=fopts.priors, motion=fopts.motion)
+            options = replace(options.with_priors(fopts.priors), motion=fopts.motion)
             extra["filter_restarts"] = restarts
     extra["motion_prior_from_imu"] = motion_record
     timings["filter_s"] = result.runtime_s
@@ -480,10 +448,10 @@ def refinement_diagnostics(rec: Recording, st: FilterStage, initial: Calibration
     (``camera``: its numbers from a joint refinement's ``per_camera``). Returns the diagnostics
     to add and the check filter's runtime."""
     options, diag = st.options, {}
-    ropts = replace(options.refine_options, variance_components=tuple(options.variance_components))
+    groups = options.variance_components
     check_cal, check_info = None, {}
     t_check = time.perf_counter()
-    if rr.noise_std and {"gyro", "accel"} <= set(ropts.variance_components):
+    if rr.noise_std and {"gyro", "accel"} <= set(groups):
         check_cal, check_info = _filter_at_identified_weights(rec, options, st.template, initial, st.fopts, rr)
         if check_cal is None:
             diag.update(check_info)
@@ -540,7 +508,9 @@ def finish_stage(
         list(diag.get("warnings", []))
         + list(st.extra.get("filter_restarts", []))
         + list(diag.get("self_check_notes", []))
-        + result_warnings(st.result, st.extra, st.options.noise.pixel_noise_std_px, nis_warning=not corners_identified)
+        + result_warnings(
+            st.result, st.extra, st.options.noise.start.pixel_noise_std_px, nis_warning=not corners_identified
+        )
         + inflation_warnings(diag.get("refine_sigma_inflation"))
         + corner_bias_notes(diag.get("refine_corner_bias"))
         + held_notes(diag)
@@ -557,16 +527,13 @@ def _calibrate_from_initial(
     cal = result.calibration
     final_noise, noise_std = cal.noise, dict(st.noise_std)
     diag = dict(cal.diagnostics) | st.extra
-    stages = (["noise_identification"] if options.identify_noise else []) + ["filter"]
+    stages = (["noise_identification"] if options.filter_likelihood else []) + ["filter"]
     residuals = None
-    if options.refine:
-        ropts = replace(
-            options.refine_options,
-            variance_components=tuple(options.variance_components),
-            walk_in_background=options.jobs != 1,
+    if options.refine is not None:
+        prior = refinement_prior(result, st.template, initial, options.filter.priors)
+        rr = refine(
+            rec, options.camera, result, cal.noise, st.template, options.refine_options(), options.motion, prior=prior
         )
-        prior = refinement_prior(result, st.template, initial, options.priors)
-        rr = refine(rec, options.camera, result, cal.noise, st.template, ropts, options.motion, prior=prior)
         st.timings["refinement_s"] = rr.runtime_s
         stages.append("refinement")
         extra, st.timings["filter_check_s"] = refinement_diagnostics(rec, st, initial, rr)
@@ -574,7 +541,7 @@ def _calibrate_from_initial(
         cal, residuals = rr.calibration, rr.residuals
         if rr.noise_std:  # the final weights are the refinement's own (variance components)
             final_noise, noise_std = rr.noise, dict(rr.noise_std)
-            diag["noise_mode"] = noise_mode(options.identify_noise, set(options.variance_components))
+            diag["noise_mode"] = noise_mode(options.filter_likelihood, set(options.variance_components))
         final_noise, noise_std = with_random_walk_estimates(
             final_noise, noise_std, imu_random_walks(rr.residuals.imu), diag
         )

@@ -30,12 +30,21 @@ from graycal.evaluate.errors import HEADLINE_KEYS, calibration_errors, headline_
 DEG = np.pi / 180.0
 
 
+def _reference_noise(noise, identify: bool):
+    """The reference experiments' noise: the filter-likelihood identification from ``noise``
+    (``identify``), else ``noise`` as it is; no variance components."""
+    from graycal.estimate.options import NoiseMode, NoiseOptions
+
+    mode = NoiseMode.FILTER_LIKELIHOOD if identify else NoiseMode.FIXED
+    return NoiseOptions(mode, noise, identify_pixel_noise=False)
+
+
 def _calibrate(rec, truth, seed: int, camera: str, noise, identify: bool):
     from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
     from graycal.sim.perturb import perturbed_guess
 
     guess = perturbed_guess(truth, seed, camera)
-    opts = CalibrateOptions(camera=camera, noise=noise, identify_noise=identify, jobs=1)
+    opts = CalibrateOptions(camera=camera, noise=_reference_noise(noise, identify), jobs=1)
     cal, result = calibrate_from_initial(rec, guess, opts)
     return cal, result
 
@@ -80,7 +89,7 @@ def montecarlo_run(scenario, seed: int, identify: bool = True, from_data: bool =
 
         tc = truth.cameras["cam0"]
         cal, result = calibrate(
-            rec, CalibrateOptions(camera="cam0", noise=start, identify_noise=identify, jobs=1), None, tc.camera_model
+            rec, CalibrateOptions(camera="cam0", noise=_reference_noise(start, identify), jobs=1), None, tc.camera_model
         )
         ini = cal.diagnostics["initialisation"]
         R0 = np.asarray(ini["T_cam_imu"])[:3, :3]
@@ -236,7 +245,7 @@ def dataset_part_run(
         opts = CalibrateOptions(
             camera=cam,
             fixed=fixed or None,
-            noise=NoiseParams(accel_noise_density, gyro_noise_density),
+            noise=_reference_noise(NoiseParams(accel_noise_density, gyro_noise_density), False),
             motion=MotionPrior(motion_density, motion_density),
             jobs=1,
         )
@@ -274,7 +283,7 @@ def family_run(family: str, seed: int, identify: bool = False) -> dict:
     first with ``identify``). Records the errors, the self-check and the verdict; an input or estimation
     error raised by the pipeline is a refusal, which counts as flagged."""
     from graycal.errors import GraycalError
-    from graycal.estimate.batch.refine import VCE_GROUPS
+    from graycal.estimate.options import NoiseMode, NoiseOptions
     from graycal.estimate.pipeline import CalibrateOptions, calibrate
     from graycal.geometry import so3
     from graycal.sim.families import describe, draw_scenario
@@ -293,7 +302,10 @@ def family_run(family: str, seed: int, identify: bool = False) -> dict:
         cal, _ = calibrate(
             rec,
             CalibrateOptions(
-                camera="cam0", fixed=fixed, identify_noise=identify, variance_components=VCE_GROUPS, jobs=1
+                camera="cam0",
+                fixed=fixed,
+                noise=NoiseOptions(NoiseMode.IDENTIFY_FILTER if identify else NoiseMode.IDENTIFY),
+                jobs=1,
             ),
             None,
             tc.camera_model,
