@@ -92,7 +92,7 @@ def calibrate(
     identify_pixel_noise: bool = typer.Option(
         True,
         "--identify-pixel-noise/--fixed-pixel-noise",
-        help="Re-estimate the corners' noise in the refinement (variance components; real detections are often 0.2-0.5 px, which makes every 1-sigma honest), also with --noise fixed; with --noise identify-filter also in the filter-likelihood search. --fixed-pixel-noise holds it at --pixel-noise.",
+        help="Re-estimate the corners' noise in the refinement (variance components; real detections are usually better than 1 px, and the 1-sigma follow the corners' true noise), also with --noise fixed; with --noise identify-filter also in the filter-likelihood search. --fixed-pixel-noise holds it at --pixel-noise.",
     ),
     show_detections: int = typer.Option(
         0,
@@ -128,7 +128,7 @@ def calibrate(
     robust_loss: str = typer.Option(
         "linear",
         "--robust-loss",
-        help="Loss of the refinement: linear, huber, soft_l1 or cauchy (the robust ones down-weight outlier corners beyond 3 sigma). On real recordings cauchy is recommended: on EuRoC it closes the stereo loop to 0.09 deg against 0.31 deg with linear (docs/method.md).",
+        help="Loss of the refinement: linear, huber, soft_l1 or cauchy (the robust ones down-weight outlier corners beyond 3 sigma; variance components and the correlation-widened 1-sigma need linear). A robust loss helps on real recordings with outlier corners (docs/method.md, section 3).",
     ),
     camera_topic: Optional[list[str]] = typer.Option(
         None, "--camera-topic", help="ROS bag: image topic (repeatable; default: every image topic)."

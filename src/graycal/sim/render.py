@@ -108,7 +108,7 @@ def sample_rays(model: CameraModel, u: np.ndarray, v: np.ndarray, step: int = 8)
 
     The undistorted normalised coordinates ``(x/z, y/z)`` are smooth in the pixel, so they are
     computed exactly on every ``step``-th grid point and interpolated by bicubic splines
-    (measured error below 1e-4 px after reprojection); when the grid reaches outside the model's
+    (their error after reprojection is far below the corners' noise); when the grid reaches outside the model's
     valid domain every point is unprojected exactly instead.
     """
     from scipy.interpolate import RectBivariateSpline

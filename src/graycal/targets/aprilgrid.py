@@ -15,9 +15,8 @@
    alone snaps to the pixel grid by up to 0.25 px). A lens bends the sides: the points are
    first straightened by the frame's radial map (``plumb_line``: three parameters fitted to all
    the frame's sides), the lines fitted there and their intersections mapped back; straight
-   lines in the image put a 190-px fisheye's corners 0.03-0.23 px outside the true ones.
-   Measured on rendered tags (pinhole, 4 views): median 0.011 px, 95th percentile 0.044 px
-   (straight lines: 0.027 / 0.077; ``cornerSubPix``: 0.19 / 0.28). A corner that moved more
+   lines in the image put a fisheye's corners outside the true ones (docs/detection.md has the
+   sizes, "Numbers behind the detector's design"). A corner that moved more
    than ``max_refine_shift_px`` (plus 5 % of the edge) is dropped.
 3. **Grid consistency.** For every tag with at least two found neighbours (3 x 3 neighbourhood)
    the homography ``H`` from ``W`` to the image fitted to the *neighbours'* refined corners
@@ -182,9 +181,9 @@ class _FrameDetector:
         ``w`` samples (T,) on either side of its peak, taken twice: over ``±reach`` (T,), the
         window cut to what the profile's ends allow on both sides alike, then on a second
         profile centred on that first point, whose peak (within 0.5 px of it) has the whole
-        window. Cut by the profile's end on one side, the centroid leaned toward the other
-        (measured on 15-20-px tags, whose reach is 1.5-2 px: +0.04 px outward), and a window
-        on the first profile's grid snaps toward it (pixel-noise rms 0.024 against 0.020 px)."""
+        window. Cut by the profile's end on one side, the centroid leaned toward the other on
+        small tags, and a window on the first profile's grid snaps toward it (docs/detection.md,
+        "Numbers behind the detector's design")."""
         T, n = base.shape[0], base.shape[2]
         n_off = np.floor((2.0 * reach + 1e-9) / _PROFILE_STEP_PX).astype(int) + 1  # samples per normal
         start = np.broadcast_to(-reach[:, None, None], (T, 4, n))
@@ -226,8 +225,7 @@ class _FrameDetector:
         normal = np.stack([-d[..., 1], d[..., 0]], axis=-1)  # (T, 4, 2)
         base = p0[:, :, None, :] + np.linspace(0.1, 0.9, n)[None, None, :, None] * (p1 - p0)[:, :, None, :]
         # the centroid's window: 1.5 px, narrower on tags under 20 px, whose 2-cell black border
-        # (0.2 of the edge) brings the inner edge within reach (measured on 12-15-px tags:
-        # -0.04 px inward with 1.5 px)
+        # (0.2 of the edge) brings the inner edge within reach and pulls the centroid inward
         w = np.round(np.clip(0.075 * edge, 1.0, 1.5) / _PROFILE_STEP_PX).astype(int)
         pos, ok = self._edge_offsets(base, normal, reach, w)
         e = base + pos[..., None] * normal[:, :, None, :]  # (T, 4, n, 2)

@@ -2,9 +2,9 @@
 
 A lens maps a tag's straight sides to curves. Under an equidistant fisheye of 190 px focal
 length a 30-px side bows by a few tenths of a pixel, and the intersection of straight lines
-fitted to the edge points sits 0.03-0.23 px outside the true corner, growing with the distance
-from the image centre (measured on rendered 512x512 frames); that bias does not average out and
-moved a fisheye calibration's focal length by 23 of its sigmas. A parabola per side removes the
+fitted to the edge points sits outside the true corner, more so with the distance from the
+image centre; that bias does not average out over frames (docs/detection.md, "Numbers behind
+the detector's design"). A parabola per side removes the
 bias but extrapolates to the corner and nearly doubles the corner noise. Instead a radial map
 with three parameters per frame, fitted to *all* the frame's sides, straightens them first:
 
@@ -33,7 +33,7 @@ with three parameters per frame, fitted to *all* the frame's sides, straightens 
   straight;
 - a side whose ``lambda_min / lambda_max`` (its points' scatter across over along it) before
   straightening is over 30 times the frame's median is left out of the fit: its points strayed
-  onto another edge (measured: such sides are 200-1500 times the median, a real bow under 25).
+  onto another edge (such sides are far beyond the threshold, a real bow well below it).
 
 The lines are then fitted to ``z_u`` and their intersections mapped back (:meth:`to_pixels`,
 Newton on ``g(r) = r_u``). A tag found later (predicted from the grid) that reaches beyond 1.1

@@ -204,10 +204,9 @@ def _rerun_filters(
     per-frame motion the spline starts from is consistent with the calibration from the first
     frame on. (Every camera's: a second camera's first run, at the conservative starting
     weights, can carry a gyro scale far enough off that the joint solve starting from its
-    motion and calibration converges elsewhere - simulated stereo, 20 s, seed 3. One camera
-    needs it too: started from its first run as it is, 3 of 20 reference-family runs with
-    delays of 100-263 ms ended with an information matrix that is not positive definite -
-    session 11.) ``map_cameras``:
+    motion and calibration converges elsewhere. One camera needs it too: started from its first
+    run as it is, runs with delays of a few hundred ms can end with an information matrix that
+    is not positive definite; docs/performance.md.) ``map_cameras``:
     ``camera_pool.CameraPool.map`` runs the cameras side by side."""
     runs = map_cameras(_rerun_one, [(rec, cam, filt, noise, motion) for cam, filt in filters.items()])
     return dict(zip(filters, runs))

@@ -18,9 +18,9 @@ Takahashi's recursion, ``O(m u²)``: with ``Z = B⁻¹``, from the last column b
     Z_jj = 1 / L_jj² - (1 / L_jj) Σ_{k=j+1}^{j+u} L_kj Z_kj
 
 (every ``Z_ik`` it reads lies inside the band), and the band of ``X S⁻¹ Xᵀ`` is
-``Σ_c (X S⁻¹)_ic X_jc`` for ``|i - j| <= u``. Against Hutchinson's estimator with 64 probes
-(used by the refinement until session 11: 64 solves and 64 products with every ``H_k``) this is
-exact and, on EuRoC (m = 43 k, u = 35), several times cheaper.
+``Σ_c (X S⁻¹)_ic X_jc`` for ``|i - j| <= u``. Against Hutchinson's stochastic estimator (one
+solve and one product with every ``H_k`` per probe) this is exact, and cheaper for the bands
+of a spline refinement (docs/performance.md).
 """
 
 from __future__ import annotations

@@ -106,7 +106,7 @@ def intrinsics_from_corners(model_name, resolution, obj, img, max_frames):
     answer can be a tenth of the truth. Where the fit's rms exceeds :data:`RS_SUSPECT_RMS_PX`
     it is tried again on the half of those frames whose corners move least between frames
     (a rolling shutter under fast motion bends the target, which this static fit cannot
-    follow, and the focal length comes out long; docs/results/README.md, session 17), and the
+    follow, and the focal length comes out long; docs/results/README.md), and the
     lower rms kept. A focal length outside 0.1-10 image widths is tried
     again on the best-covered quarter of the frames, and refused if it stays so."""
     w, h = resolution
@@ -287,8 +287,8 @@ def _check_gyro_unit(w_C: np.ndarray, y_g: np.ndarray, camera: str, warnings: li
     """Whether the gyro's rates are the camera's in rad/s, on evidence that holds with noisy poses.
 
     The forward fit ``y_g = G ω_C + b`` has the noisy regressor: PnP rates from partly seen or
-    distant targets carry noise comparable to the motion, which shrinks ``G`` toward 0 (measured
-    on valid recordings: 0.001-0.18x). The reverse fit ``ω_C = A y_g + c`` has the precise one
+    distant targets carry noise comparable to the motion, which shrinks ``G`` toward 0 (on valid
+    recordings far enough to look like a wrong unit). The reverse fit ``ω_C = A y_g + c`` has the precise one
     (the gyro), so ``A ≈ R_C_I S⁻¹`` without that bias: the gyro's scale ``s`` is one over the
     median singular value of ``A``, with the relative 1-sigma ``σ_A / |A|`` of its least-squares
     coefficients. ``s`` outside 0.5-2 is refused only when ``log s`` is more than

@@ -27,7 +27,7 @@ def refine_on_window(
     A block that the short run moved by more than 3 of its prior's sigma from the linear guess
     (rotation, lever arm, time delay, gravity direction) keeps the linear guess, with a warning:
     under wild rolling-shutter motion 15 s of a loosely tuned filter can drift the lever arm and
-    gravity far beyond the linear guess's own error (docs/results/README.md, session 16), and
+    gravity far beyond the linear guess's own error (docs/results/README.md), and
     the main run's priors, centred on the linear guess, would not hold it."""
     from graycal.estimate.filter.calib_filter import FilterOptions, MotionPrior, run_calibration_filter
     from graycal.models.params import NoiseParams
