@@ -25,15 +25,15 @@ from graycal.estimate.pipeline import (
     CalibrateOptions,
     CameraOutcome,
     FilterStage,
+    RefinedCamera,
+    camera_record,
     filter_stage,
-    finish_stage,
-    noise_mode,
     prepare,
     refinement_diagnostics,
     refinement_prior,
     with_initialisation,
 )
-from graycal.estimate.random_walk import imu_random_walks, with_random_walk_estimates
+from graycal.estimate.random_walk import imu_random_walks
 from graycal.models.params import Calibration
 
 ProgressFor = Callable[[str], Callable | None]
@@ -61,7 +61,12 @@ def calibrate_rig(
         rec = replace(rec, cameras=rec.cameras | {c: prepared[c].rec.cameras[c] for c in cameras})
         first = stages[cameras[0]]
         if options.refine is None:
-            return [CameraOutcome(c, _one(rec, stages[c], prepared[c], None), stages[c].result) for c in cameras]
+            return [
+                CameraOutcome(
+                    c, with_initialisation(prepared[c], camera_record(rec, stages[c], None)), stages[c].result
+                )
+                for c in cameras
+            ]
         ropts = options.refine_options()
         priors = {
             c: refinement_prior(
@@ -84,10 +89,11 @@ def calibrate_rig(
         bare = replace(rr, residuals=None)  # the workers need no residuals (nor the probes' process)
         checks = pool.map(refinement_diagnostics, [(rec, stages[c], prepared[c].start, bare, c) for c in cameras])
     walks = imu_random_walks(rr.residuals.imu)
-    out = [
-        CameraOutcome(c, _one(rec, stages[c], prepared[c], rr, runtime, check, walks), stages[c].result, rr.residuals)
-        for c, check in zip(cameras, checks)
-    ]
+    out = []
+    for c, check in zip(cameras, checks):
+        refined = _camera_in_rig(rec, stages[c], rr, runtime, check, walks)
+        record = with_initialisation(prepared[c], camera_record(rec, stages[c], refined))
+        out.append(CameraOutcome(c, record, stages[c].result, rr.residuals))
     out[0].calibration.diagnostics["rig"] = rig_record(rr, runtime)
     return out
 
@@ -141,46 +147,28 @@ def _first_runs(rec, cameras, options, initial, camera_model, progress: Progress
     return {c: r[0] for c, r in zip(cameras, runs)}, {c: r[1] for c, r in zip(cameras, runs)}
 
 
-def _one(
-    rec: Recording,
-    st: FilterStage,
-    p,
-    rr: RefineResult | None,
-    runtime: float = 0.0,
-    check: tuple | None = None,
-    walks: dict | None = None,
-) -> Calibration:
-    """One camera's result record from the joint refinement ``rr`` (or its filter alone);
-    ``check``: that camera's :func:`refinement_diagnostics`; ``walks``: the random walks of the
-    shared IMU (``estimate.random_walk.imu_random_walks``)."""
+def _camera_in_rig(rec: Recording, st: FilterStage, rr: RefineResult, runtime: float, check, walks) -> RefinedCamera:
+    """One camera's share of the joint refinement ``rr``: its camera and 1-sigma (with those of
+    ``T_cn_cnm1`` to the previous camera), the shared IMU and noise, its own corner noise;
+    ``check``: its :func:`refinement_diagnostics`; ``walks``: the shared IMU's random walks."""
     cam = st.options.camera
-    cal = st.result.calibration
-    final_noise, noise_std = cal.noise, dict(st.noise_std)
-    diag = dict(cal.diagnostics) | st.extra
-    stages = (["noise_identification"] if st.options.filter_likelihood else []) + ["filter"]
-    if rr is not None:
-        st.timings["joint_refinement_s"] = runtime
-        stages.append("joint refinement")
-        extra, st.timings["filter_check_s"] = check
-        diag.update(extra)
-        std = rr.calibration.camera_std[cam]
-        link = next((r for r in rr.rig if r.camera == cam), None)
-        if link is not None:
-            std = replace(
-                std, T_cn_cnm1_rotation_rad=link.rotation_std_rad, T_cn_cnm1_translation_m=link.translation_std_m
-            )
-        cal = Calibration(
+    std = rr.calibration.camera_std[cam]
+    link = next((r for r in rr.rig if r.camera == cam), None)
+    if link is not None:
+        std = replace(std, T_cn_cnm1_rotation_rad=link.rotation_std_rad, T_cn_cnm1_translation_m=link.translation_std_m)
+    pc = rr.per_camera[cam]
+    return RefinedCamera(
+        stage="joint refinement",
+        runtime_s=runtime,
+        calibration=Calibration(
             {cam: rr.calibration.cameras[cam]}, rr.calibration.imu, None, {cam: std}, rr.calibration.imu_std
-        )
-        if rr.noise_std:
-            final_noise, noise_std = rr.noise, dict(rr.noise_std)
-            diag["noise_mode"] = noise_mode(st.options.filter_likelihood, set(st.options.variance_components))
-        pc = rr.per_camera[cam]
-        final_noise = replace(final_noise, pixel_noise_std_px=pc["pixel_noise_std_px"])
-        if pc["pixel_noise_std_px_std"] is not None:
-            noise_std["pixel_noise_std_px"] = pc["pixel_noise_std_px_std"]
-        final_noise, noise_std = with_random_walk_estimates(final_noise, noise_std, walks, diag)
-    return with_initialisation(p, finish_stage(rec, st, cal, final_noise, noise_std, diag, stages))
+        ),
+        noise=rr.noise if rr.noise_std else None,
+        noise_std=dict(rr.noise_std or {}),
+        check=check,
+        walks=walks,
+        pixel_noise=(pc["pixel_noise_std_px"], pc["pixel_noise_std_px_std"]),
+    )
 
 
 def rig_record(rr: RefineResult, runtime_s: float) -> dict:

@@ -34,7 +34,7 @@ import numpy as np
 
 from graycal.data.recording import Recording
 from graycal.errors import EstimationError
-from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, run_calibration_filter
+from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.models.params import CameraCalibration, ImuCalibration, NoiseParams
 
 PARAMETERS = ("accel_noise_density", "gyro_noise_density")
@@ -64,7 +64,7 @@ class NoiseIdOptions:
 @dataclass(frozen=True, eq=False)
 class NoiseIdResult:
     noise: NoiseParams
-    motion: object  # the MotionPrior at the optimum (identified when asked)
+    motion: MotionPrior  # at the optimum (identified when asked)
     std: dict  # parameter name -> 1-sigma
     evaluations: tuple  # ((θ dict, J), ...) in evaluation order, for the criterion plot
     criterion: float

@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,7 +36,10 @@ from graycal.estimate.state.calibration_blocks import (
     values_from_calibration,
     widened_sigma,
 )
-from graycal.models.params import Calibration, CameraCalibration
+from graycal.models.params import Calibration, CameraCalibration, NoiseParams
+
+if TYPE_CHECKING:
+    from graycal.estimate.init.initialize import InitResult
 
 
 def checked_corners(rec: Recording, camera: str, resolution: tuple[int, int] | None) -> tuple[Recording, list[str]]:
@@ -97,7 +101,7 @@ class Prepared:
     start: Calibration
     options: CalibrateOptions
     warnings: list
-    init: object  # initialize.Initialisation
+    init: InitResult
     runtime_s: float
     from_data: bool
 
@@ -518,32 +522,65 @@ def finish_stage(
     return Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, diag)
 
 
+@dataclass(frozen=True, eq=False)
+class RefinedCamera:
+    """What a refinement gave one camera, alone (``stage="refinement"``) or in a rig (``"joint
+    refinement"``): the camera's record (its camera, the IMU, their 1-sigma), the refinement's
+    identified noise (None without variance components), a rig camera's own corner noise, its
+    :func:`refinement_diagnostics` and the random walks of the IMU residuals."""
+
+    stage: str
+    runtime_s: float
+    calibration: Calibration
+    noise: NoiseParams | None
+    noise_std: dict
+    check: tuple[dict, float]
+    walks: dict
+    pixel_noise: tuple[float, float | None] | None = None  # (value, 1-sigma) of this camera's corners in a rig
+
+
+def camera_record(rec: Recording, st: FilterStage, refined: RefinedCamera | None) -> Calibration:
+    """One camera's result record from its filter stage and, when one ran, its refinement (the
+    refined camera, IMU and noise replace the filter's; the filter's stay in the diagnostics)."""
+    cal = st.result.calibration
+    final_noise, noise_std = cal.noise, dict(st.noise_std)
+    diag = dict(cal.diagnostics) | st.extra
+    stages = (["noise_identification"] if st.options.filter_likelihood else []) + ["filter"]
+    if refined is not None:
+        st.timings[refined.stage.replace(" ", "_") + "_s"] = refined.runtime_s
+        stages.append(refined.stage)
+        extra, st.timings["filter_check_s"] = refined.check
+        diag.update(extra)
+        cal = refined.calibration
+        if refined.noise is not None:  # the final weights are the refinement's own (variance components)
+            final_noise, noise_std = refined.noise, dict(refined.noise_std)
+            diag["noise_mode"] = noise_mode(st.options.filter_likelihood, set(st.options.variance_components))
+        if refined.pixel_noise is not None:
+            final_noise = replace(final_noise, pixel_noise_std_px=refined.pixel_noise[0])
+            if refined.pixel_noise[1] is not None:
+                noise_std["pixel_noise_std_px"] = refined.pixel_noise[1]
+        final_noise, noise_std = with_random_walk_estimates(final_noise, noise_std, refined.walks, diag)
+    return finish_stage(rec, st, cal, final_noise, noise_std, diag, stages)
+
+
 def _calibrate_from_initial(
     rec: Recording, initial: Calibration, options: CalibrateOptions, progress: Callable[[int, int], None] | None
 ) -> CameraOutcome:
     """:func:`calibrate_from_initial` without the self-check (the caller adds it last)."""
     st = filter_stage(rec, initial, options, progress)
     options, result = st.options, st.result
-    cal = result.calibration
-    final_noise, noise_std = cal.noise, dict(st.noise_std)
-    diag = dict(cal.diagnostics) | st.extra
-    stages = (["noise_identification"] if options.filter_likelihood else []) + ["filter"]
-    residuals = None
-    if options.refine is not None:
-        prior = refinement_prior(result, st.template, initial, options.filter.priors)
-        rr = refine(
-            rec, options.camera, result, cal.noise, st.template, options.refine_options(), options.motion, prior=prior
-        )
-        st.timings["refinement_s"] = rr.runtime_s
-        stages.append("refinement")
-        extra, st.timings["filter_check_s"] = refinement_diagnostics(rec, st, initial, rr)
-        diag.update(extra)
-        cal, residuals = rr.calibration, rr.residuals
-        if rr.noise_std:  # the final weights are the refinement's own (variance components)
-            final_noise, noise_std = rr.noise, dict(rr.noise_std)
-            diag["noise_mode"] = noise_mode(options.filter_likelihood, set(options.variance_components))
-        final_noise, noise_std = with_random_walk_estimates(
-            final_noise, noise_std, imu_random_walks(rr.residuals.imu), diag
-        )
-    cal = finish_stage(rec, st, cal, final_noise, noise_std, diag, stages)
-    return CameraOutcome(options.camera, cal, result, residuals)
+    if options.refine is None:
+        return CameraOutcome(options.camera, camera_record(rec, st, None), result)
+    prior = refinement_prior(result, st.template, initial, options.filter.priors)
+    noise = result.calibration.noise
+    rr = refine(rec, options.camera, result, noise, st.template, options.refine_options(), options.motion, prior=prior)
+    refined = RefinedCamera(
+        stage="refinement",
+        runtime_s=rr.runtime_s,
+        calibration=rr.calibration,
+        noise=rr.noise if rr.noise_std else None,
+        noise_std=dict(rr.noise_std or {}),
+        check=refinement_diagnostics(rec, st, initial, rr),
+        walks=imu_random_walks(rr.residuals.imu),
+    )
+    return CameraOutcome(options.camera, camera_record(rec, st, refined), result, rr.residuals)

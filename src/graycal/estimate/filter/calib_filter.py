@@ -28,7 +28,7 @@ from graycal.estimate.filter import kernels, ukf
 from graycal.estimate.filter.calib_model import MAX_MOTION_DENSITY, CalibrationModel, MotionPrior
 from graycal.estimate.filter.compiled_path import Stepper
 from graycal.estimate.filter.imu_track import ImuTrack
-from graycal.estimate.filter.motion_init import MIN_CORNERS, initial_motion
+from graycal.estimate.filter.motion_init import MIN_CORNERS, MotionGuess, initial_motion
 from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
     PriorSigmas,
@@ -203,7 +203,7 @@ class _Run:
     imu: ImuTrack
     imu_z: np.ndarray  # (N, 6) [y_g, y_a]
     gravity_m_s2: float
-    motion: object  # motion_init.InitialMotion
+    motion: MotionGuess
     layout: StateLayout
     model: CalibrationModel
     P: np.ndarray
