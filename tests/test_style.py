@@ -47,16 +47,34 @@ def _mypy_errors() -> dict[str, int]:
     return counts
 
 
+BASELINE = ROOT / "tests" / "data" / "mypy-baseline.txt"
+
+
+def _baseline() -> dict[str, int]:
+    out = {}
+    for line in BASELINE.read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            path, count = line.rsplit(" ", 1)
+            out[path] = int(count)
+    return out
+
+
 def test_types_no_new_mypy_error():
     """The type checker beside ruff, as a ratchet: no file has more mypy errors than
     ``tests/data/mypy-baseline.txt`` records for it (new files none), so new code type-checks
     and the old errors can only go. Fix errors, then lower the file's line."""
-    baseline = {}
-    for line in (ROOT / "tests" / "data" / "mypy-baseline.txt").read_text().splitlines():
-        if line.strip() and not line.startswith("#"):
-            path, count = line.rsplit(" ", 1)
-            baseline[path] = int(count)
+    baseline = _baseline()
     worse = {p: (n, baseline.get(p, 0)) for p, n in _mypy_errors().items() if n > baseline.get(p, 0)}
     assert not worse, "mypy errors above the baseline (file: now, allowed): " + ", ".join(
         f"{p}: {n}, {b}" for p, (n, b) in sorted(worse.items())
     )
+
+
+if __name__ == "__main__":  # python tests/test_style.py: lower the baseline to today's counts (never raise it)
+    now, old = _mypy_errors(), _baseline()
+    assert all(n <= old.get(p, 0) for p, n in now.items()), "new mypy errors: fix them instead"
+    header = (
+        "# mypy errors per file that predate the type checker (tests/test_style.py: a file may not go above its line)\n"
+    )
+    BASELINE.write_text(header + "".join(f"{p} {n}\n" for p, n in sorted(now.items())))
+    print(f"{sum(now.values())} errors in {len(now)} files")

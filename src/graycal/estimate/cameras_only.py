@@ -44,7 +44,7 @@ from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marqu
 from graycal.estimate.corner_bias import CornerBias, corner_bias
 from graycal.estimate.filter.motion_init import pnp_pose
 from graycal.estimate.init.initialize import intrinsics_from_corners
-from graycal.estimate.state.calibration_blocks import DEFAULT_FIXED
+from graycal.estimate.state.calibration_blocks import DEFAULT_FIXED, lens_parameter_blocks
 from graycal.geometry import so3
 from graycal.models.camera import camera_model_class, make_camera
 from graycal.models.params import Calibration, CameraCalibration, CameraStd
@@ -135,13 +135,6 @@ def _chordal_mean(Rs: np.ndarray) -> np.ndarray:
     return U @ D @ Vt
 
 
-def _parameter_blocks(cls) -> list[str]:
-    """The calibration block of each of a camera model's parameters (focal lengths, principal
-    point, distortion)."""
-    k = len(cls.intrinsic_names)
-    return ["focal"] * (k - 2) + ["principal_point"] * 2 + ["distortion"] * len(cls.distortion_names)
-
-
 class _Problem:
     """The bundle adjustment's residuals and sparse Jacobian (module docstring)."""
 
@@ -191,7 +184,7 @@ class _Problem:
         self.cols = {}
         for n, c in enumerate(self.cams):
             cls = self.models[c]
-            names = _parameter_blocks(cls)
+            names = lens_parameter_blocks(cls.name)
             free = np.array([i for i, nm in enumerate(names) if nm not in fixed[c]], dtype=int)
             self.cols[c] = {"intr": (col, free)}
             col += free.size
@@ -396,7 +389,7 @@ def _inflation_record(prob: _Problem, inflation: CovarianceInflation) -> dict:
     d, m, factors = inflation.sigma_factor, 6 * prob.E, {}
     for c in prob.cams:
         col, free = prob.cols[c]["intr"]
-        names = _parameter_blocks(prob.models[c])
+        names = lens_parameter_blocks(prob.models[c].name)
         per = {}
         for j, i in enumerate(free):
             per[names[i]] = max(per.get(names[i], 1.0), float(d[col - m + j]))

@@ -12,6 +12,7 @@ the joint values (``problem.RefineProblem.camera_view``).
 from __future__ import annotations
 
 import copy
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,39 +34,82 @@ from graycal.models.rolling_shutter import row_time_s
 CORNER_CHUNK = 16384  # corners per piece of the Jacobian (local_jacobian) and of a numpy projection (project)
 
 
-class CornerSet:
-    """The corners of ``camera`` in the frames the filter run ``filt`` used.
+def _row_times(t_cam: np.ndarray, uv: np.ndarray, c: dict) -> np.ndarray:
+    """``row_time_s`` of each corner under the calibration view ``c``."""
+    return row_time_s(t_cam, uv[:, 1], float(c["timeshift_cam_imu_s"][0]), float(c["line_delay_s"][0]))
 
-    ``row0``: the first row of this set in the problem's residual vector; ``cols``: the sorted
-    calibration columns (of the problem's border) of the blocks it reads, and ``slices(name)``
-    their positions within ``cols`` - both set by the problem once its layout exists."""
 
-    def __init__(self, rec: Recording, camera: str, filt: FilterResult, sigma_px: float):
+@dataclass(frozen=True, eq=False)
+class CameraCorners:
+    """The corners of ``camera`` in the frames a filter run used: pixels, target points, frame
+    and tag of each, its frame's stamp and the camera model."""
+
+    camera: str
+    uv: np.ndarray  # (N, 2) px
+    p_W: np.ndarray  # (N, 3) m
+    corner_frame: np.ndarray  # (N,) index into the filter run's frames
+    corner_tag: np.ndarray  # (N,) tag of each corner (the corner-bias diagnostic); -1: no tags
+    t_cam: np.ndarray  # (N,) its frame's stamp [s]
+    camera_model: str
+
+    @classmethod
+    def of(cls, rec: Recording, camera: str, filt: FilterResult) -> CameraCorners:
         h = filt.history
         cam = rec.cameras[camera]
         obs = cam.corners
         rows = [np.arange(obs.offsets[f], obs.offsets[f + 1]) for f in h.frame_index]
         sel = np.concatenate(rows)
-        self.camera = camera
-        self.uv = obs.uv_px[sel]
-        self.p_W = obs.p_W_m[sel]
-        self.corner_frame = np.concatenate([np.full(r.size, i) for i, r in enumerate(rows)])
-        # the tag of each corner (the corner-bias diagnostic; the target's corners_per_tag); -1: no tags
+        corner_frame = np.concatenate([np.full(r.size, i) for i, r in enumerate(rows)])
         per_tag = getattr(rec.target, "corners_per_tag", 0)
-        self.corner_tag = obs.corner_id[sel] // per_tag if per_tag else np.full(sel.size, -1)
-        self.t_cam = cam.t_s[h.frame_index][self.corner_frame]
-        self.cam_cls = camera_model_class(filt.calibration.cameras[camera].camera_model)
-        self.sigma_px = float(sigma_px)
-        self.corner_keep = np.ones(self.uv.shape[0])  # 0 drops an outlying corner (refine: outlier rejection)
-        self.n_rows = 2 * self.uv.shape[0]
-        self.row0 = 0
-        self.cols = np.zeros(0, dtype=int)
-        self.slices: dict[str, slice] = {}
-        self.spline = None
-        self.R_0 = np.eye(3)
+        return cls(
+            camera=camera,
+            uv=obs.uv_px[sel],
+            p_W=obs.p_W_m[sel],
+            corner_frame=corner_frame,
+            corner_tag=obs.corner_id[sel] // per_tag if per_tag else np.full(sel.size, -1),
+            t_cam=cam.t_s[h.frame_index][corner_frame],
+            camera_model=filt.calibration.cameras[camera].camera_model,
+        )
 
     def row_times(self, c: dict) -> np.ndarray:
-        return row_time_s(self.t_cam, self.uv[:, 1], float(c["timeshift_cam_imu_s"][0]), float(c["line_delay_s"][0]))
+        """Each corner's exposure time under the calibration view ``c``."""
+        return _row_times(self.t_cam, self.uv, c)
+
+
+class CornerSet:
+    """One camera's corners (:class:`CameraCorners`) as rows of a refinement problem, complete at
+    construction: ``row0``, the first row of this set in the problem's residual vector;
+    ``cols``, the sorted calibration columns (of the problem's border) of the blocks it reads,
+    and ``slices`` their positions within ``cols`` by block name; the problem's trajectory
+    ``spline`` and its reference attitude ``R_0``. ``corner_keep`` is the one thing the
+    refinement changes afterwards (0 drops an outlying corner)."""
+
+    def __init__(
+        self,
+        corners: CameraCorners,
+        sigma_px: float,
+        row0: int,
+        cols: np.ndarray,
+        slices: dict[str, slice],
+        spline,
+        R_0: np.ndarray,
+    ):
+        self.corners = corners
+        self.camera = corners.camera
+        self.uv, self.p_W, self.t_cam = corners.uv, corners.p_W, corners.t_cam
+        self.corner_frame, self.corner_tag = corners.corner_frame, corners.corner_tag
+        self.cam_cls = camera_model_class(corners.camera_model)
+        self.sigma_px = float(sigma_px)
+        self.corner_keep = np.ones(self.uv.shape[0])
+        self.n_rows = 2 * self.uv.shape[0]
+        self.row0 = int(row0)
+        self.cols = cols
+        self.slices = slices
+        self.spline = spline
+        self.R_0 = R_0
+
+    def row_times(self, c: dict) -> np.ndarray:
+        return _row_times(self.t_cam, self.uv, c)  # this set's own arrays (a chunk's in _chunks)
 
     def geometry(self, c_r, c_p, c: dict, local: bool = False):
         """Each corner in the camera frame at its row's time, ``p_C = R_C_I R(t_j)ᵀ (p_W - p(t_j))

@@ -15,7 +15,7 @@ from graycal._numba import njit
 from graycal.data.recording import Recording
 from graycal.errors import EstimationError, InputError
 from graycal.estimate.batch.bspline import UniformBSpline
-from graycal.estimate.batch.corner_set import CornerSet
+from graycal.estimate.batch.corner_set import CameraCorners, CornerSet
 from graycal.estimate.batch.normal_equations import BlockJacobian, RowBlocks, SplineRowBlocks
 from graycal.estimate.batch.observability import hold_sigma
 from graycal.estimate.filter.calib_filter import FilterResult
@@ -123,13 +123,8 @@ class RefineProblem:
         self.prior = None if prior is None else self._joint_prior(prior)
         self.gravity_m_s2 = float(np.linalg.norm(first.calibration.imu.gravity_in_target))
         c0 = self.cal_layout.unpack(self.x_cal0)
-        self.sets = [CornerSet(rec, cam, filters[cam], noise.pixel_noise_std_px) for cam in self.cameras]
-        row0 = 0
-        for s in self.sets:
-            s.row0, row0 = row0, row0 + s.n_rows
-            s.cols = self.cal_layout.tangent_indices([block_key(s.camera, n) for n in CAMERA_BLOCKS])
-            s.slices = self._compact(s.cols, s.camera)
-        t_rows = np.concatenate([s.row_times(self.camera_view(c0, s.camera)) for s in self.sets])
+        corners = [CameraCorners.of(rec, cam, filters[cam]) for cam in self.cameras]
+        t_rows = np.concatenate([k.row_times(self.camera_view(c0, k.camera)) for k in corners])
         imu = rec.imu
         t_a = max(float(t_rows.min()) - _SPLINE_MARGIN_S, float(imu.t_s[0]))
         t_b = min(float(t_rows.max()) + _SPLINE_MARGIN_S, float(imu.t_s[-1]))
@@ -152,8 +147,12 @@ class RefineProblem:
         self.n = self.spline.n_control
         self.imu_w = [self.spline.weights(self.t_imu, d) for d in (0, 1, 2)]
         self.c_r0, self.c_p0 = self._initial_spline([f.history for f in filters.values()])
-        for s in self.sets:
-            s.spline, s.R_0 = self.spline, self.R_0
+        self.sets, row0 = [], 0
+        for k in corners:
+            cols = self.cal_layout.tangent_indices([block_key(k.camera, n) for n in CAMERA_BLOCKS])
+            s = CornerSet(k, noise.pixel_noise_std_px, row0, cols, self._compact(cols, k.camera), self.spline, self.R_0)
+            self.sets.append(s)
+            row0 += s.n_rows
         self.n_cam = row0
         self.n_imu = 6 * self.t_imu.size
         self.n_prior = self.nc if self.prior is not None else 0

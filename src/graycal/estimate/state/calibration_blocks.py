@@ -45,6 +45,8 @@ class CalibrationBlock:
     ``relative``); ``read_by``: the measurement model that reads it (``"camera"`` or ``"imu"``);
     ``per_camera``: one per camera (the others are the IMU's and the target's);
     ``moves_row_time``: it shifts the time a corner is seen at (``t_cam + Δt + v·ℓ``);
+    ``lens``: a parameter of the camera model itself (its intrinsics and distortion, in the
+    model's parameter order), what a cameras-only calibration estimates besides the rig;
     ``fixed_for``: camera models that hold it fixed by default."""
 
     name: str
@@ -56,6 +58,7 @@ class CalibrationBlock:
     relative: bool = False
     moves_row_time: bool = False
     fixed_for: tuple[str, ...] = ()
+    lens: bool = False
 
 
 def _triad_rows(sensor: str, bias_prior: str) -> tuple[CalibrationBlock, ...]:
@@ -71,9 +74,11 @@ BLOCK_TABLE: tuple[CalibrationBlock, ...] = (
     CalibrationBlock("R_C_I", "rot", 3, "rotation_rad", "camera", True),
     CalibrationBlock("t_C_I", "vec", 3, "translation_m", "camera", True),
     CalibrationBlock("timeshift_cam_imu_s", "vec", 1, "timeshift_s", "camera", True, moves_row_time=True),
-    CalibrationBlock("focal", "vec", "focal", "focal_rel", "camera", True, relative=True),
-    CalibrationBlock("principal_point", "vec", 2, "principal_point_px", "camera", True, fixed_for=("pinhole-radial",)),
-    CalibrationBlock("distortion", "vec", "distortion", "distortion", "camera", True),
+    CalibrationBlock("focal", "vec", "focal", "focal_rel", "camera", True, relative=True, lens=True),
+    CalibrationBlock(
+        "principal_point", "vec", 2, "principal_point_px", "camera", True, fixed_for=("pinhole-radial",), lens=True
+    ),
+    CalibrationBlock("distortion", "vec", "distortion", "distortion", "camera", True, lens=True),
     CalibrationBlock("line_delay_s", "vec", 1, "line_delay_s", "camera", True, moves_row_time=True),
     *_triad_rows("gyro", "gyro_bias_rad_s"),
     *_triad_rows("accel", "accel_bias_m_s2"),
@@ -83,6 +88,7 @@ BLOCKS_BY_NAME = {b.name: b for b in BLOCK_TABLE}
 CALIBRATION_BLOCKS = tuple(b.name for b in BLOCK_TABLE)
 CAMERA_BLOCKS = tuple(b.name for b in BLOCK_TABLE if b.per_camera)
 TIME_BLOCKS = tuple(b.name for b in BLOCK_TABLE if b.moves_row_time)
+LENS_BLOCKS = tuple(b.name for b in BLOCK_TABLE if b.lens)
 DEFAULT_FIXED = {
     m: tuple(b.name for b in BLOCK_TABLE if m in b.fixed_for) for m in {m for b in BLOCK_TABLE for m in b.fixed_for}
 }
@@ -117,6 +123,12 @@ def block_size(block: CalibrationBlock, camera_model: str) -> int:
         return block.size
     cls = camera_model_class(camera_model)
     return len(cls.intrinsic_names) - 2 if block.size == "focal" else len(cls.distortion_names)
+
+
+def lens_parameter_blocks(camera_model: str) -> list[str]:
+    """The block of each of ``camera_model``'s parameters (intrinsics, then distortion: the
+    model's own order), from the table's lens rows."""
+    return [b.name for b in BLOCK_TABLE if b.lens for _ in range(block_size(b, camera_model))]
 
 
 DEG = np.pi / 180.0
