@@ -5,6 +5,7 @@ import dataclasses as dc
 import numpy as np
 import pytest
 
+from graycal.estimate.diagnostics import FilterEstimate
 from graycal.estimate.self_check import SelfCheckOptions, self_check
 from graycal.geometry import make_transform, so3
 from graycal.models.imu import TriadIntrinsics
@@ -41,17 +42,20 @@ def _result(**diag_changes) -> Calibration:
         "nis_mean": 0.9,
         "reprojection_rms_px": 0.3,
         "refine_frame_whiteness": 0.5,
-        "filter_estimate": {
-            "cameras": {
-                "cam0": {
-                    "T_cam_imu": make_transform(
-                        R @ so3.exp(np.array([1e-4, 0, 0])), np.array([0.061, -0.01, 0.0])
-                    ).tolist(),
-                    "timeshift_cam_imu_s": 0.0105,
-                    "std": {"rotation_rad": [3e-4] * 3, "translation_m": [1e-3] * 3, "timeshift_cam_imu_s": 2e-5},
-                }
-            }
-        },
+        "filter_estimate": FilterEstimate(
+            {
+                "cam0": dc.replace(
+                    cam,
+                    T_C_I=make_transform(R @ so3.exp(np.array([1e-4, 0, 0])), np.array([0.061, -0.01, 0.0])),
+                    timeshift_cam_imu_s=0.0105,
+                )
+            },
+            {
+                "cam0": CameraStd(
+                    rotation_rad=np.full(3, 3e-4), translation_m=np.full(3, 1e-3), timeshift_cam_imu_s=2e-5
+                )
+            },
+        ),
         "initialisation": {
             "time_search_s": 1.0,
             "timeshift_cam_imu_s": 0.0101,
@@ -83,10 +87,11 @@ def _with_imu(cal: Calibration, sensor: str, **triad) -> Calibration:
 
 
 def _far_filter(rot_deg=0.0, trans_m=0.0, dt_s=0.0):
-    fe = _result().diagnostics["filter_estimate"]["cameras"]["cam0"]
-    T = np.asarray(fe["T_cam_imu"])
-    T = make_transform(T[:3, :3] @ so3.exp(np.deg2rad([rot_deg, 0, 0])), T[:3, 3] + [trans_m, 0, 0])
-    return {"cameras": {"cam0": dict(fe, T_cam_imu=T.tolist(), timeshift_cam_imu_s=fe["timeshift_cam_imu_s"] + dt_s)}}
+    fe = _result().diagnostics["filter_estimate"]
+    c = fe.cameras["cam0"]
+    T = make_transform(c.R_C_I @ so3.exp(np.deg2rad([rot_deg, 0, 0])), c.t_C_I + [trans_m, 0, 0])
+    far = dc.replace(c, T_C_I=T, timeshift_cam_imu_s=c.timeshift_cam_imu_s + dt_s)
+    return FilterEstimate({"cam0": far}, fe.std)
 
 
 CASES = [

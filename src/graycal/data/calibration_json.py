@@ -42,9 +42,12 @@ NOISE_KEYS = {
 
 
 def _plain(x):
-    """numpy -> JSON values; non-finite floats become null."""
+    """numpy -> JSON values; non-finite floats become null; a typed diagnostics record (one with
+    ``to_json``, e.g. ``estimate.diagnostics.FilterEstimate``) as its JSON."""
     if x is None:
         return None
+    if hasattr(x, "to_json"):
+        return _plain(x.to_json())
     if isinstance(x, dict):
         return {str(k): _plain(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):

@@ -8,27 +8,34 @@ tools read those keys, so the names here do not change without a format change).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+import copy
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
 
 import numpy as np
 
-from graycal.models.params import Calibration, NoiseParams
+from graycal.models.params import Calibration, CameraCalibration, CameraStd, NoiseParams
 
 
 def _plain(v):
-    """JSON-ready value: numpy scalars and arrays as Python floats and lists."""
+    """A field's value for the diagnostics: numpy scalars and arrays as Python floats and lists,
+    other records as dicts, containers copied; a typed record with its own ``to_json`` (a
+    :class:`FilterEstimate`) stays typed until ``calibration.json`` is written."""
+    if hasattr(v, "to_json"):
+        return v
+    if is_dataclass(v) and not isinstance(v, type):
+        return asdict(v)
     if isinstance(v, np.ndarray):
         return v.tolist()
     if isinstance(v, np.generic):
         return v.item()
-    return v
+    return copy.deepcopy(v)
 
 
 @dataclass(frozen=True)
 class _Record:
     def to_json(self) -> dict:
         """The record as ``calibration.json``'s ``diagnostics`` keys."""
-        return {f.name: _plain(v) for f, v in zip(fields(self), asdict(self).values())}
+        return {f.name: _plain(getattr(self, f.name)) for f in fields(self)}
 
 
 @dataclass(frozen=True)
@@ -68,8 +75,8 @@ class NoiseIdDiagnostics(_Record):
 class RefinementDiagnostics(_Record):
     """The batch refinement (``refine``), beside the filter's own estimate and noise."""
 
-    filter_estimate: dict
-    filter_check_estimate: dict | None  # the filter re-run at the identified weights
+    filter_estimate: FilterEstimate
+    filter_check_estimate: FilterEstimate | None  # the filter re-run at the identified weights
     refine_cost: float
     refine_chi2_per_dof: float
     refine_iterations: int
@@ -95,20 +102,34 @@ class RefinementDiagnostics(_Record):
     refine_held: list = field(default_factory=list)  # observability: directions the data left free, held at the prior
 
 
-def filter_estimate_record(cal: Calibration) -> dict:
-    """A filter run's camera estimates and their extrinsic 1-sigma, for the diagnostics."""
-    return {
-        "cameras": {
-            k: {
-                "intrinsics": v.intrinsics.tolist(),
-                "T_cam_imu": v.T_C_I.tolist(),
-                "timeshift_cam_imu_s": v.timeshift_cam_imu_s,
-                "line_delay_s": v.line_delay_s,
-                "std": _camera_std_record(cal.camera_std.get(k)),
+@dataclass(frozen=True, eq=False)
+class FilterEstimate:
+    """A filter run's camera estimates and their 1-sigma, which the self-check compares the
+    refinement with (``diagnostics.filter_estimate`` and its siblings); ``weights``: how the run
+    was weighted where that is not the first run's (``noise``, ``motion``). Kept typed in the
+    diagnostics; ``to_json`` is what ``calibration.json`` carries."""
+
+    cameras: dict[str, CameraCalibration]
+    std: dict[str, CameraStd]
+    weights: dict = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, cal: Calibration, **weights) -> FilterEstimate:
+        return cls(dict(cal.cameras), dict(cal.camera_std), weights)
+
+    def to_json(self) -> dict:
+        return {
+            "cameras": {
+                k: {
+                    "intrinsics": v.intrinsics.tolist(),
+                    "T_cam_imu": v.T_C_I.tolist(),
+                    "timeshift_cam_imu_s": v.timeshift_cam_imu_s,
+                    "line_delay_s": v.line_delay_s,
+                    "std": _camera_std_record(self.std.get(k)),
+                }
+                for k, v in self.cameras.items()
             }
-            for k, v in cal.cameras.items()
-        }
-    }
+        } | self.weights
 
 
 def _camera_std_record(s) -> dict | None:

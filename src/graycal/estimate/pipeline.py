@@ -18,7 +18,7 @@ from graycal.data.recording import Recording
 from graycal.errors import GraycalError, InputError
 from graycal.estimate.batch.refine import refine
 from graycal.estimate.batch.residuals import RefineResiduals
-from graycal.estimate.diagnostics import NoiseIdDiagnostics, RefinementDiagnostics, filter_estimate_record, noise_record
+from graycal.estimate.diagnostics import FilterEstimate, NoiseIdDiagnostics, RefinementDiagnostics, noise_record
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, run_calibration_filter
 from graycal.estimate.filter_restarts import filter_with_restarts
 from graycal.estimate.init.motion_density import motion_prior_from_imu
@@ -358,8 +358,8 @@ def _refinement_record(
         )
         groups = {k: g for k, g in groups.items() if not k.startswith("corners/") or k == f"corners/{camera}"}
     return RefinementDiagnostics(
-        filter_estimate=filter_estimate_record(cal),
-        filter_check_estimate=None if check_cal is None else filter_estimate_record(check_cal) | check_info,
+        filter_estimate=FilterEstimate.of(cal),
+        filter_check_estimate=None if check_cal is None else FilterEstimate.of(check_cal, **check_info),
         refine_cost=rr.cost,
         refine_chi2_per_dof=2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
         refine_iterations=rr.iterations,
@@ -486,7 +486,7 @@ def _filter_from_refined(rec: Recording, st: FilterStage, rr, camera: str, o, ga
         res = run_calibration_filter(rec, camera, cal.cameras[camera], cal.imu, rr.noise, fopts).calibration
     except GraycalError as e:
         return {"filter_from_refined_error": str(e)}
-    out = {"filter_from_refined_estimate": filter_estimate_record(res)}
+    out: dict = {"filter_from_refined_estimate": FilterEstimate.of(res)}
     probe = Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std)
     if not stage_disagreement(probe, camera, {"filter_estimate": out["filter_from_refined_estimate"]}, o):
         out["self_check_notes"] = [

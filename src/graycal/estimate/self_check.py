@@ -55,8 +55,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from graycal.estimate.corner_bias import CornerBias
+from graycal.estimate.diagnostics import FilterEstimate
 from graycal.geometry import so3
-from graycal.models.params import Calibration
+from graycal.models.params import Calibration, CameraStd
 
 
 @dataclass(frozen=True)
@@ -124,7 +125,7 @@ def _imu_reasons(cal: Calibration, o: SelfCheckOptions) -> list[str]:
 
 
 def _noise_reasons(cal: Calibration, d: dict, o: SelfCheckOptions) -> list[str]:
-    out = []
+    out: list[str] = []
     n = cal.noise
     if n is None:
         return out
@@ -167,41 +168,42 @@ def _residual_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
     return out
 
 
-def _stage_gaps(cal: Calibration, camera: str, fe: dict | None, o: SelfCheckOptions) -> list[str]:
+def _stage_gaps(cal: Calibration, camera: str, fe: FilterEstimate | None, o: SelfCheckOptions) -> list[str]:
     """Reasons for one filter estimate ``fe``: a gap beyond ``max_stage_sigmas`` of the combined
     1-sigma ``√(σ_filter² + σ_refined²)`` and beyond the absolute floor."""
-    fe = (fe or {}).get("cameras", {}).get(camera)
-    std = cal.camera_std.get(camera)
-    if fe is None or std is None or camera not in cal.cameras:
+    if fe is None:
         return []
-    fs = fe.get("std") or {}
+    f = fe.cameras.get(camera)
+    std = cal.camera_std.get(camera)
+    if f is None or std is None or camera not in cal.cameras:
+        return []
+    fs = fe.std.get(camera) or CameraStd()
     c = cal.cameras[camera]
-    Tf = np.asarray(fe["T_cam_imu"], dtype=float)
     out = []
     checks = (
         (
             "rotation",
-            float(np.linalg.norm(so3.boxminus(Tf[:3, :3], c.R_C_I))),
+            float(np.linalg.norm(so3.boxminus(f.R_C_I, c.R_C_I))),
             std.rotation_rad,
-            fs.get("rotation_rad"),
+            fs.rotation_rad,
             np.deg2rad(o.stage_floor_rotation_deg),
             np.rad2deg,
             "deg",
         ),
         (
             "translation",
-            float(np.linalg.norm(Tf[:3, 3] - c.t_C_I)),
+            float(np.linalg.norm(f.t_C_I - c.t_C_I)),
             std.translation_m,
-            fs.get("translation_m"),
+            fs.translation_m,
             o.stage_floor_translation_m,
             lambda x: 1e3 * x,
             "mm",
         ),
         (
             "time delay",
-            abs(float(fe["timeshift_cam_imu_s"]) - c.timeshift_cam_imu_s),
+            abs(float(f.timeshift_cam_imu_s) - c.timeshift_cam_imu_s),
             std.timeshift_cam_imu_s,
-            fs.get("timeshift_cam_imu_s"),
+            fs.timeshift_cam_imu_s,
             o.stage_floor_timeshift_s,
             lambda x: 1e3 * x,
             "ms",
