@@ -91,7 +91,7 @@ def calibrate_rig(
     walks = imu_random_walks(rr.residuals.imu)
     out = []
     for c, check in zip(cameras, checks):
-        refined = _camera_in_rig(rec, stages[c], rr, runtime, check, walks)
+        refined = _camera_in_rig(stages[c], rr, runtime, check, walks)
         record = with_initialisation(prepared[c], camera_record(rec, stages[c], refined))
         out.append(CameraOutcome(c, record, stages[c].result, rr.residuals))
     out[0].calibration.diagnostics["rig"] = rig_record(rr, runtime)
@@ -147,7 +147,7 @@ def _first_runs(rec, cameras, options, initial, camera_model, progress: Progress
     return {c: r[0] for c, r in zip(cameras, runs)}, {c: r[1] for c, r in zip(cameras, runs)}
 
 
-def _camera_in_rig(rec: Recording, st: FilterStage, rr: RefineResult, runtime: float, check, walks) -> RefinedCamera:
+def _camera_in_rig(st: FilterStage, rr: RefineResult, runtime: float, check, walks) -> RefinedCamera:
     """One camera's share of the joint refinement ``rr``: its camera and 1-sigma (with those of
     ``T_cn_cnm1`` to the previous camera), the shared IMU and noise, its own corner noise;
     ``check``: its :func:`refinement_diagnostics`; ``walks``: the shared IMU's random walks."""
