@@ -164,7 +164,7 @@ def _camera_in_rig(st: FilterStage, rr: RefineResult, runtime: float, check, wal
             {cam: rr.calibration.cameras[cam]}, rr.calibration.imu, None, {cam: std}, rr.calibration.imu_std
         ),
         noise=rr.noise if rr.noise_std else None,
-        noise_std=dict(rr.noise_std or {}),
+        noise_std=rr.noise_std or {},
         check=check,
         walks=walks,
         pixel_noise=(pc["pixel_noise_std_px"], pc["pixel_noise_std_px_std"]),

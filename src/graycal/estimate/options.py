@@ -7,10 +7,11 @@ UKF, ``RefineOptions`` for the batch refinement, ``SelfCheckOptions``); how the 
 is :class:`NoiseOptions`, whose :class:`NoiseMode` decides which stages estimate which
 densities.
 
-Three fields of the nested records are the pipeline's, not the user's, and are overwritten:
+Four fields of the nested records are the pipeline's, not the user's, and are overwritten:
 ``filter.fixed`` (from ``fixed``), ``filter.motion`` (from ``motion``, measured on the IMU
-samples when None) and ``refine.variance_components`` (from ``noise``); ``filter.priors`` is
-replaced by the initialisation's when the run starts from the data alone.
+samples when None), ``refine.variance_components`` (from ``noise``) and
+``refine.walk_in_background`` (from ``jobs``); ``filter.priors`` is replaced by the
+initialisation's when the run starts from the data alone.
 """
 
 from __future__ import annotations

@@ -579,7 +579,7 @@ def _calibrate_from_initial(
         runtime_s=rr.runtime_s,
         calibration=rr.calibration,
         noise=rr.noise if rr.noise_std else None,
-        noise_std=dict(rr.noise_std or {}),
+        noise_std=rr.noise_std or {},
         check=refinement_diagnostics(rec, st, initial, rr),
         walks=imu_random_walks(rr.residuals.imu),
     )
