@@ -70,3 +70,11 @@ def assert_matches_golden(path: Path, name: str, rtol: float | None = None) -> N
         return
     out = differences(path, target, GOLDEN_RTOL if rtol is None else rtol)
     assert not out, f"{len(out)} differences from the golden file, first ones:\n" + "\n".join(out[:15])
+
+
+def file_diagnostics(cal) -> dict:
+    """``cal``'s diagnostics as ``calibration.json`` carries them (the typed run record through
+    the one serialiser), for tests that check the file's keys."""
+    from graycal.data.calibration_json import calibration_to_dict
+
+    return calibration_to_dict(cal)["diagnostics"]

@@ -19,7 +19,7 @@ ALLOWED = {
     "geometry": {"errors"},
     "models": {"errors", "geometry"},
     "estimate": {"_numba", "errors", "geometry", "models", "data.recording"},
-    "report": {"errors", "geometry", "models"},
+    "report": {"errors", "estimate.run_record", "geometry", "models"},
     "data": {"errors", "geometry", "models"},
     "targets": {"_numba", "data", "errors", "geometry", "models"},
     "sim": {"_numba", "data.images", "data.recording", "errors", "geometry", "models", "targets"},

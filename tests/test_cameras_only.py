@@ -22,6 +22,7 @@ from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
 from graycal.targets import Checkerboard
 from graycal.targets.detect import detect_corners
+from tests.golden import file_diagnostics
 
 # a synchronised global-shutter pair: the reference camera and a pinhole-radtan camera 11 cm beside it
 GLOBAL = REFERENCE.replace(camera=dc.replace(REFERENCE.camera, line_delay_s=0.0))
@@ -61,7 +62,7 @@ def test_simulated_pair_intrinsics_and_link_are_consistent_over_seeds():
         rec, truth = simulate(GLOBAL.replace(duration_s=10.0), seed=seed, rig=PAIR)
         res = calibrate_cameras(rec.cameras, {c: rec.cameras[c].camera_model for c in rec.cameras})
         assert res.per_camera["cam1"]["frames"] > 200 and 0.9 < res.per_camera["cam1"]["pixel_noise_px"] < 1.1
-        factors = res.calibration.diagnostics["sigma_inflation"]["factors"]
+        factors = file_diagnostics(res.calibration)["sigma_inflation"]["factors"]
         assert max(max(v.values()) for v in factors.values()) < 1.5  # white errors: (almost) no inflation
         Z.append(_z(res, truth))
     Z = np.array(Z)
@@ -84,7 +85,7 @@ def test_cameras_only_result_starts_the_joint_camera_imu_calibration():
     opts = CalibrateOptions(jobs=1, fixed=("line_delay_s",))
     runs = calibrate_rig(rec, ["cam0", "cam1"], opts, initial=res.calibration)
     for cam, cal in ((o.camera, o.calibration) for o in runs):
-        d = cal.diagnostics
+        d = file_diagnostics(cal)
         assert d["initialisation"]["from"] == "--initial" and d["self_check"]["passed"], d["self_check"]
         z = {k: abs(e - t) / s for k, (t, e, s) in calibration_errors(cal, truth, cam).items() if s > 0}
         assert max(z.values()) < 3.5, (cam, max(z, key=z.get), max(z.values()))
@@ -122,7 +123,7 @@ def test_chessboard_stills_agree_with_opencvs_reference(shared_data, tmp_path):
     noise = ref.getNode("avg_reprojection_error").real()
     assert abs(c.intrinsics[0] / K[0, 0] - 1) < 0.01 and abs(c.intrinsics[1] / K[1, 1] - 1) < 0.01
     assert np.all(np.abs(c.intrinsics[2:] - [K[0, 2], K[1, 2]]) < 3.0)
-    per = cal.diagnostics["per_camera"]["cam0"]
+    per = file_diagnostics(cal)["per_camera"]["cam0"]
     assert per["frames"] >= 12 and per["reprojection_rms_px"] < noise
     # the reference intrinsics on the same corners (a PnP pose per view), and ours
     board = Checkerboard(6, 9, 0.025, 0.025)

@@ -77,7 +77,7 @@ def test_cameras_only_reports_a_tag_scale_bias_by_what_it_did_to_the_calibration
     rec, _ = simulate(APRILGRID.replace(duration_s=20.0), seed=2)
     models = {"cam0": "pinhole-radial"}
     fair = calibrate_cameras({"cam0": rec.cameras["cam0"]}, models, corners_per_tag=4)
-    assert "self_check" not in fair.calibration.diagnostics
+    assert fair.calibration.diagnostics.self_check is None
     assert not fair.per_camera["cam0"]["corner_bias"]["flagged"]
     f0, s0 = fair.calibration.cameras["cam0"].intrinsics[0], fair.calibration.camera_std["cam0"].intrinsics[0]
     for bias_px, fails in ((0.07, False), (0.5, True)):
@@ -88,9 +88,9 @@ def test_cameras_only_reports_a_tag_scale_bias_by_what_it_did_to_the_calibration
         moved = abs(res.calibration.cameras["cam0"].intrinsics[0] - f0) / s0
         assert record["flagged"] and abs(record["shift_sigma"] - moved) < 0.15 * moved + 0.2, (record, moved)
         if fails:
-            assert not d["self_check"]["passed"] and "moved the calibration" in d["self_check"]["reasons"][0]
+            assert not d.self_check.passed and "moved the calibration" in d.self_check.reasons[0]
         else:
-            assert "self_check" not in d and any("reported, not failed" in w for w in d["warnings"])
+            assert d.self_check is None and any("reported, not failed" in w for w in d.warnings)
 
 
 def test_the_camera_imu_refinement_reports_the_bias_and_the_self_check_fails_on_it():
@@ -105,11 +105,11 @@ def test_the_camera_imu_refinement_reports_the_bias_and_the_self_check_fails_on_
     for bias_px in (0.0, 0.5):
         cal, _ = calibrate(_with_tag_scale_bias(rec, "cam0", bias_px) if bias_px else rec, opts)
         d = cal.diagnostics
-        record = d["refine_corner_bias"]
-        reasons = [r for r in d["self_check"]["reasons"] if "corner detector bias" in r]
-        assert record["tag_scale"] and record["radial"]
+        record = d.refinement.refine_corner_bias
+        reasons = [r for r in d.self_check.reasons if "corner detector bias" in r]
+        assert record.tag_scale and record.radial
         if bias_px:
-            assert record["flagged"] and record["shift_sigma"] > 3, record
-            assert reasons and not d["self_check"]["passed"], d["self_check"]
+            assert record.flagged and record.shift_sigma > 3, record
+            assert reasons and not d.self_check.passed, d.self_check
         else:
-            assert not record["flagged"] and not reasons, record
+            assert not record.flagged and not reasons, record

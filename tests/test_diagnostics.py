@@ -32,9 +32,9 @@ def test_filter_run_writes_every_filter_field():
         rec, "cam0", truth.cameras["cam0"], truth.imu, truth.noise, FilterOptions(fixed=("principal_point",))
     )
     d = r.calibration.diagnostics
-    assert {f.name for f in dataclasses.fields(FilterDiagnostics)} <= set(d)
-    assert d["frames_used"] == r.n_frames_used and d["imu_samples_used"] == len(r.imu_records)
-    assert d["filter_runtime_s"] > 0
+    assert isinstance(d, FilterDiagnostics)
+    assert d.frames_used == r.n_frames_used and d.imu_samples_used == len(r.imu_records)
+    assert d.filter_runtime_s > 0
 
 
 def test_record_field_names_do_not_collide():

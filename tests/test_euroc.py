@@ -10,7 +10,7 @@ from graycal.data.calibration_json import write_calibration
 from graycal.data.corner_files import read_corner_folder
 from graycal.estimate.pipeline import CalibrateOptions, calibrate
 from graycal.geometry import so3
-from tests.golden import assert_matches_golden
+from tests.golden import assert_matches_golden, file_diagnostics
 
 # EuRoC's published camera-IMU calibration (sensor.yaml T_BS of cam0 / cam1 = T_imu_cam); their
 # composition reproduces config.yaml's T_cam0_cam1 to 1e-9
@@ -72,7 +72,7 @@ def test_default_pipeline_closes_the_loop_on_the_real_stereo_rig(shared_data, tm
             CalibrateOptions(camera=cam, fixed=("line_delay_s",)),
             camera_model="pinhole-radtan",
         )
-        c, d = cal.cameras[cam], cal.diagnostics
+        c, d = cal.cameras[cam], file_diagnostics(cal)
         T[cam] = c.T_C_I
         write_calibration(tmp_path / f"{cam}.json", cal)
         assert_matches_golden(tmp_path / f"{cam}.json", f"euroc-{cam}.json")
@@ -120,13 +120,13 @@ def test_both_cameras_in_one_refinement_on_the_real_rig(shared_data, tmp_path):
         write_calibration(tmp_path / f"rig-{o.camera}.json", o.calibration)
         assert_matches_golden(tmp_path / f"rig-{o.camera}.json", f"euroc-rig-{o.camera}.json")
     for cam, cal in ((o.camera, o.calibration) for o in runs):
-        d = cal.diagnostics
+        d = file_diagnostics(cal)
         assert d["self_check"]["passed"], (cam, d["self_check"])
         assert abs(cal.cameras[cam].timeshift_cam_imu_s) < 0.5e-3
         assert 0.2 < cal.noise.pixel_noise_std_px < 0.45
         (fixed,) = d["fixed_block_checks"]  # --fix line_delay_s: tested, negligible
         assert fixed["block"] == "line_delay_s" and fixed["shift"]["translation_mm"] < 0.5
-    (link,) = runs[0].calibration.diagnostics["rig"]["links"]
+    (link,) = file_diagnostics(runs[0].calibration)["rig"]["links"]
     rot, trans = _rot_trans(np.array(link["T_cn_cnm1"]) @ T01)
     assert rot < 0.1 and trans < 3.0, (rot, trans)
     assert 0 < max(link["translation_std_m"]) < 2e-3
@@ -182,7 +182,7 @@ def halves_z(cals: list, camera: str, white: bool = False) -> dict[str, float]:
     the white-noise 1-sigma)."""
     from graycal.evaluate.errors import calibration_errors
 
-    factors = [c.diagnostics["refine_sigma_inflation"]["factors"] if white else None for c in cals]
+    factors = [file_diagnostics(c)["refine_sigma_inflation"]["factors"] if white else None for c in cals]
     first = calibration_errors(cals[0], cals[0], camera)
     out = {}
     for name, (v1, v2, s2) in calibration_errors(cals[1], cals[0], camera).items():

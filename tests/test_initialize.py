@@ -96,7 +96,7 @@ def test_a_given_initial_guess_is_checked_against_the_data():
         CalibrateOptions(noise=NoiseOptions.fixed(truth.noise), refine=None),
         initial=Calibration({"cam0": wrong}, ImuCalibration()),
     )
-    w = " ".join(cal.diagnostics["warnings"])
+    w = " ".join(cal.diagnostics.warnings)
     import re
 
     (deg,) = re.findall(
@@ -105,7 +105,7 @@ def test_a_given_initial_guess_is_checked_against_the_data():
     assert 31 <= int(deg) <= 38, w
     (ms,) = re.findall(r"--initial time delay 0.0 ms explains the gyro worse than the data's ([\d.]+) ms", w)
     assert abs(float(ms) - 100.0) < 5.0, w  # the truth: 100 ms
-    assert cal.diagnostics["initialisation"]["from"] == "--initial"
+    assert not cal.diagnostics.initialisation.from_data
 
 
 @pytest.mark.parametrize("seed", [0, 2, 5, 7])
@@ -125,9 +125,9 @@ def test_gentle_quasi_periodic_motion_from_the_family_is_initialised(seed):
     assert abs(c.timeshift_cam_imu_s - t.timeshift_cam_imu_s) < (3e-3 if gs else 20e-3)
     best = res.delay_candidates[0]
     assert all(
-        c["residual"] > 1.5 * best["residual"] for c in res.delay_candidates[1:]
+        c.residual > 1.5 * best.residual for c in res.delay_candidates[1:]
     )  # other minima clearly worse: no ambiguity
-    assert abs(best["timeshift_s"] - t.timeshift_cam_imu_s) < (3e-3 if gs else 20e-3)
+    assert abs(best.timeshift_s - t.timeshift_cam_imu_s) < (3e-3 if gs else 20e-3)
     assert not any("two time delays" in w for w in res.warnings)
 
 
@@ -147,7 +147,7 @@ def test_strictly_periodic_motion_reports_both_delays():
     res = initialize(rec, "cam0", "pinhole-radial", options=InitOptions(fixed=("line_delay_s",)))
     w = [x for x in res.warnings if "two time delays" in x]
     assert w, res.warnings
-    found = sorted(round(c["timeshift_s"], 2) for c in res.delay_candidates[:2])
+    found = sorted(round(c.timeshift_s, 2) for c in res.delay_candidates[:2])
     assert 0.1 in found and (-0.7 in found or 0.9 in found), (
         res.delay_candidates
     )  # the truth and the truth +- one period

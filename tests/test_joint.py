@@ -14,6 +14,7 @@ from graycal.geometry import so3
 from graycal.sim.scenario import REFERENCE, CameraScenario, StereoScenario
 from graycal.sim.simulate import simulate
 from graycal.workflow import CameraRun, merge
+from tests.golden import file_diagnostics
 
 OPTIONS = CalibrateOptions(jobs=1)
 # cameras 1 and 2 of the three-camera rig: a global-shutter pinhole-radtan VGA-wide camera at 20 Hz and a
@@ -73,14 +74,14 @@ def test_cameras_side_by_side_give_the_serial_result(stereo):
         np.testing.assert_array_equal(cal_p.cameras[cam].intrinsics, cal.cameras[cam].intrinsics)
         assert cal_p.cameras[cam].timeshift_cam_imu_s == cal.cameras[cam].timeshift_cam_imu_s
         np.testing.assert_array_equal(cal_p.camera_std[cam].rotation_rad, cal.camera_std[cam].rotation_rad)
-        assert cal_p.diagnostics["self_check"] == cal.diagnostics["self_check"]
-    assert par[0].calibration.diagnostics["rig"]["links"] == runs[0].calibration.diagnostics["rig"]["links"]
+        assert file_diagnostics(cal_p)["self_check"] == file_diagnostics(cal)["self_check"]
+    assert file_diagnostics(par[0].calibration)["rig"]["links"] == file_diagnostics(runs[0].calibration)["rig"]["links"]
 
 
 def test_joint_stereo_is_within_its_sigma_and_its_link_beats_the_separate_pair(stereo):
     rec, truth, opts, runs = stereo
     for cam, cal in ((o.camera, o.calibration) for o in runs):
-        d = cal.diagnostics
+        d = file_diagnostics(cal)
         assert d["stages"] == ["filter", "joint refinement"]
         assert d["self_check"]["passed"], d["self_check"]
         name, z = _worst(cal, truth, cam)
@@ -89,7 +90,7 @@ def test_joint_stereo_is_within_its_sigma_and_its_link_beats_the_separate_pair(s
         assert 0.9 < cal.noise.pixel_noise_std_px < 1.1  # each camera's own corner noise (simulated: 1 px)
     # one IMU for all cameras
     np.testing.assert_array_equal(runs[0].calibration.imu.gyroscope.scale, runs[1].calibration.imu.gyroscope.scale)
-    (link,) = runs[0].calibration.diagnostics["rig"]["links"]
+    (link,) = file_diagnostics(runs[0].calibration)["rig"]["links"]
     assert (link["camera"], link["previous"]) == ("cam1", "cam0")
     d_rot, d_t = _link_error(np.array(link["T_cn_cnm1"]), truth, "cam1", "cam0")
     assert np.all(np.abs(d_rot) < 3.5 * np.array(link["rotation_std_rad"])), (d_rot, link)
@@ -114,7 +115,7 @@ def test_the_link_and_its_sigma_reach_calibration_json_and_the_camchain(stereo):
     _, _, _, runs = stereo
     merged = merge([CameraRun(o.camera, o.calibration, o.filter, "given") for o in runs])
     back = calibration_from_dict(calibration_to_dict(merged))
-    (link,) = merged.diagnostics["rig"]["links"]
+    (link,) = file_diagnostics(merged)["rig"]["links"]
     np.testing.assert_allclose(back.camera_std["cam1"].T_cn_cnm1_rotation_rad, link["rotation_std_rad"])
     assert back.camera_std["cam0"].T_cn_cnm1_rotation_rad is None
     chain = camchain_dict(back.cameras)
@@ -133,7 +134,7 @@ def test_three_camera_rig_with_different_models_rates_and_one_rolling_shutter():
     ]
     runs = calibrate_rig(rec, ["cam0", "cam1", "cam2"], OPTIONS)
     for cam, cal in ((o.camera, o.calibration) for o in runs):
-        assert cal.diagnostics["self_check"]["passed"], (cam, cal.diagnostics["self_check"])
+        assert file_diagnostics(cal)["self_check"]["passed"], (cam, file_diagnostics(cal)["self_check"])
         name, z = _worst(cal, truth, cam)
         assert z < 3.5, (cam, name, z)
     assert (
@@ -144,7 +145,7 @@ def test_three_camera_rig_with_different_models_rates_and_one_rolling_shutter():
         )
         < 1e-3
     )
-    links = runs[0].calibration.diagnostics["rig"]["links"]
+    links = file_diagnostics(runs[0].calibration)["rig"]["links"]
     assert [(k["camera"], k["previous"]) for k in links] == [("cam1", "cam0"), ("cam2", "cam1")]
     for k in links:
         d_rot, d_t = _link_error(np.array(k["T_cn_cnm1"]), truth, k["camera"], k["previous"])

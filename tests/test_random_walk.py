@@ -108,21 +108,21 @@ def test_a_gyro_walk_the_fit_partly_follows_is_estimated_within_its_sigma(walked
     loosely): with that share modelled the estimate is within 3 sigma of the truth; the
     accelerometer, which has none, carries none; without the wander neither is carried and the
     files get the stated prior."""
-    d = walked[3e-3].calibration.diagnostics["random_walk_estimates"]
+    d = walked[3e-3].calibration.diagnostics.random_walk_estimates
     g = d["gyro"]
-    assert g["carried"] and abs(g["value"] - 3e-3) < 3 * g["std"], g
-    assert not d["accel"]["carried"]
+    assert g.carried and abs(g.value - 3e-3) < 3 * g.std, g
+    assert not d["accel"].carried
     quiet = walked[0.0].calibration
-    assert not any(w["carried"] for w in quiet.diagnostics["random_walk_estimates"].values())
+    assert not any(w.carried for w in quiet.diagnostics.random_walk_estimates.values())
     assert quiet.noise.gyro_random_walk == 0.0  # not estimated: the writers state the prior
-    rw = with_random_walks(quiet, RandomWalkPrior()).diagnostics["random_walks"]
-    assert rw["source"].startswith("stated prior") and "the recording carries neither" in rw["source"]
-    assert rw["gyro_random_walk"] == RandomWalkPrior().gyro_random_walk
-    loud = with_random_walks(walked[3e-3].calibration, RandomWalkPrior()).diagnostics["random_walks"]
-    assert loud["gyro_source"].startswith("estimated") and loud["accel_source"].startswith("stated prior")
-    assert loud["gyro_random_walk"] == g["value"]
-    line = random_walk_line(walked[3e-3].calibration.diagnostics["random_walk_estimates"])
-    assert f"gyro {g['value']:.3g} +- " in line and "accel not carried, below" in line
+    rw = with_random_walks(quiet, RandomWalkPrior()).diagnostics.random_walks
+    assert rw.source.startswith("stated prior") and "the recording carries neither" in rw.source
+    assert rw.gyro_random_walk == RandomWalkPrior().gyro_random_walk
+    loud = with_random_walks(walked[3e-3].calibration, RandomWalkPrior()).diagnostics.random_walks
+    assert loud.gyro_source.startswith("estimated") and loud.accel_source.startswith("stated prior")
+    assert loud.gyro_random_walk == g.value
+    line = random_walk_line(walked[3e-3].calibration.diagnostics.random_walk_estimates)
+    assert f"gyro {g.value:.3g} +- " in line and "accel not carried, below" in line
 
 
 def test_the_probes_in_a_forked_process_give_the_probes_run_here(monkeypatch):
@@ -157,8 +157,8 @@ def test_the_probes_in_a_forked_process_give_the_probes_run_here(monkeypatch):
 def test_a_recording_too_short_to_bound_the_walk_says_so_plainly(walked):
     """No bound (too few windows, ``inf``): the files' source states the prior without a bound."""
     cal = walked[0.0].calibration
-    found = {k: dict(v, upper_95=float("inf")) for k, v in cal.diagnostics["random_walk_estimates"].items()}
-    short = dc.replace(cal, diagnostics=dict(cal.diagnostics, random_walk_estimates=found))
-    rw = with_random_walks(short, RandomWalkPrior()).diagnostics["random_walks"]
-    assert rw["gyro_source"] == "stated prior (--gyro-random-walk), the recording does not carry it"
+    found = {k: dc.replace(v, upper_95=float("inf")) for k, v in cal.diagnostics.random_walk_estimates.items()}
+    short = dc.replace(cal, diagnostics=dc.replace(cal.diagnostics, random_walk_estimates=found))
+    rw = with_random_walks(short, RandomWalkPrior()).diagnostics.random_walks
+    assert rw.gyro_source == "stated prior (--gyro-random-walk), the recording does not carry it"
     assert "inf" not in random_walk_line(found)

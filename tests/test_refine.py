@@ -11,6 +11,7 @@ from graycal.estimate.pipeline import CalibrateOptions, calibrate_camera_from_in
 from graycal.geometry import so3
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
+from tests.golden import file_diagnostics
 from tests.test_calib_filter import error_ratios, perturbed_start
 
 
@@ -28,7 +29,7 @@ def test_refinement_is_consistent_and_every_parameter_within_3_sigma(refined):
     parameter, the accelerometer's included, is within 3 of its Gauss-Newton sigma."""
     truth, run = refined
     cal, filt = run.calibration, run.filter
-    d = cal.diagnostics
+    d = file_diagnostics(cal)
     assert d["stages"] == ["filter", "refinement"]
     assert 0.97 < d["refine_chi2_per_dof"] < 1.03  # whitened residuals: model and noise agree with the data
     assert (
@@ -52,7 +53,7 @@ def test_the_residual_records_are_the_fit_the_console_reports(refined):
     reprojection RMS, the IMU residuals' mean squares over their weights are the refinement's
     chi2 per axis, and on white simulated noise every axis is centred and inside its weights."""
     truth, run = refined
-    d, res = run.calibration.diagnostics, run.residuals
+    d, res = file_diagnostics(run.calibration), run.residuals
     corners = res.corners["cam0"]
     assert corners.rms_px == pytest.approx(d["reprojection_rms_px"], rel=1e-12)
     assert corners.n_rejected == d["refine_corners_rejected"]
@@ -323,8 +324,8 @@ def test_fixed_block_test_borders_the_solution_factor_and_chunked_jacobian_is_th
     A, _ = J.normal_equations(f)
     tests = fixed_block_tests(prob, z, f, J, _information_factor(A))
     F, where = _fixed_columns(prob, z, J.n_rows)
-    assert [(t["camera"], t["block"]) for t in tests] == [(c, b) for c, b, *_ in where]
-    assert {t["block"] for t in tests} == {"line_delay_s", "principal_point"}
+    assert [(t.camera, t.block) for t in tests] == [(c, b) for c, b, *_ in where]
+    assert {t.block for t in tests} == {"line_delay_s", "principal_point"}
     JF = np.hstack([J.tocsr().toarray(), F])
     n = J.shape[1]
     ridge = np.r_[np.full(A.m, 1e-9 * float(np.mean(A.ab[-1]))), np.zeros(JF.shape[1] - A.m)]
@@ -333,9 +334,9 @@ def test_fixed_block_test_borders_the_solution_factor_and_chunked_jacobian_is_th
     for t, (cam, block, j, size, _) in zip(tests, where):
         idx = n + np.arange(j, j + size)
         C, gf = cov[np.ix_(idx, idx)], g[idx]
-        assert t["chi2"] == pytest.approx(float(gf @ C @ gf), rel=1e-6)
-        np.testing.assert_allclose(t["preferred"], np.asarray(t["value"]) - C @ gf, rtol=1e-6, atol=1e-12)
+        assert t.chi2 == pytest.approx(float(gf @ C @ gf), rel=1e-6)
+        np.testing.assert_allclose(t.preferred, np.asarray(t.value) - C @ gf, rtol=1e-6, atol=1e-12)
         d_e = -cov[np.ix_(J.n_motion + np.arange(prob.nc), idx)] @ gf
         for shift, name, scale in (("translation_mm", "t_C_I", 1e3), ("timeshift_ms", "timeshift_cam_imu_s", 1e3)):
             ref = scale * np.max(np.abs(d_e[prob.cal_layout.tangent_slice(block_key(cam, name))]))
-            assert t["shift"][shift] == pytest.approx(ref, rel=1e-5, abs=1e-12)
+            assert t.shift[shift] == pytest.approx(ref, rel=1e-5, abs=1e-12)

@@ -12,6 +12,7 @@ from graycal.estimate.pipeline import CalibrateOptions, calibrate
 from graycal.evaluate.errors import calibration_errors
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
+from tests.golden import file_diagnostics
 
 
 def _with_corners(rec, corners: CornerObservations):
@@ -43,7 +44,7 @@ def test_mislabelled_frames_and_wild_pixels_do_not_derail_the_calibration():
     uv[wild] = rng.uniform(-5000, 5000, (40, 2))  # far outside the 1280 x 960 image
     rec = _with_corners(rec, CornerObservations(obs.offsets, obs.corner_id, uv, obs.p_W_m))
     cal, _ = calibrate(rec, CalibrateOptions(), None, "pinhole-radial")
-    d = cal.diagnostics
+    d = file_diagnostics(cal)
     assert any("outside the 1280x960 image" in w for w in d["warnings"])
     assert any("jumps against both neighbours" in w for w in d["warnings"])
     assert d["self_check"]["passed"], d["self_check"]

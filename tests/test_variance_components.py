@@ -9,6 +9,7 @@ from graycal.estimate.options import NoiseOptions
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
+from tests.golden import file_diagnostics
 from tests.test_calib_filter import perturbed_start
 
 
@@ -80,7 +81,7 @@ def test_refinement_identifies_imu_and_corner_noise_from_a_start_3x_off():
     n = truth.noise
     wrong = type(n)(n.accel_noise_density * 3, n.gyro_noise_density / 3, pixel_noise_std_px=2.0)
     cal, _ = calibrate_from_initial(rec, start, CalibrateOptions(noise=NoiseOptions(start=wrong)))
-    d = cal.diagnostics
+    d = file_diagnostics(cal)
     assert d["noise_mode"].startswith("variance components")
     assert abs(cal.noise.accel_noise_density / n.accel_noise_density - 1) < 0.05
     assert abs(cal.noise.gyro_noise_density / n.gyro_noise_density - 1) < 0.05

@@ -15,10 +15,10 @@ def test_wrong_pixel_noise_and_outliers_are_reported():
         truth,
         CalibrateOptions(noise=NoiseOptions.fixed(dc.replace(truth.noise, pixel_noise_std_px=4.0)), refine=None),
     )
-    w = " ".join(cal.diagnostics["warnings"])
+    w = " ".join(cal.diagnostics.warnings)
     assert "more precise than --pixel-noise 4 px" in w
     cal, _ = calibrate_from_initial(rec, truth, CalibrateOptions(noise=NoiseOptions.fixed(truth.noise), refine=None))
-    assert not any("precise" in x for x in cal.diagnostics["warnings"])
+    assert not any("precise" in x for x in cal.diagnostics.warnings)
 
 
 def test_pixel_noise_identified_with_the_imu_densities():
@@ -30,7 +30,7 @@ def test_pixel_noise_identified_with_the_imu_densities():
     )
     assert abs(cal.noise.pixel_noise_std_px / 0.3 - 1) < 0.1, cal.noise
     assert cal.noise_std["pixel_noise_std_px"] > 0
-    assert not any("precise" in w for w in cal.diagnostics["warnings"])
+    assert not any("precise" in w for w in cal.diagnostics.warnings)
 
 
 def test_an_inflated_1_sigma_is_named_with_its_block():

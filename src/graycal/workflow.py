@@ -24,45 +24,63 @@ import math
 import os
 import shutil
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 from graycal.data.recording import Recording
 from graycal.estimate.batch.residuals import RefineResiduals
 from graycal.estimate.filter.calib_filter import FilterResult
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_camera
+from graycal.estimate.run_record import run_of
+from graycal.estimate.self_check import SelfCheck
 from graycal.models.params import Calibration, RandomWalkPrior
 
 ProgressFactory = Callable[[str], Callable | None]
 
 
+@dataclass(frozen=True)
+class RandomWalksUsed:
+    """The bias random walks the VIO files get, and per sensor where each comes from (the
+    refinement's residuals, or the stated prior and why); ``source`` sums both up."""
+
+    accel_random_walk: float
+    accel_source: str
+    gyro_random_walk: float
+    gyro_source: str
+    source: str
+
+    def to_json(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
 def with_random_walks(cal: Calibration, prior: RandomWalkPrior) -> Calibration:
     """``cal`` with ``prior``'s random walks where its own are 0 (the recording does not carry
-    them, or no refinement ran), and ``diagnostics.random_walks`` saying per sensor which value
-    is used and where it comes from (``source`` sums both up)."""
-    n, found = cal.noise, cal.diagnostics.get("random_walk_estimates") or {}
-    out, stated = {}, []
-    for sensor, key in (("accel", "accel_random_walk"), ("gyro", "gyro_random_walk")):
-        own = getattr(n, key)
+    them, or no refinement ran), and ``diagnostics.random_walks`` (:class:`RandomWalksUsed`)
+    saying per sensor which value is used and where it comes from."""
+    run = run_of(cal)
+    n, found = cal.noise, run.random_walk_estimates or {}
+    value, source, stated = {}, {}, []
+    for sensor in ("accel", "gyro"):
+        own = getattr(n, f"{sensor}_random_walk")
         if own > 0:
-            out[key], out[f"{sensor}_source"] = own, "estimated from the refinement's IMU residuals"
+            value[sensor], source[sensor] = own, "estimated from the refinement's IMU residuals"
             continue
-        out[key] = getattr(prior, key)
+        value[sensor] = getattr(prior, f"{sensor}_random_walk")
         e = found.get(sensor)
         why = "not estimated (no refinement)" if e is None else "the recording does not carry it"
-        if e is not None and e.get("upper_95") is not None and math.isfinite(e["upper_95"]):
-            why += f" (it bounds it below {e['upper_95']:.3g}, 95 %)"
-        out[f"{sensor}_source"] = f"stated prior (--{sensor}-random-walk), {why}"
+        if e is not None and e.upper_95 is not None and math.isfinite(e.upper_95):
+            why += f" (it bounds it below {e.upper_95:.3g}, 95 %)"
+        source[sensor] = f"stated prior (--{sensor}-random-walk), {why}"
         stated.append(sensor)
     if len(stated) == 2:
-        out["source"] = "stated prior (--accel-random-walk, --gyro-random-walk), " + (
+        overall = "stated prior (--accel-random-walk, --gyro-random-walk), " + (
             "not estimated (no refinement)" if not found else "the recording carries neither"
         )
     else:
-        out["source"] = "estimated" if not stated else f"accel: {out['accel_source']}; gyro: {out['gyro_source']}"
-    diag = dict(cal.diagnostics) | {"random_walks": out}
-    noise = replace(n, accel_random_walk=out["accel_random_walk"], gyro_random_walk=out["gyro_random_walk"])
-    return Calibration(cal.cameras, cal.imu, noise, cal.camera_std, cal.imu_std, cal.noise_std, diag)
+        overall = "estimated" if not stated else f"accel: {source['accel']}; gyro: {source['gyro']}"
+    used = RandomWalksUsed(value["accel"], source["accel"], value["gyro"], source["gyro"], overall)
+    noise = replace(n, accel_random_walk=used.accel_random_walk, gyro_random_walk=used.gyro_random_walk)
+    return replace(cal, noise=noise, diagnostics=replace(run, random_walks=used))
 
 
 @dataclass(frozen=True)
@@ -124,21 +142,27 @@ def stills_streams(folder: Path, target_file: Path, jobs: int, progress: Progres
     return {"cam0": stream}, target
 
 
-def merge(runs: list[CameraRun]) -> Calibration:
-    """One calibration with every camera; IMU and noise from the first camera's run."""
+def merge(runs: list[CameraRun], corners: dict[str, str] | None = None) -> Calibration:
+    """One calibration with every camera; IMU and noise from the first camera's run; its run
+    record the first camera's, with every camera's under ``per_camera`` and their warnings and
+    self-checks combined (each line led by its camera) when there are several."""
     first = runs[0].calibration
     cameras = {r.camera: r.calibration.cameras[r.camera] for r in runs}
     camera_std = {r.camera: r.calibration.camera_std[r.camera] for r in runs if r.camera in r.calibration.camera_std}
-    diag = dict(first.diagnostics)
+    run = replace(run_of(first), corners=corners)
     if len(runs) > 1:
-        diag["per_camera"] = {r.camera: r.calibration.diagnostics for r in runs}
-        diag["warnings"] = [f"{r.camera}: {w}" for r in runs for w in r.calibration.diagnostics.get("warnings", [])]
-        checks = {r.camera: r.calibration.diagnostics.get("self_check", {"passed": True, "reasons": []}) for r in runs}
-        diag["self_check"] = {
-            "passed": all(c["passed"] for c in checks.values()),
-            "reasons": [f"{cam}: {reason}" for cam, c in checks.items() for reason in c["reasons"]],
-        }
-    return Calibration(cameras, first.imu, first.noise, camera_std, first.imu_std, first.noise_std, diag)
+        per = {r.camera: run_of(r.calibration) for r in runs}
+        checks = {cam: d.self_check for cam, d in per.items() if d.self_check is not None}
+        run = replace(
+            run,
+            per_camera=per,
+            warnings=tuple(f"{cam}: {w}" for cam, d in per.items() for w in d.warnings),
+            self_check=SelfCheck(
+                all(c.passed for c in checks.values()),
+                tuple(f"{cam}: {reason}" for cam, c in checks.items() for reason in c.reasons),
+            ),
+        )
+    return Calibration(cameras, first.imu, first.noise, camera_std, first.imu_std, first.noise_std, run)
 
 
 def run_calibrate(
@@ -166,9 +190,7 @@ def run_calibrate(
             label = ("identifying noise" if options.filter_likelihood else "filtering") + f" ({cam})"
             outcomes.append(calibrate_camera(rec, replace(options, camera=cam), initial, camera_model, progress(label)))
     runs = [CameraRun(o.camera, o.calibration, o.filter, how[o.camera], o.residuals) for o in outcomes]
-    merged = merge(runs)
-    merged.diagnostics["corners"] = how
-    return merged, runs, warnings, rec
+    return merge(runs, how), runs, warnings, rec
 
 
 def calibrate(
@@ -212,7 +234,8 @@ def write_outputs(
     overlaps = camera_overlaps({c: rec.cameras[c] for c in cal.cameras if c in rec.cameras})
     no_basalt = basalt_unsupported(cal.cameras)
     if no_basalt:
-        cal.diagnostics["warnings"] = list(cal.diagnostics.get("warnings", [])) + [no_basalt]
+        run = run_of(cal)
+        cal = replace(cal, diagnostics=replace(run, warnings=run.warnings + (no_basalt,)))
     out.mkdir(parents=True, exist_ok=True)
     writers = {
         "calibration.json": lambda p: write_calibration(p, cal),

@@ -159,6 +159,7 @@ def calibrate(
     from graycal.estimate.batch.sparse_lm import LOSSES
     from graycal.estimate.filter.calib_filter import MotionPrior
     from graycal.estimate.options import CalibrateOptions, NoiseMode, NoiseOptions
+    from graycal.estimate.run_record import run_of
     from graycal.report.summary import print_rig, print_self_check, print_summary
     from graycal.workflow import run_calibrate, write_outputs
 
@@ -238,9 +239,9 @@ def calibrate(
     for run in runs:
         print_summary(console, run.calibration, camera=run.camera)
     print_rig(console, cal)
-    for w in warnings + list(cal.diagnostics.get("warnings", [])):
+    d = run_of(cal)
+    for w in warnings + list(d.warnings):
         console.print(f"[yellow]warning:[/yellow] {w}")
     console.print(f"wrote {', '.join(written)} to {out}")
-    check = cal.diagnostics.get("self_check", {"passed": True, "reasons": []})
-    if not check["passed"]:
-        raise SelfCheckFailed(check["reasons"])
+    if d.self_check is not None and not d.self_check.passed:
+        raise SelfCheckFailed(list(d.self_check.reasons))

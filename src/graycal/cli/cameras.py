@@ -88,12 +88,12 @@ def calibrate_cameras_command(
             writer(tmp)
             os.replace(tmp, out / name)
     _print(res)
-    for w in res.calibration.diagnostics.get("warnings", []):
+    d = res.diagnostics
+    for w in d.warnings or ():
         console.print(f"[yellow]warning:[/yellow] {w}")
     console.print(f"wrote camchain.yaml, calibration.json to {out}")
-    check = res.calibration.diagnostics.get("self_check")
-    if check is not None and not check["passed"]:
-        raise SelfCheckFailed(check["reasons"])
+    if d.self_check is not None and not d.self_check.passed:
+        raise SelfCheckFailed(list(d.self_check.reasons))
 
 
 def _dataset_streams(dataset: Path, target: Path | None, jobs: int, progress, out: Path) -> tuple[dict, object]:

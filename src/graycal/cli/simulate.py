@@ -65,8 +65,10 @@ def demo(
     """Simulate the reference scenario and calibrate it (no input needed): calibration.json, the
     Kalibr files and report.html in --out."""
     from graycal.demo import run_demo
+    from graycal.estimate.run_record import run_of
 
     check_output_location(out)
     cal = run_demo(out, seed, console, progress_factory)
-    if not cal.diagnostics["self_check"]["passed"]:
-        raise SelfCheckFailed(cal.diagnostics["self_check"]["reasons"])
+    check = run_of(cal).self_check
+    if check is not None and not check.passed:
+        raise SelfCheckFailed(list(check.reasons))

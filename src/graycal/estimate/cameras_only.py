@@ -42,6 +42,7 @@ from graycal.estimate.batch.rig import RigLink, rig_links
 from graycal.estimate.batch.robust_covariance import CovarianceInflation, inflation_from_scores
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
 from graycal.estimate.corner_bias import CornerBias, corner_bias
+from graycal.estimate.diagnostics import SelfCheck
 from graycal.estimate.filter.motion_init import pnp_pose
 from graycal.estimate.init.initialize import intrinsics_from_corners
 from graycal.estimate.state.calibration_blocks import DEFAULT_FIXED, lens_parameter_blocks
@@ -62,12 +63,52 @@ class CamerasOnlyOptions:
 
 
 @dataclass(frozen=True, eq=False)
+class CamerasOnlyDiagnostics:
+    """The cameras-only run's record in ``Calibration.diagnostics``: the camera whose frame the
+    extrinsics are relative to, each camera's fit (``CamerasOnlyResult.per_camera``), the epochs
+    used, the runtime, warnings, the self-check (only where a corner bias matters: None means
+    passed) and the 1-sigma inflation for the residuals' correlation over time."""
+
+    reference_frame: str
+    per_camera: dict
+    epochs: int
+    runtime_s: float
+    warnings: tuple[str, ...] | None = None  # None: no corner-bias diagnostic ran
+    self_check: SelfCheck | None = None
+    sigma_inflation: dict | None = None
+    mode: str = "cameras only"
+
+    def to_json(self) -> dict:
+        out = {
+            "mode": self.mode,
+            "reference_frame": self.reference_frame,
+            "per_camera": self.per_camera,
+            "epochs": self.epochs,
+            "runtime_s": self.runtime_s,
+        }
+        if self.warnings is not None:
+            out["warnings"] = list(self.warnings)
+        if self.self_check is not None:
+            out["self_check"] = self.self_check
+        if self.sigma_inflation is not None:
+            out["sigma_inflation"] = self.sigma_inflation
+        return out
+
+
+@dataclass(frozen=True, eq=False)
 class CamerasOnlyResult:
     calibration: Calibration  # T_C_I of each camera is T_Cn_C0 (camera 0's frame stands in for the IMU's)
     links: tuple[RigLink, ...]
     per_camera: dict  # camera -> frames, corners, rejected, reprojection_rms_px, pixel_noise_px
     epochs: int
     runtime_s: float
+
+    @property
+    def diagnostics(self) -> CamerasOnlyDiagnostics:
+        """The run's record (``calibration.diagnostics``)."""
+        d = self.calibration.diagnostics
+        assert isinstance(d, CamerasOnlyDiagnostics), "calibrate_cameras sets it"
+        return d
 
 
 def _frames(stream: CameraStream, min_corners: int):
@@ -344,17 +385,22 @@ def calibrate_cameras(
         cov = inflation.apply(cov)
     _, _, est = prob.unpack(sol.x)
     res = _result(prob, streams, models, est, cov, sol.fun, len(epochs), time.perf_counter() - t0)
-    diag = res.calibration.diagnostics
-    for c, bias in _corner_bias(prob, est, sol.fun, corners_per_tag, sol.jacobian, info, cov).items():
+    warnings, reasons = [], []
+    biases = _corner_bias(prob, est, sol.fun, corners_per_tag, sol.jacobian, info, cov)
+    for c, bias in biases.items():
         res.per_camera[c]["corner_bias"] = bias.to_json()
-        diag["warnings"] = diag.get("warnings", []) + [f"{c}: {n}" for n in bias.notes()]
-        if bias.reasons():
-            diag.setdefault("self_check", {"passed": True, "reasons": []})
-            diag["self_check"]["passed"] = False
-            diag["self_check"]["reasons"] += [f"{c}: {r}" for r in bias.reasons()]
-    if inflation is not None:
-        res.calibration.diagnostics["sigma_inflation"] = _inflation_record(prob, inflation)
-    return res
+        warnings += [f"{c}: {n}" for n in bias.notes()]
+        reasons += [f"{c}: {r}" for r in bias.reasons()]
+    diag = CamerasOnlyDiagnostics(
+        reference_frame=prob.cams[0],
+        per_camera=res.per_camera,
+        epochs=res.epochs,
+        runtime_s=res.runtime_s,
+        warnings=tuple(warnings) if biases else None,
+        self_check=SelfCheck(False, tuple(reasons)) if reasons else None,
+        sigma_inflation=None if inflation is None else _inflation_record(prob, inflation),
+    )
+    return replace(res, calibration=replace(res.calibration, diagnostics=diag))
 
 
 def _corner_bias(prob: _Problem, est: dict, f: np.ndarray, corners_per_tag: int, J, info, cov) -> dict[str, CornerBias]:
@@ -446,7 +492,5 @@ def _result(prob: _Problem, streams, models, est, cov, f, epochs, runtime) -> Ca
             T_cn_cnm1_rotation_rad=link.rotation_std_rad,
             T_cn_cnm1_translation_m=link.translation_std_m,
         )
-    diag = {"mode": "cameras only", "reference_frame": prob.cams[0], "per_camera": per, "epochs": epochs}
-    diag["runtime_s"] = runtime
-    cal = Calibration(cameras, camera_std=stds, diagnostics=diag)
+    cal = Calibration(cameras, camera_std=stds)
     return CamerasOnlyResult(cal, links, per, epochs, runtime)

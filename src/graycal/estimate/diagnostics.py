@@ -1,25 +1,32 @@
 """Typed diagnostics of the estimator's stages: filter, noise identification, refinement, and
 the records of a filter estimate and of the noise they carry.
 
-Each stage returns one frozen record; ``to_json()`` gives the keys ``calibration.json`` carries
-under ``diagnostics`` (the file format is the contract: the report, the self-check and other
-tools read those keys, so the names here do not change without a format change).
+Each stage returns one frozen record, carried to the end in ``run_record.RunDiagnostics``;
+``to_json()`` gives the keys ``calibration.json`` carries under ``diagnostics`` (the file format
+is the contract: other tools read those keys, so the names here do not change without a format
+change). Nested records stay typed there too: ``data/calibration_json.py`` serialises them.
 """
 
 from __future__ import annotations
 
 import copy
 from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from graycal.models.params import Calibration, CameraCalibration, CameraStd, NoiseParams
 
+if TYPE_CHECKING:
+    from graycal.estimate.batch.observability import NullDirection
+    from graycal.estimate.batch.variance_components import GroupVariance
+    from graycal.estimate.corner_bias import CornerBias
+
 
 def _plain(v):
     """A field's value for the diagnostics: numpy scalars and arrays as Python floats and lists,
     other records as dicts, containers copied; a typed record with its own ``to_json`` (a
-    :class:`FilterEstimate`) stays typed until ``calibration.json`` is written."""
+    :class:`FilterEstimate`, a ``CornerBias``) stays typed until ``calibration.json`` is written."""
     if hasattr(v, "to_json"):
         return v
     if is_dataclass(v) and not isinstance(v, type):
@@ -68,7 +75,6 @@ class NoiseIdDiagnostics(_Record):
     noise_without_sigma: list  # parameters whose curvature gave no 1-sigma
     noise_evaluations: list  # one dict per criterion evaluation (parameters and criterion)
     motion_prior_identified: dict | None
-    noise_mode: str = "identified"
 
 
 @dataclass(frozen=True)
@@ -89,17 +95,79 @@ class RefinementDiagnostics(_Record):
     refine_gyro_chi2_per_axis: float
     refine_accel_chi2_per_axis: float
     refine_knots_per_second: float
-    refine_groups: dict  # group -> n, redundancy, chi2
+    refine_groups: dict[str, GroupVariance]  # in the file: group -> n, redundancy, chi2
     refine_frame_whiteness: float
     refine_reweightings: int
     refine_corners_rejected: int
     refine_corners: int
     noise_variance_components: dict | None
     noise_filter: dict
-    fixed_block_checks: list = field(default_factory=list)  # score tests of the fixed camera blocks (fixed_check)
+    fixed_block_checks: tuple[FixedBlockTest, ...] = ()  # score tests of the fixed camera blocks (fixed_check)
     refine_sigma_inflation: dict | None = None  # robust_covariance: window, clusters, per block the 1-sigma factor
-    refine_corner_bias: dict | None = None  # corner_bias: a detector bias's structure in the corner residuals
-    refine_held: list = field(default_factory=list)  # observability: directions the data left free, held at the prior
+    refine_corner_bias: CornerBias | None = None  # a detector bias's structure in the corner residuals
+    refine_held: tuple[NullDirection, ...] = ()  # observability: directions the data left free, held at the prior
+
+    def to_json(self) -> dict:
+        groups = {k: {"n": g.n, "redundancy": g.redundancy, "chi2": g.chi2} for k, g in self.refine_groups.items()}
+        return super().to_json() | {"refine_groups": groups}
+
+
+@dataclass(frozen=True)
+class FixedBlockTest:
+    """The score test of one fixed block of ``camera``: its fixed ``value``, the statistic
+    ``chi2`` on ``dof`` and its ``p_value``, the ``preferred`` value (fixed + δ_f) and the
+    ``shift`` freeing it would give the extrinsics and the delay (``rotation_deg``,
+    ``translation_mm``, ``timeshift_ms``: the largest component of each)."""
+
+    camera: str
+    block: str
+    value: tuple[float, ...]
+    chi2: float
+    dof: int
+    p_value: float
+    preferred: tuple[float, ...]
+    shift: dict[str, float]
+
+    def to_json(self) -> dict:
+        return {
+            "camera": self.camera,
+            "block": self.block,
+            "value": list(self.value),
+            "chi2": self.chi2,
+            "dof": self.dof,
+            "p_value": self.p_value,
+            "preferred": list(self.preferred),
+            "shift": dict(self.shift),
+        }
+
+
+@dataclass(frozen=True)
+class SelfCheck:
+    """The self-check's verdict (``self_check.self_check``): passed, or the reasons it did not."""
+
+    passed: bool
+    reasons: tuple[str, ...]
+
+    def to_json(self) -> dict:
+        return {"passed": self.passed, "reasons": list(self.reasons)}
+
+
+@dataclass(frozen=True, eq=False)
+class CameraFit:
+    """One camera's corners in the refinement's final solution: the reprojection RMS of the kept
+    corners, the frame whiteness, corners kept and rejected, the final corner noise and its
+    1-sigma (None unless variance components estimated it), the corner-bias record."""
+
+    corner_bias: CornerBias
+    reprojection_rms_px: float
+    frame_whiteness: float
+    corners: int
+    corners_rejected: int
+    pixel_noise_std_px: float
+    pixel_noise_std_px_std: float | None
+
+    def to_json(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 @dataclass(frozen=True, eq=False)

@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 from graycal.data.recording import Recording
 from graycal.estimate.batch.refine import RefineResult, refine_cameras
+from graycal.estimate.batch.rig import RigLink
 from graycal.estimate.camera_pool import CameraPool
+from graycal.estimate.diagnostics import CameraFit
 from graycal.estimate.pipeline import (
     CalibrateOptions,
     CameraOutcome,
@@ -34,6 +36,7 @@ from graycal.estimate.pipeline import (
     with_initialisation,
 )
 from graycal.estimate.random_walk import imu_random_walks
+from graycal.estimate.run_record import run_of
 from graycal.models.params import Calibration
 
 ProgressFor = Callable[[str], Callable | None]
@@ -94,7 +97,9 @@ def calibrate_rig(
         refined = _camera_in_rig(stages[c], rr, runtime, check, walks)
         record = with_initialisation(prepared[c], camera_record(rec, stages[c], refined))
         out.append(CameraOutcome(c, record, stages[c].result, rr.residuals))
-    out[0].calibration.diagnostics["rig"] = rig_record(rr, runtime)
+    first_cal = out[0].calibration
+    rig = RigRecord.of(rr, runtime)
+    out[0] = replace(out[0], calibration=replace(first_cal, diagnostics=replace(run_of(first_cal), rig=rig)))
     return out
 
 
@@ -167,30 +172,48 @@ def _camera_in_rig(st: FilterStage, rr: RefineResult, runtime: float, check, wal
         noise_std=rr.noise_std or {},
         check=check,
         walks=walks,
-        pixel_noise=(pc["pixel_noise_std_px"], pc["pixel_noise_std_px_std"]),
+        pixel_noise=(pc.pixel_noise_std_px, pc.pixel_noise_std_px_std),
     )
 
 
-def rig_record(rr: RefineResult, runtime_s: float) -> dict:
-    """The rig's links and the joint refinement's own numbers, for the diagnostics."""
-    return {
-        "links": [
+@dataclass(frozen=True, eq=False)
+class RigRecord:
+    """The rig's links (``T_cn_cnm1`` with 1-sigma, ``batch.rig.RigLink``), each camera's
+    corner fit and the joint refinement's own numbers, for the diagnostics."""
+
+    links: tuple[RigLink, ...]
+    per_camera: dict[str, CameraFit]
+    refine_chi2_per_dof: float
+    refine_iterations: int
+    refine_variables: int
+    refine_residuals: int
+    runtime_s: float
+
+    @classmethod
+    def of(cls, rr: RefineResult, runtime_s: float) -> RigRecord:
+        return cls(
+            links=tuple(rr.rig),
+            per_camera=dict(rr.per_camera or {}),
+            refine_chi2_per_dof=2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
+            refine_iterations=rr.iterations,
+            refine_variables=rr.n_variables,
+            refine_residuals=rr.n_residuals,
+            runtime_s=runtime_s,
+        )
+
+    def to_json(self) -> dict:
+        links = [
             {
                 "camera": r.camera,
                 "previous": r.previous,
-                "T_cn_cnm1": r.T.tolist(),
+                "T_cn_cnm1": r.T,
                 "rotation_deg": r.rotation_deg,
-                "rotation_std_rad": r.rotation_std_rad.tolist(),
-                "translation_std_m": r.translation_std_m.tolist(),
+                "rotation_std_rad": r.rotation_std_rad,
+                "translation_std_m": r.translation_std_m,
                 "baseline_m": r.baseline_m,
                 "baseline_std_m": r.baseline_std_m,
             }
-            for r in rr.rig
-        ],
-        "per_camera": rr.per_camera,
-        "refine_chi2_per_dof": 2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
-        "refine_iterations": rr.iterations,
-        "refine_variables": rr.n_variables,
-        "refine_residuals": rr.n_residuals,
-        "runtime_s": runtime_s,
-    }
+            for r in self.links
+        ]
+        numbers = ("refine_chi2_per_dof", "refine_iterations", "refine_variables", "refine_residuals", "runtime_s")
+        return {"links": links, "per_camera": self.per_camera} | {k: getattr(self, k) for k in numbers}

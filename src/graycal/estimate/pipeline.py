@@ -24,9 +24,10 @@ from graycal.estimate.filter_restarts import filter_with_restarts
 from graycal.estimate.init.motion_density import motion_prior_from_imu
 from graycal.estimate.noise_id import MOTION, NoiseIdOptions, identify_noise
 from graycal.estimate.options import CalibrateOptions
-from graycal.estimate.random_walk import imu_random_walks, with_random_walk_estimates
+from graycal.estimate.random_walk import RandomWalkEstimate, imu_random_walks, with_random_walk_estimates
+from graycal.estimate.run_record import InitialisationRecord, RefinementCheck, RunDiagnostics, run_of
 from graycal.estimate.run_warnings import corner_bias_notes, inflation_warnings, initial_guess_warnings, result_warnings
-from graycal.estimate.self_check import held_notes, self_check, stage_disagreement
+from graycal.estimate.self_check import SelfCheckOptions, held_notes, self_check, stage_disagreement
 from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
     DEFAULT_FIXED,
@@ -39,7 +40,7 @@ from graycal.estimate.state.calibration_blocks import (
 from graycal.models.params import Calibration, CameraCalibration, NoiseParams
 
 if TYPE_CHECKING:
-    from graycal.estimate.init.initialize import InitResult
+    from graycal.estimate.init.initialize import DelayCandidate, InitResult
 
 
 def checked_corners(rec: Recording, camera: str, resolution: tuple[int, int] | None) -> tuple[Recording, list[str]]:
@@ -126,7 +127,7 @@ def prepare(
     warnings = corner_warnings + list(init.warnings)
     if initial is None:
         start, opts = init.calibration, options.with_priors(init.priors)
-    elif initial.diagnostics.get("mode") == "cameras only":
+    elif _from_cameras_only(initial):
         start, opts = _with_camera_intrinsics(init, initial, options)
     else:
         start, opts = initial, options
@@ -134,6 +135,13 @@ def prepare(
         data = init.calibration.cameras[options.camera]
         warnings += initial_guess_warnings(given, data, init)
     return Prepared(rec, start, opts, warnings, init, time.perf_counter() - t0, initial is None)
+
+
+def _from_cameras_only(cal: Calibration) -> bool:
+    """Whether ``cal`` is a cameras-only calibration (``graycal calibrate-cameras``; read back
+    from its file, or the record of a run in this process)."""
+    d = cal.diagnostics
+    return (d.get("mode") if isinstance(d, dict) else getattr(d, "mode", None)) == "cameras only"
 
 
 def _with_camera_intrinsics(init, initial: Calibration, options: CalibrateOptions):
@@ -201,42 +209,54 @@ def with_initialisation(p: Prepared, cal: Calibration) -> Calibration:
     """``cal`` with the initialisation's warnings, timing and record in its diagnostics, and
     the self-check of ``p.options.camera``."""
     init, camera = p.init, p.options.camera
-    diag = dict(cal.diagnostics)
-    diag["warnings"] = p.warnings + list(diag.get("warnings", []))
-    diag.setdefault("timings_s", {})["initialisation_s"] = p.runtime_s
-    diag["initialisation"] = {
-        "from": "data" if p.from_data else "--initial",
-        "timeshift_cam_imu_s": init.calibration.cameras[camera].timeshift_cam_imu_s,
-        "T_cam_imu": init.calibration.cameras[camera].T_C_I.tolist(),
-        "intrinsics_rms_px": init.intrinsics_rms_px,
-        "rotation_rms_deg": np.asarray(init.rotation_rms_deg).tolist(),
-        "frames_with_target": init.frames_with_target,
-        "correlation_lag_s": init.correlation_lag_s[:: max(1, init.correlation_lag_s.size // 400)].tolist(),
-        "correlation": init.correlation[:: max(1, init.correlation.size // 400)].tolist(),
-        "time_search_s": init.time_search_s,
-        "delay_candidates": _candidates_at_result(p, cal),
-        "rotation_fit": init.rotation_fit,
-    }
-    out = Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std, cal.imu_std, cal.noise_std, diag)
-    diag["self_check"] = self_check(out, camera, p.options.self_check).to_json()
-    return out
+    run = run_of(cal)
+    start = init.calibration.cameras[camera]
+    record = InitialisationRecord(
+        from_data=p.from_data,
+        timeshift_cam_imu_s=start.timeshift_cam_imu_s,
+        T_cam_imu=start.T_C_I,
+        intrinsics_rms_px=init.intrinsics_rms_px,
+        rotation_rms_deg=np.asarray(init.rotation_rms_deg),
+        frames_with_target=init.frames_with_target,
+        correlation_lag_s=init.correlation_lag_s[:: max(1, init.correlation_lag_s.size // 400)],
+        correlation=init.correlation[:: max(1, init.correlation.size // 400)],
+        time_search_s=init.time_search_s,
+        delay_candidates=_candidates_at_result(p, cal),
+        rotation_fit=init.rotation_fit,
+    )
+    run = replace(
+        run,
+        warnings=tuple(p.warnings) + run.warnings,
+        timings_s=run.timings_s | {"initialisation_s": p.runtime_s},
+        initialisation=record,
+    )
+    return with_self_check(replace(cal, diagnostics=run), camera, p.options.self_check)
 
 
-def _candidates_at_result(p: Prepared, cal: Calibration) -> list[dict]:
+def with_self_check(cal: Calibration, camera: str, options: SelfCheckOptions) -> Calibration:
+    """``cal`` with the self-check of ``camera`` in its run record."""
+    return replace(cal, diagnostics=replace(run_of(cal), self_check=self_check(cal, camera, options)))
+
+
+def _candidates_at_result(p: Prepared, cal: Calibration) -> tuple[DelayCandidate, ...]:
     """The initialisation's delay candidates, where there are several each with
     ``residual_at_result``: the gyro model's residual at that delay with the result's rotation
     and gyro intrinsics held (``InitResult.gyro_residual``), and ``at_result`` marking the one
     the result's delay sits at (its middle row's time, as the candidates are found)."""
-    cands = [dict(c) for c in p.init.delay_candidates]
+    cands = p.init.delay_candidates
     cam = cal.cameras.get(p.options.camera)
     if len(cands) < 2 or cam is None:
         return cands
     mid = cam.timeshift_cam_imu_s + 0.5 * cam.resolution[1] * cam.line_delay_s
-    near = int(np.argmin([abs(c["timeshift_s"] - mid) for c in cands]))
-    for i, c in enumerate(cands):
-        c["residual_at_result"] = p.init.gyro_residual(p.rec.imu, cam.R_C_I, cal.imu.gyroscope, c["timeshift_s"])
-        c["at_result"] = i == near
-    return cands
+    near = int(np.argmin([abs(c.timeshift_s - mid) for c in cands]))
+    return tuple(
+        replace(
+            c,
+            residual_at_result=p.init.gyro_residual(p.rec.imu, cam.R_C_I, cal.imu.gyroscope, c.timeshift_s),
+            at_result=i == near,
+        )
+        for i, c in enumerate(cands)
+    )
 
 
 def refinement_prior(
@@ -271,10 +291,7 @@ def calibrate_camera_from_initial(
 ) -> CameraOutcome:
     """:func:`calibrate_from_initial` with every record of the run (:class:`CameraOutcome`)."""
     out = _calibrate_from_initial(rec, initial, options, progress)
-    out.calibration.diagnostics["self_check"] = self_check(
-        out.calibration, options.camera, options.self_check
-    ).to_json()
-    return out
+    return replace(out, calibration=with_self_check(out.calibration, options.camera, options.self_check))
 
 
 def noise_mode(identify_noise: bool, groups: set[str]) -> str:
@@ -287,29 +304,27 @@ def noise_mode(identify_noise: bool, groups: set[str]) -> str:
 
 def _filter_at_identified_weights(
     rec, options: CalibrateOptions, cam0, initial: Calibration, fopts: FilterOptions, rr
-) -> tuple[Calibration | None, dict]:
+) -> FilterEstimate | str:
     """The independent estimate the self-check compares the refinement with: the filter again,
     from the same start, at the weights the refinement identified (its noise densities and the
-    motion densities of its trajectory). Returns ``(calibration or None, diagnostics)``."""
+    motion densities of its trajectory). Returns its estimate, or the error that stopped it."""
     motion = rr.motion.clipped()
     try:
         cal = run_calibration_filter(
             rec, options.camera, cam0, initial.imu, rr.noise, replace(fopts, motion=motion)
         ).calibration
     except GraycalError as e:
-        return None, {"filter_check_error": str(e)}
-    return cal, {
-        "noise": "variance components",
-        "motion": {"snap_density": motion.snap_density, "angular_snap_density": motion.angular_snap_density},
-    }
+        return str(e)
+    weights = {"snap_density": motion.snap_density, "angular_snap_density": motion.angular_snap_density}
+    return FilterEstimate.of(cal, noise="variance components", motion=weights)
 
 
 def _identify_noise_stage(
     rec: Recording, options: CalibrateOptions, cam0, initial: Calibration, fopts: FilterOptions, progress
 ):
     """The filter-likelihood noise identification (``options.filter_likelihood``): the filter run at the
-    identified densities, their 1-sigma, the options with the identified motion prior, the
-    diagnostics record and the runtime."""
+    identified densities, their 1-sigma, the options with the identified motion prior, its
+    record and the runtime."""
     nid = identify_noise(
         rec,
         options.camera,
@@ -336,30 +351,27 @@ def _identify_noise_stage(
         }
         if options.noise.identify_motion
         else None,
-    ).to_json()
+    )
     return result, noise_std, options, extra, nid.runtime_s
 
 
 def _refinement_record(
-    rr, cal: Calibration, options: CalibrateOptions, noise_std: dict, check_cal, check_info: dict, camera=None
-) -> dict:
+    rr, cal: Calibration, options: CalibrateOptions, noise_std: dict, check: FilterEstimate | None, camera=None
+) -> RefinementDiagnostics:
     """Diagnostics of the refinement ``rr`` started from the filter's ``cal`` (the filter's own
-    estimate and noise kept beside it; ``check_cal``: the filter re-run at the identified weights).
+    estimate and noise kept beside it; ``check``: the filter re-run at the identified weights).
     ``camera``: that camera's corner numbers and groups only (a joint refinement of several)."""
     groups = rr.groups or {}
     rms, white, n_corners, rejected = rr.reprojection_rms_px, rr.frame_whiteness, rr.n_corners, rr.corners_rejected
+    cam = camera or options.camera
     if camera is not None:
         pc = rr.per_camera[camera]
-        rms, white, n_corners, rejected = (
-            pc["reprojection_rms_px"],
-            pc["frame_whiteness"],
-            pc["corners"],
-            pc["corners_rejected"],
-        )
+        rms, white, n_corners, rejected = pc.reprojection_rms_px, pc.frame_whiteness, pc.corners, pc.corners_rejected
         groups = {k: g for k, g in groups.items() if not k.startswith("corners/") or k == f"corners/{camera}"}
+    fit = (rr.per_camera or {}).get(cam)
     return RefinementDiagnostics(
         filter_estimate=FilterEstimate.of(cal),
-        filter_check_estimate=None if check_cal is None else FilterEstimate.of(check_cal, **check_info),
+        filter_check_estimate=check,
         refine_cost=rr.cost,
         refine_chi2_per_dof=2.0 * rr.cost / max(rr.n_residuals - rr.n_variables, 1),
         refine_iterations=rr.iterations,
@@ -372,18 +384,18 @@ def _refinement_record(
         refine_gyro_chi2_per_axis=rr.gyro_chi2_per_axis,
         refine_accel_chi2_per_axis=rr.accel_chi2_per_axis,
         refine_knots_per_second=rr.knots_per_second,
-        refine_groups={k: {"n": g.n, "redundancy": g.redundancy, "chi2": g.chi2} for k, g in groups.items()},
+        refine_groups=dict(groups),
         refine_frame_whiteness=white,
         refine_reweightings=rr.reweightings,
         refine_corners_rejected=rejected,
         refine_corners=n_corners,
         noise_variance_components=noise_record(rr.noise, rr.noise_std) if rr.noise_std else None,
         noise_filter=noise_record(cal.noise, noise_std),
-        fixed_block_checks=[t for t in rr.fixed_tests if camera is None or t["camera"] == camera],
-        refine_sigma_inflation=_inflation_of(rr.sigma_inflation, camera or options.camera),
-        refine_corner_bias=(rr.per_camera or {}).get(camera or options.camera, {}).get("corner_bias"),
-        refine_held=[d.to_json() for d in rr.held if d.involves(camera or options.camera)],
-    ).to_json()
+        fixed_block_checks=tuple(t for t in rr.fixed_tests if camera is None or t.camera == camera),
+        refine_sigma_inflation=_inflation_of(rr.sigma_inflation, cam),
+        refine_corner_bias=None if fit is None else fit.corner_bias,
+        refine_held=tuple(d for d in rr.held if d.involves(cam)),
+    )
 
 
 def _inflation_of(record: dict | None, camera: str) -> dict | None:
@@ -403,14 +415,17 @@ def _inflation_of(record: dict | None, camera: str) -> dict | None:
 class FilterStage:
     """One camera's filter run (after noise identification when asked) and what the later
     stages need: the camera's starting record, the filter options, the options with the
-    identified motion prior, the identified densities' 1-sigma, diagnostics and timings."""
+    identified motion prior, the identified densities' 1-sigma, the noise identification's
+    record, the filter's restarts, the motion prior from the IMU, timings and the start time."""
 
     result: FilterResult
     template: CameraCalibration
     fopts: FilterOptions
     options: CalibrateOptions
     noise_std: dict
-    extra: dict
+    noise_identification: NoiseIdDiagnostics | None
+    restarts: tuple[str, ...]
+    motion_prior_from_imu: dict | None
     timings: dict
     t0: float
 
@@ -431,49 +446,53 @@ def filter_stage(
         densities = motion_prior_from_imu(rec.imu)
         options, motion_record = replace(options, motion=densities.prior), densities.to_json()
     fopts = replace(options.filter, fixed=fixed, motion=options.motion)
-    timings, noise_std, extra = {}, {}, {"noise_mode": "fixed"}
+    timings: dict[str, float] = {}
+    noise_std: dict = {}
+    nid, restarts = None, ()
     t0 = time.perf_counter()
     if options.filter_likelihood:
-        result, noise_std, options, extra, timings["noise_identification_s"] = _identify_noise_stage(
+        result, noise_std, options, nid, timings["noise_identification_s"] = _identify_noise_stage(
             rec, options, cam0, initial, fopts, progress
         )
     else:
-        result, fopts, restarts = filter_with_restarts(rec, options, cam0, initial.imu, fopts, progress)
-        if restarts:  # the refinement's prior and its filter re-runs follow the run that held
+        result, fopts, found = filter_with_restarts(rec, options, cam0, initial.imu, fopts, progress)
+        if found:  # the refinement's prior and its filter re-runs follow the run that held
             options = replace(options.with_priors(fopts.priors), motion=fopts.motion)
-            extra["filter_restarts"] = restarts
-    extra["motion_prior_from_imu"] = motion_record
+            restarts = tuple(found)
     timings["filter_s"] = result.runtime_s
-    return FilterStage(result, cam0, fopts, options, noise_std, extra, timings, t0)
+    return FilterStage(result, cam0, fopts, options, noise_std, nid, restarts, motion_record, timings, t0)
 
 
-def refinement_diagnostics(rec: Recording, st: FilterStage, initial: Calibration, rr, camera: str | None = None):
+def refinement_diagnostics(
+    rec: Recording, st: FilterStage, initial: Calibration, rr, camera: str | None = None
+) -> RefinementCheck:
     """The check filter at the refinement's weights and the refinement's record for one camera
-    (``camera``: its numbers from a joint refinement's ``per_camera``). Returns the diagnostics
-    to add and the check filter's runtime."""
-    options, diag = st.options, {}
-    groups = options.variance_components
-    check_cal, check_info = None, {}
+    (``camera``: its numbers from a joint refinement's ``per_camera``), with the third filter
+    run where both filter runs disagree with the refinement."""
+    options = st.options
     t_check = time.perf_counter()
-    if rr.noise_std and {"gyro", "accel"} <= set(groups):
-        check_cal, check_info = _filter_at_identified_weights(rec, options, st.template, initial, st.fopts, rr)
-        if check_cal is None:
-            diag.update(check_info)
-    diag.update(_refinement_record(rr, st.result.calibration, options, st.noise_std, check_cal, check_info, camera))
+    check: FilterEstimate | str | None = None
+    if rr.noise_std and {"gyro", "accel"} <= set(options.variance_components):
+        check = _filter_at_identified_weights(rec, options, st.template, initial, st.fopts, rr)
+    estimate = check if isinstance(check, FilterEstimate) else None
+    record = _refinement_record(rr, st.result.calibration, options, st.noise_std, estimate, camera)
+    out = RefinementCheck(record, filter_check_error=check if isinstance(check, str) else None)
     cam = camera or options.camera
-    gaps = stage_disagreement(rr.calibration, cam, diag, options.self_check)
+    gaps = stage_disagreement(rr.calibration, cam, record.filter_estimate, estimate, options.self_check)
     if gaps:
-        diag.update(_filter_from_refined(rec, st, rr, cam, options.self_check, gaps))
-    return diag, time.perf_counter() - t_check
+        out = _filter_from_refined(rec, st, rr, cam, options.self_check, gaps, out)
+    return replace(out, runtime_s=time.perf_counter() - t_check)
 
 
-def _filter_from_refined(rec: Recording, st: FilterStage, rr, camera: str, o, gaps: list[str]) -> dict:
+def _filter_from_refined(
+    rec: Recording, st: FilterStage, rr, camera: str, o, gaps: list[str], out: RefinementCheck
+) -> RefinementCheck:
     """The third filter run of the self-check (its item 5): from the refinement's answer, at its
     weights, with priors of 3 of its 1-sigma on the extrinsics and the delay (at least the
-    self-check's absolute floors); its estimate for the diagnostics, and a warning if it stays."""
+    self-check's absolute floors); ``out`` with its estimate, and a note if it stays."""
     cal, std = rr.calibration, rr.calibration.camera_std.get(camera)
     if std is None:
-        return {}
+        return out
     priors = replace(
         st.fopts.priors,
         rotation_rad=widened_sigma(std.rotation_rad, np.deg2rad(o.stage_floor_rotation_deg)),
@@ -485,41 +504,55 @@ def _filter_from_refined(rec: Recording, st: FilterStage, rr, camera: str, o, ga
     try:
         res = run_calibration_filter(rec, camera, cal.cameras[camera], cal.imu, rr.noise, fopts).calibration
     except GraycalError as e:
-        return {"filter_from_refined_error": str(e)}
-    out: dict = {"filter_from_refined_estimate": FilterEstimate.of(res)}
+        return replace(out, filter_from_refined_error=str(e))
+    estimate = FilterEstimate.of(res)
+    out = replace(out, filter_from_refined=estimate)
     probe = Calibration(cal.cameras, cal.imu, cal.noise, cal.camera_std)
-    if not stage_disagreement(probe, camera, {"filter_estimate": out["filter_from_refined_estimate"]}, o):
-        out["self_check_notes"] = [
-            f"{gaps[0].split(':')[0]} from the data's start; a filter started from the refinement's answer stays "
-            "with it, so the refinement is kept (the first filter runs did not converge on this motion)"
-        ]
+    if not stage_disagreement(probe, camera, estimate, None, o):
+        out = replace(
+            out,
+            notes=(
+                f"{gaps[0].split(':')[0]} from the data's start; a filter started from the refinement's answer stays "
+                "with it, so the refinement is kept (the first filter runs did not converge on this motion)",
+            ),
+        )
     return out
 
 
 def finish_stage(
-    rec: Recording, st: FilterStage, cal: Calibration, final_noise, noise_std: dict, diag: dict, stages: list
+    rec: Recording,
+    st: FilterStage,
+    cal: Calibration,
+    final_noise,
+    noise_std: dict,
+    run: RunDiagnostics,
 ) -> Calibration:
-    """The result record of one camera: its stages, timings and warnings in the diagnostics."""
-    diag.update(
-        stages=stages,
+    """The result record of one camera: its stages' records, timings and warnings."""
+    corners_identified = "pixel_noise_std_px" in noise_std  # the refinement's corner weight replaced the filter's
+    refinement = run.refinement
+    notes = () if run.check is None else run.check.notes
+    warnings = (
+        list(st.restarts)
+        + list(notes)
+        + result_warnings(
+            st.result,
+            st.noise_identification,
+            st.options.noise.start.pixel_noise_std_px,
+            nis_warning=not corners_identified,
+        )
+        + inflation_warnings(None if refinement is None else refinement.refine_sigma_inflation)
+        + corner_bias_notes(None if refinement is None else refinement.refine_corner_bias)
+        + held_notes(() if refinement is None else refinement.refine_held)
+    )
+    run = replace(
+        run,
         camera=st.options.camera,
         source=rec.source,
-        timings_s=st.timings,
+        timings_s=dict(st.timings),
         total_runtime_s=time.perf_counter() - st.t0,
+        warnings=tuple(warnings),
     )
-    corners_identified = "pixel_noise_std_px" in noise_std  # the refinement's corner weight replaced the filter's
-    diag["warnings"] = (
-        list(diag.get("warnings", []))
-        + list(st.extra.get("filter_restarts", []))
-        + list(diag.get("self_check_notes", []))
-        + result_warnings(
-            st.result, st.extra, st.options.noise.start.pixel_noise_std_px, nis_warning=not corners_identified
-        )
-        + inflation_warnings(diag.get("refine_sigma_inflation"))
-        + corner_bias_notes(diag.get("refine_corner_bias"))
-        + held_notes(diag)
-    )
-    return Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, diag)
+    return Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, run)
 
 
 @dataclass(frozen=True, eq=False)
@@ -534,8 +567,8 @@ class RefinedCamera:
     calibration: Calibration
     noise: NoiseParams | None
     noise_std: dict
-    check: tuple[dict, float]
-    walks: dict
+    check: RefinementCheck
+    walks: dict[str, RandomWalkEstimate]
     pixel_noise: tuple[float, float | None] | None = None  # (value, 1-sigma) of this camera's corners in a rig
 
 
@@ -544,23 +577,31 @@ def camera_record(rec: Recording, st: FilterStage, refined: RefinedCamera | None
     refined camera, IMU and noise replace the filter's; the filter's stay in the diagnostics)."""
     cal = st.result.calibration
     final_noise, noise_std = cal.noise, dict(st.noise_std)
-    diag = dict(cal.diagnostics) | st.extra
-    stages = (["noise_identification"] if st.options.filter_likelihood else []) + ["filter"]
+    run = RunDiagnostics(
+        filter=st.result.diagnostics,
+        camera=st.options.camera,
+        source=rec.source,
+        noise_mode="identified" if st.noise_identification is not None else "fixed",
+        noise_identification=st.noise_identification,
+        filter_restarts=st.restarts,
+        motion_prior_from_imu=st.motion_prior_from_imu,
+        stages=(("noise_identification",) if st.options.filter_likelihood else ()) + ("filter",),
+    )
     if refined is not None:
         st.timings[refined.stage.replace(" ", "_") + "_s"] = refined.runtime_s
-        stages.append(refined.stage)
-        extra, st.timings["filter_check_s"] = refined.check
-        diag.update(extra)
+        st.timings["filter_check_s"] = refined.check.runtime_s
+        run = replace(run, stages=run.stages + (refined.stage,), check=refined.check)
         cal = refined.calibration
         if refined.noise is not None:  # the final weights are the refinement's own (variance components)
             final_noise, noise_std = refined.noise, dict(refined.noise_std)
-            diag["noise_mode"] = noise_mode(st.options.filter_likelihood, set(st.options.variance_components))
+            run = replace(run, noise_mode=noise_mode(st.options.filter_likelihood, set(st.options.variance_components)))
         if refined.pixel_noise is not None:
             final_noise = replace(final_noise, pixel_noise_std_px=refined.pixel_noise[0])
             if refined.pixel_noise[1] is not None:
                 noise_std["pixel_noise_std_px"] = refined.pixel_noise[1]
-        final_noise, noise_std = with_random_walk_estimates(final_noise, noise_std, refined.walks, diag)
-    return finish_stage(rec, st, cal, final_noise, noise_std, diag, stages)
+        final_noise, noise_std = with_random_walk_estimates(final_noise, noise_std, refined.walks)
+        run = replace(run, random_walk_estimates=dict(refined.walks))
+    return finish_stage(rec, st, cal, final_noise, noise_std, run)
 
 
 def _calibrate_from_initial(

@@ -40,7 +40,6 @@ __all__ = [
     "RandomWalkEstimate",
     "bias_random_walk",
     "imu_random_walks",
-    "walks_record",
     "with_carried_walks",
     "with_random_walk_estimates",
 ]
@@ -67,6 +66,19 @@ class RandomWalkEstimate:
     def carried(self) -> bool:
         """Whether the recording shows a random walk (the likelihood ratio above :data:`CARRIED_LR`)."""
         return self.likelihood_ratio > CARRIED_LR
+
+    def to_json(self) -> dict:
+        """``diagnostics.random_walk_estimates.<sensor>``: the estimate, its 1-sigma, the upper
+        95 % bound, the likelihood ratio, whether the recording carries it, and the windows."""
+        return {
+            "value": self.value,
+            "std": self.std,
+            "upper_95": self.upper_95,
+            "likelihood_ratio": self.likelihood_ratio,
+            "carried": self.carried,
+            "window_s": self.window_s,
+            "windows": self.windows,
+        }
 
 
 def _window_means(t_s: np.ndarray, residual: np.ndarray, window_s: float):
@@ -221,26 +233,7 @@ def with_carried_walks(noise, walks: dict[str, RandomWalkEstimate]):
     )
 
 
-def walks_record(walks: dict[str, RandomWalkEstimate]) -> dict:
-    """``diagnostics.random_walk_estimates``: per sensor the estimate, its 1-sigma, the upper
-    95 % bound, the likelihood ratio, whether the recording carries it, and the windows."""
-    return {
-        k: {
-            "value": w.value,
-            "std": w.std,
-            "upper_95": w.upper_95,
-            "likelihood_ratio": w.likelihood_ratio,
-            "carried": w.carried,
-            "window_s": w.window_s,
-            "windows": w.windows,
-        }
-        for k, w in walks.items()
-    }
-
-
-def with_random_walk_estimates(noise: NoiseParams, noise_std: dict, walks: dict, diag: dict):
-    """The final noise and its 1-sigma with the random walks the recording carries; every
-    estimate into ``diag["random_walk_estimates"]``."""
-    diag["random_walk_estimates"] = walks_record(walks)
+def with_random_walk_estimates(noise: NoiseParams, noise_std: dict, walks: dict[str, RandomWalkEstimate]):
+    """The final noise and its 1-sigma with the random walks the recording carries."""
     std = dict(noise_std) | {f"{k}_random_walk": w.std for k, w in walks.items() if w.carried}
     return with_carried_walks(noise, walks), std

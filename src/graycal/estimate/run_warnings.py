@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from graycal.estimate.corner_bias import CornerBias
+from graycal.estimate.diagnostics import NoiseIdDiagnostics
 from graycal.estimate.filter.calib_filter import FilterResult
 from graycal.models.params import CameraCalibration
 
@@ -27,7 +28,7 @@ def initial_guess_warnings(given: CameraCalibration, data: CameraCalibration, in
             f"--initial rotation differs from the data's by {ang:.0f} deg; the data suggest the rotation vector "
             f"{np.round(np.rad2deg(so3.log(data.R_C_I)), 1).tolist()} deg"
         )
-    best = init.delay_candidates[0]["residual"] if init.delay_candidates else float("nan")
+    best = init.delay_candidates[0].residual if init.delay_candidates else float("nan")
     at_given = init.delay_residual_at(given.timeshift_cam_imu_s)
     ddt = abs(given.timeshift_cam_imu_s - data.timeshift_cam_imu_s)
     if ddt > 0.05 and at_given > 1.5 * best:
@@ -39,7 +40,7 @@ def initial_guess_warnings(given: CameraCalibration, data: CameraCalibration, in
 
 
 def result_warnings(
-    result: FilterResult, noise_diag: dict, pixel_noise_px: float, nis_warning: bool = True
+    result: FilterResult, noise: NoiseIdDiagnostics | None, pixel_noise_px: float, nis_warning: bool = True
 ) -> list[str]:
     """Plain-words warnings about a filter run: many outliers, a noise density at its bound,
     corners much more or less precise than the assumed pixel noise (``nis_warning``; not when
@@ -50,12 +51,13 @@ def result_warnings(
         out.append(
             f"{100.0 * result.n_corners_gated / n_all:.1f} % of the corners were rejected as outliers; check the detections and the target file"
         )
-    for name in noise_diag.get("noise_at_bound", []):
+    at_bound = [] if noise is None else list(noise.noise_at_bound)
+    for name in at_bound:
         out.append(
             f"the noise criterion's minimum is at the search bound for {name}: that density is not identified by this recording"
         )
-    for name in noise_diag.get("noise_without_sigma", []):
-        if name not in noise_diag.get("noise_at_bound", []):
+    for name in [] if noise is None else noise.noise_without_sigma:
+        if name not in at_bound:
             out.append(
                 f"the noise criterion's curvature at the optimum is not positive definite: no 1-sigma for {name} (the search may have stopped early)"
             )
@@ -84,6 +86,6 @@ def inflation_warnings(record: dict | None, limit: float = 3.0) -> list[str]:
     ]
 
 
-def corner_bias_notes(record: dict | None) -> list[str]:
+def corner_bias_notes(bias: CornerBias | None) -> list[str]:
     """Warnings for a corner bias that is flagged but moved the calibration too little to fail."""
-    return [] if record is None else CornerBias.from_json(record).notes()
+    return [] if bias is None else bias.notes()

@@ -3,7 +3,7 @@ camera and MEMS IMU that explains its own data? A failed check never hides the r
 outputs are written) but turns the run's exit code into 3 and puts the reasons first.
 
 Each check reads the result record (:class:`~graycal.models.params.Calibration` and its
-diagnostics) and nothing else; its threshold is a field of :class:`SelfCheckOptions`
+run record, ``run_record.RunDiagnostics``) and nothing else; its threshold is a field of :class:`SelfCheckOptions`
 (docs/method.md, "Self-check", lists them with the measurements behind them):
 
 1. **IMU intrinsics plausible**: every scale factor in ``scale_range`` and every
@@ -51,13 +51,19 @@ diagnostics) and nothing else; its threshold is a field of :class:`SelfCheckOpti
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from graycal.estimate.corner_bias import CornerBias
-from graycal.estimate.diagnostics import FilterEstimate
+from graycal.estimate.diagnostics import FilterEstimate, SelfCheck
+from graycal.estimate.run_record import run_of
 from graycal.geometry import so3
 from graycal.models.params import Calibration, CameraStd
+
+if TYPE_CHECKING:
+    from graycal.estimate.batch.observability import NullDirection
+    from graycal.estimate.init.initialize import DelayCandidate
+    from graycal.estimate.run_record import RunDiagnostics
 
 
 @dataclass(frozen=True)
@@ -83,15 +89,6 @@ class SelfCheckOptions:
     fixed_shift_translation_mm: float = 1.0
     fixed_shift_timeshift_ms: float = 0.2
     fixed_shift_sigmas: float = 0.5  # ... and by more than this many of the estimate's own 1-sigma
-
-
-@dataclass(frozen=True)
-class SelfCheck:
-    passed: bool
-    reasons: tuple[str, ...]
-
-    def to_json(self) -> dict:
-        return {"passed": self.passed, "reasons": list(self.reasons)}
 
 
 def _imu_reasons(cal: Calibration, o: SelfCheckOptions) -> list[str]:
@@ -124,7 +121,7 @@ def _imu_reasons(cal: Calibration, o: SelfCheckOptions) -> list[str]:
     return out
 
 
-def _noise_reasons(cal: Calibration, d: dict, o: SelfCheckOptions) -> list[str]:
+def _noise_reasons(cal: Calibration, d: RunDiagnostics, o: SelfCheckOptions) -> list[str]:
     out: list[str] = []
     n = cal.noise
     if n is None:
@@ -139,27 +136,29 @@ def _noise_reasons(cal: Calibration, d: dict, o: SelfCheckOptions) -> list[str]:
         out.append(
             f"corner noise {n.pixel_noise_std_px:.3g} px above {o.max_pixel_noise_px:g} px: the model does not explain the corners"
         )
-    for name in d.get("noise_at_bound", []) or []:
+    for name in d.noise_at_bound:
         out.append(f"the noise search ended at its bound for {name}")
     return out
 
 
-def _residual_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
+def _residual_reasons(d: RunDiagnostics, o: SelfCheckOptions) -> list[str]:
     out = []
     lo, hi = o.chi2_range
-    for name, g in (d.get("refine_groups") or {}).items():
-        if not (lo <= g["chi2"] <= hi):
+    refinement = d.refinement
+    groups = {} if refinement is None else refinement.refine_groups
+    for name, g in groups.items():
+        if not (lo <= g.chi2 <= hi):
             out.append(
-                f"refinement {name} residuals have chi2 per redundancy {g['chi2']:.3g} outside [{lo:g}, {hi:g}]: their noise weights do not fit"
+                f"refinement {name} residuals have chi2 per redundancy {g.chi2:.3g} outside [{lo:g}, {hi:g}]: their noise weights do not fit"
             )
-    nis = d.get("nis_mean")
-    refined = bool(d.get("refine_groups"))  # the answer is the refinement's, judged by its own groups
+    nis = d.filter.nis_mean
+    refined = bool(groups)  # the answer is the refinement's, judged by its own groups
     if not refined and nis is not None and np.isfinite(nis) and nis > o.max_nis_per_dof:
         out.append(f"filter camera NIS per degree of freedom {nis:.3g} above {o.max_nis_per_dof:g}")
-    rms = d.get("reprojection_rms_px")
+    rms = d.reprojection_rms_px
     if rms is not None and not (rms <= o.max_reprojection_rms_px):
         out.append(f"reprojection RMS {rms:.3g} px above {o.max_reprojection_rms_px:g} px")
-    w = d.get("refine_frame_whiteness")
+    w = None if refinement is None else refinement.refine_frame_whiteness
     if w is not None and not (w <= o.max_frame_whiteness):
         out.append(
             f"corner residuals are correlated within frames (whiteness {w:.3g}, expected ~1, limit {o.max_frame_whiteness:g}): "
@@ -223,64 +222,72 @@ def _stage_gaps(cal: Calibration, camera: str, fe: FilterEstimate | None, o: Sel
     return out
 
 
-def stage_disagreement(cal: Calibration, camera: str, d: dict, o: SelfCheckOptions) -> list[str]:
+def stage_disagreement(
+    cal: Calibration, camera: str, first: FilterEstimate | None, check: FilterEstimate | None, o: SelfCheckOptions
+) -> list[str]:
     """The refinement against the filter runs from the data's start: the first one (conservative
-    starting weights) and the one at the weights the refinement identified. Either agreeing is
-    enough - each can be biased on some motions (module docstring) - so there are reasons only
-    where both disagree (or one disagrees and the other failed)."""
-    first = _stage_gaps(cal, camera, d.get("filter_estimate"), o)
-    if not first:
+    starting weights) and the one at the weights the refinement identified (``check``). Either
+    agreeing is enough - each can be biased on some motions (module docstring) - so there are
+    reasons only where both disagree (or one disagrees and the other failed)."""
+    gaps = _stage_gaps(cal, camera, first, o)
+    if not gaps:
         return []
-    if d.get("filter_check_estimate") is not None and not _stage_gaps(cal, camera, d["filter_check_estimate"], o):
+    if check is not None and not _stage_gaps(cal, camera, check, o):
         return []
-    return first  # the second run disagrees too, or failed (diagnostics.filter_check_error)
+    return gaps  # the second run disagrees too, or failed (diagnostics.filter_check_error)
 
 
-def _stage_reasons(cal: Calibration, camera: str, d: dict, o: SelfCheckOptions) -> list[str]:
+def _stage_reasons(cal: Calibration, camera: str, d: RunDiagnostics, o: SelfCheckOptions) -> list[str]:
     """:func:`stage_disagreement`, unless a filter started from the refinement's own answer
     (``diagnostics.filter_from_refined_estimate``, run by the pipeline only where both runs
     disagree) stays with it: then the refinement is a fixed point of the filter too, and the
     runs from the data's start did not converge on this motion (a note, not a failure)."""
-    reasons = stage_disagreement(cal, camera, d, o)
-    if reasons and d.get("filter_from_refined_estimate") is not None:
-        if not _stage_gaps(cal, camera, d["filter_from_refined_estimate"], o):
-            return []
+    r = d.refinement
+    if r is None or d.check is None:
+        return []
+    reasons = stage_disagreement(cal, camera, r.filter_estimate, r.filter_check_estimate, o)
+    third = d.check.filter_from_refined
+    if reasons and third is not None and not _stage_gaps(cal, camera, third, o):
+        return []
     return reasons
 
 
-def _delay_reasons(d: dict, o: SelfCheckOptions) -> list[str]:
-    init = d.get("initialisation") or {}
+def _delay_reasons(d: RunDiagnostics, o: SelfCheckOptions) -> list[str]:
+    init = d.initialisation
+    if init is None:
+        return []
     out = []
-    bound = init.get("time_search_s")
-    dt = init.get("timeshift_cam_imu_s")
-    if bound is not None and dt is not None and abs(dt) > bound - o.delay_edge_margin_s:
+    bound, dt = init.time_search_s, init.timeshift_cam_imu_s
+    if abs(dt) > bound - o.delay_edge_margin_s:
         out.append(
             f"the initial time delay {dt * 1e3:.0f} ms is at the edge of the search range (+-{bound * 1e3:.0f} ms)"
         )
-    cands = init.get("delay_candidates") or []
+    cands = init.delay_candidates
     if _delay_resolved(cands, o):
         return out
-    if len(cands) >= 2 and cands[1]["residual"] < o.ambiguous_delay_ratio * cands[0]["residual"]:
+    if len(cands) >= 2 and cands[1].residual < o.ambiguous_delay_ratio * cands[0].residual:
         out.append(
-            f"two time delays explain the gyro almost equally well ({cands[0]['timeshift_s'] * 1e3:.1f} ms and "
-            f"{cands[1]['timeshift_s'] * 1e3:.1f} ms): the motion is too periodic to tell them apart"
+            f"two time delays explain the gyro almost equally well ({cands[0].timeshift_s * 1e3:.1f} ms and "
+            f"{cands[1].timeshift_s * 1e3:.1f} ms): the motion is too periodic to tell them apart"
         )
     return out
 
 
-def _delay_resolved(cands: list[dict], o: SelfCheckOptions) -> bool:
+def _delay_resolved(cands: tuple[DelayCandidate, ...], o: SelfCheckOptions) -> bool:
     """Whether the result tells its delay from the other candidates: with the result's rotation
     and gyro intrinsics held, the candidate it sits at explains the gyro better than every other
     by more than ``ambiguous_delay_ratio`` (a free linear fit can match a periodic motion at a
     shifted delay; the calibrated model cannot)."""
-    at = [c for c in cands if c.get("at_result")]
-    if len(cands) < 2 or len(at) != 1 or not np.isfinite(at[0].get("residual_at_result", np.inf)):
+    at = [c for c in cands if c.at_result]
+    if len(cands) < 2 or len(at) != 1:
         return False
-    best = at[0]["residual_at_result"]
-    return all(c.get("residual_at_result", 0.0) >= o.ambiguous_delay_ratio * best for c in cands if c is not at[0])
+    best = at[0].residual_at_result
+    if best is None or not np.isfinite(best):
+        return False
+    return all((c.residual_at_result or 0.0) >= o.ambiguous_delay_ratio * best for c in cands if c is not at[0])
 
 
-def _fixed_reasons(cal: Calibration, d: dict, o: SelfCheckOptions) -> list[str]:
+def _fixed_reasons(cal: Calibration, d: RunDiagnostics, o: SelfCheckOptions) -> list[str]:
     """A block held fixed (by the camera model's default or ``--fix``) that the refinement's
     residuals contradict (``batch.fixed_check``: p-value below ``fixed_block_p_value``) and whose
     freeing would move the extrinsics or the delay by a practical amount (the ``fixed_shift_*``
@@ -295,18 +302,18 @@ def _fixed_reasons(cal: Calibration, d: dict, o: SelfCheckOptions) -> list[str]:
         "translation_mm": o.fixed_shift_translation_mm,
         "timeshift_ms": o.fixed_shift_timeshift_ms,
     }
-    for t in d.get("fixed_block_checks") or []:
-        shift = t.get("shift") or {k: float("inf") for k in limits}
-        sigma = _extrinsic_sigmas(cal, t.get("camera"))
-        if t["p_value"] < o.fixed_block_p_value and any(
+    for t in () if d.refinement is None else d.refinement.fixed_block_checks:
+        shift = t.shift or {k: float("inf") for k in limits}
+        sigma = _extrinsic_sigmas(cal, t.camera)
+        if t.p_value < o.fixed_block_p_value and any(
             shift[k] > max(v, o.fixed_shift_sigmas * sigma[k]) for k, v in limits.items()
         ):
             fmt = lambda v: ", ".join(f"{x:.4g}" for x in v)  # noqa: E731
             moved = ", ".join(f"{k.rsplit('_', 1)[0]} {shift[k]:.3g} {k.rsplit('_', 1)[1]}" for k in limits)
             out.append(
-                f"the data contradict the fixed {t['block']} [{fmt(t['value'])}] (score test chi2 "
-                f"{t['chi2']:.3g} on {t['dof']} dof, p = {t['p_value']:.2g}); they prefer about [{fmt(t['preferred'])}], "
-                f"which would move {moved} - estimate it (--fix none, or --fix without {t['block']})"
+                f"the data contradict the fixed {t.block} [{fmt(t.value)}] (score test chi2 "
+                f"{t.chi2:.3g} on {t.dof} dof, p = {t.p_value:.2g}); they prefer about [{fmt(t.preferred)}], "
+                f"which would move {moved} - estimate it (--fix none, or --fix without {t.block})"
             )
     return out
 
@@ -329,40 +336,39 @@ def _extrinsic_sigmas(cal: Calibration, camera) -> dict[str, float]:
     }
 
 
-def _held(d: dict) -> tuple[list[dict], list[dict]]:
+def _held(held: tuple[NullDirection, ...]) -> tuple[list[NullDirection], list[NullDirection]]:
     """The refinement's held directions (``refine_held``), split into those with a camera block
     (the user's parameters of interest) and those in the IMU's and gravity's blocks only."""
-    held = d.get("refine_held") or []
-    camera = [h for h in held if h.get("cameras")]
-    return camera, [h for h in held if h not in camera]
+    return [h for h in held if h.cameras], [h for h in held if not h.cameras]
 
 
-def _held_reasons(d: dict) -> list[str]:
+def _held_reasons(d: RunDiagnostics) -> list[str]:
+    held = () if d.refinement is None else d.refinement.refine_held
     return [
-        f"the recording does not determine {' + '.join(h['parameters'])} (a direction without information): "
+        f"the recording does not determine {' + '.join(h.parameters)} (a direction without information): "
         "held at the starting guess with the first filter pass's 1-sigma - record motion that excites it"
-        for h in _held(d)[0]
+        for h in _held(held)[0]
     ]
 
 
-def held_notes(d: dict) -> list[str]:
+def held_notes(held: tuple[NullDirection, ...]) -> list[str]:
     """Warnings for held directions of the IMU's own blocks: the camera-IMU answer stands, those
     IMU intrinsics are the starting guess's."""
     return [
-        f"the recording does not determine {' + '.join(h['parameters'])}: held at the starting guess "
+        f"the recording does not determine {' + '.join(h.parameters)}: held at the starting guess "
         "(its reported 1-sigma is the first filter pass's)"
-        for h in _held(d)[1]
+        for h in _held(held)[1]
     ]
 
 
-def _corner_bias_reasons(d: dict) -> list[str]:
-    record = d.get("refine_corner_bias")
-    return [] if record is None else CornerBias.from_json(record).reasons()
+def _corner_bias_reasons(d: RunDiagnostics) -> list[str]:
+    bias = None if d.refinement is None else d.refinement.refine_corner_bias
+    return [] if bias is None else bias.reasons()
 
 
 def self_check(cal: Calibration, camera: str, options: SelfCheckOptions = SelfCheckOptions()) -> SelfCheck:
     """All checks of the module docstring on one camera-IMU result."""
-    d = cal.diagnostics
+    d = run_of(cal)
     reasons = (
         _imu_reasons(cal, options)
         + _noise_reasons(cal, d, options)

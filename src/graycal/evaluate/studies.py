@@ -25,6 +25,7 @@ import dataclasses as dc
 import numpy as np
 
 from graycal.errors import EstimationError
+from graycal.estimate.run_record import run_of
 from graycal.evaluate.errors import HEADLINE_KEYS, calibration_errors, headline_errors
 
 DEG = np.pi / 180.0
@@ -91,18 +92,18 @@ def montecarlo_run(scenario, seed: int, identify: bool = True, from_data: bool =
         cal, result = calibrate(
             rec, CalibrateOptions(camera="cam0", noise=_reference_noise(start, identify), jobs=1), None, tc.camera_model
         )
-        ini = cal.diagnostics["initialisation"]
-        R0 = np.asarray(ini["T_cam_imu"])[:3, :3]
+        ini = run_of(cal).initialisation
+        assert ini is not None  # calibrate() initialises from the data
         out["initial"] = {
-            "rotation_error_deg": float(np.rad2deg(np.linalg.norm(so3.boxminus(R0, tc.R_C_I)))),
-            "timeshift_error_ms": float((ini["timeshift_cam_imu_s"] - tc.timeshift_cam_imu_s) * 1e3),
+            "rotation_error_deg": float(np.rad2deg(np.linalg.norm(so3.boxminus(ini.T_cam_imu[:3, :3], tc.R_C_I)))),
+            "timeshift_error_ms": float((ini.timeshift_cam_imu_s - tc.timeshift_cam_imu_s) * 1e3),
         }
     else:
         cal, result = _calibrate(rec, truth, seed, "cam0", start, identify)
     out.update(
         errors=calibration_errors(cal, truth),
         nis=result.nis_mean_per_dof,
-        runtime_s=cal.diagnostics.get("total_runtime_s"),
+        runtime_s=run_of(cal).total_runtime_s,
     )
     return out
 
@@ -324,19 +325,17 @@ def family_run(family: str, seed: int, identify: bool = False) -> dict:
             "gyro_density_ratio": float("nan"),
             "runtime_s": float("nan"),
         }
-    d = cal.diagnostics
-    check = d["self_check"]
+    d = run_of(cal)
+    check, ini = d.self_check, d.initialisation
+    assert check is not None and ini is not None  # calibrate() initialises from the data and checks its result
     errors = calibration_errors(cal, truth)
-    v, worst, z = verdict(errors, check["passed"])
+    v, worst, z = verdict(errors, check.passed)
     c = cal.cameras["cam0"]
-    ini = d["initialisation"]
-    out["initial_rotation_error_deg"] = float(
-        np.rad2deg(np.linalg.norm(so3.boxminus(np.asarray(ini["T_cam_imu"])[:3, :3], tc.R_C_I)))
-    )
-    out["initial_timeshift_error_ms"] = float((ini["timeshift_cam_imu_s"] - tc.timeshift_cam_imu_s) * 1e3)
+    out["initial_rotation_error_deg"] = float(np.rad2deg(np.linalg.norm(so3.boxminus(ini.T_cam_imu[:3, :3], tc.R_C_I))))
+    out["initial_timeshift_error_ms"] = float((ini.timeshift_cam_imu_s - tc.timeshift_cam_imu_s) * 1e3)
     return out | {
         "verdict": v,
-        "reasons": check["reasons"],
+        "reasons": list(check.reasons),
         "worst": worst,
         "worst_z": z,
         "errors": errors,
@@ -344,8 +343,8 @@ def family_run(family: str, seed: int, identify: bool = False) -> dict:
         "timeshift_error_ms": float((c.timeshift_cam_imu_s - tc.timeshift_cam_imu_s) * 1e3),
         "accel_density_ratio": cal.noise.accel_noise_density / truth.noise.accel_noise_density,
         "gyro_density_ratio": cal.noise.gyro_noise_density / truth.noise.gyro_noise_density,
-        "runtime_s": d.get("total_runtime_s"),
-        "random_walks_carried": sorted(k for k, w in (d.get("random_walk_estimates") or {}).items() if w["carried"]),
+        "runtime_s": d.total_runtime_s,
+        "random_walks_carried": sorted(k for k, w in (d.random_walk_estimates or {}).items() if w.carried),
     }
 
 

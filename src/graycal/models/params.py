@@ -8,6 +8,7 @@ the camera (Kalibr's ``T_cam_imu``); ``timeshift_cam_imu_s`` has ``t_imu = t_cam
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 import numpy as np
 
@@ -124,12 +125,22 @@ class ImuStd:
     gravity_in_target: np.ndarray | None = None
 
 
+class DiagnosticsRecord(Protocol):
+    """A typed record of how a result was obtained (``estimate.run_record.RunDiagnostics``, the
+    filter's or the cameras-only calibration's record): ``calibration.json`` writes its
+    ``to_json()``."""
+
+    def to_json(self) -> dict: ...
+
+
 @dataclass(frozen=True, eq=False)
 class Calibration:
     """A full result (or a truth/initial guess): cameras by name, IMU, noise, uncertainties.
 
-    ``noise_std`` maps NoiseParams field names to 1-sigma; ``diagnostics`` holds plain JSON
-    values (numbers, strings, lists, dicts) describing how the result was obtained.
+    ``noise_std`` maps NoiseParams field names to 1-sigma; ``diagnostics`` says how the result
+    was obtained: the estimator's typed record (:class:`DiagnosticsRecord`) for a run of this
+    process, plain JSON values (numbers, strings, lists, dicts) for one read back from a file,
+    a simulator's truth or a Kalibr file.
     """
 
     cameras: dict[str, CameraCalibration]
@@ -138,4 +149,4 @@ class Calibration:
     camera_std: dict[str, CameraStd] = field(default_factory=dict)
     imu_std: ImuStd | None = None
     noise_std: dict[str, float] = field(default_factory=dict)
-    diagnostics: dict = field(default_factory=dict)
+    diagnostics: dict | DiagnosticsRecord = field(default_factory=dict)

@@ -9,6 +9,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
+from graycal.estimate.run_record import RunDiagnostics, run_of
 from graycal.report import detections, plots
 from graycal.report.summary import parameter_table
 
@@ -116,10 +117,10 @@ def _table(cal, truth, camera) -> str:
     return "<table>" + head + "".join(body) + "</table>"
 
 
-def _inflation(d: dict) -> str:
+def _inflation(d: RunDiagnostics) -> str:
     """What the 1-sigma column includes: the factors by which the residuals' correlation over
     time inflated the model's 1-sigma, per block (``refine_sigma_inflation``)."""
-    inf = d.get("refine_sigma_inflation")
+    inf = None if d.refinement is None else d.refinement.refine_sigma_inflation
     if not inf:
         return ""
     factors = " · ".join(f"{html.escape(k)} {v:.2f}x" for k, v in inf["factors"].items())
@@ -129,18 +130,18 @@ def _inflation(d: dict) -> str:
     )
 
 
-def _corner_bias(d: dict) -> str:
+def _corner_bias(d: RunDiagnostics) -> str:
     """The corner-bias diagnostic (``refine_corner_bias``): per-tag scale by tag size and radial
     offset by image radius of the corners against the calibration, flagged bins marked."""
-    record = d.get("refine_corner_bias")
-    if not record:
+    record = None if d.refinement is None else d.refinement.refine_corner_bias
+    if record is None:
         return ""
 
     def rows(bins):
         return "".join(
-            f"<tr><td>{b['lo_px']:g}{'+' if b['hi_px'] is None else '-' + format(b['hi_px'], 'g')}</td>"
-            f"<td>{b['count']}</td><td>{b['mean_px']:+.4f}</td><td>{b['std_error_px']:.4f}</td>"
-            f"<td>{'<b>biased</b>' if b['flagged'] else ''}</td></tr>"
+            f"<tr><td>{b.lo_px:g}{'+' if np.isinf(b.hi_px) else '-' + format(b.hi_px, 'g')}</td>"
+            f"<td>{b.count}</td><td>{b.mean_px:+.4f}</td><td>{b.std_error_px:.4f}</td>"
+            f"<td>{'<b>biased</b>' if b.flagged else ''}</td></tr>"
             for b in bins
         )
 
@@ -150,15 +151,15 @@ def _corner_bias(d: dict) -> str:
         "or smaller than they are, or whose corners shift with the image radius, leaves this structure; "
         "a bin is flagged above 0.02 px and 5σ (docs/detection.md).</p>"
     )
-    if record.get("shift_sigma") is not None:
-        verdict = "fails the self-check" if record["shift_sigma"] > record.get("relevance", 3.0) else "a warning"
+    if record.shift_sigma is not None:
+        verdict = "fails the self-check" if record.shift_sigma > record.relevance else "a warning"
         out += (
-            f"<p class='meta'>The flagged bins' bias moved the calibration by {record['shift_sigma']:.1f}σ "
+            f"<p class='meta'>The flagged bins' bias moved the calibration by {record.shift_sigma:.1f}σ "
             f"(first order, the largest parameter shift in its 1σ): {verdict}.</p>"
         )
-    if record["tag_scale"]:
-        out += "<table>" + head.format("tag side [px]", "tags") + rows(record["tag_scale"]) + "</table>"
-    return out + "<table>" + head.format("image radius [px]", "corners") + rows(record["radial"]) + "</table>"
+    if record.tag_scale:
+        out += "<table>" + head.format("tag side [px]", "tags") + rows(record.tag_scale) + "</table>"
+    return out + "<table>" + head.format("image radius [px]", "corners") + rows(record.radial) + "</table>"
 
 
 def _noise_table(cal) -> str:
@@ -166,8 +167,9 @@ def _noise_table(cal) -> str:
     filter-likelihood values) when the refinement re-estimated them."""
     if cal.noise is None:
         return ""
-    d = cal.diagnostics
-    nf = d.get("noise_filter") if d.get("noise_variance_components") else None
+    d = run_of(cal)
+    r = d.refinement
+    nf = r.noise_filter if r is not None and r.noise_variance_components else None
     head = (
         "<tr><th>density</th><th>value</th><th>1σ</th>"
         + ("<th>filter ran with</th><th>its 1σ</th>" if nf else "")
@@ -181,53 +183,53 @@ def _noise_table(cal) -> str:
         if nf:
             cells += [_fmt(nf[k]), "-" if nf.get(f"{k}_std") is None else _fmt(nf[f"{k}_std"])]
         rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-    rw, found = d.get("random_walks"), d.get("random_walk_estimates") or {}
+    rw, found = d.random_walks, d.random_walk_estimates or {}
     note = ""
-    if rw:
+    if rw is not None:
         for sensor in ("accel", "gyro"):
             k, e = f"{sensor}_random_walk", found.get(sensor)
-            sd = e["std"] if e and e["carried"] and rw.get(f"{sensor}_source", "").startswith("estimated") else None
-            cells = [k, _fmt(rw[k]), "-" if sd is None else _fmt(sd)] + (["-", "-"] if nf else [])
+            source = getattr(rw, f"{sensor}_source")
+            sd = e.std if e is not None and e.carried and source.startswith("estimated") else None
+            cells = [k, _fmt(getattr(rw, k)), "-" if sd is None else _fmt(sd)] + (["-", "-"] if nf else [])
             rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-        sources = [f"{s}: {rw[f'{s}_source']}" for s in ("accel", "gyro") if f"{s}_source" in rw]
-        note = f"<p class='meta'>bias random walks: {html.escape('; '.join(sources) or rw['source'])}</p>"
-    mode = d.get("noise_mode", "fixed")
+        sources = [f"{s}: {getattr(rw, f'{s}_source')}" for s in ("accel", "gyro")]
+        note = f"<p class='meta'>bias random walks: {html.escape('; '.join(sources))}</p>"
+    mode = d.noise_mode
     return f"<p>noise: <b>{html.escape(str(mode))}</b></p><table>{head}{''.join(rows)}</table>{note}"
 
 
-def _self_check(d: dict) -> str:
-    check = d.get("self_check")
+def _self_check(d: RunDiagnostics) -> str:
+    check = d.self_check
     if check is None:
         return ""
-    if check["passed"]:
+    if check.passed:
         return "<h2>Self-check: passed</h2><p>The result explains its data and is plausible for a camera and a MEMS IMU (docs/method.md, Self-check).</p>"
-    items = "".join(f"<div class='fail'>{html.escape(r)}</div>" for r in check["reasons"])
+    items = "".join(f"<div class='fail'>{html.escape(r)}</div>" for r in check.reasons)
     return f"<h2>Self-check: FAILED</h2><p>Do not use this calibration before you understand these:</p>{items}"
 
 
 def _rig(cal) -> str:
     """The rig of a joint calibration: each link ``T_cn_cnm1`` (baseline, rotation and translation
     with 1-sigma), each camera's corner fit, and the top and side views of the frames."""
-    rig = cal.diagnostics.get("rig")
-    if not rig:
+    rig = run_of(cal).rig
+    if rig is None:
         return ""
     rows = []
-    for k in rig["links"]:
-        T, ang = np.asarray(k["T_cn_cnm1"], float), k["rotation_deg"]
+    for k in rig.links:
         rows.append(
-            f"<tr><td>{html.escape(k['previous'])} → {html.escape(k['camera'])}</td>"
-            f"<td>{1e3 * k['baseline_m']:.3f} ± {1e3 * k['baseline_std_m']:.3f}</td><td>{ang:.4f}</td>"
-            f"<td>{_fmt(np.degrees(k['rotation_std_rad']))}</td><td>{_fmt(1e3 * T[:3, 3])}</td>"
-            f"<td>{_fmt(1e3 * np.asarray(k['translation_std_m']))}</td></tr>"
+            f"<tr><td>{html.escape(k.previous)} → {html.escape(k.camera)}</td>"
+            f"<td>{1e3 * k.baseline_m:.3f} ± {1e3 * k.baseline_std_m:.3f}</td><td>{k.rotation_deg:.4f}</td>"
+            f"<td>{_fmt(np.degrees(k.rotation_std_rad))}</td><td>{_fmt(1e3 * k.T[:3, 3])}</td>"
+            f"<td>{_fmt(1e3 * np.asarray(k.translation_std_m))}</td></tr>"
         )
     head = (
         "<tr><th>T_cn_cnm1</th><th>baseline [mm]</th><th>rotation [deg]</th><th>rotation 1σ [deg]</th>"
         "<th>translation [mm]</th><th>translation 1σ [mm]</th></tr>"
     )
     fit = "".join(
-        f"<tr><td>{html.escape(cam)}</td><td>{v['corners'] - v['corners_rejected']}</td><td>{v['corners_rejected']}</td>"
-        f"<td>{v['reprojection_rms_px']:.3f}</td><td>{v['pixel_noise_std_px']:.3f}</td><td>{v['frame_whiteness']:.2f}</td></tr>"
-        for cam, v in rig["per_camera"].items()
+        f"<tr><td>{html.escape(cam)}</td><td>{v.corners - v.corners_rejected}</td><td>{v.corners_rejected}</td>"
+        f"<td>{v.reprojection_rms_px:.3f}</td><td>{v.pixel_noise_std_px:.3f}</td><td>{v.frame_whiteness:.2f}</td></tr>"
+        for cam, v in rig.per_camera.items()
     )
     fit_head = (
         "<tr><th>camera</th><th>corners used</th><th>rejected</th><th>reprojection rms [px]</th>"
@@ -236,8 +238,8 @@ def _rig(cal) -> str:
     T_C_I = {name: c.T_C_I for name, c in cal.cameras.items()}
     return (
         f"<h2>Rig (joint calibration, {len(cal.cameras)} cameras)</h2>"
-        f"<p class='meta'>one trajectory and one refinement for every camera · chi2/dof {rig['refine_chi2_per_dof']:.3f} · "
-        f"{rig['refine_iterations']} iterations · {rig['runtime_s']:.1f} s</p>"
+        f"<p class='meta'>one trajectory and one refinement for every camera · chi2/dof {rig.refine_chi2_per_dof:.3f} · "
+        f"{rig.refine_iterations} iterations · {rig.runtime_s:.1f} s</p>"
         f"<table>{head}{''.join(rows)}</table><table>{fit_head}{fit}</table>"
         + _img(plots.rig_top_view(T_C_I), "The rig from above and from the side, in the IMU frame")
     )
@@ -245,7 +247,7 @@ def _rig(cal) -> str:
 
 def render_report(cal, runs, rec, truth=None) -> str:
     """The whole page as a string."""
-    d = cal.diagnostics
+    d = run_of(cal)
     parts = [
         f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>graycal report</title><style>{_CSS}</style></head><body>",
         "<h1>graycal calibration report</h1>",
@@ -253,7 +255,7 @@ def render_report(cal, runs, rec, truth=None) -> str:
         f"cameras {', '.join(r.camera for r in runs)} · generated {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}</p>",
     ]
     parts.append(_self_check(d))
-    warnings = list(d.get("warnings", []))
+    warnings = list(d.warnings)
     if warnings:
         parts.append("<h2>Warnings</h2>" + "".join(f"<div class='warn'>{html.escape(w)}</div>" for w in warnings))
     parts.append(_rig(cal))
@@ -261,7 +263,7 @@ def render_report(cal, runs, rec, truth=None) -> str:
     parts.append(
         _img(
             plots.noise_criterion(
-                d.get("noise_evaluations") or [],
+                [] if d.noise_identification is None else d.noise_identification.noise_evaluations,
                 {k: getattr(cal.noise, k) for k in ("accel_noise_density", "gyro_noise_density")} if cal.noise else {},
             ),
             "Maximum-likelihood criterion of the IMU noise densities",
@@ -270,17 +272,17 @@ def render_report(cal, runs, rec, truth=None) -> str:
     parts.append(_imu_residuals(runs[0].residuals))
     for run in runs:
         cam = run.camera
-        rd = run.calibration.diagnostics
+        rd = run_of(run.calibration)
         stream = rec.cameras[cam]
         parts.append(f"<h2>{html.escape(cam)} - IMU</h2>")
-        timings = rd.get("timings_s", {})
+        timings = rd.timings_s
         parts.append(
             "<p class='meta'>"
             + " · ".join(
                 [
                     f"corners {html.escape(run.corners)}",
                     f"{run.result.n_frames_used} frames, {run.result.n_corners_used} corners used, {run.result.n_corners_gated} gated",
-                    f"reprojection rms {rd.get('reprojection_rms_px', run.result.reprojection_rms_px()):.3f} px"
+                    f"reprojection rms {rd.reprojection_rms_px:.3f} px"
                     + (" (final refinement)" if run.residuals is not None else " (filter)"),
                     f"NIS/dof {run.result.nis_mean_per_dof:.2f}",
                 ]
@@ -305,18 +307,22 @@ def render_report(cal, runs, rec, truth=None) -> str:
                 "The filter's IMU updates (normalised innovations, before the refinement)",
             )
         )
-        init = rd.get("initialisation", {})
+        init = rd.initialisation
         parts.append(
             _img(
                 plots.time_delay_correlation(
-                    init.get("correlation_lag_s"), init.get("correlation"), init.get("timeshift_cam_imu_s", 0.0)
+                    None if init is None else init.correlation_lag_s,
+                    None if init is None else init.correlation,
+                    0.0 if init is None else init.timeshift_cam_imu_s,
                 ),
                 "Time delay from the angular-speed correlation",
             )
         )
         parts.append(
             _img(
-                plots.excitation(rec.imu.gyro_rad_s, rec.imu.accel_m_s2, init.get("rotation_rms_deg")),
+                plots.excitation(
+                    rec.imu.gyro_rad_s, rec.imu.accel_m_s2, None if init is None else init.rotation_rms_deg
+                ),
                 "Excitation per axis",
             )
         )

@@ -6,6 +6,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from graycal.estimate.run_record import run_of
 from graycal.models.params import Calibration
 
 
@@ -75,16 +76,16 @@ def _fmt(a, digits: int = 5) -> str:
 
 def print_self_check(console: Console, cal: Calibration) -> None:
     """The self-check verdict, first: passed, or each reason on its own line."""
-    check = cal.diagnostics.get("self_check")
+    check = run_of(cal).self_check
     if check is None:
         return
-    if check["passed"]:
+    if check.passed:
         console.print(
             "[green]self-check passed[/green]: the result explains its data and is plausible for a camera and a MEMS IMU"
         )
         return
     console.print("[bold red]self-check FAILED[/bold red] - do not use this calibration without looking at the report:")
-    for reason in check["reasons"]:
+    for reason in check.reasons:
         console.print(f"  - {reason}")
 
 
@@ -118,9 +119,11 @@ def print_summary(console: Console, cal: Calibration, truth: Calibration | None 
                 row += [_fmt(pick(tr), 6), _fmt(ratio, 2)]
             table.add_row(*row)
     console.print(table)
+    d = run_of(cal)
+    r = d.refinement
     if cal.noise is not None:
         n = cal.noise
-        mode = cal.diagnostics.get("noise_mode", "fixed")
+        mode = d.noise_mode
         parts = []
         for field, label, unit in (
             ("accel_noise_density", "accel", "m/s^2/sqrt(Hz)"),
@@ -133,58 +136,54 @@ def print_summary(console: Console, cal: Calibration, truth: Calibration | None 
                 text += f" (truth {getattr(truth.noise, field):.4g})"
             parts.append(text + f" {unit}")
         console.print(f"noise ({mode}): " + ", ".join(parts) + f"; pixel {n.pixel_noise_std_px:.3g} px")
-        nf = cal.diagnostics.get("noise_filter")
-        if cal.diagnostics.get("noise_variance_components") and nf:
+        nf = None if r is None else r.noise_filter
+        if r is not None and r.noise_variance_components and nf:
             console.print(
                 f"  the filter ran with accel {nf['accel_noise_density']:.4g}, gyro {nf['gyro_noise_density']:.4g}, "
                 f"pixel {nf['pixel_noise_std_px']:.3g} px ({mode})"
             )
-        walks = random_walk_line(cal.diagnostics.get("random_walk_estimates"))
+        walks = random_walk_line(d.random_walk_estimates)
         if walks:
             console.print(walks)
-    d = cal.diagnostics
-    if d.get("timings_s"):
-        console.print("stages: " + ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in d["timings_s"].items()))
-    if "refine_chi2_per_dof" in d:
-        groups = ", ".join(f"{k} {g['chi2']:.3f}" for k, g in (d.get("refine_groups") or {}).items())
+    if d.timings_s:
+        console.print("stages: " + ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in d.timings_s.items()))
+    if r is not None:
+        groups = ", ".join(f"{k} {g.chi2:.3f}" for k, g in r.refine_groups.items())
         console.print(
-            f"refinement: chi2 per redundancy {groups}; {d['refine_iterations']} iterations in {d.get('refine_reweightings', 0) + 1} "
-            f"solves, {d.get('refine_corners_rejected', 0)} outlying corners dropped ({d['refine_status']})"
+            f"refinement: chi2 per redundancy {groups}; {r.refine_iterations} iterations in {r.refine_reweightings + 1} "
+            f"solves, {r.refine_corners_rejected} outlying corners dropped ({r.refine_status})"
         )
-    if d:
-        console.print(
-            f"frames {d.get('frames_used')}, corners {d.get('corners_used')} ({d.get('corners_gated')} gated), "
-            f"reprojection rms {d.get('reprojection_rms_px', float('nan')):.3f} px, camera NIS/dof {d.get('nis_mean', float('nan')):.3f}, "
-            f"IMU NIS/dof {d.get('imu_nis_mean', float('nan')):.3f}, filter {d.get('filter_runtime_s', float('nan')):.1f} s"
-        )
+    f = d.filter
+    console.print(
+        f"frames {f.frames_used}, corners {f.corners_used} ({f.corners_gated} gated), "
+        f"reprojection rms {d.reprojection_rms_px:.3f} px, camera NIS/dof {f.nis_mean:.3f}, "
+        f"IMU NIS/dof {f.imu_nis_mean:.3f}, filter {f.filter_runtime_s:.1f} s"
+    )
 
 
 def random_walk_line(found: dict | None) -> str:
-    """One line on the bias random walks the refinement's residuals carry (or bound)."""
+    """One line on the bias random walks the refinement's residuals carry (or bound): ``found``
+    maps each sensor to its ``RandomWalkEstimate`` (``RunDiagnostics.random_walk_estimates``)."""
     if not found:
         return ""
     parts = []
     for sensor, unit in (("accel", "m/s^3/sqrt(Hz)"), ("gyro", "rad/s^2/sqrt(Hz)")):
         e = found[sensor]
-        if e["carried"]:
-            sd = e["std"]
-            parts.append(
-                f"{sensor} {e['value']:.3g}" + ("" if sd is None or sd != sd else f" +- {sd:.2g}") + f" {unit}"
-            )
+        if e.carried:
+            sd = e.std
+            parts.append(f"{sensor} {e.value:.3g}" + ("" if sd is None or sd != sd else f" +- {sd:.2g}") + f" {unit}")
         else:
-            bound = (
-                "" if e["upper_95"] is None or not np.isfinite(e["upper_95"]) else f", below {e['upper_95']:.3g} (95 %)"
-            )
+            bound = "" if e.upper_95 is None or not np.isfinite(e.upper_95) else f", below {e.upper_95:.3g} (95 %)"
             parts.append(f"{sensor} not carried{bound}: the stated prior is written")
     return "bias random walk from the residuals: " + "; ".join(parts)
 
 
 def print_rig(console: Console, cal: Calibration) -> None:
     """One line per link of a jointly calibrated rig: baseline and rotation with 1-sigma."""
-    for k in (cal.diagnostics.get("rig") or {}).get("links", []):
-        ang = k["rotation_deg"]
+    rig = run_of(cal).rig
+    for k in () if rig is None else rig.links:
         console.print(
-            f"rig {k['previous']} -> {k['camera']} (T_cn_cnm1, one refinement): baseline "
-            f"{1e3 * k['baseline_m']:.2f} ± {1e3 * k['baseline_std_m']:.3f} mm, rotation {ang:.3f} deg "
-            f"(1σ {np.degrees(np.max(k['rotation_std_rad'])):.4f} deg)"
+            f"rig {k.previous} -> {k.camera} (T_cn_cnm1, one refinement): baseline "
+            f"{1e3 * k.baseline_m:.2f} ± {1e3 * k.baseline_std_m:.3f} mm, rotation {k.rotation_deg:.3f} deg "
+            f"(1σ {np.degrees(np.max(k.rotation_std_rad)):.4f} deg)"
         )

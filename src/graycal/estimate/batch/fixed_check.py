@@ -32,6 +32,7 @@ from scipy.stats import chi2 as chi2_dist
 from graycal.estimate.batch.normal_equations import BlockJacobian
 from graycal.estimate.batch.problem import RefineProblem, block_key
 from graycal.estimate.batch.robust_covariance import transpose_times
+from graycal.estimate.diagnostics import FixedBlockTest
 
 TESTED = ("principal_point", "focal", "distortion", "line_delay_s", "timeshift_cam_imu_s", "t_C_I")
 
@@ -64,10 +65,8 @@ def _fixed_columns(prob: RefineProblem, z: np.ndarray, n_rows: int) -> tuple[np.
 
 def fixed_block_tests(
     prob: RefineProblem, z: np.ndarray, f: np.ndarray, J: BlockJacobian, factor, weights: np.ndarray | None = None
-) -> list[dict]:
-    """One record per fixed camera block of :data:`TESTED`: camera, block, fixed value, the
-    statistic ``chi2`` on ``dof``, its ``p_value``, the ``preferred`` value (fixed + δ_f) and the
-    ``shift`` of the extrinsics and delay. ``J``: the solution's Jacobian at ``z``;
+) -> list[FixedBlockTest]:
+    """One :class:`FixedBlockTest` per fixed camera block of :data:`TESTED`. ``J``: the solution's Jacobian at ``z``;
     ``factor``: the factor of its information ``A`` (``refine._information_factor``);
     ``weights``: the robust loss's row weights of that information (None: ``W = I``)."""
     if not any(k.split("/", 1)[-1] in TESTED for k in prob.cal_layout.fixed):
@@ -95,19 +94,19 @@ def fixed_block_tests(
             return float(scale * np.max(np.abs(d_e[L.tangent_slice(k)]))) if k in L else 0.0
 
         out.append(
-            {
-                "camera": cam,
-                "block": name,
-                "value": value.tolist(),
-                "chi2": T,
-                "dof": size,
-                "p_value": float(chi2_dist.sf(T, size)),
-                "preferred": (value - C @ gf).tolist(),
-                "shift": {
+            FixedBlockTest(
+                camera=cam,
+                block=name,
+                value=tuple(float(v) for v in value),
+                chi2=T,
+                dof=size,
+                p_value=float(chi2_dist.sf(T, size)),
+                preferred=tuple(float(v) for v in value - C @ gf),
+                shift={
                     "rotation_deg": moved("R_C_I", 180.0 / np.pi),
                     "translation_mm": moved("t_C_I", 1e3),
                     "timeshift_ms": moved("timeshift_cam_imu_s", 1e3),
                 },
-            }
+            )
         )
     return out

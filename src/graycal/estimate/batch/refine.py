@@ -70,6 +70,7 @@ from graycal.estimate.batch.variance_components import group_variances
 from graycal.estimate.batch.walk_absorption import WalkCovarianceJob
 from graycal.estimate.camera_pool import serial_map
 from graycal.estimate.corner_bias import corner_bias
+from graycal.estimate.diagnostics import CameraFit
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
@@ -136,9 +137,7 @@ class RefineResult:
     motion: MotionPrior | None = (
         None  # the motion densities the refined trajectory implies (RefineProblem.motion_densities)
     )
-    per_camera: dict | None = (
-        None  # camera -> reprojection_rms_px, frame_whiteness, corners, corners_rejected, pixel_noise_std_px
-    )
+    per_camera: dict[str, CameraFit] | None = None  # each camera's corner fit
     rig: tuple = ()  # RigLink per consecutive camera pair (several cameras refined together)
     fixed_tests: tuple = ()  # fixed_check.fixed_block_tests: do the data contradict a fixed camera block?
     sigma_inflation: dict | None = None  # _inflation_record: the 1-sigma factors of robust_covariance, per block
@@ -308,8 +307,8 @@ def refine_cameras(
         noise_std,
         groups,
         passes,
-        sum(v["corners_rejected"] for v in per_camera.values()),
-        sum(v["corners"] for v in per_camera.values()),
+        sum(v.corners_rejected for v in per_camera.values()),
+        sum(v.corners for v in per_camera.values()),
         white,
         MotionPrior(*prob.motion_densities(sol.x)),
         per_camera,
@@ -402,15 +401,15 @@ def _camera_stats(prob: RefineProblem, f: np.ndarray, groups: dict, options: Ref
         white, frames = s.frame_whiteness(r)
         g = groups.get(corner_group(s.camera, prob.cameras))
         vce = "corners" in _vce_groups(options) and g is not None
-        per[s.camera] = {
-            "corner_bias": biases[s.camera].to_json(),
-            "reprojection_rms_px": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
-            "frame_whiteness": white,
-            "corners": int(kept.size),
-            "corners_rejected": int(np.sum(~kept)),
-            "pixel_noise_std_px": float(s.sigma_px * (g.factor if vce else 1.0)),
-            "pixel_noise_std_px_std": float(s.sigma_px * g.factor * g.relative_std) if vce else None,
-        }
+        per[s.camera] = CameraFit(
+            corner_bias=biases[s.camera],
+            reprojection_rms_px=float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
+            frame_whiteness=white,
+            corners=int(kept.size),
+            corners_rejected=int(np.sum(~kept)),
+            pixel_noise_std_px=float(s.sigma_px * (g.factor if vce else 1.0)),
+            pixel_noise_std_px_std=float(s.sigma_px * g.factor * g.relative_std) if vce else None,
+        )
         sq, n_all = sq + float(np.sum(e**2)), n_all + e.size
         if np.isfinite(white):
             w_sum, w_frames = w_sum + white * frames, w_frames + frames

@@ -100,6 +100,13 @@ class FilterResult:
     n_corners_gated: int
     runtime_s: float
 
+    @property
+    def diagnostics(self) -> FilterDiagnostics:
+        """The run's record (``calibration.diagnostics``)."""
+        d = self.calibration.diagnostics
+        assert isinstance(d, FilterDiagnostics), "run_calibration_filter sets it"
+        return d
+
     def neg_log_likelihood(self, include_imu: bool = True) -> float:
         """``Σ_k (ν_kᵀ S_k⁻¹ ν_k + log det S_k)`` over the updates (noise-id criterion)."""
         return _neg_log_likelihood(self.records + (self.imu_records if include_imu else ()))
@@ -415,7 +422,7 @@ def _run(rec, camera, initial, imu_initial, noise, options, progress) -> FilterR
             "angular_snap_density": options.motion.angular_snap_density,
         },
         filter_runtime_s=runtime,
-    ).to_json()
+    )
     return FilterResult(
         layout=layout,
         x=x,

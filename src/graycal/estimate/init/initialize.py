@@ -56,6 +56,26 @@ DEG = np.pi / 180.0
 MIN_TARGET_FRAMES = 30
 
 
+@dataclass(frozen=True)
+class DelayCandidate:
+    """A local minimum of the delay search's gyro-model residual: its delay, the mean squared
+    residual [rad²/s²] there and the angular-speed correlation; after the calibration, the
+    residual with the result's rotation and gyro intrinsics held (``residual_at_result``,
+    ``InitResult.gyro_residual``) and whether the result's delay sits at it (``at_result``)."""
+
+    timeshift_s: float
+    residual: float
+    correlation: float
+    residual_at_result: float | None = None
+    at_result: bool | None = None
+
+    def to_json(self) -> dict:
+        out: dict = {"timeshift_s": self.timeshift_s, "residual": self.residual, "correlation": self.correlation}
+        if self.at_result is not None:
+            out |= {"residual_at_result": self.residual_at_result, "at_result": self.at_result}
+        return out
+
+
 @dataclass(frozen=True, eq=False)
 class InitResult:
     calibration: Calibration
@@ -67,7 +87,7 @@ class InitResult:
     intrinsics_rms_px: float = float("nan")
     frames_with_target: int = 0
     delay_residual: np.ndarray = field(default_factory=lambda: np.zeros(0))  # gyro-model mse at each correlation lag
-    delay_candidates: tuple[dict, ...] = ()  # best first: {"timeshift_s", "residual", "correlation"}
+    delay_candidates: tuple[DelayCandidate, ...] = ()  # best first
     rotation_fit: str = "linear"  # "linear" (G = S M R, RQ) or "procrustes" (rotation only, the intrinsics implausible)
     time_search_s: float = 1.0
     rate_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # camera clock, mid-pair
@@ -256,7 +276,7 @@ def _parabola_vertex(x: np.ndarray, y: np.ndarray, i: int) -> float:
 
 def _delay_candidates(
     lags: np.ndarray, resid: np.ndarray, corr: np.ndarray, fit, max_candidates: int = 4, min_separation_s: float = 0.03
-) -> list[dict]:
+) -> list[DelayCandidate]:
     """Local minima of the 3-D gyro-model residual ``mse(τ)`` (``y_g(t_w + τ) = G ω_C + b`` fitted
     at every lag), each refined by a parabola, best first, at least ``min_separation_s`` apart.
     Unlike the speed correlation this uses the direction of the rotation, so a quasi-periodic
@@ -265,18 +285,18 @@ def _delay_candidates(
     lower_left = np.r_[True, resid[1:] <= resid[:-1]]
     lower_right = np.r_[resid[:-1] <= resid[1:], True]
     minima = np.flatnonzero(ok & lower_left & lower_right)
-    out: list[dict] = []
+    out: list[DelayCandidate] = []
     for i in minima[np.argsort(resid[minima])]:
         tau = _parabola_vertex(lags, resid, int(i))
-        if any(abs(tau - c["timeshift_s"]) < min_separation_s for c in out):
+        if any(abs(tau - c.timeshift_s) < min_separation_s for c in out):
             continue
         G, _, mse = fit(tau)
         if np.linalg.det(G) <= 0:  # a mirrored rotation (-R fits a motion shifted by half its period): not a candidate
             continue
-        out.append({"timeshift_s": tau, "residual": mse, "correlation": float(corr[i])})
+        out.append(DelayCandidate(tau, mse, float(corr[i])))
         if len(out) == max_candidates:
             break
-    out.sort(key=lambda c: c["residual"])
+    out.sort(key=lambda c: c.residual)
     return out
 
 
@@ -382,13 +402,13 @@ def _time_delay(
     resid = np.array([fit(tau)[2] if np.isfinite(c) else np.inf for tau, c in zip(lags, corr)])
     candidates = _delay_candidates(lags, resid, corr, fit)
     best = candidates[0]
-    if len(candidates) > 1 and candidates[1]["residual"] < options.ambiguous_delay_ratio * best["residual"]:
+    if len(candidates) > 1 and candidates[1].residual < options.ambiguous_delay_ratio * best.residual:
         warnings.append(
-            f"two time delays explain the gyro almost equally well: {best['timeshift_s'] * 1e3:.1f} ms and "
-            f"{candidates[1]['timeshift_s'] * 1e3:.1f} ms (residuals {best['residual']:.3g} and {candidates[1]['residual']:.3g}); "
+            f"two time delays explain the gyro almost equally well: {best.timeshift_s * 1e3:.1f} ms and "
+            f"{candidates[1].timeshift_s * 1e3:.1f} ms (residuals {best.residual:.3g} and {candidates[1].residual:.3g}); "
             "the motion is too periodic - move with irregular, sharper turns or give --initial"
         )
-    if abs(best["timeshift_s"]) > options.time_search_s - 0.02:
+    if abs(best.timeshift_s) > options.time_search_s - 0.02:
         warnings.append(f"time delay at the edge of the search range (+-{options.time_search_s} s); widen it")
     return lags, corr, resid, candidates, fit
 
@@ -505,7 +525,7 @@ def initialize(
     # ---- time delay: angular-speed correlation, then the 3-D gyro model ranks the candidates
     imu = ImuTrack.from_samples(rec.imu)
     lags, corr, resid, candidates, fit = _time_delay(imu, t_w, w_C, camera, options, warnings)
-    tau2 = candidates[0]["timeshift_s"]
+    tau2 = candidates[0].timeshift_s
     G, b_g, mse = fit(tau2)
     R_C_I, gyro, rotation_fit = _rotation_and_gyro(G, b_g, w_C, imu.interpolate(t_w + tau2)[0], camera, warnings)
     # curvature of the residual around the optimum -> time-delay sigma (3x, floored)
