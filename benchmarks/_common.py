@@ -6,6 +6,8 @@ import resource
 import sys
 import time
 
+from graycal.estimate.run_record import run_of
+
 
 def peak_rss_mb() -> float:
     """Peak resident memory of this process so far [MB] (Linux reports KB)."""
@@ -19,11 +21,11 @@ def children_peak_rss_mb() -> float:
 
 
 def report(name: str, wall_s: float, cal=None, goal_s: float | None = None, extra: str = "") -> None:
-    """One line per benchmark: wall time, the stages of ``cal.diagnostics['timings_s']``,
-    peak memory and the goal."""
+    """One line per benchmark: wall time, the stages of the run record's ``timings_s``, peak
+    memory and the goal."""
     stages = ""
     if cal is not None:
-        t = cal.diagnostics.get("timings_s", {})
+        t = run_of(cal).timings_s
         stages = ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in t.items())
     goal = f" (goal <= {goal_s:g} s: {'met' if wall_s <= goal_s else 'NOT met'})" if goal_s else ""
     child = children_peak_rss_mb()

@@ -12,6 +12,7 @@ from dataclasses import replace
 
 from graycal.estimate.options import NoiseMode, NoiseOptions
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_from_initial
+from graycal.estimate.run_record import run_of
 from graycal.sim.perturb import perturbed_guess
 from graycal.sim.scenario import REFERENCE
 from graycal.sim.simulate import simulate
@@ -38,11 +39,12 @@ def main() -> None:
         ),
     )
     wall = time.perf_counter() - t0
-    d = cal.diagnostics
-    stages = ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in d["timings_s"].items())
+    d = run_of(cal)
+    stages = ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in d.timings_s.items())
+    nid = d.noise_identification
     print(
-        f"graybox on {args.duration:.0f} s: {wall:.1f} s wall ({stages}); {d['noise_iterations']} identification iterations, "
-        f"{len(d['noise_evaluations'])} filter runs; identified accel {cal.noise.accel_noise_density:.4g} (truth "
+        f"graybox on {args.duration:.0f} s: {wall:.1f} s wall ({stages}); {nid.noise_iterations} identification iterations, "
+        f"{len(nid.noise_evaluations)} filter runs; identified accel {cal.noise.accel_noise_density:.4g} (truth "
         f"{truth.noise.accel_noise_density:.4g}), gyro {cal.noise.gyro_noise_density:.4g} (truth {truth.noise.gyro_noise_density:.4g})"
     )
 

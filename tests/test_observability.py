@@ -20,8 +20,8 @@ def _information(rng, n_rows=400):
 LAYOUT = StateLayout(
     (
         Block("focal", "vec", 1),
-        Block("cam0/t_C_I", "vec", 3),
-        Block("cam0/timeshift_cam_imu_s", "vec", 1),
+        Block("t_C_I", "vec", 3, "cam0"),
+        Block("timeshift_cam_imu_s", "vec", 1, "cam0"),
         Block("gyro_scale", "vec", 3),
         Block("accel_bias", "vec", 1),
     )

@@ -114,7 +114,7 @@ def test_analytic_calibration_columns_match_central_differences(family, seed):
     tc = truth.cameras["cam0"]
     filt = run_calibration_filter(rec, "cam0", tc, truth.imu, truth.noise, FilterOptions(keep_S=False))
     prob = RefineProblem(rec, {"cam0": filt}, truth.noise, None, None)
-    assert "cam0/line_delay_s" in prob.cal_layout and "cam0/principal_point" in prob.cal_layout
+    assert ("cam0", "line_delay_s") in prob.cal_layout and ("cam0", "principal_point") in prob.cal_layout
     rng = np.random.default_rng(1)
     z = np.r_[
         rng.normal(0.0, 1e-4, prob.n_motion),
@@ -157,7 +157,7 @@ def test_compiled_corner_kernels_equal_their_numpy_twin(family, seed, monkeypatc
     s.corner_keep[::7] = 0.0  # dropped corners: zero rows in both
     c_r, c_p, vals = prob.split(z)
     view = prob.camera_view(vals, "cam0")
-    tmap = {"R_C_I": prob._tangent_map(z[prob.n_motion :])["cam0/R_C_I"]}
+    tmap = {"R_C_I": prob._tangent_map(z[prob.n_motion :])[("cam0", "R_C_I")]}
 
     def evaluate():
         res, V, (i, w), at = s.residuals(c_r, c_p, view, local=True)

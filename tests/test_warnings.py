@@ -35,9 +35,10 @@ def test_pixel_noise_identified_with_the_imu_densities():
 
 def test_an_inflated_1_sigma_is_named_with_its_block():
     """``inflation_warnings``: silent up to 3x; above, the largest factor and its block."""
+    from graycal.estimate.diagnostics import SigmaInflation
     from graycal.estimate.run_warnings import inflation_warnings
 
     assert inflation_warnings(None) == []
-    assert inflation_warnings({"factors": {"R_C_I": 1.2, "focal": 2.9}}) == []
-    (w,) = inflation_warnings({"factors": {"R_C_I": 10.4, "focal": 16.4, "gyro_bias": 3.5}})
+    assert inflation_warnings(SigmaInflation(2.0, 36, 64, {"R_C_I": 1.2, "focal": 2.9})) == []
+    (w,) = inflation_warnings(SigmaInflation(2.0, 36, 64, {"R_C_I": 10.4, "focal": 16.4, "gyro_bias": 3.5}))
     assert "16.4x" in w and "(focal)" in w and "correlated over time" in w

@@ -42,7 +42,7 @@ from graycal.estimate.batch.rig import RigLink, rig_links
 from graycal.estimate.batch.robust_covariance import CovarianceInflation, inflation_from_scores
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
 from graycal.estimate.corner_bias import CornerBias, corner_bias
-from graycal.estimate.diagnostics import SelfCheck
+from graycal.estimate.diagnostics import SelfCheck, SigmaInflation
 from graycal.estimate.filter.motion_init import pnp_pose
 from graycal.estimate.init.initialize import intrinsics_from_corners
 from graycal.estimate.state.calibration_blocks import DEFAULT_FIXED, lens_parameter_blocks
@@ -75,7 +75,7 @@ class CamerasOnlyDiagnostics:
     runtime_s: float
     warnings: tuple[str, ...] | None = None  # None: no corner-bias diagnostic ran
     self_check: SelfCheck | None = None
-    sigma_inflation: dict | None = None
+    sigma_inflation: SigmaInflation | None = None
     mode: str = "cameras only"
 
     def to_json(self) -> dict:
@@ -429,7 +429,7 @@ def _corner_bias(prob: _Problem, est: dict, f: np.ndarray, corners_per_tag: int,
     return out
 
 
-def _inflation_record(prob: _Problem, inflation: CovarianceInflation) -> dict:
+def _inflation_record(prob: _Problem, inflation: CovarianceInflation) -> SigmaInflation:
     """Per camera and block (``focal``, ``principal_point``, ``distortion``, ``rotation``,
     ``translation`` of ``T_Cn_C0``) the largest factor its 1-sigma was multiplied by."""
     d, m, factors = inflation.sigma_factor, 6 * prob.E, {}
@@ -443,12 +443,7 @@ def _inflation_record(prob: _Problem, inflation: CovarianceInflation) -> dict:
             j = prob.cols[c]["extr"] - m
             per["rotation"], per["translation"] = float(d[j : j + 3].max()), float(d[j + 3 : j + 6].max())
         factors[c] = per
-    return {
-        "window_s": inflation.window_s,
-        "clusters": inflation.clusters,
-        "probes": inflation.probes,
-        "factors": factors,
-    }
+    return SigmaInflation(inflation.window_s, inflation.clusters, inflation.probes, factors)
 
 
 def _result(prob: _Problem, streams, models, est, cov, f, epochs, runtime) -> CamerasOnlyResult:

@@ -103,7 +103,7 @@ class RefinementDiagnostics(_Record):
     noise_variance_components: dict | None
     noise_filter: dict
     fixed_block_checks: tuple[FixedBlockTest, ...] = ()  # score tests of the fixed camera blocks (fixed_check)
-    refine_sigma_inflation: dict | None = None  # robust_covariance: window, clusters, per block the 1-sigma factor
+    refine_sigma_inflation: SigmaInflation | None = None  # robust_covariance: per block the 1-sigma factor
     refine_corner_bias: CornerBias | None = None  # a detector bias's structure in the corner residuals
     refine_held: tuple[NullDirection, ...] = ()  # observability: directions the data left free, held at the prior
 
@@ -150,6 +150,22 @@ class SelfCheck:
 
     def to_json(self) -> dict:
         return {"passed": self.passed, "reasons": list(self.reasons)}
+
+
+@dataclass(frozen=True, eq=False)
+class SigmaInflation:
+    """How the residuals' correlation over time inflated the 1-sigma (``robust_covariance``):
+    the window, the number of windows (clusters) and probes, and per block the largest factor
+    a 1-sigma was multiplied by (the refinement: block key -> factor, plain names once one
+    camera's share is taken; the cameras-only calibration: camera -> block -> factor)."""
+
+    window_s: float
+    clusters: int
+    probes: int
+    factors: dict
+
+    def to_json(self) -> dict:
+        return {"window_s": self.window_s, "clusters": self.clusters, "probes": self.probes, "factors": self.factors}
 
 
 @dataclass(frozen=True, eq=False)

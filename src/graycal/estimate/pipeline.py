@@ -18,7 +18,13 @@ from graycal.data.recording import Recording
 from graycal.errors import GraycalError, InputError
 from graycal.estimate.batch.refine import refine
 from graycal.estimate.batch.residuals import RefineResiduals
-from graycal.estimate.diagnostics import FilterEstimate, NoiseIdDiagnostics, RefinementDiagnostics, noise_record
+from graycal.estimate.diagnostics import (
+    FilterEstimate,
+    NoiseIdDiagnostics,
+    RefinementDiagnostics,
+    SigmaInflation,
+    noise_record,
+)
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, run_calibration_filter
 from graycal.estimate.filter_restarts import filter_with_restarts
 from graycal.estimate.init.motion_density import motion_prior_from_imu
@@ -398,17 +404,17 @@ def _refinement_record(
     )
 
 
-def _inflation_of(record: dict | None, camera: str) -> dict | None:
-    """The refinement's 1-sigma inflation record with ``camera``'s blocks (``camN/…``) and the
-    shared ones, under the table's plain names."""
+def _inflation_of(record: SigmaInflation | None, camera: str) -> SigmaInflation | None:
+    """The refinement's 1-sigma inflation record with ``camera``'s blocks (``(camera, name)``
+    keys) and the shared ones, under the table's plain names."""
     if record is None:
         return None
     factors = {}
-    for key, v in record["factors"].items():
-        cam, _, name = key.rpartition("/")
-        if cam in ("", camera):
+    for key, v in record.factors.items():
+        cam, name = key if isinstance(key, tuple) else (None, key)
+        if cam in (None, camera):
             factors[name] = v
-    return record | {"factors": factors}
+    return replace(record, factors=factors)
 
 
 @dataclass(frozen=True, eq=False)

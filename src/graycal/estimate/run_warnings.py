@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from graycal.estimate.corner_bias import CornerBias
-from graycal.estimate.diagnostics import NoiseIdDiagnostics
+from graycal.estimate.diagnostics import NoiseIdDiagnostics, SigmaInflation
 from graycal.estimate.filter.calib_filter import FilterResult
 from graycal.models.params import CameraCalibration
 
@@ -71,13 +71,13 @@ def result_warnings(
     return out
 
 
-def inflation_warnings(record: dict | None, limit: float = 3.0) -> list[str]:
+def inflation_warnings(record: SigmaInflation | None, limit: float = 3.0) -> list[str]:
     """A note when the residuals' correlation over time inflated some 1-sigma by more than
     ``limit`` (``refine_sigma_inflation``): the data carry errors the white-noise model does not
     describe, and the reported 1-sigma already cover them."""
-    if not record or not record["factors"]:
+    if record is None or not record.factors:
         return []
-    name, worst = max(record["factors"].items(), key=lambda kv: kv[1])
+    name, worst = max(record.factors.items(), key=lambda kv: kv[1])
     if worst <= limit:
         return []
     return [

@@ -123,10 +123,10 @@ def _inflation(d: RunDiagnostics) -> str:
     inf = None if d.refinement is None else d.refinement.refine_sigma_inflation
     if not inf:
         return ""
-    factors = " · ".join(f"{html.escape(k)} {v:.2f}x" for k, v in inf["factors"].items())
+    factors = " · ".join(f"{html.escape(k)} {v:.2f}x" for k, v in inf.factors.items())
     return (
-        f"<p class='meta'>1σ includes the residuals' correlation over time ({inf['window_s']:g}-s windows, "
-        f"{inf['clusters']} of them; docs/method.md §3b): {factors}</p>"
+        f"<p class='meta'>1σ includes the residuals' correlation over time ({inf.window_s:g}-s windows, "
+        f"{inf.clusters} of them; docs/method.md §3b): {factors}</p>"
     )
 
 

@@ -69,7 +69,7 @@ def fixed_block_tests(
     """One :class:`FixedBlockTest` per fixed camera block of :data:`TESTED`. ``J``: the solution's Jacobian at ``z``;
     ``factor``: the factor of its information ``A`` (``refine._information_factor``);
     ``weights``: the robust loss's row weights of that information (None: ``W = I``)."""
-    if not any(k.split("/", 1)[-1] in TESTED for k in prob.cal_layout.fixed):
+    if not any((k[1] if isinstance(k, tuple) else k) in TESTED for k in prob.cal_layout.fixed):
         return []
     F, tests = _fixed_columns(prob, z, J.n_rows)
     if not tests:

@@ -48,8 +48,8 @@ class NullDirection:
 
     @property
     def cameras(self) -> tuple[str, ...]:
-        """The cameras whose own blocks are in the direction (the refinement layout names a
-        camera's block ``camN/block``, ``problem.block_key``); empty for the IMU's and gravity's."""
+        """The cameras whose own blocks are in the direction (a camera's block is labelled
+        ``camN/block``, ``layout.Block.label``); empty for the IMU's and gravity's."""
         return tuple(sorted({p.split("/", 1)[0] for p in self.parameters if "/" in p}))
 
     def involves(self, camera: str) -> bool:
@@ -66,7 +66,7 @@ def tangent_names(layout: StateLayout) -> list[str]:
     out = []
     for b in layout.blocks:
         n = b.tangent
-        out += [b.name] if n == 1 else [f"{b.name}[{k}]" for k in range(n)]
+        out += [b.label] if n == 1 else [f"{b.label}[{k}]" for k in range(n)]
     return out
 
 

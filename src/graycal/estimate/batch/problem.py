@@ -3,7 +3,7 @@ of cameras (the math is in ``refine``'s module docstring).
 
 ``z = [control points (δr, δp) x n | δx_cal]``; the calibration layout holds the IMU's and
 the target's blocks once (plain names: ``gyro_scale``, ``gravity_dir``, ...) and each camera's
-own blocks under ``block_key(camera, name)`` (``cam1/R_C_I``). Residuals
+own blocks under ``block_key(camera, name)`` (``("cam1", "R_C_I")``, labelled ``cam1/R_C_I``). Residuals
 ``[corners of camera 0, camera 1, ... | IMU samples | prior]``.
 """
 
@@ -20,7 +20,7 @@ from graycal.estimate.batch.normal_equations import BlockJacobian, RowBlocks, Sp
 from graycal.estimate.batch.observability import hold_sigma
 from graycal.estimate.filter.calib_filter import FilterResult
 from graycal.estimate.state.calibration_blocks import BLOCKS_BY_NAME, CALIBRATION_BLOCKS, CAMERA_BLOCKS, TRIAD_PARTS
-from graycal.estimate.state.layout import Block, StateLayout
+from graycal.estimate.state.layout import Block, BlockKey, StateLayout
 from graycal.geometry import so3
 from graycal.models.imu import discretise_density, imu_measurement, specific_force, triad_matrix
 from graycal.models.params import NoiseParams
@@ -28,10 +28,10 @@ from graycal.models.params import NoiseParams
 _SPLINE_MARGIN_S = 0.1  # spline domain beyond the first / last corner time
 
 
-def block_key(camera: str, name: str) -> str:
-    """The refinement layout's name of calibration block ``name``: ``"cam1/R_C_I"`` for a
+def block_key(camera: str, name: str) -> BlockKey:
+    """The refinement layout's key of calibration block ``name``: ``(camera, name)`` for a
     camera's own blocks, the plain name for the IMU's and the target's (shared by the cameras)."""
-    return f"{camera}/{name}" if BLOCKS_BY_NAME[name].per_camera else name
+    return (camera, name) if BLOCKS_BY_NAME[name].per_camera else name
 
 
 def corner_group(camera: str, cameras) -> str:
@@ -64,7 +64,7 @@ def _joint_layout(filters: dict[str, FilterResult]):
             key = block_key(cam, b.name)
             if key not in seen:
                 seen.add(key)
-                blocks.append(Block(key, b.kind, b.size))
+                blocks.append(Block(b.name, b.kind, b.size, cam if key != b.name else None))
                 x.append(filt.x[L.storage_slice(b.name)])
                 sig.append(sd[L.tangent_slice(b.name)])
         for n, v in L.fixed.items():
@@ -206,12 +206,10 @@ class RefineProblem:
         table's names (``camera``'s own blocks) or by the layout's (``camera`` None)."""
         out = {}
         for b in self.cal_layout.blocks:
-            sl = self.cal_layout.tangent_slice(b.name)
+            sl = self.cal_layout.tangent_slice(b.key)
             pos = int(np.searchsorted(idx, sl.start))
-            if pos < idx.size and idx[pos] == sl.start:
-                name = b.name.split("/", 1)[1] if camera is not None and "/" in b.name else b.name
-                if camera is None or b.name == block_key(camera, name):
-                    out[name] = slice(pos, pos + sl.stop - sl.start)
+            if pos < idx.size and idx[pos] == sl.start and (camera is None or b.camera in (None, camera)):
+                out[b.name if camera is not None else b.label] = slice(pos, pos + sl.stop - sl.start)
         return out
 
     # ------------------------------------------------------------------ parameterisation
@@ -323,8 +321,8 @@ class RefineProblem:
             if b.kind == "vec":
                 continue
             d = np.zeros(3)
-            d[: b.tangent] = dz[self.cal_layout.tangent_slice(b.name)]
-            out[b.name] = so3.right_jacobian(d)[:, : b.tangent]
+            d[: b.tangent] = dz[self.cal_layout.tangent_slice(b.key)]
+            out[b.key] = so3.right_jacobian(d)[:, : b.tangent]
         return out
 
     def imu_calibration_columns(self, c: dict, dz: np.ndarray, at: dict) -> np.ndarray:

@@ -70,7 +70,7 @@ from graycal.estimate.batch.variance_components import group_variances
 from graycal.estimate.batch.walk_absorption import WalkCovarianceJob
 from graycal.estimate.camera_pool import serial_map
 from graycal.estimate.corner_bias import corner_bias
-from graycal.estimate.diagnostics import CameraFit
+from graycal.estimate.diagnostics import CameraFit, SigmaInflation
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, MotionPrior, run_calibration_filter
 from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
@@ -140,7 +140,7 @@ class RefineResult:
     per_camera: dict[str, CameraFit] | None = None  # each camera's corner fit
     rig: tuple = ()  # RigLink per consecutive camera pair (several cameras refined together)
     fixed_tests: tuple = ()  # fixed_check.fixed_block_tests: do the data contradict a fixed camera block?
-    sigma_inflation: dict | None = None  # _inflation_record: the 1-sigma factors of robust_covariance, per block
+    sigma_inflation: SigmaInflation | None = None  # _inflation_record: robust_covariance's 1-sigma factors, per block
     held: tuple = ()  # observability.NullDirection per direction the data left free, held at its prior
     residuals: RefineResiduals | None = None  # the final solution's residuals in measurement units
 
@@ -320,16 +320,12 @@ def refine_cameras(
     )
 
 
-def _inflation_record(prob: RefineProblem, inflation: CovarianceInflation) -> dict:
+def _inflation_record(prob: RefineProblem, inflation: CovarianceInflation) -> SigmaInflation:
     """``window_s``, ``clusters``, ``probes`` and per calibration block (the refinement layout's
-    names) the largest factor its 1-sigma was multiplied by."""
+    keys) the largest factor its 1-sigma was multiplied by."""
     L, d = prob.cal_layout, inflation.sigma_factor
-    return {
-        "window_s": inflation.window_s,
-        "clusters": inflation.clusters,
-        "probes": inflation.probes,
-        "factors": {b.name: float(np.max(d[L.tangent_slice(b.name)])) for b in L.blocks},
-    }
+    factors = {b.key: float(np.max(d[L.tangent_slice(b.key)])) for b in L.blocks}
+    return SigmaInflation(inflation.window_s, inflation.clusters, inflation.probes, factors)
 
 
 def _calibration(prob: RefineProblem, filters: dict, templates: dict, vals: dict, cov: np.ndarray) -> Calibration:

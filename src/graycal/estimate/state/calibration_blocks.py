@@ -205,7 +205,7 @@ def prior_sigma_vector(layout: StateLayout, values: dict, s: PriorSigmas) -> np.
     per |= {b.name: getattr(s, b.prior) * (np.abs(values[b.name]) if b.relative else 1.0) for b in BLOCK_TABLE}
     out = np.zeros(layout.tangent_size)
     for b in layout.blocks:
-        out[layout.tangent_slice(b.name)] = per[b.name]
+        out[layout.tangent_slice(b.key)] = per[b.name]
     return out
 
 

@@ -9,7 +9,10 @@ Each named block has a kind with its own storage, tangent size and boxplus/boxmi
   tangent 2, ``R_g ⊞ δ = R_g Exp([δx, δy, 0])``; the direction ``u = R_g e_z`` moves by
   ``δ`` on the sphere, and the spin about u is a gauge the filter never sees.
 
-Filter, refinement, reports and tests ask for blocks by name (``layout.get(X, "R_C_I")``).
+Filter, refinement, reports and tests ask for blocks by key (``layout.get(X, "R_C_I")``): a
+block's name, or ``(camera, name)`` for a camera's own block where several cameras share one
+layout (the refinement of a rig); ``Block.label`` spells the latter ``cam1/R_C_I`` for files
+and messages.
 A block held fixed is not in the layout: its value sits in ``layout.fixed`` and ``get``
 returns it broadcast to the sigma-point count, so model code reads every parameter the same
 way whether it is estimated or not.
@@ -26,12 +29,25 @@ from graycal.geometry import so3
 _STORAGE = {"rot": 9, "dir": 9}
 _TANGENT = {"rot": 3, "dir": 2}
 
+BlockKey = str | tuple[str, str]  # a block's name, or (camera, name) of a camera's own block
+
 
 @dataclass(frozen=True)
 class Block:
     name: str
     kind: str  # "vec" | "rot" | "dir"
     size: int = 3  # for "vec"
+    camera: str | None = None  # whose own block it is, in a layout several cameras share
+
+    @property
+    def key(self) -> BlockKey:
+        """How the layout is asked for it: the name, or ``(camera, name)``."""
+        return self.name if self.camera is None else (self.camera, self.name)
+
+    @property
+    def label(self) -> str:
+        """The block in files and messages: the name, or ``camera/name``."""
+        return self.name if self.camera is None else f"{self.camera}/{self.name}"
 
     @property
     def storage(self) -> int:
@@ -84,24 +100,25 @@ class StateLayout:
         so = to = 0
         s_off, t_off = {}, {}
         for b in self.blocks:
-            s_off[b.name] = (so, so + b.storage)
-            t_off[b.name] = (to, to + b.tangent)
+            s_off[b.key] = (so, so + b.storage)
+            t_off[b.key] = (to, to + b.tangent)
             so += b.storage
             to += b.tangent
         object.__setattr__(self, "_s", s_off)
         object.__setattr__(self, "_t", t_off)
         object.__setattr__(self, "storage_size", so)
         object.__setattr__(self, "tangent_size", to)
-        object.__setattr__(self, "_by_name", {b.name: b for b in self.blocks})
+        object.__setattr__(self, "_by_name", {b.key: b for b in self.blocks})
 
     # --------------------------------------------------------------------- bookkeeping
-    def names(self) -> tuple[str, ...]:
-        return tuple(b.name for b in self.blocks)
+    def names(self) -> tuple[BlockKey, ...]:
+        """The blocks' keys, in state order."""
+        return tuple(b.key for b in self.blocks)
 
-    def __contains__(self, name: str) -> bool:
+    def __contains__(self, name: BlockKey) -> bool:
         return name in self._by_name
 
-    def block(self, name: str) -> Block:
+    def block(self, name: BlockKey) -> Block:
         return self._by_name[name]
 
     def tangent_indices(self, names) -> np.ndarray:
@@ -109,16 +126,16 @@ class StateLayout:
         idx = [np.arange(*self._t[n]) for n in names if n in self._by_name]
         return np.sort(np.concatenate(idx)) if idx else np.zeros(0, dtype=int)
 
-    def tangent_slice(self, name: str) -> slice:
+    def tangent_slice(self, name: BlockKey) -> slice:
         a, b = self._t[name]
         return slice(a, b)
 
-    def storage_slice(self, name: str) -> slice:
+    def storage_slice(self, name: BlockKey) -> slice:
         a, b = self._s[name]
         return slice(a, b)
 
     # ----------------------------------------------------------------------- accessors
-    def get(self, X: np.ndarray, name: str) -> np.ndarray:
+    def get(self, X: np.ndarray, name: BlockKey) -> np.ndarray:
         """Block value(s): ``(..., 3, 3)`` for rot/dir blocks, ``(..., k)`` for vectors.
 
         For a fixed block, its value broadcast to the leading shape of ``X``.
@@ -131,20 +148,20 @@ class StateLayout:
             v = np.asarray(self.fixed[name], dtype=float)
             return np.broadcast_to(v, X.shape[:-1] + v.shape)
         raise KeyError(
-            f"state has no block {name!r} (blocks: {', '.join(self.names())}; fixed: {', '.join(self.fixed)})"
+            f"state has no block {name!r} (blocks: {', '.join(b.label for b in self.blocks)}; fixed: {', '.join(map(str, self.fixed))})"
         )
 
     def pack(self, values: dict) -> np.ndarray:
         """Storage vector from a dict of block values (rot/dir as 3x3 matrices)."""
         x = np.zeros(self.storage_size)
         for b in self.blocks:
-            x[self.storage_slice(b.name)] = np.asarray(values[b.name], dtype=float).reshape(-1)
+            x[self.storage_slice(b.key)] = np.asarray(values[b.key], dtype=float).reshape(-1)
         return x
 
     def unpack(self, x: np.ndarray) -> dict:
         out = {name: np.asarray(v).copy() for name, v in self.fixed.items()}
         for b in self.blocks:
-            out[b.name] = np.array(self.get(x, b.name))
+            out[b.key] = np.array(self.get(x, b.key))
         return out
 
     # ------------------------------------------------------------------ manifold ops
@@ -153,7 +170,7 @@ class StateLayout:
         shape = np.broadcast_shapes(X.shape[:-1], delta.shape[:-1])
         out = np.array(np.broadcast_to(X, shape + (self.storage_size,)))
         for b in self.blocks:
-            ss, ts = self.storage_slice(b.name), self.tangent_slice(b.name)
+            ss, ts = self.storage_slice(b.key), self.tangent_slice(b.key)
             d = delta[..., ts]
             if b.kind == "vec":
                 out[..., ss] = out[..., ss] + d
@@ -168,7 +185,7 @@ class StateLayout:
         shape = np.broadcast_shapes(X1.shape[:-1], X0.shape[:-1])
         out = np.zeros(shape + (self.tangent_size,))
         for b in self.blocks:
-            ss, ts = self.storage_slice(b.name), self.tangent_slice(b.name)
+            ss, ts = self.storage_slice(b.key), self.tangent_slice(b.key)
             if b.kind == "vec":
                 out[..., ts] = X1[..., ss] - X0[..., ss]
                 continue
@@ -197,7 +214,7 @@ class StateLayout:
         for b in self.blocks:
             if b.kind == "vec":
                 continue
-            ss = self.storage_slice(b.name)
+            ss = self.storage_slice(b.key)
             R = out[..., ss].reshape(out.shape[:-1] + (3, 3))
             U, _, Vt = np.linalg.svd(R)
             out[..., ss] = (U @ Vt).reshape(out.shape[:-1] + (9,))
