@@ -70,6 +70,25 @@ def test_simulated_pair_intrinsics_and_link_are_consistent_over_seeds():
     assert 0.5 < np.mean(Z**2) < 1.6, np.mean(Z**2)
 
 
+def test_any_lens_block_can_be_held_and_nothing_else():
+    """The cameras-only calibration holds the lens blocks of the block table (here the focal
+    length: no 1-sigma, the principal point and distortion estimated within 3.5 sigma), and a
+    block it does not estimate is an input error naming ``fixed``."""
+    from graycal.errors import InputError
+    from graycal.estimate.cameras_only import CamerasOnlyOptions
+
+    rec, truth = simulate(GLOBAL.replace(duration_s=6.0), seed=1)
+    cams, models = {"cam0": rec.cameras["cam0"]}, {"cam0": "pinhole-radial"}
+    res = calibrate_cameras(cams, models, CamerasOnlyOptions(fixed=("focal",)))
+    cam, s, t = res.calibration.cameras["cam0"], res.calibration.camera_std["cam0"], truth.cameras["cam0"]
+    k = len(cam.intrinsics) - 2
+    assert np.all(np.isnan(s.intrinsics[:k])) and np.all(np.isfinite(s.intrinsics[k:])), s.intrinsics
+    assert np.all(np.abs(cam.intrinsics[k:] - t.intrinsics[k:]) < 3.5 * s.intrinsics[k:])
+    for bad in (("t_C_I",), ("focl",)):
+        with pytest.raises(InputError, match="fixed"):
+            calibrate_cameras(cams, models, CamerasOnlyOptions(fixed=bad))
+
+
 def test_unsynchronised_cameras_are_an_error_naming_the_camera():
     rec, _ = simulate(GLOBAL.replace(duration_s=4.0), seed=0, rig=PAIR)
     streams = dict(rec.cameras)
@@ -153,7 +172,8 @@ def test_calibrate_cameras_bad_input_is_one_line_and_exit_2(shared_data, tmp_pat
         ((tmp_path / "nothing", "--out", tmp_path / "o1"), "not found"),
         ((stills, "--out", tmp_path / "o2"), "--target"),
         ((stills, "--max-epochs", "1", "--out", tmp_path / "o3"), "--max-epochs"),
-        ((stills, "--fix", "focal", "--out", tmp_path / "o4"), "--fix"),
+        ((stills, "--fix", "t_C_I", "--out", tmp_path / "o4"), "--fix"),
+        ((stills, "--fix", "focl", "--out", tmp_path / "o5"), "--fix"),
     ):
         code, lines = run(*args)
         assert code == 2 and len(lines) == 1 and word in lines[0], (args, code, lines)

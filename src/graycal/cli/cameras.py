@@ -31,7 +31,9 @@ def calibrate_cameras_command(
         help="pinhole-radtan, pinhole-equi or pinhole-radial for every camera (default: the dataset's, else pinhole-radtan).",
     ),
     fix: Optional[list[str]] = typer.Option(
-        None, "--fix", help="Hold principal_point or distortion fixed (repeatable; default: the model's)."
+        None,
+        "--fix",
+        help="Hold a lens parameter fixed at its start: focal, principal_point or distortion (repeatable; default: the model's).",
     ),
     max_epochs: int = typer.Option(400, "--max-epochs", help="Target poses used, evenly spread over the recording."),
     sync_tolerance: float = typer.Option(
@@ -49,7 +51,7 @@ def calibrate_cameras_command(
     rolling shutter is not modelled: use stills or slow motion."""
     from graycal.data.calibration_json import write_calibration
     from graycal.data.kalibr_yaml import write_camchain
-    from graycal.estimate.cameras_only import CamerasOnlyOptions, calibrate_cameras
+    from graycal.estimate.cameras_only import CamerasOnlyOptions, calibrate_cameras, check_held
     from graycal.models.camera import camera_model_class
     from graycal.workflow import still_images, stills_streams
 
@@ -59,8 +61,8 @@ def calibrate_cameras_command(
         raise InputError("--sync-tolerance", f"must be between 0 and 1 s, got {sync_tolerance}")
     if jobs < 0:
         raise InputError("--jobs", f"must be >= 0, got {jobs}")
-    if fix and set(fix) - {"principal_point", "distortion"}:
-        raise InputError("--fix", f"can hold principal_point or distortion, got {', '.join(fix)}")
+    if fix:
+        check_held(tuple(fix))
     if camera_model is not None:
         camera_model_class(camera_model)
     check_output_location(out)

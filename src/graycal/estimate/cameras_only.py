@@ -45,7 +45,12 @@ from graycal.estimate.corner_bias import CornerBias, corner_bias
 from graycal.estimate.diagnostics import SelfCheck, SigmaInflation
 from graycal.estimate.filter.motion_init import pnp_pose
 from graycal.estimate.init.initialize import intrinsics_from_corners
-from graycal.estimate.state.calibration_blocks import DEFAULT_FIXED, lens_parameter_blocks
+from graycal.estimate.state.calibration_blocks import (
+    DEFAULT_FIXED,
+    LENS_BLOCKS,
+    check_fixed_names,
+    lens_parameter_blocks,
+)
 from graycal.geometry import so3
 from graycal.models.camera import camera_model_class, make_camera
 from graycal.models.params import Calibration, CameraCalibration, CameraStd
@@ -56,7 +61,7 @@ class CamerasOnlyOptions:
     max_epochs: int = 400  # epochs used, evenly spread over the recording (each adds 6 variables)
     sync_tolerance_s: float = 1e-3  # frames of two cameras this close in time were exposed together
     min_corners: int = 8  # a frame with fewer target corners is not used
-    fixed: tuple[str, ...] | None = None  # "principal_point" / "distortion"; None: the camera model's default
+    fixed: tuple[str, ...] | None = None  # lens blocks held at their start; None: the camera model's default
     outlier_chi2: float = 18.42  # a corner with |r|²/σ² above this is dropped (2 dof, p = 1e-4)
     passes: int = 3  # solve / reweight passes
     correlation_window_s: float = 1.0  # windows of the sandwich that inflates the 1-sigma (robust_covariance); 0: off
@@ -326,14 +331,24 @@ def _epoch_inflation(
     return inflation_from_scores(G, np.zeros(JA.shape[1]), 2, window_s)
 
 
-def _fixed_for(model: str, fixed: tuple[str, ...] | None) -> tuple[str, ...]:
-    if fixed is None:
-        return DEFAULT_FIXED.get(model, ())
-    bad = sorted(set(fixed) - {"principal_point", "distortion"})
+def check_held(fixed: tuple[str, ...]) -> None:
+    """A cameras-only calibration estimates the lens (``LENS_BLOCKS``) and the rig, so only lens
+    blocks can be held (:class:`InputError` naming ``fixed`` otherwise)."""
+    check_fixed_names(fixed)
+    bad = sorted(set(fixed) - set(LENS_BLOCKS))
     if bad:
         raise InputError(
-            "fixed", f"cameras-only calibration can hold principal_point or distortion, not {', '.join(bad)}"
+            "fixed",
+            f"a cameras-only calibration holds lens parameters only ({', '.join(LENS_BLOCKS)}), not {', '.join(bad)}",
         )
+
+
+def _fixed_for(model: str, fixed: tuple[str, ...] | None) -> tuple[str, ...]:
+    """The lens blocks held at their start: ``fixed`` (:func:`check_held`), or the camera
+    model's default."""
+    if fixed is None:
+        return tuple(b for b in DEFAULT_FIXED.get(model, ()) if b in LENS_BLOCKS)
+    check_held(fixed)
     return tuple(fixed)
 
 

@@ -37,6 +37,7 @@ from graycal.estimate.self_check import SelfCheckOptions, held_notes, self_check
 from graycal.estimate.state.calibration_blocks import (
     CALIBRATION_BLOCKS,
     DEFAULT_FIXED,
+    INITIALISATION_HOLDS,
     PriorSigmas,
     check_fixed_names,
     prior_sigma_vector,
@@ -128,8 +129,8 @@ def prepare(
     model = model or stream.camera_model or "pinhole-radtan"
     t0 = time.perf_counter()
     rec, corner_warnings = checked_corners(rec, options.camera, stream.resolution)
-    extra_fixed = tuple(b for b in (options.fixed or ()) if b == "line_delay_s")
-    init = initialize(rec, options.camera, model, stream.resolution, InitOptions(fixed=extra_fixed))
+    held = tuple(b for b in (options.fixed or ()) if b in INITIALISATION_HOLDS)
+    init = initialize(rec, options.camera, model, stream.resolution, InitOptions(fixed=held))
     warnings = corner_warnings + list(init.warnings)
     if initial is None:
         start, opts = init.calibration, options.with_priors(init.priors)

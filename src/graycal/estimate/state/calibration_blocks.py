@@ -46,7 +46,11 @@ class CalibrationBlock:
     ``per_camera``: one per camera (the others are the IMU's and the target's);
     ``moves_row_time``: it shifts the time a corner is seen at (``t_cam + Δt + v·ℓ``);
     ``lens``: a parameter of the camera model itself (its intrinsics and distortion, in the
-    model's parameter order), what a cameras-only calibration estimates besides the rig;
+    model's parameter order), what a cameras-only calibration estimates besides the rig (and
+    all it can hold fixed);
+    ``held_in_initialisation``: a hold the user asks for (``fixed``) applies to the
+    initialisation's own guess too (the line delay: a camera said to be global-shutter gets
+    no rolling-shutter guess from the data);
     ``fixed_for``: camera models that hold it fixed by default."""
 
     name: str
@@ -59,6 +63,7 @@ class CalibrationBlock:
     moves_row_time: bool = False
     fixed_for: tuple[str, ...] = ()
     lens: bool = False
+    held_in_initialisation: bool = False
 
 
 def _triad_rows(sensor: str, bias_prior: str) -> tuple[CalibrationBlock, ...]:
@@ -79,7 +84,9 @@ BLOCK_TABLE: tuple[CalibrationBlock, ...] = (
         "principal_point", "vec", 2, "principal_point_px", "camera", True, fixed_for=("pinhole-radial",), lens=True
     ),
     CalibrationBlock("distortion", "vec", "distortion", "distortion", "camera", True, lens=True),
-    CalibrationBlock("line_delay_s", "vec", 1, "line_delay_s", "camera", True, moves_row_time=True),
+    CalibrationBlock(
+        "line_delay_s", "vec", 1, "line_delay_s", "camera", True, moves_row_time=True, held_in_initialisation=True
+    ),
     *_triad_rows("gyro", "gyro_bias_rad_s"),
     *_triad_rows("accel", "accel_bias_m_s2"),
     CalibrationBlock("gravity_dir", "dir", 2, "gravity_rad", "imu", False),
@@ -89,6 +96,7 @@ CALIBRATION_BLOCKS = tuple(b.name for b in BLOCK_TABLE)
 CAMERA_BLOCKS = tuple(b.name for b in BLOCK_TABLE if b.per_camera)
 TIME_BLOCKS = tuple(b.name for b in BLOCK_TABLE if b.moves_row_time)
 LENS_BLOCKS = tuple(b.name for b in BLOCK_TABLE if b.lens)
+INITIALISATION_HOLDS = tuple(b.name for b in BLOCK_TABLE if b.held_in_initialisation)
 DEFAULT_FIXED = {
     m: tuple(b.name for b in BLOCK_TABLE if m in b.fixed_for) for m in {m for b in BLOCK_TABLE for m in b.fixed_for}
 }
