@@ -61,7 +61,7 @@ def test_simulated_pair_intrinsics_and_link_are_consistent_over_seeds():
     for seed in range(4):
         rec, truth = simulate(GLOBAL.replace(duration_s=10.0), seed=seed, rig=PAIR)
         res = calibrate_cameras(rec.cameras, {c: rec.cameras[c].camera_model for c in rec.cameras})
-        assert res.per_camera["cam1"]["frames"] > 200 and 0.9 < res.per_camera["cam1"]["pixel_noise_px"] < 1.1
+        assert res.per_camera["cam1"].frames > 200 and 0.9 < res.per_camera["cam1"].pixel_noise_px < 1.1
         factors = file_diagnostics(res.calibration)["sigma_inflation"]["factors"]
         assert max(max(v.values()) for v in factors.values()) < 1.5  # white errors: (almost) no inflation
         Z.append(_z(res, truth))

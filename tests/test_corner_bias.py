@@ -78,15 +78,15 @@ def test_cameras_only_reports_a_tag_scale_bias_by_what_it_did_to_the_calibration
     models = {"cam0": "pinhole-radial"}
     fair = calibrate_cameras({"cam0": rec.cameras["cam0"]}, models, corners_per_tag=4)
     assert fair.calibration.diagnostics.self_check is None
-    assert not fair.per_camera["cam0"]["corner_bias"]["flagged"]
+    assert not fair.per_camera["cam0"].corner_bias.flagged
     f0, s0 = fair.calibration.cameras["cam0"].intrinsics[0], fair.calibration.camera_std["cam0"].intrinsics[0]
     for bias_px, fails in ((0.07, False), (0.5, True)):
         res = calibrate_cameras(
             {"cam0": _with_tag_scale_bias(rec, "cam0", bias_px).cameras["cam0"]}, models, corners_per_tag=4
         )
-        record, d = res.per_camera["cam0"]["corner_bias"], res.calibration.diagnostics
+        record, d = res.per_camera["cam0"].corner_bias, res.diagnostics
         moved = abs(res.calibration.cameras["cam0"].intrinsics[0] - f0) / s0
-        assert record["flagged"] and abs(record["shift_sigma"] - moved) < 0.15 * moved + 0.2, (record, moved)
+        assert record.flagged and abs(record.shift_sigma - moved) < 0.15 * moved + 0.2, (record, moved)
         if fails:
             assert not d.self_check.passed and "moved the calibration" in d.self_check.reasons[0]
         else:

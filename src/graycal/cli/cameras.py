@@ -120,8 +120,8 @@ def _print(res) -> None:
             f"{v:.3f}" + ("" if np.isnan(e) else f" ± {e:.3f}") for v, e in zip(c.intrinsics, s.intrinsics)
         )
         console.print(
-            f"{cam} ({c.camera_model}, {pc['frames']} frames, {pc['corners']} corners, "
-            f"rms {pc['reprojection_rms_px']:.3f} px): intrinsics {intr}"
+            f"{cam} ({c.camera_model}, {pc.frames} frames, {pc.corners} corners, "
+            f"rms {pc.reprojection_rms_px:.3f} px): intrinsics {intr}"
         )
     for link in res.links:
         console.print(

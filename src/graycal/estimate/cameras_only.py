@@ -68,6 +68,24 @@ class CamerasOnlyOptions:
 
 
 @dataclass(frozen=True, eq=False)
+class CameraFitOnly:
+    """One camera's fit in the cameras-only calibration: frames used, corners kept and
+    rejected, the reprojection RMS of the kept ones, the corner noise, and the corner-bias
+    record (None until it is computed)."""
+
+    frames: int
+    corners: int
+    rejected: int
+    reprojection_rms_px: float
+    pixel_noise_px: float
+    corner_bias: CornerBias | None = None
+
+    def to_json(self) -> dict:
+        out = {k: getattr(self, k) for k in ("frames", "corners", "rejected", "reprojection_rms_px", "pixel_noise_px")}
+        return out if self.corner_bias is None else out | {"corner_bias": self.corner_bias}
+
+
+@dataclass(frozen=True, eq=False)
 class CamerasOnlyDiagnostics:
     """The cameras-only run's record in ``Calibration.diagnostics``: the camera whose frame the
     extrinsics are relative to, each camera's fit (``CamerasOnlyResult.per_camera``), the epochs
@@ -75,7 +93,7 @@ class CamerasOnlyDiagnostics:
     passed) and the 1-sigma inflation for the residuals' correlation over time."""
 
     reference_frame: str
-    per_camera: dict
+    per_camera: dict[str, CameraFitOnly]
     epochs: int
     runtime_s: float
     warnings: tuple[str, ...] | None = None  # None: no corner-bias diagnostic ran
@@ -104,7 +122,7 @@ class CamerasOnlyDiagnostics:
 class CamerasOnlyResult:
     calibration: Calibration  # T_C_I of each camera is T_Cn_C0 (camera 0's frame stands in for the IMU's)
     links: tuple[RigLink, ...]
-    per_camera: dict  # camera -> frames, corners, rejected, reprojection_rms_px, pixel_noise_px
+    per_camera: dict[str, CameraFitOnly]
     epochs: int
     runtime_s: float
 
@@ -402,20 +420,20 @@ def calibrate_cameras(
     res = _result(prob, streams, models, est, cov, sol.fun, len(epochs), time.perf_counter() - t0)
     warnings, reasons = [], []
     biases = _corner_bias(prob, est, sol.fun, corners_per_tag, sol.jacobian, info, cov)
+    per = {c: replace(fit, corner_bias=biases.get(c)) for c, fit in res.per_camera.items()}
     for c, bias in biases.items():
-        res.per_camera[c]["corner_bias"] = bias.to_json()
         warnings += [f"{c}: {n}" for n in bias.notes()]
         reasons += [f"{c}: {r}" for r in bias.reasons()]
     diag = CamerasOnlyDiagnostics(
         reference_frame=prob.cams[0],
-        per_camera=res.per_camera,
+        per_camera=per,
         epochs=res.epochs,
         runtime_s=res.runtime_s,
         warnings=tuple(warnings) if biases else None,
         self_check=SelfCheck(False, tuple(reasons)) if reasons else None,
         sigma_inflation=None if inflation is None else _inflation_record(prob, inflation),
     )
-    return replace(res, calibration=replace(res.calibration, diagnostics=diag))
+    return replace(res, calibration=replace(res.calibration, diagnostics=diag), per_camera=per)
 
 
 def _corner_bias(prob: _Problem, est: dict, f: np.ndarray, corners_per_tag: int, J, info, cov) -> dict[str, CornerBias]:
@@ -487,13 +505,13 @@ def _result(prob: _Problem, streams, models, est, cov, f, epochs, runtime) -> Ca
         N = o["uv"].shape[0]
         kept = o["keep"] > 0
         e = f[r0 : r0 + 2 * N].reshape(N, 2)[kept] * prob.sigma[c]
-        per[c] = {
-            "frames": o["frames"],
-            "corners": int(kept.sum()),
-            "rejected": int(N - kept.sum()),
-            "reprojection_rms_px": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
-            "pixel_noise_px": prob.sigma[c],
-        }
+        per[c] = CameraFitOnly(
+            frames=o["frames"],
+            corners=int(kept.sum()),
+            rejected=int(N - kept.sum()),
+            reprojection_rms_px=float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
+            pixel_noise_px=prob.sigma[c],
+        )
         r0 += 2 * N
     links = tuple(rig_links(values, cov, index, tuple(prob.cams)))
     for link in links:

@@ -27,7 +27,7 @@ from graycal.estimate.diagnostics import (
 )
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, run_calibration_filter
 from graycal.estimate.filter_restarts import filter_with_restarts
-from graycal.estimate.init.motion_density import motion_prior_from_imu
+from graycal.estimate.init.motion_density import MotionDensities, motion_prior_from_imu
 from graycal.estimate.noise_id import MOTION, NoiseIdOptions, identify_noise
 from graycal.estimate.options import CalibrateOptions
 from graycal.estimate.random_walk import RandomWalkEstimate, imu_random_walks, with_random_walk_estimates
@@ -432,7 +432,7 @@ class FilterStage:
     noise_std: dict
     noise_identification: NoiseIdDiagnostics | None
     restarts: tuple[str, ...]
-    motion_prior_from_imu: dict | None
+    motion_prior_from_imu: MotionDensities | None
     timings: dict
     t0: float
 
@@ -448,10 +448,10 @@ def filter_stage(
             "initial", f"resolution {list(cam0.resolution)} differs from the recording's {list(stream.resolution)}"
         )
     fixed = fixed_blocks(cam0.camera_model, options.fixed)
-    motion_record = None
+    motion_record: MotionDensities | None = None
     if options.motion is None:  # the motion prior from the recording's own IMU samples
         densities = motion_prior_from_imu(rec.imu)
-        options, motion_record = replace(options, motion=densities.prior), densities.to_json()
+        options, motion_record = replace(options, motion=densities.prior), densities
     fopts = replace(options.filter, fixed=fixed, motion=options.motion)
     timings: dict[str, float] = {}
     noise_std: dict = {}

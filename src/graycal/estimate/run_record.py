@@ -30,6 +30,7 @@ from graycal.estimate.diagnostics import (
 
 if TYPE_CHECKING:
     from graycal.estimate.init.initialize import DelayCandidate
+    from graycal.estimate.init.motion_density import MotionDensities
     from graycal.estimate.random_walk import RandomWalkEstimate
     from graycal.models.params import Calibration
 
@@ -100,7 +101,7 @@ class RunDiagnostics:
     noise_mode: str = "fixed"
     noise_identification: NoiseIdDiagnostics | None = None
     filter_restarts: tuple[str, ...] = ()
-    motion_prior_from_imu: dict | None = None
+    motion_prior_from_imu: MotionDensities | None = None
     check: RefinementCheck | None = None
     random_walk_estimates: dict[str, RandomWalkEstimate] | None = None
     stages: tuple[str, ...] = ()
