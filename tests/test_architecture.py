@@ -1,6 +1,6 @@
 """Static checks of the package's structure (docs/architecture.md): no import circle between
-modules, no import against the direction of the rooms, no function body (docstring and
-statements, not the signature) longer than 100 lines."""
+modules, no import against the direction of the rooms, no module over 600 lines, no function
+body (docstring and statements, not the signature) longer than 100 lines."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "graycal"
 MAX_FUNCTION_LINES = 100
+MAX_MODULE_LINES = 600
 
 # room -> rooms it may import (besides itself); a room is graycal.<first part>
 ALLOWED = {
@@ -135,6 +136,13 @@ def test_the_rooms_form_no_circle():
 def test_every_room_is_declared():
     rooms = {_room(m) for m in _modules()} - {""}
     assert rooms <= set(ALLOWED), f"rooms missing from ALLOWED and docs/architecture.md: {sorted(rooms - set(ALLOWED))}"
+
+
+def test_no_module_over_600_lines():
+    long = {
+        name: n for name, path in _modules().items() if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES
+    }
+    assert not long, f"modules over {MAX_MODULE_LINES} lines (split them by idea): {long}"
 
 
 def test_no_function_over_100_lines():

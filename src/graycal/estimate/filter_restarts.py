@@ -1,5 +1,5 @@
 """A calibration filter run that restarts where it diverges: the same start with its priors and
-its motion prior widened (``pipeline.filter_stage``'s run; docs/method.md, "Motion-model
+its motion prior widened (``filter_stage.filter_stage``'s run; docs/method.md, "Motion-model
 densities")."""
 
 from __future__ import annotations

@@ -23,13 +23,12 @@ from graycal.estimate.batch.refine import RefineResult, refine_cameras
 from graycal.estimate.batch.rig import RigLink
 from graycal.estimate.camera_pool import CameraPool
 from graycal.estimate.diagnostics import CameraFit
+from graycal.estimate.filter_stage import FilterStage, filter_stage
 from graycal.estimate.pipeline import (
     CalibrateOptions,
     CameraOutcome,
-    FilterStage,
     RefinedCamera,
     camera_record,
-    filter_stage,
     prepare,
     refinement_diagnostics,
     refinement_prior,
