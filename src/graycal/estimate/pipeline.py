@@ -418,14 +418,13 @@ def _filter_from_refined(
 
 
 def finish_stage(
-    rec: Recording,
     st: FilterStage,
     cal: Calibration,
     final_noise,
     noise_std: dict,
     run: RunDiagnostics,
 ) -> Calibration:
-    """The result record of one camera: its stages' records, timings and warnings."""
+    """The result record of one camera: ``run`` with the total runtime and every stage's warnings."""
     corners_identified = "pixel_noise_std_px" in noise_std  # the refinement's corner weight replaced the filter's
     refinement = run.refinement
     notes = () if run.check is None else run.check.notes
@@ -442,14 +441,7 @@ def finish_stage(
         + corner_bias_notes(None if refinement is None else refinement.refine_corner_bias)
         + held_notes(() if refinement is None else refinement.refine_held)
     )
-    run = replace(
-        run,
-        camera=st.options.camera,
-        source=rec.source,
-        timings_s=dict(st.timings),
-        total_runtime_s=time.perf_counter() - st.t0,
-        warnings=tuple(warnings),
-    )
+    run = replace(run, total_runtime_s=time.perf_counter() - st.t0, warnings=tuple(warnings))
     return Calibration(cal.cameras, cal.imu, final_noise, cal.camera_std, cal.imu_std, noise_std, run)
 
 
@@ -484,11 +476,11 @@ def camera_record(rec: Recording, st: FilterStage, refined: RefinedCamera | None
         filter_restarts=st.restarts,
         motion_prior_from_imu=st.motion_prior_from_imu,
         stages=(("noise_identification",) if st.options.filter_likelihood else ()) + ("filter",),
+        timings_s=dict(st.timings),
     )
     if refined is not None:
-        st.timings[refined.stage.replace(" ", "_") + "_s"] = refined.runtime_s
-        st.timings["filter_check_s"] = refined.check.runtime_s
-        run = replace(run, stages=run.stages + (refined.stage,), check=refined.check)
+        timings = {refined.stage.replace(" ", "_") + "_s": refined.runtime_s, "filter_check_s": refined.check.runtime_s}
+        run = replace(run, stages=run.stages + (refined.stage,), check=refined.check, timings_s=run.timings_s | timings)
         cal = refined.calibration
         if refined.noise is not None:  # the final weights are the refinement's own (variance components)
             final_noise, noise_std = refined.noise, dict(refined.noise_std)
@@ -499,7 +491,7 @@ def camera_record(rec: Recording, st: FilterStage, refined: RefinedCamera | None
                 noise_std["pixel_noise_std_px"] = refined.pixel_noise[1]
         final_noise, noise_std = with_random_walk_estimates(final_noise, noise_std, refined.walks)
         run = replace(run, random_walk_estimates=dict(refined.walks))
-    return finish_stage(rec, st, cal, final_noise, noise_std, run)
+    return finish_stage(st, cal, final_noise, noise_std, run)
 
 
 def _calibrate_from_initial(
