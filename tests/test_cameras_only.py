@@ -174,6 +174,7 @@ def test_calibrate_cameras_bad_input_is_one_line_and_exit_2(shared_data, tmp_pat
         ((stills, "--max-epochs", "1", "--out", tmp_path / "o3"), "--max-epochs"),
         ((stills, "--fix", "t_C_I", "--out", tmp_path / "o4"), "--fix"),
         ((stills, "--fix", "focl", "--out", tmp_path / "o5"), "--fix"),
+        ((stills, "--target-points", "relased", "--out", tmp_path / "o6"), "--target-points"),
     ):
         code, lines = run(*args)
         assert code == 2 and len(lines) == 1 and word in lines[0], (args, code, lines)

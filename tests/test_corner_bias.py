@@ -71,26 +71,46 @@ def _with_tag_scale_bias(rec: Recording, camera: str, bias_px: float) -> Recordi
 
 
 def test_cameras_only_reports_a_tag_scale_bias_by_what_it_did_to_the_calibration():
-    """Every tag 0.07 px too large is flagged and its first-order effect on the focal length
-    matches a refit's (1.05 against 0.97 sigma): a warning. 0.5 px moves it by 7 sigma: the
-    self-check fails. Unbiased corners are not flagged."""
+    """With the target's points held nominal: every tag 0.07 px too large is flagged and its
+    first-order effect on the focal length matches a refit's (1.05 against 0.97 sigma): a
+    warning. 0.5 px moves it by 7 sigma: the self-check fails. Unbiased corners are not flagged.
+    By default the target is not released where its corners show such a bias; released anyway,
+    the points take up most of the 0.5 px (the focal length moves by 2.3 sigma instead of 7), in
+    a way no diagnostic sees any more."""
+    from graycal.estimate.cameras_only import CamerasOnlyOptions
+    from graycal.estimate.released_target import TargetReleaseOptions
+
     rec, _ = simulate(APRILGRID.replace(duration_s=20.0), seed=2)
     models = {"cam0": "pinhole-radial"}
-    fair = calibrate_cameras({"cam0": rec.cameras["cam0"]}, models, corners_per_tag=4)
+    held = CamerasOnlyOptions(target=TargetReleaseOptions(mode="nominal"))
+    fair = calibrate_cameras({"cam0": rec.cameras["cam0"]}, models, held, corners_per_tag=4)
     assert fair.calibration.diagnostics.self_check is None
     assert not fair.per_camera["cam0"].corner_bias.flagged
     f0, s0 = fair.calibration.cameras["cam0"].intrinsics[0], fair.calibration.camera_std["cam0"].intrinsics[0]
+    moved = {}
     for bias_px, fails in ((0.07, False), (0.5, True)):
-        res = calibrate_cameras(
-            {"cam0": _with_tag_scale_bias(rec, "cam0", bias_px).cameras["cam0"]}, models, corners_per_tag=4
-        )
+        biased = {"cam0": _with_tag_scale_bias(rec, "cam0", bias_px).cameras["cam0"]}
+        res = calibrate_cameras(biased, models, held, corners_per_tag=4)
         record, d = res.per_camera["cam0"].corner_bias, res.diagnostics
-        moved = abs(res.calibration.cameras["cam0"].intrinsics[0] - f0) / s0
-        assert record.flagged and abs(record.shift_sigma - moved) < 0.15 * moved + 0.2, (record, moved)
+        moved[bias_px] = abs(res.calibration.cameras["cam0"].intrinsics[0] - f0) / s0
+        assert record.flagged and abs(record.shift_sigma - moved[bias_px]) < 0.15 * moved[bias_px] + 0.2, (
+            record,
+            moved,
+        )
         if fails:
             assert not d.self_check.passed and "moved the calibration" in d.self_check.reasons[0]
         else:
             assert d.self_check is None and any("reported, not failed" in w for w in d.warnings)
+    res = calibrate_cameras(biased, models, corners_per_tag=4)  # by default: not released
+    points = res.diagnostics.target_points
+    assert not points.released and "detector bias" in points.held_for
+    assert res.calibration.cameras["cam0"].intrinsics[0] == f0 + moved[0.5] * s0 * np.sign(
+        res.calibration.cameras["cam0"].intrinsics[0] - f0
+    )
+    released = calibrate_cameras(
+        biased, models, CamerasOnlyOptions(target=TargetReleaseOptions(mode="released")), corners_per_tag=4
+    )
+    assert abs(released.calibration.cameras["cam0"].intrinsics[0] - f0) / s0 < 0.5 * moved[0.5]
 
 
 def test_the_camera_imu_refinement_reports_the_bias_and_the_self_check_fails_on_it():

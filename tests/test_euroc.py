@@ -135,7 +135,8 @@ def test_both_cameras_in_one_refinement_on_the_real_rig(shared_data, tmp_path):
     # with white-noise 1-sigma cx alone was 10-20 sigma apart, docs/method.md §3b)
     from graycal.estimate.cameras_only import calibrate_cameras
 
-    cams = calibrate_cameras(rec.cameras, {c: "pinhole-radtan" for c in rec.cameras})
+    cams = calibrate_cameras(rec.cameras, {c: "pinhole-radtan" for c in rec.cameras}, corners_per_tag=4)
+    assert "detector bias" in cams.diagnostics.target_points.held_for  # tags 0.16-0.30 px small: not released
     (alone,) = cams.links
     T = np.array(link["T_cn_cnm1"])
     z_rot = so3.log(alone.T[:3, :3].T @ T[:3, :3]) / np.hypot(link["rotation_std_rad"], alone.rotation_std_rad)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from graycal.data.calibration_json import read_calibration
 from graycal.evaluate.model_difference import model_difference_px
-from tests.golden import assert_matches_golden
+from tests.golden import assert_matches_golden, file_diagnostics
 
 DATA = Path(__file__).resolve().parent / "data" / "tumvi-cam1-40"
 RES = (512, 512)
@@ -28,24 +28,52 @@ def test_the_metric_reproduces_the_published_model_differences():
     assert model_difference_px(OFFICIAL, OFFICIAL, RES) < 1e-9
 
 
-def test_real_fisheye_cameras_only_agrees_with_kalibr_and_the_official_calibration(tmp_path):
+def _calibrate(tmp_path, *options: str):
     ds = tmp_path / "tumvi"
-    shutil.copytree(DATA, ds)
+    if not ds.exists():
+        shutil.copytree(DATA, ds)
     assert not (ds / "mav0" / "imu0").exists()
-    out = tmp_path / "out"
+    out = tmp_path / ("out" + "".join(options))
     cmd = [sys.executable, "-m", "graycal.cli", "calibrate-cameras", str(ds), "--camera-model", "pinhole-equi"]
-    r = subprocess.run(cmd + ["--out", str(out)], capture_output=True, text=True)
+    r = subprocess.run(cmd + [*options, "--out", str(out)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    c = read_calibration(out / "calibration.json").cameras["cam1"]
+    return ds, out, " ".join((r.stdout + r.stderr).split())  # the console's lines, unwrapped
+
+
+def test_real_fisheye_cameras_only_agrees_with_the_official_calibration(tmp_path):
+    """By default the printed target's corners are released: their offsets from the
+    specification (tenths of a millimetre in the plane, up to 1.6 mm out of it) are what held
+    the lens away from the official calibration, which other recordings of the rig gave."""
+    ds, out, console = _calibrate(tmp_path)
+    assert "target corners released (144)" in console
+    cal = read_calibration(out / "calibration.json")
+    points = file_diagnostics(cal)["target_points"]
+    assert points["released"] and len(points["points"]["points_m"]) == 144
+    assert 0.1 < points["points"]["rms_in_plane_mm"] < 0.5 and 0.2 < points["points"]["rms_normal_mm"] < 1.0
+    c = cal.cameras["cam1"]
     ours = (c.camera_model, c.intrinsics, c.distortion)
-    # measured: fx 190.82 (Kalibr 190.61-190.82), 0.114 px from Kalibr's model of these images,
-    # 0.440 px from the official one (Kalibr's: 0.334); session 14's edge-line corners, all 1038
-    # frames: fx 191.45, 0.58 / 0.85 px
-    kalibr_mean_fx = 0.5 * (KALIBR_HERE[1][0] + KALIBR_STEREO_FX)
-    assert abs(c.intrinsics[0] - kalibr_mean_fx) < 0.3, c.intrinsics
-    assert model_difference_px(ours, KALIBR_HERE, RES) < 0.2
-    assert model_difference_px(ours, OFFICIAL, RES) < 0.5
+    # measured: fx 190.15, 0.142 px from the official model (Kalibr's on all 1038 frames: 0.334;
+    # ours with the nominal target 0.442)
+    assert abs(c.intrinsics[0] - OFFICIAL[1][0]) < 0.4, c.intrinsics
+    assert model_difference_px(ours, OFFICIAL, RES) < 0.2
     assert_matches_golden(out / "calibration.json", "tumvi-cam1-40-cameras-only.json")
     assert not filecmp.dircmp(DATA / "mav0" / "cam1" / "data", ds / "mav0" / "cam1" / "data").diff_files
     files = lambda root: sorted(str(p.relative_to(root)) for p in root.rglob("*"))  # noqa: E731
     assert files(ds) == files(DATA)  # nothing written into the user's dataset (no corner cache there)
+
+
+def test_real_fisheye_with_the_nominal_target_agrees_with_kalibr(tmp_path):
+    """With the target's points held as specified (what Kalibr assumes) the lens is Kalibr's on
+    these images."""
+    _, out, console = _calibrate(tmp_path, "--target-points", "nominal")
+    assert "target corners held as specified" in console
+    cal = read_calibration(out / "calibration.json")
+    assert not file_diagnostics(cal)["target_points"]["released"]
+    c = cal.cameras["cam1"]
+    ours = (c.camera_model, c.intrinsics, c.distortion)
+    # measured: fx 190.82 (Kalibr 190.61-190.82), 0.116 px from Kalibr's model of these images,
+    # 0.442 px from the official one (Kalibr's: 0.334)
+    kalibr_mean_fx = 0.5 * (KALIBR_HERE[1][0] + KALIBR_STEREO_FX)
+    assert abs(c.intrinsics[0] - kalibr_mean_fx) < 0.3, c.intrinsics
+    assert model_difference_px(ours, KALIBR_HERE, RES) < 0.2
+    assert model_difference_px(ours, OFFICIAL, RES) < 0.5

@@ -31,6 +31,7 @@ from graycal.data.recording import Recording
 from graycal.estimate.batch.residuals import RefineResiduals
 from graycal.estimate.filter.calib_filter import FilterResult
 from graycal.estimate.pipeline import CalibrateOptions, calibrate_camera
+from graycal.estimate.released_target import ReleasedPoints, released_points_of, with_target_points
 from graycal.estimate.run_record import run_of
 from graycal.estimate.self_check import SelfCheck
 from graycal.models.params import Calibration, RandomWalkPrior
@@ -142,14 +143,17 @@ def stills_streams(folder: Path, target_file: Path, jobs: int, progress: Progres
     return {"cam0": stream}, target
 
 
-def merge(runs: list[CameraRun], corners: dict[str, str] | None = None) -> Calibration:
+def merge(
+    runs: list[CameraRun], corners: dict[str, str] | None = None, target_points: ReleasedPoints | None = None
+) -> Calibration:
     """One calibration with every camera; IMU and noise from the first camera's run; its run
-    record the first camera's, with every camera's under ``per_camera`` and their warnings and
-    self-checks combined (each line led by its camera) when there are several."""
+    record the first camera's (with the released ``target_points`` the corners used, if any),
+    with every camera's under ``per_camera`` and their warnings and self-checks combined (each
+    line led by its camera) when there are several."""
     first = runs[0].calibration
     cameras = {r.camera: r.calibration.cameras[r.camera] for r in runs}
     camera_std = {r.camera: r.calibration.camera_std[r.camera] for r in runs if r.camera in r.calibration.camera_std}
-    run = replace(run_of(first), corners=corners)
+    run = replace(run_of(first), corners=corners, target_points=target_points)
     if len(runs) > 1:
         per = {r.camera: run_of(r.calibration) for r in runs}
         checks = {cam: d.self_check for cam, d in per.items() if d.self_check is not None}
@@ -180,6 +184,9 @@ def run_calibrate(
     for cam in cameras:
         rec.camera(cam)
     rec, how, warnings = detect_all(rec, cameras, options.jobs, progress, cache_root)
+    released = None if initial is None else released_points_of(initial)
+    if released is not None:
+        rec, released = with_target_points(rec, cameras, released)
     if joint and len(cameras) > 1:
         from graycal.estimate.joint import calibrate_rig
 
@@ -190,7 +197,7 @@ def run_calibrate(
             label = ("identifying noise" if options.filter_likelihood else "filtering") + f" ({cam})"
             outcomes.append(calibrate_camera(rec, replace(options, camera=cam), initial, camera_model, progress(label)))
     runs = [CameraRun(o.camera, o.calibration, o.filter, how[o.camera], o.residuals) for o in outcomes]
-    return merge(runs, how), runs, warnings, rec
+    return merge(runs, how, released), runs, warnings, rec
 
 
 def calibrate(

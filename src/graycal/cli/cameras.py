@@ -36,6 +36,11 @@ def calibrate_cameras_command(
         help="Hold a lens parameter fixed at its start: focal, principal_point or distortion (repeatable; default: the model's).",
     ),
     max_epochs: int = typer.Option(400, "--max-epochs", help="Target poses used, evenly spread over the recording."),
+    target_points: str = typer.Option(
+        "auto",
+        "--target-points",
+        help="The target's corners: auto (estimated where the images show the print is not as specified), nominal or released.",
+    ),
     sync_tolerance: float = typer.Option(
         1e-3, "--sync-tolerance", help="Frames of two cameras this close [s] were exposed together."
     ),
@@ -52,6 +57,7 @@ def calibrate_cameras_command(
     from graycal.data.calibration_json import write_calibration
     from graycal.data.kalibr_yaml import write_camchain
     from graycal.estimate.cameras_only import CamerasOnlyOptions, calibrate_cameras, check_held
+    from graycal.estimate.released_target import RELEASE_MODES, TargetReleaseOptions
     from graycal.models.camera import camera_model_class
     from graycal.workflow import still_images, stills_streams
 
@@ -63,12 +69,19 @@ def calibrate_cameras_command(
         raise InputError("--jobs", f"must be >= 0, got {jobs}")
     if fix:
         check_held(tuple(fix))
+    if target_points not in RELEASE_MODES:
+        raise InputError("--target-points", f"must be one of {', '.join(RELEASE_MODES)}, got {target_points!r}")
     if camera_model is not None:
         camera_model_class(camera_model)
     check_output_location(out)
     if not dataset.exists():
         raise DatasetError(dataset, "dataset not found")
-    opts = CamerasOnlyOptions(max_epochs=max_epochs, sync_tolerance_s=sync_tolerance, fixed=tuple(fix) if fix else None)
+    opts = CamerasOnlyOptions(
+        max_epochs=max_epochs,
+        sync_tolerance_s=sync_tolerance,
+        fixed=tuple(fix) if fix else None,
+        target=TargetReleaseOptions(mode=target_points),
+    )
     with removed_on_failure(out):
         with progress_factory() as progress:
             if dataset.is_dir() and still_images(dataset):
@@ -128,3 +141,5 @@ def _print(res) -> None:
             f"{link.previous} -> {link.camera}: baseline {1e3 * link.baseline_m:.2f} ± {1e3 * link.baseline_std_m:.2f} mm, "
             f"rotation 1σ {np.degrees(link.rotation_std_rad).max():.4f} deg"
         )
+    if res.diagnostics.target_points is not None:
+        console.print(res.diagnostics.target_points.note())

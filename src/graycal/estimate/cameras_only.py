@@ -13,16 +13,8 @@ not see). Camera ``n`` sees the target at epoch ``e`` through ``T_Cn_C0 = [R_n |
 The rolling shutter is not modelled (stills, or slow motion); a moving rolling-shutter camera
 belongs in the joint camera-IMU calibration.
 
-**Variables** ``z = [(δ_e, τ_e) per epoch | per camera its free intrinsics, then (φ_n, t_n)]``,
-rotations as right perturbations of the start (``R_e = R̄_e Exp(δ_e)``, ``R_n = R̄_n Exp(φ_n)``).
-Analytic Jacobian: ``∂p_0/∂δ_e = -R_e [p_W]×``, ``∂p_0/∂τ_e = I``, ``∂p_n/∂p_0 = R_n``,
-``∂p_n/∂φ_n = -R_n [p_0]×``, ``∂p_n/∂t_n = I``, times the model's ``J_point``; the intrinsics'
-columns are its ``J_params``. Solved by Levenberg-Marquardt on the sparse normal equations
-(``batch.sparse_lm``), with the corners beyond ``outlier_chi2`` dropped and each camera's
-``σ_n`` re-estimated from its residuals (``σ_n² = Σ r² / (rows - share of the parameters)``)
-between solves. The covariance of the camera blocks is the inverse of the Schur complement of
-the (block-diagonal) pose part of ``JᵀJ``, inflated where the residuals are correlated over
-time as in the refinement (``batch.robust_covariance``; rows clustered by their epoch's time).
+The bundle adjustment's variables, residuals and Jacobian: ``cameras_only_problem``.
+With ``options.target`` the target's corners become variables too (``released_target``).
 
 **Start**: each camera's intrinsics from OpenCV (``initialize.intrinsics_from_corners``), its
 per-frame poses by PnP, ``T̄_Cn_C0`` the chordal mean over the epochs both cameras saw.
@@ -34,25 +26,31 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy import sparse
 
 from graycal.data.recording import CameraStream
 from graycal.errors import InputError, InsufficientDataError
 from graycal.estimate.batch.rig import RigLink, rig_links
-from graycal.estimate.batch.robust_covariance import CovarianceInflation, inflation_from_scores
-from graycal.estimate.batch.sparse_lm import BandedBorderFactor, levenberg_marquardt
+from graycal.estimate.batch.robust_covariance import CovarianceInflation
+from graycal.estimate.batch.sparse_lm import levenberg_marquardt
+from graycal.estimate.cameras_only_problem import CamerasOnlyProblem, epoch_inflation
 from graycal.estimate.corner_bias import CornerBias, corner_bias
 from graycal.estimate.diagnostics import SelfCheck, SigmaInflation
 from graycal.estimate.filter.motion_init import pnp_pose
 from graycal.estimate.init.initialize import intrinsics_from_corners
+from graycal.estimate.released_target import (
+    ReleasedPoints,
+    TargetPoints,
+    TargetReleaseOptions,
+    release_threshold,
+    similarity_to,
+)
 from graycal.estimate.state.calibration_blocks import (
     DEFAULT_FIXED,
     LENS_BLOCKS,
     check_fixed_names,
     lens_parameter_blocks,
 )
-from graycal.geometry import so3
-from graycal.models.camera import camera_model_class, make_camera
+from graycal.models.camera import make_camera
 from graycal.models.params import Calibration, CameraCalibration, CameraStd
 
 
@@ -65,6 +63,7 @@ class CamerasOnlyOptions:
     outlier_chi2: float = 18.42  # a corner with |r|²/σ² above this is dropped (2 dof, p = 1e-4)
     passes: int = 3  # solve / reweight passes
     correlation_window_s: float = 1.0  # windows of the sandwich that inflates the 1-sigma (robust_covariance); 0: off
+    target: TargetReleaseOptions = TargetReleaseOptions()  # the target's corners as estimated points (released_target)
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,6 +98,7 @@ class CamerasOnlyDiagnostics:
     warnings: tuple[str, ...] | None = None  # None: no corner-bias diagnostic ran
     self_check: SelfCheck | None = None
     sigma_inflation: SigmaInflation | None = None
+    target_points: TargetPoints | None = None
     mode: str = "cameras only"
 
     def to_json(self) -> dict:
@@ -115,6 +115,8 @@ class CamerasOnlyDiagnostics:
             out["self_check"] = self.self_check
         if self.sigma_inflation is not None:
             out["sigma_inflation"] = self.sigma_inflation
+        if self.target_points is not None:
+            out["target_points"] = self.target_points
         return out
 
 
@@ -193,162 +195,6 @@ def _subsample(epochs: list[dict], max_epochs: int) -> list[dict]:
     return [epochs[i] for i in sorted(pick)]
 
 
-def _chordal_mean(Rs: np.ndarray) -> np.ndarray:
-    U, _, Vt = np.linalg.svd(np.sum(Rs, axis=0))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
-
-
-class _Problem:
-    """The bundle adjustment's residuals and sparse Jacobian (module docstring)."""
-
-    def __init__(self, streams, models, params, poses, epochs, fixed):
-        self.cams = list(streams)
-        self.models = {c: camera_model_class(models[c]) for c in self.cams}
-        self.params0 = params
-        self.E = len(epochs)
-        R_n, t_n = {self.cams[0]: np.eye(3)}, {self.cams[0]: np.zeros(3)}
-        for c in self.cams[1:]:
-            pairs = [
-                (poses[c][e[c]], poses[self.cams[0]][e[self.cams[0]]]) for e in epochs if c in e and self.cams[0] in e
-            ]
-            if len(pairs) < 3:
-                raise InsufficientDataError(
-                    c,
-                    f"sees the target together with {self.cams[0]} in {len(pairs)} epochs (need 3; are the cameras synchronised?)",
-                )
-            Rs = np.array([Rc @ R0.T for (Rc, _), (R0, _) in pairs])
-            R = _chordal_mean(Rs)
-            ts = np.array([tc - R @ t0 for (_, tc), (_, t0) in pairs])
-            R_n[c], t_n[c] = R, np.median(ts, axis=0)
-        self.R_n0, self.t_n0 = R_n, t_n
-        self.t_epoch = np.array([min(float(streams[c].t_s[k]) for c, k in e.items()) for e in epochs])
-        self.R_e0, self.t_e0 = np.zeros((self.E, 3, 3)), np.zeros((self.E, 3))
-        for i, e in enumerate(epochs):
-            c = self.cams[0] if self.cams[0] in e else next(iter(e))
-            R, t = poses[c][e[c]]
-            self.R_e0[i], self.t_e0[i] = R_n[c].T @ R, R_n[c].T @ (t - t_n[c])
-        # observations
-        self.obs = {}
-        for c in self.cams:
-            obs = streams[c].corners
-            rows = [(i, np.arange(obs.offsets[e[c]], obs.offsets[e[c] + 1])) for i, e in enumerate(epochs) if c in e]
-            sel = np.concatenate([r for _, r in rows])
-            self.obs[c] = {
-                "epoch": np.concatenate([np.full(r.size, i) for i, r in rows]),
-                "uv": obs.uv_px[sel],
-                "p_W": obs.p_W_m[sel],
-                "corner_id": obs.corner_id[sel],
-                "keep": np.ones(sel.size),
-                "frames": len(rows),
-                "pose_share": sum(6.0 / len(epochs[i]) for i, _ in rows),  # its share of the epochs' pose variables
-            }
-        # columns: poses, then per camera its free intrinsics and (for n >= 1) extrinsics
-        col = 6 * self.E
-        self.cols = {}
-        for n, c in enumerate(self.cams):
-            cls = self.models[c]
-            names = lens_parameter_blocks(cls.name)
-            free = np.array([i for i, nm in enumerate(names) if nm not in fixed[c]], dtype=int)
-            self.cols[c] = {"intr": (col, free)}
-            col += free.size
-            if n:
-                self.cols[c]["extr"] = col
-                col += 6
-        self.n = col
-        self.sigma = {c: 1.0 for c in self.cams}
-
-    def unpack(self, z):
-        d = z[: 6 * self.E].reshape(self.E, 6)
-        R_e = self.R_e0 @ so3.exp(d[:, :3])
-        t_e = self.t_e0 + d[:, 3:]
-        cams = {}
-        for c in self.cams:
-            col, free = self.cols[c]["intr"]
-            p = self.params0[c].copy()
-            p[free] += z[col : col + free.size]
-            R, t = self.R_n0[c], self.t_n0[c]
-            if "extr" in self.cols[c]:
-                j = self.cols[c]["extr"]
-                R, t = R @ so3.exp(z[j : j + 3]), t + z[j + 3 : j + 6]
-            cams[c] = (p, R, t)
-        return R_e, t_e, cams
-
-    def _camera(self, c, R_e, t_e, cam, jac: bool):
-        o = self.obs[c]
-        p, R, t = cam
-        e = o["epoch"]
-        p0 = np.einsum("nij,nj->ni", R_e[e], o["p_W"]) + t_e[e]
-        pn = p0 @ R.T + t
-        out = self.models[c].project_params(p, pn, jacobians=jac, validity=False)
-        w = o["keep"] / self.sigma[c]
-        res = ((out[0] - o["uv"]) * w[:, None]).reshape(-1)
-        if not jac:
-            return res
-        Jp = out[2] * w[:, None, None]  # (N, 2, 3)
-        Jpar = out[3] * w[:, None, None]
-        JR = Jp @ R
-        d_pose = np.concatenate([-np.einsum("nij,njk->nik", JR @ R_e[e], so3.hat(o["p_W"])), JR], axis=2)
-        d_extr = np.concatenate([-np.einsum("nij,jk,nkl->nil", Jp, R, so3.hat(p0)), Jp], axis=2)
-        return res, d_pose, d_extr, Jpar
-
-    def residuals(self, z):
-        R_e, t_e, cams = self.unpack(z)
-        return np.concatenate([self._camera(c, R_e, t_e, cams[c], False) for c in self.cams])
-
-    def jacobian(self, z):
-        R_e, t_e, cams = self.unpack(z)
-        rows, cols, vals, r0 = [], [], [], 0
-        for c in self.cams:
-            _, d_pose, d_extr, Jpar = self._camera(c, R_e, t_e, cams[c], True)
-            N = d_pose.shape[0]
-            rr = r0 + np.arange(2 * N).reshape(N, 2)
-            e = self.obs[c]["epoch"]
-            blocks = [(6 * e[:, None] + np.arange(6), d_pose)]
-            col, free = self.cols[c]["intr"]
-            blocks.append((np.broadcast_to(col + np.arange(free.size), (N, free.size)), Jpar[:, :, free]))
-            if "extr" in self.cols[c]:
-                blocks.append((np.broadcast_to(self.cols[c]["extr"] + np.arange(6), (N, 6)), d_extr))
-            for cc, vv in blocks:
-                rows.append(np.repeat(rr[:, :, None], cc.shape[1], axis=2).ravel())
-                cols.append(np.repeat(cc[:, None, :], 2, axis=1).ravel())
-                vals.append(vv.ravel())
-            r0 += 2 * N
-        return sparse.csr_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r0, self.n)
-        )
-
-    def information(self, J: sparse.csr_matrix) -> BandedBorderFactor:
-        """The factor of ``JᵀJ = [[B, C], [Cᵀ, D]]``, ``B`` the block-diagonal (6x6 per epoch) pose
-        information - banded with half-bandwidth 5: the camera columns' covariance is its
-        border covariance ``S⁻¹``, ``S = D - Cᵀ B⁻¹ C``."""
-        return BandedBorderFactor((J.T @ J).tocsr(), 6 * self.E, 5)
-
-    def row_keep(self) -> np.ndarray:
-        """1 for every kept corner's two rows, 0 for a dropped one's (residual order)."""
-        return np.concatenate([np.repeat(self.obs[c]["keep"], 2) for c in self.cams])
-
-    def row_epochs(self) -> np.ndarray:
-        return np.concatenate([np.repeat(self.obs[c]["epoch"], 2) for c in self.cams])
-
-
-def _epoch_inflation(
-    prob: _Problem, J: sparse.csr_matrix, f: np.ndarray, info: BandedBorderFactor, window_s: float, n_probes: int = 4
-) -> CovarianceInflation:
-    """``robust_covariance``'s variance ratios for the camera columns, with the rows clustered by
-    their epoch's time in windows of ``window_s``; the white draws' residuals
-    ``ε - J H⁻¹ Jᵀ ε`` from the same factor."""
-    t = prob.t_epoch - prob.t_epoch.min()
-    cluster = np.floor(t / window_s).astype(int)[prob.row_epochs()]
-    rows = cluster.size
-    sums = sparse.csr_matrix((np.ones(rows), (cluster, np.arange(rows))), shape=(cluster.max() + 1, rows))
-    JA = np.asarray(J @ np.vstack(info.border_columns()))
-    eps = np.random.default_rng(0).standard_normal((rows, n_probes)) * prob.row_keep()[:, None]
-    white = eps - J @ info.solve(np.asarray(J.T @ eps))
-    G = np.stack([sums @ (JA * r[:, None]) for r in [np.asarray(f)] + list(white.T)])
-    return inflation_from_scores(G, np.zeros(JA.shape[1]), 2, window_s)
-
-
 def check_held(fixed: tuple[str, ...]) -> None:
     """A cameras-only calibration estimates the lens (``LENS_BLOCKS``) and the rig, so only lens
     blocks can be held (:class:`InputError` naming ``fixed`` otherwise)."""
@@ -370,9 +216,10 @@ def _fixed_for(model: str, fixed: tuple[str, ...] | None) -> tuple[str, ...]:
     return tuple(fixed)
 
 
-def _solve(prob: _Problem, options: CamerasOnlyOptions):
-    """LM solves with outlier rejection and per-camera noise re-estimated between them."""
-    z = np.zeros(prob.n)
+def _solve(prob: CamerasOnlyProblem, options: CamerasOnlyOptions, z0: np.ndarray | None = None):
+    """LM solves from ``z0`` (zeros: the start) with outlier rejection and per-camera noise
+    re-estimated between them."""
+    z = np.zeros(prob.n) if z0 is None else z0
     sol = None
     for _ in range(max(1, options.passes)):
         sol = levenberg_marquardt(prob.residuals, prob.jacobian, z, 30, 1e-9)
@@ -384,6 +231,7 @@ def _solve(prob: _Problem, options: CamerasOnlyOptions):
             e2 = np.sum(f[r0 : r0 + 2 * N].reshape(N, 2) ** 2, axis=1) * prob.sigma[c] ** 2  # px²
             kept = o["keep"] > 0
             params = prob.cols[c]["intr"][1].size + 6 * ("extr" in prob.cols[c]) + o["pose_share"]
+            params += prob.target_share(c)
             prob.sigma[c] = float(np.sqrt(np.sum(e2[kept]) / max(2 * kept.sum() - params, 1)))
             o["keep"] = (e2 <= options.outlier_chi2 * prob.sigma[c] ** 2).astype(float)
             r0 += 2 * N
@@ -409,14 +257,17 @@ def calibrate_cameras(
         params[c], poses[c] = _start(streams[c], models[c], options)
         fixed[c] = _fixed_for(models[c], options.fixed)
     epochs = _subsample(_epochs(streams, poses, options.sync_tolerance_s), options.max_epochs)
-    prob = _Problem(streams, models, params, poses, epochs, fixed)
+    prob = CamerasOnlyProblem(streams, models, params, poses, epochs, fixed)
     sol = _solve(prob, options)
+    sol, points = _release_target(prob, sol, options, corners_per_tag)
     info = prob.information(sol.jacobian)
     cov, inflation = info.border_covariance(), None
     if options.correlation_window_s > 0:
-        inflation = _epoch_inflation(prob, sol.jacobian, sol.fun, info, options.correlation_window_s)
+        inflation = epoch_inflation(prob, sol.jacobian, sol.fun, info, options.correlation_window_s)
         cov = inflation.apply(cov)
     _, _, est = prob.unpack(sol.x)
+    if points.points is not None:
+        est, cov = _scaled(prob, est, cov, points.points.scale)
     res = _result(prob, streams, models, est, cov, sol.fun, len(epochs), time.perf_counter() - t0)
     warnings, reasons = [], []
     biases = _corner_bias(prob, est, sol.fun, corners_per_tag, sol.jacobian, info, cov)
@@ -432,16 +283,20 @@ def calibrate_cameras(
         warnings=tuple(warnings) if biases else None,
         self_check=SelfCheck(False, tuple(reasons)) if reasons else None,
         sigma_inflation=None if inflation is None else _inflation_record(prob, inflation),
+        target_points=points,
     )
     return replace(res, calibration=replace(res.calibration, diagnostics=diag), per_camera=per)
 
 
-def _corner_bias(prob: _Problem, est: dict, f: np.ndarray, corners_per_tag: int, J, info, cov) -> dict[str, CornerBias]:
+def _corner_bias(
+    prob: CamerasOnlyProblem, est: dict, f: np.ndarray, corners_per_tag: int, J=None, info=None, cov=None
+) -> dict[str, CornerBias]:
     """Each camera's :func:`~graycal.estimate.corner_bias.corner_bias` over its kept corners; a
     flagged bias's ``shift_sigma`` from this problem's information ``(JᵀJ)⁻¹ Jᵀ δ`` on the
-    displacement whitened as the residual rows are, in the calibration columns' (inflated) 1-sigma."""
+    displacement whitened as the residual rows are, in the calibration columns' (inflated)
+    1-sigma (none without ``J``, ``info`` and ``cov``: the bins only)."""
     out, r0, m = {}, 0, 6 * prob.E
-    sigma = np.sqrt(np.diag(cov))
+    sigma = None if cov is None else np.sqrt(np.diag(cov))
     for c in prob.cams:
         o = prob.obs[c]
         N = o["uv"].shape[0]
@@ -451,18 +306,74 @@ def _corner_bias(prob: _Problem, est: dict, f: np.ndarray, corners_per_tag: int,
         def shift_of(delta_px, rows=rows, w=1.0 / prob.sigma[c]):
             v = np.zeros(J.shape[0])
             v[rows] = (delta_px * w).ravel()
-            return info.solve(np.asarray(J.T @ v))[m:] / sigma
+            return info.solve(np.asarray(J.T @ v))[m : prob.n_calibration] / sigma[: prob.n_calibration - m]
 
         e = -f[rows].reshape(-1, 2) * prob.sigma[c]  # observed minus model
         tag = o["corner_id"][kept] // corners_per_tag if corners_per_tag > 0 else None
         p, _, _ = est[c]
         k = len(prob.models[c].intrinsic_names)
-        out[c] = corner_bias(e, o["uv"][kept], o["epoch"][kept], tag, p[k - 2 : k], shift_of)
+        out[c] = corner_bias(e, o["uv"][kept], o["epoch"][kept], tag, p[k - 2 : k], None if cov is None else shift_of)
         r0 += 2 * N
     return out
 
 
-def _inflation_record(prob: _Problem, inflation: CovarianceInflation) -> SigmaInflation:
+def _release_target(prob: CamerasOnlyProblem, sol, options: CamerasOnlyOptions, corners_per_tag: int) -> tuple:
+    """The solve again with the target's corners released (``released_target``), kept where
+    ``options.target`` says so: ``(solution, TargetPoints)``, the nominal solution (the
+    problem's state restored) for ``mode="nominal"``, and for ``"auto"`` where the nominal
+    fit's tags look larger or smaller than predicted by more than ``max_tag_bias_px`` (a flagged
+    tag-scale bin of ``corner_bias``: a detector's bias in pixels, which released points would
+    take up in part, moving the lens with it) or where the release test does not pass."""
+    opts = options.target
+    if opts.mode == "nominal":
+        return sol, TargetPoints(opts.mode, float("nan"), 0, float("nan"))
+    if opts.mode == "auto":
+        _, _, est = prob.unpack(sol.x)
+        biased = {
+            c: max((abs(t.mean_px) for t in b.tag_scale if t.flagged), default=0.0)
+            for c, b in _corner_bias(prob, est, sol.fun, corners_per_tag).items()
+        }
+        biased = {c: v for c, v in biased.items() if v > opts.max_tag_bias_px}
+        if biased:
+            worst = ", ".join(f"{c} {v:.2f} px" for c, v in biased.items())
+            why = f"its tags look larger or smaller than predicted ({worst}): a detector bias that released points would take up in part"
+            return sol, TargetPoints(opts.mode, float("nan"), 0, float("nan"), held_for=why)
+    state = ({c: prob.obs[c]["keep"].copy() for c in prob.cams}, dict(prob.sigma))
+    rel = prob.release(opts.min_frames)
+    if rel is None:
+        return sol, TargetPoints(opts.mode, float("nan"), 0, float("nan"))
+    z0 = np.concatenate([sol.x, np.zeros(rel.size)])
+    released = _solve(prob, options, z0)
+    statistic = float(np.sum(prob.residuals(z0) ** 2) - np.sum(released.fun**2))  # ΔC / σ² of the released fit
+    threshold = float(release_threshold(rel.size, opts.z_min))
+    if opts.mode == "auto" and statistic <= threshold:
+        prob.unrelease()
+        keep, sigma = state
+        for c in prob.cams:
+            prob.obs[c]["keep"] = keep[c]
+        prob.sigma = sigma
+        return sol, TargetPoints(opts.mode, statistic, rel.size, threshold)
+    points = rel.nominal_m + rel.offsets_m(released.x)
+    s, R, t = similarity_to(points, rel.nominal_m)
+    aligned = ReleasedPoints(rel.ids, points @ (s * R).T + t, rel.nominal_m, s)
+    record = TargetPoints(opts.mode, statistic, rel.size, threshold, aligned)
+    return released, record
+
+
+def _scaled(prob: CamerasOnlyProblem, est: dict, cov: np.ndarray, s: float) -> tuple[dict, np.ndarray]:
+    """The cameras' translations (and their covariance) in the released target's nominal
+    gauge: scaled by the gauge similarity's ``s`` (``released_target``)."""
+    d = np.ones(cov.shape[0])
+    out = dict(est)
+    for c in prob.cams[1:]:
+        p, R, t = est[c]
+        out[c] = (p, R, s * t)
+        j = prob.cols[c]["extr"] - 6 * prob.E
+        d[j + 3 : j + 6] = s
+    return out, cov * d[:, None] * d[None, :]
+
+
+def _inflation_record(prob: CamerasOnlyProblem, inflation: CovarianceInflation) -> SigmaInflation:
     """Per camera and block (``focal``, ``principal_point``, ``distortion``, ``rotation``,
     ``translation`` of ``T_Cn_C0``) the largest factor its 1-sigma was multiplied by."""
     d, m, factors = inflation.sigma_factor, 6 * prob.E, {}
@@ -479,7 +390,7 @@ def _inflation_record(prob: _Problem, inflation: CovarianceInflation) -> SigmaIn
     return SigmaInflation(inflation.window_s, inflation.clusters, inflation.probes, factors)
 
 
-def _result(prob: _Problem, streams, models, est, cov, f, epochs, runtime) -> CamerasOnlyResult:
+def _result(prob: CamerasOnlyProblem, streams, models, est, cov, f, epochs, runtime) -> CamerasOnlyResult:
     m = 6 * prob.E
     cameras, stds, per, index, values = {}, {}, {}, {}, {}
     r0 = 0

@@ -25,6 +25,7 @@ from graycal.estimate.diagnostics import (
     noise_record,
 )
 from graycal.estimate.filter.calib_filter import FilterOptions, FilterResult, run_calibration_filter
+from graycal.estimate.filter.motion_init import PLANAR_TOLERANCE
 from graycal.estimate.filter_stage import FilterStage, filter_stage, select_initial_camera
 from graycal.estimate.options import CalibrateOptions
 from graycal.estimate.random_walk import RandomWalkEstimate, imu_random_walks, with_random_walk_estimates
@@ -47,8 +48,8 @@ if TYPE_CHECKING:
 
 def checked_corners(rec: Recording, camera: str, resolution: tuple[int, int] | None) -> tuple[Recording, list[str]]:
     """The recording with ``camera``'s corners checked: object points that are not a planar
-    board in metres are an input error (a board wider than 10 m is in mm; the filter and the
-    refinement assume z = 0 on the target); corners outside the image (more than 2 px beyond
+    board in metres are an input error (a board wider than 10 m is in mm; the points must lie
+    within ``PLANAR_TOLERANCE`` of its span off z = 0: a printed board, its corners released or not); corners outside the image (more than 2 px beyond
     its border) are dropped with a warning - a detector's or a file's mistake, not a measurement."""
     stream = rec.cameras[camera]
     obs = stream.corners
@@ -61,7 +62,7 @@ def checked_corners(rec: Recording, camera: str, resolution: tuple[int, int] | N
             f"the target's points span {span:.3g} along the board: "
             "object points must be in metres (these look like mm)",
         )
-    if float(np.max(np.abs(obs.p_W_m[:, 2]))) > 1e-6 * max(span, 1e-3):
+    if float(np.max(np.abs(obs.p_W_m[:, 2]))) > PLANAR_TOLERANCE * max(span, 1e-3):
         raise InputError(
             f"{rec.source} ({camera} corners)", "object points are not on the plane z = 0 of the target frame"
         )

@@ -27,6 +27,7 @@ from graycal.estimate.diagnostics import (
     RefinementDiagnostics,
     SelfCheck,
 )
+from graycal.estimate.released_target import ReleasedPoints
 
 if TYPE_CHECKING:
     from graycal.estimate.init.initialize import DelayCandidate
@@ -92,8 +93,10 @@ class RunDiagnostics:
     gave the final densities; ``stages`` the stages that ran; ``timings_s`` their runtimes;
     ``warnings`` every stage's plain-words notes. Filled in by the pipeline as the stages end:
     ``initialisation`` and ``self_check`` last, ``rig`` on the first camera of a joint rig,
-    ``per_camera`` and ``corners`` where several cameras are merged into one file, and
-    ``random_walks`` (the values the VIO files get) when the outputs are written."""
+    ``per_camera`` and ``corners`` where several cameras are merged into one file,
+    ``random_walks`` (the values the VIO files get) when the outputs are written, and
+    ``target_points`` where the corners' target points were a cameras-only calibration's
+    released ones (``released_target.with_target_points``)."""
 
     filter: FilterDiagnostics
     camera: str
@@ -114,6 +117,7 @@ class RunDiagnostics:
     per_camera: dict[str, RunDiagnostics] | None = None
     corners: dict[str, str] | None = None  # per camera: given | cached | detected
     random_walks: Any = None  # workflow.RandomWalksUsed
+    target_points: ReleasedPoints | None = None  # the target's released corners used (from a cameras-only --initial)
 
     @property
     def refinement(self) -> RefinementDiagnostics | None:
@@ -161,7 +165,7 @@ class RunDiagnostics:
             "total_runtime_s": self.total_runtime_s,
             "warnings": list(self.warnings),
         }
-        optional = ("initialisation", "self_check", "rig", "per_camera", "corners", "random_walks")
+        optional = ("initialisation", "self_check", "rig", "per_camera", "corners", "random_walks", "target_points")
         return out | {k: getattr(self, k) for k in optional if getattr(self, k) is not None}
 
 

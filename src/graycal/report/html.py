@@ -259,6 +259,13 @@ def render_report(cal, runs, rec, truth=None) -> str:
     if warnings:
         parts.append("<h2>Warnings</h2>" + "".join(f"<div class='warn'>{html.escape(w)}</div>" for w in warnings))
     parts.append(_rig(cal))
+    if d.target_points is not None:
+        s = d.target_points.summary_mm()
+        parts.append(
+            "<h2>Target</h2><p>The corners' target points are the cameras-only calibration's released ones "
+            f"({d.target_points.ids.size} corners, {s['rms_in_plane_mm']:.2f} mm rms in the plane and "
+            f"{s['rms_normal_mm']:.2f} mm along its normal from the specification, at most {s['max_mm']:.2f} mm).</p>"
+        )
     parts.append("<h2>Noise</h2>" + _noise_table(cal))
     parts.append(
         _img(

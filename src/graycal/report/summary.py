@@ -153,6 +153,12 @@ def print_summary(console: Console, cal: Calibration, truth: Calibration | None 
             f"refinement: chi2 per redundancy {groups}; {r.refine_iterations} iterations in {r.refine_reweightings + 1} "
             f"solves, {r.refine_corners_rejected} outlying corners dropped ({r.refine_status})"
         )
+    if d.target_points is not None:
+        s = d.target_points.summary_mm()
+        console.print(
+            f"target: the cameras-only calibration's released corners ({d.target_points.ids.size}; "
+            f"rms {s['rms_in_plane_mm']:.2f} mm in the plane, {s['rms_normal_mm']:.2f} mm along its normal from the specification)"
+        )
     f = d.filter
     console.print(
         f"frames {f.frames_used}, corners {f.corners_used} ({f.corners_gated} gated), "

@@ -26,14 +26,17 @@ from graycal.models.params import CameraCalibration, ImuCalibration
 
 MIN_CORNERS = 6
 MIN_SPREAD_RATIO = 0.02  # the seen points' second principal spread over their first (pnp_from_rays)
+PLANAR_TOLERANCE = 0.02  # a target whose points lie this close to z = 0 (of its span) is planar
 
 
 def pnp_from_rays(p_W: np.ndarray, rays: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """``R_C_W, t_C_W`` from target points and their (unit) camera rays, or None.
 
     Model-independent: the rays come from the camera model's ``unproject``, so PnP runs on
-    the normalised plane with ``K = I`` and no distortion (IPPE for a planar target, then
-    Levenberg-Marquardt). None also where the seen points lie on (nearly) one line - a target
+    the normalised plane with ``K = I`` and no distortion (IPPE for a planar target - one
+    whose points lie within ``PLANAR_TOLERANCE`` of its span off z = 0, such as a printed one
+    with released corners, flattened for this step - then Levenberg-Marquardt on the points as
+    given). None also where the seen points lie on (nearly) one line - a target
     cut by the image border to one row of corners, whose pose has a free rotation about that
     line - or where OpenCV returns a non-finite pose."""
     ok = ok & (rays[:, 2] > 1e-3)
@@ -44,9 +47,10 @@ def pnp_from_rays(p_W: np.ndarray, rays: np.ndarray, ok: np.ndarray) -> tuple[np
     if spread[1] < MIN_SPREAD_RATIO * spread[0]:
         return None
     img = np.ascontiguousarray(rays[ok, :2] / rays[ok, 2:3], dtype=np.float64)
-    planar = np.ptp(obj[:, 2]) < 1e-9 and abs(obj[0, 2]) < 1e-9
+    planar = np.abs(obj[:, 2]).max() <= PLANAR_TOLERANCE * np.ptp(obj[:, :2], axis=0).max()
+    flat = np.ascontiguousarray(obj * [1.0, 1.0, 0.0]) if planar else obj
     flag = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_ITERATIVE
-    good, rvec, tvec = cv2.solvePnP(obj, img, np.eye(3), None, flags=flag)
+    good, rvec, tvec = cv2.solvePnP(flat, img, np.eye(3), None, flags=flag)
     if not good:
         return None
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, np.eye(3), None, rvec, tvec)

@@ -165,7 +165,7 @@ def _calibrate_opencv(model_name, resolution, obj, img, frames: np.ndarray, max_
     w, h = resolution
     n = len(frames)
     pick = frames[np.unique(np.linspace(0, n - 1, min(max_frames, n)).round().astype(int))]
-    o = [obj[i].astype(np.float32) for i in pick]
+    o = [(obj[i] * [1.0, 1.0, 0.0]).astype(np.float32) for i in pick]  # a start: released corners flattened
     p = [img[i].astype(np.float32).reshape(-1, 1, 2) for i in pick]
     f0 = 0.8 * max(w, h)
     K0 = np.array([[f0, 0, (w - 1) / 2], [0, f0, (h - 1) / 2], [0, 0, 1]], dtype=np.float64)
