@@ -222,7 +222,7 @@ def _solve(prob: CamerasOnlyProblem, options: CamerasOnlyOptions, z0: np.ndarray
     z = np.zeros(prob.n) if z0 is None else z0
     sol = None
     for _ in range(max(1, options.passes)):
-        sol = levenberg_marquardt(prob.residuals, prob.jacobian, z, 30, 1e-9)
+        sol = levenberg_marquardt(prob.residuals, prob.jacobian, z, 30, 1e-9, banded=(6 * prob.E, 5))
         z = sol.x
         f, r0 = sol.fun, 0
         for c in prob.cams:
@@ -235,7 +235,7 @@ def _solve(prob: CamerasOnlyProblem, options: CamerasOnlyOptions, z0: np.ndarray
             prob.sigma[c] = float(np.sqrt(np.sum(e2[kept]) / max(2 * kept.sum() - params, 1)))
             o["keep"] = (e2 <= options.outlier_chi2 * prob.sigma[c] ** 2).astype(float)
             r0 += 2 * N
-    sol = levenberg_marquardt(prob.residuals, prob.jacobian, z, 30, 1e-9)
+    sol = levenberg_marquardt(prob.residuals, prob.jacobian, z, 30, 1e-9, banded=(6 * prob.E, 5))
     return sol
 
 
@@ -338,13 +338,13 @@ def _release_target(prob: CamerasOnlyProblem, sol, options: CamerasOnlyOptions, 
             worst = ", ".join(f"{c} {v:.2f} px" for c, v in biased.items())
             why = f"its tags look larger or smaller than predicted ({worst}): a detector bias that released points would take up in part"
             return sol, TargetPoints(opts.mode, float("nan"), 0, float("nan"), held_for=why)
-    state = ({c: prob.obs[c]["keep"].copy() for c in prob.cams}, dict(prob.sigma))
+    state = ({c: prob.obs[c]["keep"].copy() for c in prob.cams}, dict(prob.sigma))  # _solve changes both
     rel = prob.release(opts.min_frames)
     if rel is None:
         return sol, TargetPoints(opts.mode, float("nan"), 0, float("nan"))
     z0 = np.concatenate([sol.x, np.zeros(rel.size)])
-    released = _solve(prob, options, z0)
-    statistic = float(np.sum(prob.residuals(z0) ** 2) - np.sum(released.fun**2))  # ΔC / σ² of the released fit
+    first = levenberg_marquardt(prob.residuals, prob.jacobian, z0, 30, 1e-9, banded=(6 * prob.E, 5))
+    statistic = float(np.sum(sol.fun**2) - np.sum(first.fun**2))  # ΔC / σ², the nominal fit's corners and σ
     threshold = float(release_threshold(rel.size, opts.z_min))
     if opts.mode == "auto" and statistic <= threshold:
         prob.unrelease()
@@ -353,6 +353,7 @@ def _release_target(prob: CamerasOnlyProblem, sol, options: CamerasOnlyOptions, 
             prob.obs[c]["keep"] = keep[c]
         prob.sigma = sigma
         return sol, TargetPoints(opts.mode, statistic, rel.size, threshold)
+    released = _solve(prob, options, first.x)  # the outliers and σ again, for the released model
     points = rel.nominal_m + rel.offsets_m(released.x)
     s, R, t = similarity_to(points, rel.nominal_m)
     aligned = ReleasedPoints(rel.ids, points @ (s * R).T + t, rel.nominal_m, s)

@@ -18,8 +18,9 @@ cameras scales by the same ``s`` (``t_n' = s t_n``). The intrinsics are gauge-in
 
 **When.** Releasing adds ``3 n - 7`` variables. It is kept only where the data ask for it: the
 fit's cost must drop by more than its chi-square's mean plus ``z_min`` standard deviations,
-``(C_nominal - C_released) / σ² > k + z_min √(2 k)``, ``k = 3 n - 7`` (``σ²`` the released fit's
-corner variance): a target as specified keeps its nominal points. Released points also take
+``(C_nominal - C_released) / σ² > k + z_min √(2 k)``, ``k = 3 n - 7``, both costs over the
+nominal fit's corners and in its corner variance ``σ²`` (a released target's own, smaller
+``σ²`` would only make the statistic larger): a target as specified keeps its nominal points. Released points also take
 up part of a detector's bias in pixels (every tag looking larger or smaller than it is, which
 in metres grows with the distance), and move the lens with it; so the default does not try a
 release where the nominal fit's tags look larger or smaller than predicted by more than
