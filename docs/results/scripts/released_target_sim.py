@@ -98,7 +98,9 @@ def main() -> None:
                 halves = [calibrate(half(stream, k), mode)[:2] for k in (np.arange(n // 2), np.arange(n // 2, n))]
                 z = (halves[1][0] - halves[0][0]) / np.hypot(halves[0][1], halves[1][1])
                 rel = (
-                    "-" if tp is None else f"{'yes' if tp.released else 'no'} ({tp.statistic:.0f} / {tp.threshold:.0f})"
+                    "-"
+                    if tp is None or tp.mode == "nominal"
+                    else f"{'yes' if tp.released else 'no'} ({tp.statistic:.0f} / {tp.threshold:.0f})"
                 )
                 print(
                     f"| {'TUM VI deformation' if deformed else 'flat'} | {seed} | {mode} | "

@@ -353,7 +353,7 @@ def _release_target(prob: CamerasOnlyProblem, sol, options: CamerasOnlyOptions, 
             prob.obs[c]["keep"] = keep[c]
         prob.sigma = sigma
         return sol, TargetPoints(opts.mode, statistic, rel.size, threshold)
-    released = _solve(prob, options, first.x)  # the outliers and σ again, for the released model
+    released = _solve(prob, replace(options, passes=1), first.x)  # the outliers and σ once more, for the released model
     points = rel.nominal_m + rel.offsets_m(released.x)
     s, R, t = similarity_to(points, rel.nominal_m)
     aligned = ReleasedPoints(rel.ids, points @ (s * R).T + t, rel.nominal_m, s)
