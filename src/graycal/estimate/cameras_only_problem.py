@@ -23,6 +23,8 @@ With the target released (``released_target``) ``p_W`` is the nominal corner plu
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from scipy import sparse
 
@@ -226,13 +228,19 @@ def epoch_inflation(
 ) -> CovarianceInflation:
     """``robust_covariance``'s variance ratios for the camera columns, with the rows clustered by
     their epoch's time in windows of ``window_s``; the white draws' residuals
-    ``ε - J H⁻¹ Jᵀ ε`` from the same factor."""
+    ``ε - J H⁻¹ Jᵀ ε`` from the same factor. A ratio depends on its own column only, so the
+    released points' columns (hundreds, rows x columns dense) are left out: factor 1."""
     t = prob.t_epoch - prob.t_epoch.min()
     cluster = np.floor(t / window_s).astype(int)[prob.row_epochs()]
     rows = cluster.size
     sums = sparse.csr_matrix((np.ones(rows), (cluster, np.arange(rows))), shape=(cluster.max() + 1, rows))
-    JA = np.asarray(J @ np.vstack(info.border_columns()))
+    nc = prob.n_calibration - 6 * prob.E  # the calibration's border columns (not the released points')
+    JA = np.asarray(J @ np.vstack(info.border_columns())[:, :nc])
     eps = np.random.default_rng(0).standard_normal((rows, n_probes)) * prob.row_keep()[:, None]
     white = eps - J @ info.solve(np.asarray(J.T @ eps))
     G = np.stack([sums @ (JA * r[:, None]) for r in [np.asarray(f)] + list(white.T)])
-    return inflation_from_scores(G, np.zeros(JA.shape[1]), 2, window_s)
+    k = inflation_from_scores(G, np.zeros(nc), 2, window_s)
+    extra = info.border_covariance().shape[0] - nc  # released points: factor 1, not reported
+    return replace(
+        k, variance_ratio=np.r_[k.variance_ratio, np.ones(extra)], null_std=np.r_[k.null_std, np.zeros(extra)]
+    )
