@@ -320,7 +320,7 @@ def _corner_bias(
 def _release_target(prob: CamerasOnlyProblem, sol, options: CamerasOnlyOptions, corners_per_tag: int) -> tuple:
     """The solve again with the target's corners released (``released_target``), kept where
     ``options.target`` says so: ``(solution, TargetPoints)``, the nominal solution (the
-    problem's state restored) for ``mode="nominal"``, and for ``"auto"`` where the nominal
+    released columns removed again) for ``mode="nominal"``, and for ``"auto"`` where the nominal
     fit's tags look larger or smaller than predicted by more than ``max_tag_bias_px`` (a flagged
     tag-scale bin of ``corner_bias``: a detector's bias in pixels, which released points would
     take up in part, moving the lens with it) or where the release test does not pass."""
@@ -338,7 +338,6 @@ def _release_target(prob: CamerasOnlyProblem, sol, options: CamerasOnlyOptions, 
             worst = ", ".join(f"{c} {v:.2f} px" for c, v in biased.items())
             why = f"its tags look larger or smaller than predicted ({worst}): a detector bias that released points would take up in part"
             return sol, TargetPoints(opts.mode, float("nan"), 0, float("nan"), held_for=why)
-    state = ({c: prob.obs[c]["keep"].copy() for c in prob.cams}, dict(prob.sigma))  # _solve changes both
     rel = prob.release(opts.min_frames)
     if rel is None:
         return sol, TargetPoints(opts.mode, float("nan"), 0, float("nan"))
@@ -347,11 +346,7 @@ def _release_target(prob: CamerasOnlyProblem, sol, options: CamerasOnlyOptions, 
     statistic = float(np.sum(sol.fun**2) - np.sum(first.fun**2))  # ΔC / σ², the nominal fit's corners and σ
     threshold = float(release_threshold(rel.size, opts.z_min))
     if opts.mode == "auto" and statistic <= threshold:
-        prob.unrelease()
-        keep, sigma = state
-        for c in prob.cams:
-            prob.obs[c]["keep"] = keep[c]
-        prob.sigma = sigma
+        prob.unrelease()  # the test's solve changed neither the kept corners nor σ
         return sol, TargetPoints(opts.mode, statistic, rel.size, threshold)
     released = _solve(prob, replace(options, passes=1), first.x)  # the outliers and σ once more, for the released model
     points = rel.nominal_m + rel.offsets_m(released.x)

@@ -62,7 +62,6 @@ class ReleasedColumns:
     ids: np.ndarray  # (n,) corner ids
     nominal_m: np.ndarray  # (n, 3) nominal points, target frame
     columns: np.ndarray  # (n, 3) variable index or -1
-    held: tuple[int, int, int]  # rows of ids: a, b, c of the gauge
 
     @property
     def size(self) -> int:
@@ -106,7 +105,7 @@ def release_columns(
     free[c, normal] = False
     columns = np.full((ids.size, 3), -1)
     columns[free] = first_column + np.arange(int(free.sum()))
-    return ReleasedColumns(ids, nominal, columns, (int(a), int(b), int(c)))
+    return ReleasedColumns(ids, nominal, columns)
 
 
 def _plane_normal_axis(points: np.ndarray) -> int:
