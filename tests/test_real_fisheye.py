@@ -56,6 +56,11 @@ def test_real_fisheye_cameras_only_agrees_with_the_official_calibration(tmp_path
     # ours with the nominal target 0.442)
     assert abs(c.intrinsics[0] - OFFICIAL[1][0]) < 0.4, c.intrinsics
     assert model_difference_px(ours, OFFICIAL, RES) < 0.2
+    # the lens is not symmetric about its principal point (measured on all 1038 frames: p1 6.8e-4,
+    # p2 3.0e-4, 0.12 px rms; the rendered twin of the same views: 0.002 px, not flagged)
+    symmetry = file_diagnostics(cal)["per_camera"]["cam1"]["lens_symmetry"]
+    assert symmetry["flagged"] and 4e-4 < symmetry["p1"] < 1e-3 and 1e-4 < symmetry["p2"] < 5e-4, symmetry
+    assert "not radially symmetric about its principal point" in console
     assert_matches_golden(out / "calibration.json", "tumvi-cam1-40-cameras-only.json")
     assert not filecmp.dircmp(DATA / "mav0" / "cam1" / "data", ds / "mav0" / "cam1" / "data").diff_files
     files = lambda root: sorted(str(p.relative_to(root)) for p in root.rglob("*"))  # noqa: E731

@@ -37,6 +37,7 @@ from graycal.estimate.corner_bias import CornerBias, corner_bias
 from graycal.estimate.diagnostics import SelfCheck, SigmaInflation
 from graycal.estimate.filter.motion_init import pnp_pose
 from graycal.estimate.init.initialize import intrinsics_from_corners
+from graycal.estimate.lens_symmetry import LensSymmetry, LensSymmetryOptions, decentering_columns, decentering_test
 from graycal.estimate.released_target import (
     ReleasedPoints,
     TargetPoints,
@@ -64,13 +65,15 @@ class CamerasOnlyOptions:
     passes: int = 3  # solve / reweight passes
     correlation_window_s: float = 1.0  # windows of the sandwich that inflates the 1-sigma (robust_covariance); 0: off
     target: TargetReleaseOptions = TargetReleaseOptions()  # the target's corners as estimated points (released_target)
+    lens_symmetry: LensSymmetryOptions = LensSymmetryOptions()  # the decentering test (lens_symmetry)
 
 
 @dataclass(frozen=True, eq=False)
 class CameraFitOnly:
     """One camera's fit in the cameras-only calibration: frames used, corners kept and
-    rejected, the reprojection RMS of the kept ones, the corner noise, and the corner-bias
-    record (None until it is computed)."""
+    rejected, the reprojection RMS of the kept ones, the corner noise, the corner-bias record
+    (None until it is computed) and the decentering test (``lens_symmetry``; None for a model
+    with tangential terms)."""
 
     frames: int
     corners: int
@@ -78,10 +81,14 @@ class CameraFitOnly:
     reprojection_rms_px: float
     pixel_noise_px: float
     corner_bias: CornerBias | None = None
+    lens_symmetry: LensSymmetry | None = None
 
     def to_json(self) -> dict:
         out = {k: getattr(self, k) for k in ("frames", "corners", "rejected", "reprojection_rms_px", "pixel_noise_px")}
-        return out if self.corner_bias is None else out | {"corner_bias": self.corner_bias}
+        for k in ("corner_bias", "lens_symmetry"):
+            if getattr(self, k) is not None:
+                out[k] = getattr(self, k)
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -271,16 +278,20 @@ def calibrate_cameras(
     res = _result(prob, streams, models, est, cov, sol.fun, len(epochs), time.perf_counter() - t0)
     warnings, reasons = [], []
     biases = _corner_bias(prob, est, sol.fun, corners_per_tag, sol.jacobian, info, cov)
-    per = {c: replace(fit, corner_bias=biases.get(c)) for c, fit in res.per_camera.items()}
+    symmetry = _lens_symmetry(prob, est, sol, info, options)
+    per = {
+        c: replace(fit, corner_bias=biases.get(c), lens_symmetry=symmetry.get(c)) for c, fit in res.per_camera.items()
+    }
     for c, bias in biases.items():
         warnings += [f"{c}: {n}" for n in bias.notes()]
         reasons += [f"{c}: {r}" for r in bias.reasons()]
+    warnings += [f"{c}: {n}" for c, s in symmetry.items() if (n := s.note(prob.models[c].name)) is not None]
     diag = CamerasOnlyDiagnostics(
         reference_frame=prob.cams[0],
         per_camera=per,
         epochs=res.epochs,
         runtime_s=res.runtime_s,
-        warnings=tuple(warnings) if biases else None,
+        warnings=tuple(warnings) if biases or symmetry else None,
         self_check=SelfCheck(False, tuple(reasons)) if reasons else None,
         sigma_inflation=None if inflation is None else _inflation_record(prob, inflation),
         target_points=points,
@@ -313,6 +324,37 @@ def _corner_bias(
         p, _, _ = est[c]
         k = len(prob.models[c].intrinsic_names)
         out[c] = corner_bias(e, o["uv"][kept], o["epoch"][kept], tag, p[k - 2 : k], None if cov is None else shift_of)
+        r0 += 2 * N
+    return out
+
+
+def _lens_symmetry(prob: CamerasOnlyProblem, est: dict, sol, info, options: CamerasOnlyOptions) -> dict:
+    """Each camera's decentering test (``lens_symmetry``) where its model has no tangential
+    terms, the rows clustered in the sandwich's time windows (one per epoch when it is off)."""
+    out, r0, window = {}, 0, options.correlation_window_s
+    t = prob.t_epoch - prob.t_epoch.min()
+    cluster = (np.floor(t / window).astype(int) if window > 0 else np.arange(t.size))[prob.row_epochs()]
+    for c in prob.cams:
+        o, cls = prob.obs[c], prob.models[c]
+        N = o["uv"].shape[0]
+        if "p1" not in cls.distortion_names:
+            kept = np.flatnonzero(o["keep"] > 0)
+            rows = r0 + 2 * kept[:, None] + np.arange(2)
+            uv_model = o["uv"][kept] + sol.fun[rows] * prob.sigma[c]
+            p, k = est[c][0], len(cls.intrinsic_names)
+            dm = decentering_columns(uv_model, p[: k - 2], p[k - 2 : k])
+            out[c] = decentering_test(
+                sol.jacobian,
+                sol.fun,
+                info.solve,
+                rows,
+                dm,
+                prob.sigma[c],
+                cluster,
+                prob.row_keep(),
+                max(window, 0.0),
+                options.lens_symmetry,
+            )
         r0 += 2 * N
     return out
 
