@@ -285,7 +285,7 @@ def calibrate_cameras(
     for c, bias in biases.items():
         warnings += [f"{c}: {n}" for n in bias.notes()]
         reasons += [f"{c}: {r}" for r in bias.reasons()]
-    warnings += [f"{c}: {n}" for c, s in symmetry.items() if (n := s.note(prob.models[c].name)) is not None]
+    warnings += [f"{c}: {n}" for c, test in symmetry.items() if (n := test.note(prob.models[c].name)) is not None]
     diag = CamerasOnlyDiagnostics(
         reference_frame=prob.cams[0],
         per_camera=per,

@@ -1,4 +1,4 @@
-"""Is the lens radially symmetric about its principal point? A score test for decentering.
+"""Is the lens radially symmetric about its principal point? A test for decentering.
 
 The camera models without tangential terms (``pinhole-equi``, ``pinhole-radial``) put every ray
 at an angle θ from the optical axis at the same distance from the principal point. A lens whose
@@ -22,7 +22,8 @@ whitened residuals ``f`` (model minus observed):
     p̂  = -(D⊥ᵀ D⊥)⁻¹ D⊥ᵀ f              one Gauss-Newton step from p = 0
 
 Under white errors ``Cov(p̂) = (D⊥ᵀ D⊥)⁻¹``. The corners' errors are correlated over about a
-second, which alone would make any lens look decentred, so the covariance is inflated per
+second, which would make a symmetric lens fail that test far more often than its level, so the
+covariance is inflated per
 component as the 1-sigma are (``robust_covariance``: the scores ``D⊥ᵀ f̃`` summed per time
 window, Bartlett-weighted, against white draws' ``f_w = ε - J H⁻¹ Jᵀ ε``), from the residuals
 with the decentering taken up, ``f̃ = f + D⊥ p̂`` (a Wald test: from ``f`` itself the windows'
@@ -31,9 +32,11 @@ number of windows). ``T = p̂ᵀ Cov(p̂)⁻¹ p̂`` is χ²(2) for a symmetric 
 
 **Flagged** when ``T`` exceeds ``χ²₂`` at ``p_value`` *and* the decentering moves the corners
 by more than ``min_shift_px`` rms: certainly there, and large enough to move the lens. That is
-a warning, not a failed self-check: the result is the best symmetric lens for these views, and
-a model with tangential terms (``pinhole-radtan``) or views spread over the whole image and many
-tilts are the remedies.
+a warning, not a failed self-check: the result is the best symmetric lens for these views. The
+remedies are a model with tangential terms where one fits the lens (``pinhole-radtan`` for a
+narrow-angle lens; no fisheye model here has them, nor Kalibr's, Basalt's or OpenCV's) and views
+that cover the whole image at many tilts throughout the recording, so that every part of it
+sees the same mix and the compromise does not depend on which part is used.
 """
 
 from __future__ import annotations
@@ -115,7 +118,7 @@ def decentering_test(
     D[rows.ravel()] = dm_px.reshape(-1, 2) / sigma_px
     D_perp = D - J @ solve(np.asarray(J.T @ D))
     info = D_perp.T @ D_perp
-    p_hat = -np.linalg.solve(info, D_perp.T @ f)
+    p_hat = -np.linalg.pinv(info) @ (D_perp.T @ f)  # pinv: a decentering the fit takes up wholly is 0
     sums = sparse.csr_matrix(
         (np.ones(row_cluster.size), (row_cluster, np.arange(row_cluster.size))),
         shape=(row_cluster.max() + 1, row_cluster.size),
@@ -125,8 +128,8 @@ def decentering_test(
     fitted = np.asarray(f) + D_perp @ p_hat  # the residuals with the decentering taken up
     G = np.stack([sums @ (D_perp * r[:, None]) for r in [fitted] + list(white.T)])
     k = inflation_from_scores(G, np.zeros(2), 2, window_s)
-    cov = k.apply(np.linalg.inv(info))
-    statistic = float(p_hat @ np.linalg.solve(cov, p_hat))
+    cov = k.apply(np.linalg.pinv(info))
+    statistic = float(p_hat @ np.linalg.pinv(cov) @ p_hat)
     shift = np.linalg.norm(dm_px @ p_hat, axis=1)
     threshold = float(chi2.isf(options.p_value, 2))
     rms = float(np.sqrt(np.mean(shift**2))) if shift.size else 0.0
