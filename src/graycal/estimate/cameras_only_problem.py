@@ -29,7 +29,7 @@ import numpy as np
 from scipy import sparse
 
 from graycal.errors import InsufficientDataError
-from graycal.estimate.batch.robust_covariance import CovarianceInflation, inflation_from_scores
+from graycal.estimate.batch.robust_covariance import CovarianceInflation, inflation_from_scores, window_scores
 from graycal.estimate.batch.sparse_lm import BandedBorderFactor
 from graycal.estimate.released_target import ReleasedColumns, release_columns
 from graycal.estimate.state.calibration_blocks import lens_parameter_blocks
@@ -232,13 +232,9 @@ def epoch_inflation(
     released points' columns (hundreds, rows x columns dense) are left out: factor 1."""
     t = prob.t_epoch - prob.t_epoch.min()
     cluster = np.floor(t / window_s).astype(int)[prob.row_epochs()]
-    rows = cluster.size
-    sums = sparse.csr_matrix((np.ones(rows), (cluster, np.arange(rows))), shape=(cluster.max() + 1, rows))
     nc = prob.n_calibration - 6 * prob.E  # the calibration's border columns (not the released points')
     JA = np.asarray(J @ np.vstack(info.border_columns())[:, :nc])
-    eps = np.random.default_rng(0).standard_normal((rows, n_probes)) * prob.row_keep()[:, None]
-    white = eps - J @ info.solve(np.asarray(J.T @ eps))
-    G = np.stack([sums @ (JA * r[:, None]) for r in [np.asarray(f)] + list(white.T)])
+    G = window_scores(J, info.solve, JA, f, cluster, prob.row_keep(), n_probes)
     k = inflation_from_scores(G, np.zeros(nc), 2, window_s)
     extra = info.border_covariance().shape[0] - nc  # released points: factor 1, not reported
     return replace(

@@ -47,7 +47,7 @@ import numpy as np
 from scipy import sparse
 from scipy.stats import chi2
 
-from graycal.estimate.batch.robust_covariance import inflation_from_scores
+from graycal.estimate.batch.robust_covariance import inflation_from_scores, window_scores
 
 
 @dataclass(frozen=True)
@@ -119,14 +119,8 @@ def decentering_test(
     D_perp = D - J @ solve(np.asarray(J.T @ D))
     info = D_perp.T @ D_perp
     p_hat = -np.linalg.pinv(info) @ (D_perp.T @ f)  # pinv: a decentering the fit takes up wholly is 0
-    sums = sparse.csr_matrix(
-        (np.ones(row_cluster.size), (row_cluster, np.arange(row_cluster.size))),
-        shape=(row_cluster.max() + 1, row_cluster.size),
-    )
-    eps = np.random.default_rng(0).standard_normal((J.shape[0], options.n_probes)) * row_keep[:, None]
-    white = eps - J @ solve(np.asarray(J.T @ eps))
     fitted = np.asarray(f) + D_perp @ p_hat  # the residuals with the decentering taken up
-    G = np.stack([sums @ (D_perp * r[:, None]) for r in [fitted] + list(white.T)])
+    G = window_scores(J, solve, D_perp, fitted, row_cluster, row_keep, options.n_probes)
     k = inflation_from_scores(G, np.zeros(2), 2, window_s)
     cov = k.apply(np.linalg.pinv(info))
     statistic = float(p_hat @ np.linalg.pinv(cov) @ p_hat)

@@ -47,6 +47,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
 
 from graycal._numba import njit
 from graycal.estimate.batch.normal_equations import BlockJacobian, SplineRowBlocks
@@ -261,6 +262,20 @@ def time_cluster_inflation(
         JpA = jac.prior[1] @ A_c
         prior = np.sum(JpA * JpA, axis=0)
     return inflation_from_scores(G, prior, lags, window_s)
+
+
+def window_scores(
+    J, solve, columns: np.ndarray, f: np.ndarray, cluster: np.ndarray, keep: np.ndarray, n_probes: int = 4
+):
+    """:func:`inflation_from_scores`'s ``G (1 + n_probes, clusters, p)`` for a sparse whitened
+    Jacobian ``J`` (rows x variables; ``solve(b) = H⁻¹ b``): per cluster of rows (``cluster``, one
+    id per row) the sums of ``columns * r`` for the residuals ``f``, then for ``n_probes`` white
+    draws' ``ε - J H⁻¹ Jᵀ ε`` (``ε`` zero on rows whose ``keep`` is 0; seed 0)."""
+    rows = cluster.size
+    sums = sparse.csr_matrix((np.ones(rows), (cluster, np.arange(rows))), shape=(cluster.max() + 1, rows))
+    eps = np.random.default_rng(0).standard_normal((rows, n_probes)) * keep[:, None]
+    white = eps - J @ solve(np.asarray(J.T @ eps))
+    return np.stack([sums @ (columns * r[:, None]) for r in [np.asarray(f)] + list(white.T)])
 
 
 def inflation_from_scores(G: np.ndarray, prior: np.ndarray, lags: int, window_s: float) -> CovarianceInflation:
