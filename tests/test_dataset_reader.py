@@ -192,3 +192,18 @@ def test_a_recording_cut_to_a_time_window_keeps_what_lies_inside():
     assert cam.t_s.min() >= 2.0 and cam.t_s.max() <= 4.5
     assert cam.corners.counts().sum() > 0 and cam.corners.n_frames == cam.t_s.size
     assert rec.cut(None, None) is rec
+
+
+def test_a_camera_stream_keeps_the_frames_asked_for_with_their_corners():
+    """``CameraStream.frames``: the frames in the order given, each with its own corners."""
+    import numpy as np
+
+    rec, _ = simulate(REFERENCE.replace(duration_s=3.0), seed=1)
+    cam = rec.cameras["cam0"]
+    keep = np.array([7, 2, 30])
+    part = cam.frames(keep)
+    assert part.n_frames == 3 and np.array_equal(part.t_s, cam.t_s[keep])
+    for j, k in enumerate(keep):
+        for a, b in zip(part.corners.frame(j), cam.corners.frame(k)):
+            assert np.array_equal(a, b)
+    assert cam.frames(np.zeros(0, int)).corners.n_frames == 0

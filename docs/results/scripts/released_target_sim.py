@@ -58,14 +58,6 @@ def simulate_deformed(sc, seed: int, deformed: bool):
         sim.simulate_corners = original
 
 
-def half(stream: CameraStream, keep: np.ndarray) -> CameraStream:
-    o = stream.corners
-    rows = np.concatenate([np.arange(o.offsets[k], o.offsets[k + 1]) for k in keep])
-    fi = np.repeat(np.arange(keep.size), o.counts()[keep])
-    c = CornerObservations.from_frame_index(keep.size, fi, o.corner_id[rows], o.uv_px[rows], o.p_W_m[rows])
-    return dc.replace(stream, t_s=stream.t_s[keep], corners=c)
-
-
 def calibrate(stream: CameraStream, mode: str):
     opts = CamerasOnlyOptions(target=TargetReleaseOptions(mode=mode))
     res = calibrate_cameras({"cam0": stream}, {"cam0": "pinhole-equi"}, opts, corners_per_tag=4)
@@ -95,7 +87,7 @@ def main() -> None:
                 p, sd, tp = calibrate(stream, mode)
                 model = ("pinhole-equi", p[:4], p[4:])
                 d = [model_difference_px(model, true, t.resolution, a) for a in (60.0, 90.0)]
-                halves = [calibrate(half(stream, k), mode)[:2] for k in (np.arange(n // 2), np.arange(n // 2, n))]
+                halves = [calibrate(stream.frames(k), mode)[:2] for k in (np.arange(n // 2), np.arange(n // 2, n))]
                 z = (halves[1][0] - halves[0][0]) / np.hypot(halves[0][1], halves[1][1])
                 rel = (
                     "-"

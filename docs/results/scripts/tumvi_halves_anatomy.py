@@ -66,15 +66,6 @@ LOOK = RenderOptions(
 CAM = "cam1"
 
 
-def subset(s: CameraStream, keep: np.ndarray) -> CameraStream:
-    """The stream's frames ``keep`` (indices, in order)."""
-    o = s.corners
-    rows = np.concatenate([np.arange(o.offsets[k], o.offsets[k + 1]) for k in keep])
-    fi = np.repeat(np.arange(keep.size), o.counts()[keep])
-    corners = CornerObservations.from_frame_index(keep.size, fi, o.corner_id[rows], o.uv_px[rows], o.p_W_m[rows])
-    return CameraStream(s.name, s.t_s[keep], None, corners, s.resolution, s.camera_model, s.folder)
-
-
 def calibrate(s: CameraStream, mode: str = "auto"):
     options = CamerasOnlyOptions(target=TargetReleaseOptions(mode=mode))
     return calibrate_cameras({CAM: s}, {CAM: "pinhole-equi"}, options, corners_per_tag=4)
@@ -89,7 +80,7 @@ def compare(label: str, s: CameraStream, sets: list[np.ndarray], mode: str = "au
     """Calibrate both frame sets, print them and their z; the rms z."""
     fits = []
     for name, keep in zip("AB", sets):
-        r = calibrate(subset(s, keep), mode)
+        r = calibrate(s.frames(keep), mode)
         p, sd = lens_of(r)
         a = ("pinhole-equi", p[:4], p[4:])
         md = [model_difference_px(a, OFFICIAL, s.resolution, ang) for ang in (60.0, 90.0)]
@@ -221,8 +212,8 @@ def corner_replays(s: CameraStream, lens, poses, seeds: int, noise_px: float) ->
                     uv = decentred(cam.project((p - c_W[k]) @ R_W_C[k])[0], lens, *decentering)
                     uv_all[a:b] = uv + rng.normal(0.0, noise_px, uv.shape)
                 keep = np.flatnonzero(ok)
-                sim = subset(
-                    CameraStream(s.name, s.t_s, None, _with_uv(o, uv_all), s.resolution, s.camera_model, None), keep
+                sim = CameraStream(s.name, s.t_s, None, _with_uv(o, uv_all), s.resolution, s.camera_model, None).frames(
+                    keep
                 )
                 label = f"{shape} target, decentering {decentering}, seed {seed}"
                 zs.append(compare(label, sim, halves(keep.size)))

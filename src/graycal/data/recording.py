@@ -8,7 +8,7 @@ corners are ``offsets[k]:offsets[k + 1]`` (frames without detections are empty r
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -96,6 +96,16 @@ class CornerObservations:
     def frame_index(self) -> np.ndarray:
         return np.repeat(np.arange(self.n_frames), self.counts())
 
+    def frames(self, keep: np.ndarray) -> CornerObservations:
+        """The frames ``keep`` (indices, in the order given) with their corners."""
+        keep = np.asarray(keep, dtype=np.int64)
+        o = self.offsets
+        rows = np.concatenate([np.arange(o[k], o[k + 1]) for k in keep]) if keep.size else np.zeros(0, int)
+        fi = np.repeat(np.arange(keep.size), self.counts()[keep])
+        return CornerObservations.from_frame_index(
+            keep.size, fi, self.corner_id[rows], self.uv_px[rows], self.p_W_m[rows]
+        )
+
     def select(self, keep: np.ndarray) -> CornerObservations:
         """The same frames with only the corners where ``keep`` (M,) is true."""
         keep = np.asarray(keep, dtype=bool)
@@ -129,6 +139,13 @@ class CameraStream:
     def n_frames(self) -> int:
         return int(self.t_s.shape[0])
 
+    def frames(self, keep: np.ndarray) -> CameraStream:
+        """The frames ``keep`` (indices, in the order given): stamps, images and corners."""
+        keep = np.asarray(keep, dtype=np.int64)
+        corners = self.corners.frames(keep) if self.corners is not None else None
+        images = self.images.subset(keep) if self.images is not None else None
+        return replace(self, t_s=self.t_s[keep], images=images, corners=corners)
+
 
 @dataclass(frozen=True, eq=False)
 class Recording:
@@ -147,21 +164,7 @@ class Recording:
         imu = ImuSamples(self.imu.t_s[m], self.imu.gyro_rad_s[m], self.imu.accel_m_s2[m])
         cams = {}
         for name, c in self.cameras.items():
-            keep = np.flatnonzero((c.t_s >= t_start_s) & (c.t_s <= t_end_s))
-            corners = None
-            if c.corners is not None:
-                o = c.corners
-                rows = (
-                    np.concatenate([np.arange(o.offsets[k], o.offsets[k + 1]) for k in keep])
-                    if keep.size
-                    else np.zeros(0, int)
-                )
-                fi = np.repeat(np.arange(keep.size), o.counts()[keep])
-                corners = CornerObservations.from_frame_index(
-                    keep.size, fi, o.corner_id[rows], o.uv_px[rows], o.p_W_m[rows]
-                )
-            images = c.images.subset(keep) if c.images is not None else None
-            cams[name] = CameraStream(name, c.t_s[keep], images, corners, c.resolution, c.camera_model, c.folder)
+            cams[name] = replace(c.frames(np.flatnonzero((c.t_s >= t_start_s) & (c.t_s <= t_end_s))), name=name)
         return Recording(self.t0_ns, imu, cams, self.target, self.source)
 
     def cut(self, from_s: float | None, to_s: float | None) -> Recording:

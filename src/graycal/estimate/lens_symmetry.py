@@ -48,6 +48,7 @@ from scipy import sparse
 from scipy.stats import chi2
 
 from graycal.estimate.batch.robust_covariance import inflation_from_scores, window_scores
+from graycal.models.camera.pinhole_radtan import radtan_distort
 
 
 @dataclass(frozen=True)
@@ -89,13 +90,12 @@ class LensSymmetry:
 
 
 def decentering_columns(uv_model_px: np.ndarray, focal_px: np.ndarray, centre_px: np.ndarray) -> np.ndarray:
-    """``∂uv/∂(p1, p2)`` at ``p = 0`` (module docstring), ``(N, 2, 2)``: [corner, u/v, p1/p2]."""
+    """``∂uv/∂(p1, p2)`` at ``p = 0`` (module docstring), ``(N, 2, 2)``: [corner, u/v, p1/p2] -
+    ``pinhole-radtan``'s tangential columns at the model's normalised image point, in pixels."""
     f = np.broadcast_to(np.asarray(focal_px, float), (2,))
     x, y = ((uv_model_px - centre_px) / f).T
-    r2 = x * x + y * y
-    d_p1 = np.stack([2.0 * x * y, r2 + 2.0 * y * y], -1)
-    d_p2 = np.stack([r2 + 2.0 * x * x, 2.0 * x * y], -1)
-    return np.stack([d_p1, d_p2], -1) * f[None, :, None]
+    _, _, J_d = radtan_distort(np.zeros(4), x, y, True)
+    return J_d[..., 2:] * f[None, :, None]
 
 
 def decentering_test(
